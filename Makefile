@@ -1,0 +1,29 @@
+# make demo | make test | make bench | make lint -- each sets up .venv from this repo's own files.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed-stamp
+
+.PHONY: demo test bench lint clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[figures,test,dev]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/snake-hil run scenarios/paper_n6_case2.toml --mode kinematic --out runs
+
+test: $(STAMP)
+	$(BIN)/python -m pytest
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/mode_selection.py
+
+lint: $(STAMP)
+	$(BIN)/ruff check snake_hil tests benchmarks
+	$(BIN)/mypy
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,153 @@
+"""Command line: ``snake-hil run | plot | modes | check``.
+
+Usage::
+
+    snake-hil run SCENARIO.toml --mode kinematic [--duration S] [--out DIR] [--no-plots]
+    snake-hil plot RUN_DIR
+    snake-hil modes N [--lift-limit]
+    snake-hil check SCENARIO.toml [...]
+
+Errors in the input (scenario keys, paths that do not fit the body) print one line naming the
+problem and exit with status 2 before anything runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from snake_hil.reference.placement import PlacementError
+from snake_hil.scenario import ScenarioError, load_scenario
+
+RUN_MODES = ("kinematic",)
+EXIT_USAGE = 2
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="snake-hil",
+        description="Hardware-in-the-loop testbed for the wheeled snake robot's path-tracking controller.",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="run a scenario and write a run folder")
+    run.add_argument("scenario", type=Path, help="scenario TOML file (see scenarios/)")
+    run.add_argument("--mode", choices=RUN_MODES, default="kinematic",
+                     help="kinematic: the paper's model as the plant on a virtual clock")
+    run.add_argument("--duration", type=float, help="override [run] duration [s]")
+    run.add_argument("--out", type=Path, default=Path("runs"), help="folder that receives the run folder (default: runs)")
+    run.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+
+    plot = sub.add_parser("plot", help="(re)draw the figures of a run folder")
+    plot.add_argument("run_dir", type=Path)
+
+    modes = sub.add_parser("modes", help="list the contact modes and their numbers")
+    modes.add_argument("n", type=int, help="number of links")
+    modes.add_argument("--lift-limit", action="store_true",
+                       help="exclude modes with three or more consecutive wheel-less links")
+
+    check = sub.add_parser("check", help="validate scenario files without running them")
+    check.add_argument("scenarios", type=Path, nargs="+")
+    return parser
+
+
+def _format_list(values: Sequence[float], digits: int = 4) -> str:
+    return "[" + ", ".join(f"{v:.{digits}f}" for v in values) + "]"
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from snake_hil.runner import prepare, run_kinematic
+
+    scenario = load_scenario(args.scenario)
+    if args.duration is not None:
+        if not args.duration > 0:
+            print(f"snake-hil: error: --duration {args.duration}: must be > 0", file=sys.stderr)
+            return EXIT_USAGE
+        scenario = scenario.with_duration(args.duration)
+    setup = prepare(scenario)
+    print(f"{scenario.name}: n={scenario.robot.n}, case {scenario.controller.case}, "
+          f"{scenario.run.duration:g} s at {scenario.run.control_rate:g} Hz, mode {args.mode}")
+    result = run_kinematic(scenario, args.out, setup=setup)
+    summary: dict[str, Any] = result.summary
+    print(f"run folder: {result.run_dir}")
+    state = "completed" if summary["completed"] else f"stopped early ({summary['stop_reason']})"
+    print(f"  {state}: {summary['duration_s']:.2f} s simulated in {summary['wall_time_s']:.2f} s "
+          f"({summary['realtime_factor']:.0f}x real time)")
+    print(f"  max f_i [m]:  {_format_list(summary['max_f'])}")
+    print(f"  mean f_i [m]: {_format_list(summary['mean_f'])}")
+    min_d, min_k = summary["min_d"], summary["min_k"]
+    print(f"  min d = {min_d:.4f} m, min k = {min_k:.3g}, modes used: {summary['modes_used']} "
+          f"({summary['mode_switches']} switches)")
+    if not args.no_plots:
+        from snake_hil.plots import plot_run
+
+        figures = plot_run(result.run_dir, scenario.robot, setup.reference_curve(summary["duration_s"]),
+                           title=scenario.name)
+        print(f"  figures: {result.run_dir}/{{{','.join(p.name for p in figures)}}}")
+    return 0 if summary["completed"] else 130
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from snake_hil.plots import plot_run
+    from snake_hil.runner import prepare
+
+    scenario_file = args.run_dir / "scenario.toml"
+    if not scenario_file.is_file():
+        print(f"snake-hil: error: {args.run_dir} is not a run folder (no scenario.toml)", file=sys.stderr)
+        return EXIT_USAGE
+    scenario = load_scenario(scenario_file)
+    setup = prepare(scenario)
+    figures = plot_run(args.run_dir, scenario.robot, setup.reference_curve(), title=scenario.name)
+    for path in figures:
+        print(path)
+    return 0
+
+
+def _cmd_modes(args: argparse.Namespace) -> int:
+    from snake_hil.model.modes import enumerate_modes
+
+    if args.n < 4:
+        print(f"snake-hil: error: n = {args.n}: modes need n >= 4 links", file=sys.stderr)
+        return EXIT_USAGE
+    modes = enumerate_modes(args.n, args.lift_limit)
+    print(f"n = {args.n}: {len(modes)} modes" + (" (lift limit)" if args.lift_limit else ""))
+    print("mode  grounded links      lifted links")
+    for mode in modes:
+        grounded = ",".join(map(str, mode.grounded))
+        lifted = ",".join(map(str, mode.lifted(args.n))) or "-"
+        print(f"{mode.number:>4}  {grounded:<18}  {lifted}")
+    return 0
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    from snake_hil.runner import prepare
+
+    for path in args.scenarios:
+        scenario = load_scenario(path)
+        prepare(scenario)  # the path must fit the body for the whole run
+        print(f"{path}: ok ({scenario.name}, n={scenario.robot.n}, case {scenario.controller.case})")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    commands = {"run": _cmd_run, "plot": _cmd_plot, "modes": _cmd_modes, "check": _cmd_check}
+    try:
+        return commands[args.command](args)
+    except (ScenarioError, PlacementError) as err:
+        print(f"snake-hil: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("snake-hil: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

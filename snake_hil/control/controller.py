@@ -1,0 +1,142 @@
+"""The paper's path-tracking controller: joint input (3)+(6) and mode selection (11).
+
+The controller is a pure function of time and measurements plus its switching state: each call
+to :meth:`PathTrackingController.step` takes ``t`` and the measured ``(w, phi)`` and returns the
+joint velocity command u, the mode sigma and diagnostics. It does not integrate any plant and
+never reads a clock.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from snake_hil.config import ConfigError, require_choice, require_positive
+
+from snake_hil.control.joint_input import head_command, joint_input_from_rows, redundancy_velocity
+from snake_hil.control.mode_selection import SelectionResult, SelectionSettings, select_mode
+from snake_hil.model.constraints import constraint_rows_from_headings, masked_k
+from snake_hil.model.geometry import ChainGeometry, ChainPose, FloatArray
+from snake_hil.model.modes import ModeSet, grounded_mask
+from snake_hil.model.support import margin_of_pose
+from snake_hil.reference.placement import ReferenceTable
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Gains and switching settings (paper defaults: K = 2, K_r = 1, Delta T = 2 s)."""
+
+    #: 1 = fixed mode (the paper's Case 1 uses mode 1), 2 = proposed switching
+    case: int = 2
+    #: head feedback gain K of eq. (3) [1/s] (scenario key ``K``)
+    k: float = field(default=2.0, metadata={"key": "K"})
+    #: redundancy gain K_r of eq. (6) [1/s] (scenario key ``K_r``)
+    k_r: float = field(default=1.0, metadata={"key": "K_r"})
+    #: switching period Delta T [s]; also the prediction horizon
+    switch_period: float = 2.0
+    #: step of the prediction integrator [s]
+    prediction_dt: float = 0.2
+    #: singularity threshold c_s of condition (9) on k = det(A^T A)
+    c_s: float = 1e-3
+    #: exclude modes with three or more consecutive wheel-less links (paper's n = 8 case)
+    lift_limit: bool = False
+    #: mode used throughout in case 1
+    fixed_mode: int = 1
+    #: mode before the first switching time (c(t_-1) of condition (7))
+    initial_mode: int = 1
+
+    def __post_init__(self) -> None:
+        require_choice(self, "case", (1, 2))
+        require_positive(self, "k", "k_r", "switch_period", "prediction_dt", "c_s")
+        if self.prediction_dt > self.switch_period:
+            raise ConfigError("prediction_dt", self.prediction_dt, f"must not exceed switch_period ({self.switch_period})")
+        for name in ("fixed_mode", "initial_mode"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(name, value, "must be a mode number >= 1")
+
+    @property
+    def selection(self) -> SelectionSettings:
+        return SelectionSettings(self.k, self.k_r, self.switch_period, self.prediction_dt, self.c_s)
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """What one controller step returns."""
+
+    u: FloatArray  # yaw joint velocity command (n - 1,) [rad/s]
+    sigma: int  # mode number in force
+    grounded: tuple[int, ...]
+    w_d: FloatArray
+    phi_d: FloatArray
+    f: FloatArray  # positional error of each tracked point (n,) [m]
+    d: float  # CoG margin in the current support polygon [m]
+    k: float  # det(A_sigma^T A_sigma)
+    selection: SelectionResult | None = field(default=None)
+
+
+class PathTrackingController:
+    """Joint input and mode switching for one run against a fixed reference table."""
+
+    def __init__(self, geom: ChainGeometry, config: ControllerConfig, reference: ReferenceTable) -> None:
+        if reference.n_joints != geom.n - 1:
+            raise ValueError(f"reference has {reference.n_joints} joints, robot has {geom.n - 1}")
+        self.geom = geom
+        self.config = config
+        self.reference = reference
+        self.modes = ModeSet.for_robot(geom.n, config.lift_limit)
+        full = ModeSet.for_robot(geom.n)
+        for label, number in (("fixed_mode", config.fixed_mode), ("initial_mode", config.initial_mode)):
+            try:
+                full.by_number(number)
+            except KeyError:
+                raise ConfigError(label, number, f"no such mode for n={geom.n} (modes 1..{len(full)})") from None
+        self._all_modes = full
+        start = config.fixed_mode if config.case == 1 else config.initial_mode
+        self.sigma = start
+        self._mask = grounded_mask(geom.n, full.by_number(start).grounded)
+        self._next_switch = 0.0
+
+    @property
+    def grounded(self) -> tuple[int, ...]:
+        return self._all_modes.by_number(self.sigma).grounded
+
+    def step(self, t: float, w: FloatArray, phi: FloatArray) -> ControlOutput:
+        """Control input at time ``t`` for the measured head pose ``w`` and joint angles ``phi``."""
+        w = np.asarray(w, dtype=float)
+        phi = np.asarray(phi, dtype=float)
+        selection = None
+        if self.config.case == 2 and t >= self._next_switch - 1e-9:
+            selection = select_mode(
+                self.geom, self.reference, self.modes, t, w, phi, self._mask, self.sigma, self.config.selection
+            )
+            if selection.kept_because_none_admissible:
+                log.warning("t=%.3f s: no admissible mode, keeping mode %d (%s)", t, self.sigma,
+                            selection.rejection_counts())
+            self.sigma = selection.chosen
+            self._mask = grounded_mask(self.geom.n, self.grounded)
+            while self._next_switch <= t + 1e-9:
+                self._next_switch += self.config.switch_period
+        ref = self.reference.sample(t)
+        q = np.concatenate([w, phi])
+        pose = ChainPose(self.geom, q)
+        a_full, b_full = constraint_rows_from_headings(self.geom, pose.theta)
+        v = head_command(w, ref.w_d, ref.w_d_dot, self.config.k)
+        phi_r_dot = redundancy_velocity(phi, ref.phi_d, ref.phi_d_dot, self.config.k_r)
+        u = joint_input_from_rows(a_full, b_full, self._mask, v, phi_r_dot)
+        f = np.linalg.norm(pose.anterior - ref.points_d, axis=-1)
+        return ControlOutput(
+            u=u,
+            sigma=self.sigma,
+            grounded=self.grounded,
+            w_d=ref.w_d,
+            phi_d=ref.phi_d,
+            f=f,
+            d=margin_of_pose(pose, self.grounded),
+            k=float(masked_k(a_full, self._mask)),
+            selection=selection,
+        )

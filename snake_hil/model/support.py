@@ -1,0 +1,91 @@
+"""Support polygon of the grounded wheels and the static-stability margin d of the body CoG.
+
+The polygon is the convex hull of the contact points ``P_i +/- l_w n_i`` of the grounded links.
+``d`` is the signed Euclidean distance of the CoG to the polygon boundary, positive inside.
+Two implementations, neither of which builds the hull: the exact signed distance for one
+configuration (diagnostics, from the support function), and a batched inside test for mode
+selection (a point is strictly inside the convex hull of a set iff the directions from it to
+the points leave no angular gap of pi or more).
+Does not model: wheel width, contact patches, or dynamic stability.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+from numpy.typing import NDArray
+
+from snake_hil.model.geometry import ChainGeometry, ChainPose, FloatArray
+
+
+@lru_cache(maxsize=64)
+def _pair_indices(count: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    first, second = np.triu_indices(count, k=1)
+    return first, second
+
+
+def signed_distance_to_hull(point: FloatArray, points: FloatArray) -> float:
+    """Signed distance of ``point`` to the boundary of the convex hull of ``points`` (inside > 0).
+
+    Uses the support function h(u) = max_k u . p_k: for a convex set K the signed distance is
+    ``min over unit u of h(u) - u . x``. The minimum lies at an edge normal when x is inside
+    and at an edge normal or a vertex-to-x direction when outside, so those finitely many
+    directions give the exact value without building the hull. Fewer than three distinct,
+    non-collinear points have no interior: the result is then <= 0.
+    """
+    x = np.asarray(point, dtype=float)
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    if len(pts) == 0:
+        return float("-inf")
+    first, second = _pair_indices(len(pts))
+    rel = pts - x
+    edge = rel[second] - rel[first]
+    directions = np.empty((2 * len(first) + len(pts), 2))
+    pairs = len(first)
+    directions[:pairs, 0] = -edge[:, 1]
+    directions[:pairs, 1] = edge[:, 0]
+    directions[pairs : 2 * pairs] = -directions[:pairs]
+    directions[2 * pairs :] = -rel
+    norms = np.sqrt(directions[:, 0] ** 2 + directions[:, 1] ** 2)
+    valid = norms > 1e-15
+    if not valid.any():
+        return 0.0
+    support = (directions[valid] @ rel.T).max(axis=-1) / norms[valid]
+    return float(support.min())
+
+
+def support_margin(geom: ChainGeometry, q: FloatArray, grounded: tuple[int, ...]) -> float:
+    """d: signed distance of the body CoG to the support polygon of ``grounded`` (one q)."""
+    return margin_of_pose(ChainPose(geom, q), grounded)
+
+
+def margin_of_pose(pose: ChainPose, grounded: tuple[int, ...]) -> float:
+    """:func:`support_margin` for an already computed :class:`ChainPose` of one configuration."""
+    if not grounded:
+        return float("-inf")
+    rows = [g - 2 for g in sorted(grounded)]
+    return signed_distance_to_hull(pose.body_cog, pose.contacts[rows].reshape(-1, 2))
+
+
+def inside_support_batch(cog: FloatArray, contacts: FloatArray, mask: FloatArray) -> FloatArray:
+    """Batched strict-inside test of the CoG in the support polygon.
+
+    ``cog`` (..., 2); ``contacts`` (..., n - 1, 2, 2) from :func:`wheel_contacts`; ``mask``
+    (..., n - 1) marks grounded links. Returns a bool array (...). A mask with no grounded link
+    gives False; one grounded link (a segment) gives False.
+    """
+    rel = contacts - cog[..., None, None, :]
+    angles = np.arctan2(rel[..., 1], rel[..., 0]).reshape(*rel.shape[:-3], -1)
+    point_mask = np.repeat(mask > 0, 2, axis=-1)
+    any_grounded = point_mask.any(axis=-1)
+    # ignored points repeat the angle of a grounded one: duplicates leave the gaps unchanged
+    first = np.argmax(point_mask, axis=-1)
+    fill = np.take_along_axis(angles, first[..., None], axis=-1)
+    angles = np.where(point_mask, angles, fill)
+    ordered = np.sort(angles, axis=-1)
+    gaps = np.diff(ordered, axis=-1)
+    wrap = ordered[..., :1] - ordered[..., -1:] + 2 * np.pi
+    max_gap = np.maximum(gaps.max(axis=-1), wrap[..., 0])
+    result: FloatArray = (max_gap < np.pi - 1e-12) & any_grounded
+    return result

@@ -1,0 +1,159 @@
+"""Figures of a run folder, in the manner of the paper's Figs. 8-11 and 14-20.
+
+Everything is drawn from ``log.csv`` (and the resolved scenario for the reference path), so
+``snake-hil plot RUN_DIR`` redraws any run, including one that was interrupted. Needs the
+``figures`` extra (matplotlib); the Agg backend is used, no display is required.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from snake_hil.model.geometry import ChainGeometry, FloatArray, tracked_points
+from snake_hil.runs import read_events, read_log
+
+FIGURE_NAMES = ("paths.png", "f.png", "joint_angles.png", "w_sigma.png", "error.png", "d_k.png")
+
+
+def _columns(columns: list[str], data: FloatArray, prefix: str, count: int) -> FloatArray:
+    index = [columns.index(f"{prefix}{i}") for i in range(1, count + 1)]
+    return data[:, index]
+
+
+def plot_run(
+    run_dir: str | Path, geom: ChainGeometry, reference_curve: FloatArray | None = None, title: str = ""
+) -> list[Path]:
+    """Write the run's PNG figures and return their paths.
+
+    ``reference_curve`` (points, 2) is the desired path drawn under the joint paths; without it
+    the desired head trajectory and the desired body at the start are drawn instead.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run_dir = Path(run_dir)
+    columns, data = read_log(run_dir)
+    if len(data) == 0:
+        raise ValueError(f"{run_dir / 'log.csv'} has no rows to plot")
+    n = geom.n
+    t = data[:, columns.index("t")]
+    w = data[:, [columns.index(c) for c in ("x_h", "y_h", "theta_h")]]
+    w_d = data[:, [columns.index(c) for c in ("x_hd", "y_hd", "theta_hd")]]
+    phi = _columns(columns, data, "phi_", n - 1)
+    phi_d = _columns(columns, data, "phi_d_", n - 1)
+    f = _columns(columns, data, "f_", n)
+    sigma = data[:, columns.index("sigma")]
+    d = data[:, columns.index("d")]
+    k = data[:, columns.index("k")]
+    label = title or run_dir.name
+    cmap = plt.get_cmap("viridis")
+    colours = [cmap(i / max(n - 1, 1)) for i in range(n)]
+    written: list[Path] = []
+
+    def save(fig: object, name: str) -> None:
+        path = run_dir / name
+        fig.savefig(path, dpi=110)  # type: ignore[attr-defined]
+        plt.close(fig)  # type: ignore[arg-type]
+        written.append(path)
+
+    # Fig. 8 / 14: paths of the tracked points over the reference
+    points = tracked_points(geom, np.concatenate([w, phi], axis=1))
+    points_d = tracked_points(geom, np.concatenate([w_d, phi_d], axis=1))
+    extent = np.concatenate([points.reshape(-1, 2), points_d.reshape(-1, 2)])
+    span = np.ptp(extent, axis=0) + 0.05
+    width = 11.0
+    fig, ax = plt.subplots(figsize=(width, float(np.clip(width * span[1] / span[0], 3.0, 9.0)) + 1.2))
+    trace = reference_curve if reference_curve is not None else np.concatenate([points_d[0, ::-1], points_d[:, 0]])
+    ax.plot(trace[:, 0], trace[:, 1], "k--", lw=1.2, label="reference")
+    for i in range(n):
+        ax.plot(points[:, i, 0], points[:, i, 1], color=colours[i], lw=1.0,
+                label="head" if i == 0 else f"joint {i}")
+    for row, style in ((0, ":"), (-1, "-")):
+        body = points[row]
+        ax.plot(body[:, 0], body[:, 1], style, color="tab:red", lw=2, marker="o", ms=3,
+                label="body at start" if row == 0 else "body at end")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"Paths of the tracked points - {label}")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    save(fig, "paths.png")
+
+    # Fig. 9 / 16: f_i over time
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for i in range(n):
+        ax.plot(t, f[:, i], color=colours[i], lw=1.0, label=f"f_{i + 1}")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("f_i [m]")
+    ax.set_title(f"Positional error of the tracked points - {label}")
+    ax.legend(fontsize=7, ncol=n)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    save(fig, "f.png")
+
+    # Fig. 10 / 17: joint angles against the reference
+    fig, axes = plt.subplots(n - 1, 1, figsize=(8, 1.6 * (n - 1) + 0.6), sharex=True)
+    for i, ax in enumerate(np.atleast_1d(axes)):
+        ax.plot(t, phi[:, i], color=colours[i + 1], lw=1.1, label=f"phi_{i + 1}")
+        ax.plot(t, phi_d[:, i], "k--", lw=0.9, label="reference")
+        ax.set_ylabel(f"phi_{i + 1} [rad]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper right")
+    np.atleast_1d(axes)[-1].set_xlabel("t [s]")
+    fig.suptitle(f"Joint angles - {label}")
+    fig.tight_layout()
+    save(fig, "joint_angles.png")
+
+    # Fig. 18: w and sigma
+    fig, axes = plt.subplots(4, 1, figsize=(8, 8), sharex=True)
+    for i, name in enumerate(("x_h [m]", "y_h [m]", "theta_h [rad]")):
+        axes[i].plot(t, w[:, i], lw=1.1, label="measured")
+        axes[i].plot(t, w_d[:, i], "k--", lw=0.9, label="reference")
+        axes[i].set_ylabel(name)
+        axes[i].grid(alpha=0.3)
+        axes[i].legend(fontsize=7, loc="upper right")
+    axes[3].step(t, sigma, where="post", lw=1.1, color="tab:purple")
+    axes[3].set_ylabel("sigma")
+    axes[3].set_xlabel("t [s]")
+    axes[3].grid(alpha=0.3)
+    switches = [e for e in read_events(run_dir) if e.get("event") == "mode_switch"]
+    axes[3].set_title(f"{len(switches)} mode switches", fontsize=8)
+    fig.suptitle(f"Head pose and mode - {label}")
+    fig.tight_layout()
+    save(fig, "w_sigma.png")
+
+    # Fig. 19: e = w - w_d
+    e = w - w_d
+    fig, axes = plt.subplots(3, 1, figsize=(8, 6), sharex=True)
+    for i, name in enumerate(("e_x [m]", "e_y [m]", "e_theta [rad]")):
+        axes[i].plot(t, e[:, i], lw=1.0)
+        axes[i].set_ylabel(name)
+        axes[i].grid(alpha=0.3)
+    axes[2].set_xlabel("t [s]")
+    fig.suptitle(f"Head error e = w - w_d - {label}")
+    fig.tight_layout()
+    save(fig, "error.png")
+
+    # Fig. 20: d and k
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    axes[0].plot(t, d, lw=1.0)
+    axes[0].axhline(0.0, color="k", lw=0.8)
+    axes[0].set_ylabel("d [m]")
+    axes[0].set_title(f"min d = {np.min(d):.4f} m", fontsize=8)
+    axes[0].grid(alpha=0.3)
+    axes[1].plot(t, k, lw=1.0)
+    axes[1].set_yscale("log")
+    axes[1].set_ylabel("k = det(A^T A)")
+    axes[1].set_xlabel("t [s]")
+    axes[1].set_title(f"min k = {np.min(k):.3g}", fontsize=8)
+    axes[1].grid(alpha=0.3, which="both")
+    fig.suptitle(f"Stability margin and singularity measure - {label}")
+    fig.tight_layout()
+    save(fig, "d_k.png")
+    return written

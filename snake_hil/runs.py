@@ -1,0 +1,199 @@
+"""The run folder of DESIGN.md: scenario.toml, log.csv, events.jsonl, summary.json and figures.
+
+``runs/<UTC time>-<scenario>/`` is created at start. Every control tick appends one row to
+``log.csv``; rows are flushed to the OS at least once per simulated second and at every event, so
+an interrupted process loses at most the last second. ``summary.json`` is written when the run
+ends, however it ends (completed, Ctrl-C, error), from statistics accumulated tick by tick.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as dt
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from snake_hil.model.geometry import FloatArray
+
+LOG_NAME = "log.csv"
+EVENTS_NAME = "events.jsonl"
+SUMMARY_NAME = "summary.json"
+SCENARIO_NAME = "scenario.toml"
+
+
+def log_columns(n: int) -> list[str]:
+    """Columns of log.csv for an n-link robot, in order."""
+    joints = range(1, n)
+    return (
+        ["t", "x_h", "y_h", "theta_h", "x_hd", "y_hd", "theta_hd"]
+        + [f"phi_{i}" for i in joints]
+        + [f"phi_d_{i}" for i in joints]
+        + [f"psi_{i}" for i in joints]
+        + ["sigma"]
+        + [f"f_{i}" for i in range(1, n + 1)]
+        + ["d", "k"]
+        + [f"u_{i}" for i in joints]
+    )
+
+
+@dataclass
+class RunStats:
+    """Summary statistics accumulated one tick at a time (so a stopped run still has them)."""
+
+    n: int
+    ticks: int = 0
+    t_first: float = math.nan
+    t_last: float = math.nan
+    max_f: FloatArray = field(init=False)
+    sum_f: FloatArray = field(init=False)
+    sum_e2: FloatArray = field(init=False)
+    min_d: float = math.inf
+    min_k: float = math.inf
+    modes_used: set[int] = field(default_factory=set)
+    mode_switches: int = 0
+    decisions: int = 0
+    decisions_without_admissible_mode: int = 0
+    _last_sigma: int | None = None
+
+    def __post_init__(self) -> None:
+        self.max_f = np.zeros(self.n)
+        self.sum_f = np.zeros(self.n)
+        self.sum_e2 = np.zeros(3)
+
+    def add_tick(self, t: float, f: FloatArray, e: FloatArray, d: float, k: float, sigma: int) -> None:
+        if self.ticks == 0:
+            self.t_first = t
+        self.ticks += 1
+        self.t_last = t
+        np.maximum(self.max_f, f, out=self.max_f)
+        self.sum_f += f
+        self.sum_e2 += np.square(e)
+        self.min_d = min(self.min_d, d)
+        self.min_k = min(self.min_k, k)
+        self.modes_used.add(sigma)
+        if self._last_sigma is not None and sigma != self._last_sigma:
+            self.mode_switches += 1
+        self._last_sigma = sigma
+
+    def add_decision(self, kept_because_none_admissible: bool) -> None:
+        self.decisions += 1
+        if kept_because_none_admissible:
+            self.decisions_without_admissible_mode += 1
+
+    def as_dict(self) -> dict[str, Any]:
+        ticks = max(self.ticks, 1)
+        return {
+            "ticks": self.ticks,
+            "max_f": [float(v) for v in self.max_f],
+            "mean_f": [float(v) for v in self.sum_f / ticks],
+            "rms_e": [float(v) for v in np.sqrt(self.sum_e2 / ticks)],
+            "min_d": _finite_or_none(self.min_d),
+            "min_k": _finite_or_none(self.min_k),
+            "modes_used": sorted(self.modes_used),
+            "mode_switches": self.mode_switches,
+            "decisions": self.decisions,
+            "decisions_without_admissible_mode": self.decisions_without_admissible_mode,
+        }
+
+
+def _finite_or_none(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"not JSON serialisable: {value!r}")
+
+
+class RunFolder:
+    """Writes one run folder; use as a context manager so files are always closed."""
+
+    def __init__(self, root: str | Path, scenario_name: str, n: int, scenario_toml: str,
+                 flush_every_s: float = 1.0, now: dt.datetime | None = None) -> None:
+        stamp = (now or dt.datetime.now(dt.timezone.utc)).strftime("%Y%m%dT%H%M%SZ")
+        root = Path(root)
+        root.mkdir(parents=True, exist_ok=True)
+        path = root / f"{stamp}-{scenario_name}"
+        suffix = 1
+        while True:
+            try:
+                path.mkdir()
+                break
+            except FileExistsError:
+                suffix += 1
+                path = root / f"{stamp}-{scenario_name}-{suffix}"
+        self.path = path
+        self.n = n
+        self.columns = log_columns(n)
+        (path / SCENARIO_NAME).write_text(scenario_toml, encoding="utf-8")
+        self._log: IO[str] = open(path / LOG_NAME, "w", newline="", encoding="utf-8")
+        self._events: IO[str] = open(path / EVENTS_NAME, "w", encoding="utf-8")
+        self._writer = csv.writer(self._log)
+        self._writer.writerow(self.columns)
+        self._flush_every_s = flush_every_s
+        self._last_flush_t = -math.inf
+        self.rows = 0
+
+    def write_row(self, t: float, values: list[float]) -> None:
+        if len(values) != len(self.columns):
+            raise ValueError(f"log row has {len(values)} values, expected {len(self.columns)}")
+        self._writer.writerow([f"{v:.9g}" if isinstance(v, float) else v for v in values])
+        self.rows += 1
+        if t - self._last_flush_t >= self._flush_every_s:
+            self._log.flush()
+            self._last_flush_t = t
+
+    def event(self, t: float, kind: str, **data: Any) -> None:
+        record = {"t": round(t, 9), "event": kind, **data}
+        self._events.write(json.dumps(record, default=_json_default) + "\n")
+        self._events.flush()
+        self._log.flush()
+
+    def write_summary(self, summary: dict[str, Any]) -> Path:
+        path = self.path / SUMMARY_NAME
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(summary, indent=2, default=_json_default) + "\n", encoding="utf-8")
+        tmp.replace(path)
+        return path
+
+    def close(self) -> None:
+        for handle in (self._log, self._events):
+            if not handle.closed:
+                handle.flush()
+                handle.close()
+
+    def __enter__(self) -> RunFolder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def read_log(run_dir: str | Path) -> tuple[list[str], FloatArray]:
+    """Columns and data (rows, columns) of a run's log.csv; a partial last line is ignored."""
+    path = Path(run_dir) / LOG_NAME
+    with open(path, newline="", encoding="utf-8") as handle:
+        reader = csv.reader(handle)
+        columns = next(reader)
+        rows = [row for row in reader if len(row) == len(columns)]
+    data = np.array(rows, dtype=float) if rows else np.zeros((0, len(columns)))
+    return columns, data
+
+
+def read_events(run_dir: str | Path) -> list[dict[str, Any]]:
+    path = Path(run_dir) / EVENTS_NAME
+    events = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            events.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue  # a line cut by a kill
+    return events

@@ -1,0 +1,57 @@
+"""The command line as a user runs it: exit codes, messages, files."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from snake_hil.cli import main
+from tests.paths import SCENARIOS
+
+
+def test_run_writes_folder_and_figures(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code = main(["run", str(SCENARIOS / "paper_n8_case2.toml"), "--mode", "kinematic", "--duration", "4",
+                 "--out", str(tmp_path)])
+    assert code == 0
+    printed = capsys.readouterr().out
+    (folder,) = list(tmp_path.iterdir())
+    assert f"run folder: {folder}" in printed
+    assert "max f_i [m]" in printed
+    for name in ("paths.png", "f.png", "joint_angles.png", "w_sigma.png", "error.png", "d_k.png"):
+        png = folder / name
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+        assert png.stat().st_size > 10_000, name
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["mode_count"] == 67
+    assert summary["duration_s"] == pytest.approx(4.0)
+
+
+def test_plot_redraws_a_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", str(SCENARIOS / "paper_n6_case1.toml"), "--duration", "2", "--no-plots",
+                 "--out", str(tmp_path)]) == 0
+    (folder,) = list(tmp_path.iterdir())
+    assert not (folder / "f.png").exists()
+    capsys.readouterr()
+    assert main(["plot", str(folder)]) == 0
+    assert (folder / "f.png").exists()
+    assert str(folder / "d_k.png") in capsys.readouterr().out
+
+
+def test_bad_scenario_exits_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("spec = 1\n[robot]\nn = 6\n[controller]\nswitch_perod = 2.0\n")
+    assert main(["run", str(bad), "--out", str(tmp_path / "runs")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("snake-hil: error: ")
+    assert "unknown key 'switch_perod'" in err
+    assert "\n" not in err
+    assert not (tmp_path / "runs").exists()  # nothing started
+
+
+def test_modes_and_check(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["modes", "8", "--lift-limit"]) == 0
+    out = capsys.readouterr().out
+    assert out.splitlines()[0] == "n = 8: 67 modes (lift limit)"
+    assert main(["check", *[str(p) for p in sorted(SCENARIOS.glob("paper_*.toml"))]]) == 0
+    assert capsys.readouterr().out.count(": ok (") == 4
+    assert main(["modes", "3"]) == 2
