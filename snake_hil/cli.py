@@ -40,7 +40,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--mode", choices=RUN_MODES, default="kinematic",
                      help="kinematic: the paper's model as the plant on a virtual clock")
     run.add_argument("--duration", type=float, help="override [run] duration [s]")
-    run.add_argument("--out", type=Path, default=Path("runs"), help="folder that receives the run folder (default: runs)")
+    run.add_argument("--out", type=Path, default=Path("runs"),
+                     help="folder that receives the run folder (default: runs)")
     run.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
 
     plot = sub.add_parser("plot", help="(re)draw the figures of a run folder")

@@ -20,7 +20,7 @@ import numpy as np
 from snake_hil.control.controller import ControlOutput, PathTrackingController
 from snake_hil.model.geometry import ChainGeometry, FloatArray
 from snake_hil.model.kinematics import step_zoh
-from snake_hil.model.modes import ModeSet, grounded_mask
+from snake_hil.model.modes import ModeSet
 from snake_hil.reference.paths import ArcLengthPath, SerpenoidParams, path_from_points, serpenoid_path
 from snake_hil.reference.placement import ReferenceTable, minimum_head_arc, reference_table
 from snake_hil.runs import RunFolder, RunStats
@@ -144,7 +144,7 @@ def run_kinematic(
                 stats.add_tick(t, out.f, w - out.w_d, out.d, out.k, out.sigma)
                 if progress is not None:
                     progress(t, out)
-                q = step_zoh(geom, q, out.u, grounded_mask(geom.n, out.grounded), dt)
+                q = step_zoh(geom, q, out.u, out.mask, dt)
         except KeyboardInterrupt:
             reason = "interrupted"
             folder.event(t, "run_stopped", reason="interrupted by the user (Ctrl-C)")

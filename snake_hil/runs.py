@@ -72,9 +72,11 @@ class RunStats:
         self.t_last = t
         np.maximum(self.max_f, f, out=self.max_f)
         self.sum_f += f
-        self.sum_e2 += np.square(e)
-        self.min_d = min(self.min_d, d)
-        self.min_k = min(self.min_k, k)
+        self.sum_e2 += e * e
+        if d < self.min_d:
+            self.min_d = d
+        if k < self.min_k:
+            self.min_k = k
         self.modes_used.add(sigma)
         if self._last_sigma is not None and sigma != self._last_sigma:
             self.mode_switches += 1
@@ -118,7 +120,7 @@ class RunFolder:
 
     def __init__(self, root: str | Path, scenario_name: str, n: int, scenario_toml: str,
                  flush_every_s: float = 1.0, now: dt.datetime | None = None) -> None:
-        stamp = (now or dt.datetime.now(dt.timezone.utc)).strftime("%Y%m%dT%H%M%SZ")
+        stamp = (now or dt.datetime.now(dt.UTC)).strftime("%Y%m%dT%H%M%SZ")
         root = Path(root)
         root.mkdir(parents=True, exist_ok=True)
         path = root / f"{stamp}-{scenario_name}"
@@ -134,10 +136,11 @@ class RunFolder:
         self.n = n
         self.columns = log_columns(n)
         (path / SCENARIO_NAME).write_text(scenario_toml, encoding="utf-8")
-        self._log: IO[str] = open(path / LOG_NAME, "w", newline="", encoding="utf-8")
-        self._events: IO[str] = open(path / EVENTS_NAME, "w", encoding="utf-8")
-        self._writer = csv.writer(self._log)
-        self._writer.writerow(self.columns)
+        # held open for the run's lifetime and closed by close() / __exit__
+        self._log: IO[str] = open(path / LOG_NAME, "w", newline="", encoding="utf-8")  # noqa: SIM115
+        self._events: IO[str] = open(path / EVENTS_NAME, "w", encoding="utf-8")  # noqa: SIM115
+        self._log.write(",".join(self.columns) + "\n")
+        self._row_format = ",".join(["%.9g"] * len(self.columns)) + "\n"
         self._flush_every_s = flush_every_s
         self._last_flush_t = -math.inf
         self.rows = 0
@@ -145,7 +148,7 @@ class RunFolder:
     def write_row(self, t: float, values: list[float]) -> None:
         if len(values) != len(self.columns):
             raise ValueError(f"log row has {len(values)} values, expected {len(self.columns)}")
-        self._writer.writerow([f"{v:.9g}" if isinstance(v, float) else v for v in values])
+        self._log.write(self._row_format % tuple(values))
         self.rows += 1
         if t - self._last_flush_t >= self._flush_every_s:
             self._log.flush()

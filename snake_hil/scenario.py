@@ -102,7 +102,7 @@ class RunConfig:
     @property
     def ticks(self) -> int:
         """Control ticks in the run (t = 0 .. duration inclusive of t = 0, exclusive of the end)."""
-        return int(math.ceil(self.duration * self.control_rate - 1e-9))
+        return math.ceil(self.duration * self.control_rate - 1e-9)
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from snake_hil.config import ConfigError, require_choice, require_positive
-
 from snake_hil.control.joint_input import head_command, joint_input_from_rows, redundancy_velocity
 from snake_hil.control.mode_selection import SelectionResult, SelectionSettings, select_mode
 from snake_hil.model.constraints import constraint_rows_from_headings, masked_k
@@ -38,8 +37,8 @@ class ControllerConfig:
     k_r: float = field(default=1.0, metadata={"key": "K_r"})
     #: switching period Delta T [s]; also the prediction horizon
     switch_period: float = 2.0
-    #: step of the prediction integrator [s]
-    prediction_dt: float = 0.2
+    #: RK4 step of the mode prediction [s]; conditions (8), (9) are checked every half step
+    prediction_dt: float = 0.4
     #: singularity threshold c_s of condition (9) on k = det(A^T A)
     c_s: float = 1e-3
     #: exclude modes with three or more consecutive wheel-less links (paper's n = 8 case)
@@ -53,7 +52,9 @@ class ControllerConfig:
         require_choice(self, "case", (1, 2))
         require_positive(self, "k", "k_r", "switch_period", "prediction_dt", "c_s")
         if self.prediction_dt > self.switch_period:
-            raise ConfigError("prediction_dt", self.prediction_dt, f"must not exceed switch_period ({self.switch_period})")
+            raise ConfigError(
+                "prediction_dt", self.prediction_dt, f"must not exceed switch_period ({self.switch_period})"
+            )
         for name in ("fixed_mode", "initial_mode"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -64,13 +65,14 @@ class ControllerConfig:
         return SelectionSettings(self.k, self.k_r, self.switch_period, self.prediction_dt, self.c_s)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class ControlOutput:
     """What one controller step returns."""
 
     u: FloatArray  # yaw joint velocity command (n - 1,) [rad/s]
     sigma: int  # mode number in force
     grounded: tuple[int, ...]
+    mask: FloatArray  # grounded mask over links 2..n (n - 1,)
     w_d: FloatArray
     phi_d: FloatArray
     f: FloatArray  # positional error of each tracked point (n,) [m]
@@ -97,18 +99,16 @@ class PathTrackingController:
                 raise ConfigError(label, number, f"no such mode for n={geom.n} (modes 1..{len(full)})") from None
         self._all_modes = full
         start = config.fixed_mode if config.case == 1 else config.initial_mode
-        self.sigma = start
-        self._mask = grounded_mask(geom.n, full.by_number(start).grounded)
         self._next_switch = 0.0
+        self._set_mode(start)
 
-    @property
-    def grounded(self) -> tuple[int, ...]:
-        return self._all_modes.by_number(self.sigma).grounded
+    def _set_mode(self, number: int) -> None:
+        self.sigma = number
+        self.grounded: tuple[int, ...] = self._all_modes.by_number(number).grounded
+        self._mask = grounded_mask(self.geom.n, self.grounded)
 
     def step(self, t: float, w: FloatArray, phi: FloatArray) -> ControlOutput:
         """Control input at time ``t`` for the measured head pose ``w`` and joint angles ``phi``."""
-        w = np.asarray(w, dtype=float)
-        phi = np.asarray(phi, dtype=float)
         selection = None
         if self.config.case == 2 and t >= self._next_switch - 1e-9:
             selection = select_mode(
@@ -117,12 +117,14 @@ class PathTrackingController:
             if selection.kept_because_none_admissible:
                 log.warning("t=%.3f s: no admissible mode, keeping mode %d (%s)", t, self.sigma,
                             selection.rejection_counts())
-            self.sigma = selection.chosen
-            self._mask = grounded_mask(self.geom.n, self.grounded)
+            if selection.chosen != self.sigma:
+                self._set_mode(selection.chosen)
             while self._next_switch <= t + 1e-9:
                 self._next_switch += self.config.switch_period
         ref = self.reference.sample(t)
-        q = np.concatenate([w, phi])
+        q = np.empty(self.geom.n + 2)
+        q[:3] = w
+        q[3:] = phi
         pose = ChainPose(self.geom, q)
         a_full, b_full = constraint_rows_from_headings(self.geom, pose.theta)
         v = head_command(w, ref.w_d, ref.w_d_dot, self.config.k)
@@ -133,6 +135,7 @@ class PathTrackingController:
             u=u,
             sigma=self.sigma,
             grounded=self.grounded,
+            mask=self._mask,
             w_d=ref.w_d,
             phi_d=ref.phi_d,
             f=f,

@@ -22,12 +22,13 @@ def joint_input_from_rows(
 ) -> FloatArray:
     """u of eq. (3) from precomputed constraint rows; ``v`` is the commanded w_dot (..., 3)."""
     rows = b_full.shape[-2]
-    unmasked = 1.0 - mask
-    gram = mask[..., :, None] * (b_full @ np.swapaxes(b_full, -1, -2)) * mask[..., None, :]
-    gram[..., np.arange(rows), np.arange(rows)] += unmasked
-    residual = (a_full @ v[..., None] - b_full @ phi_r_dot[..., None])[..., 0] * mask
+    b_grounded = b_full * mask[..., :, None]  # ungrounded rows zeroed
+    gram = b_grounded @ np.swapaxes(b_grounded, -1, -2)
+    gram[..., np.arange(rows), np.arange(rows)] += 1.0 - mask  # identity on ungrounded rows
+    residual = (a_full @ v[..., None])[..., 0] - (b_full @ phi_r_dot[..., None])[..., 0]
+    residual *= mask
     z = np.linalg.solve(gram, residual[..., None])
-    out: FloatArray = phi_r_dot + (np.swapaxes(b_full, -1, -2) @ z)[..., 0]
+    out: FloatArray = phi_r_dot + (np.swapaxes(b_grounded, -1, -2) @ z)[..., 0]
     return out
 
 

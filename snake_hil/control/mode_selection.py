@@ -2,8 +2,8 @@
 
 At a switching time t_k every candidate mode is predicted over [t_k, t_k + Delta T]: the head
 follows the solution of (5), ``w_hat(t) = w_d(t) + e(t_k) exp(-K (t - t_k))``, and the joints
-integrate the input (3) of that mode (classical RK4 with step ``prediction_dt``). A mode is
-admissible when
+integrate the input (3) of that mode (classical RK4 with step ``prediction_dt``, conditions
+sampled at every half step). A mode is admissible when
 
 - (7) the CoG at t_k lies strictly inside the support polygon of the links grounded both before
   and after the switch,
@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from snake_hil.control.joint_input import head_command, joint_input_from_rows, redundancy_velocity
-from snake_hil.model.constraints import constraint_rows_from_headings, masked_k
+from snake_hil.model.constraints import a_rows_from_headings, constraint_rows_from_headings, masked_k
 from snake_hil.model.geometry import ChainGeometry, ChainPose, FloatArray
 from snake_hil.model.modes import ModeSet
 from snake_hil.model.support import inside_support_batch
@@ -72,9 +72,9 @@ class SelectionResult:
 
 
 def prediction_times(t_k: float, settings: SelectionSettings, t_limit: float) -> FloatArray:
-    """Sample times t_k, t_k + h, .., t_k + Delta T (the horizon is cut at ``t_limit``)."""
+    """Integration nodes t_k, t_k + h, .., t_k + Delta T (the horizon is cut at ``t_limit``)."""
     horizon = min(settings.horizon, t_limit - t_k)
-    steps = max(1, int(round(horizon / settings.prediction_dt)))
+    steps = max(1, round(horizon / settings.prediction_dt))
     out: FloatArray = t_k + np.linspace(0.0, horizon, steps + 1)
     return out
 
@@ -90,56 +90,54 @@ def predict_modes(
 ) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.bool_], FloatArray]:
     """Predict every mode of ``masks`` (M, n - 1) from (w, phi) at t_k.
 
-    Returns ``(times, q_hat, k_hat, inside_hat, cost)`` with q_hat (S, M, n + 2) at the S sample
-    times, k_hat and inside_hat (S, M), and cost (M,) = |f| at the last sample.
+    The joints are integrated with classical RK4 at step h = ``prediction_dt``; the states at
+    half steps come from the cubic Hermite interpolant through the nodes (the derivative at
+    every node is RK4's first stage), so conditions are sampled every h / 2 at the cost of one
+    extra evaluation. Returns ``(times, q_hat, k_hat, inside_hat, cost)`` with the S = 2 N + 1
+    sample times, q_hat (S, M, n + 2), k_hat and inside_hat (S, M), and cost (M,) = |f| at the
+    end of the horizon.
     """
-    times = prediction_times(t_k, settings, reference.t_end)
-    h = float(times[1] - times[0])
+    nodes = prediction_times(t_k, settings, reference.t_end)
+    h = float(nodes[1] - nodes[0])
+    steps = len(nodes) - 1
     mode_count = masks.shape[0]
-    e_k = w - reference.sample(t_k).w_d
-    half_times = times[:-1] + 0.5 * h
-    ref_nodes = reference.sample(times)
-    ref_half = reference.sample(half_times)
+    times = np.linspace(nodes[0], nodes[-1], 2 * steps + 1)  # nodes at even, half steps at odd indices
+    ref = reference.sample(times)
+    w_hat = ref.w_d + (w - reference.sample(t_k).w_d) * np.exp(-settings.k * (times - t_k))[:, None]
+    v_all = head_command(w_hat, ref.w_d, ref.w_d_dot, settings.k)
 
-    decay = e_k * np.exp(-settings.k * (times - t_k))[:, None]
-    decay_half = e_k * np.exp(-settings.k * (half_times - t_k))[:, None]
-    w_hat_nodes = ref_nodes.w_d + decay
-    w_hat_half = ref_half.w_d + decay_half
-
-    def rate(w_now: FloatArray, ref_w_d: FloatArray, ref_w_d_dot: FloatArray, ref_phi_d: FloatArray,
-             ref_phi_d_dot: FloatArray, phi_now: FloatArray) -> FloatArray:
-        theta = w_now[2] + np.concatenate([np.zeros((mode_count, 1)), np.cumsum(phi_now, axis=-1)], axis=-1)
+    def rate(sample: int, phi_now: FloatArray) -> FloatArray:
+        theta = np.empty((mode_count, geom.n))
+        theta[:, 0] = w_hat[sample, 2]
+        theta[:, 1:] = w_hat[sample, 2] + phi_now.cumsum(axis=-1)
         a_full, b_full = constraint_rows_from_headings(geom, theta)
-        v = head_command(w_now, ref_w_d, ref_w_d_dot, settings.k)
-        phi_r_dot = redundancy_velocity(phi_now, ref_phi_d, ref_phi_d_dot, settings.k_r)
-        return joint_input_from_rows(a_full, b_full, masks, np.broadcast_to(v, (mode_count, 3)), phi_r_dot)
+        phi_r_dot = redundancy_velocity(phi_now, ref.phi_d[sample], ref.phi_d_dot[sample], settings.k_r)
+        return joint_input_from_rows(a_full, b_full, masks, np.broadcast_to(v_all[sample], (mode_count, 3)), phi_r_dot)
 
-    samples = len(times)
-    q_hat = np.empty((samples, mode_count, geom.n + 2))
-    phi_hat = np.broadcast_to(phi, (mode_count, geom.n - 1)).copy()
-    for j in range(samples):
-        w_now = w_hat_nodes[j]
-        q_hat[j, :, :3] = w_now
-        q_hat[j, :, 3:] = phi_hat
-        if j == samples - 1:
-            break
-        w_mid = w_hat_half[j]
-        w_next = w_hat_nodes[j + 1]
-        node = (ref_nodes.w_d[j], ref_nodes.w_d_dot[j], ref_nodes.phi_d[j], ref_nodes.phi_d_dot[j])
-        mid = (ref_half.w_d[j], ref_half.w_d_dot[j], ref_half.phi_d[j], ref_half.phi_d_dot[j])
-        nxt = (ref_nodes.w_d[j + 1], ref_nodes.w_d_dot[j + 1], ref_nodes.phi_d[j + 1], ref_nodes.phi_d_dot[j + 1])
-        k1 = rate(w_now, *node, phi_hat)
-        k2 = rate(w_mid, *mid, phi_hat + 0.5 * h * k1)
-        k3 = rate(w_mid, *mid, phi_hat + 0.5 * h * k2)
-        k4 = rate(w_next, *nxt, phi_hat + h * k3)
-        phi_hat = phi_hat + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    phi_nodes = np.empty((steps + 1, mode_count, geom.n - 1))
+    slopes = np.empty_like(phi_nodes)
+    phi_nodes[0] = phi
+    slopes[0] = rate(0, phi_nodes[0])
+    for j in range(steps):
+        mid, nxt = 2 * j + 1, 2 * j + 2
+        k1 = slopes[j]
+        k2 = rate(mid, phi_nodes[j] + 0.5 * h * k1)
+        k3 = rate(mid, phi_nodes[j] + 0.5 * h * k2)
+        k4 = rate(nxt, phi_nodes[j] + h * k3)
+        phi_nodes[j + 1] = phi_nodes[j] + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        slopes[j + 1] = rate(nxt, phi_nodes[j + 1])
+
+    q_hat = np.empty((len(times), mode_count, geom.n + 2))
+    q_hat[:, :, :3] = w_hat[:, None, :]
+    q_hat[0::2, :, 3:] = phi_nodes
+    q_hat[1::2, :, 3:] = 0.5 * (phi_nodes[:-1] + phi_nodes[1:]) + (h / 8.0) * (slopes[:-1] - slopes[1:])
 
     pose = ChainPose(geom, q_hat)
-    a_all, _ = constraint_rows_from_headings(geom, pose.theta)
+    a_all = a_rows_from_headings(geom, pose.theta)
     sample_masks = np.broadcast_to(masks, a_all.shape[:-1])
     k_hat = masked_k(a_all, sample_masks)
     inside_hat = inside_support_batch(pose.body_cog, pose.contacts, sample_masks)
-    errors = np.linalg.norm(pose.anterior[-1] - ref_nodes.points_d[-1], axis=-1)
+    errors = np.linalg.norm(pose.anterior[-1] - ref.points_d[-1], axis=-1)
     cost: FloatArray = np.linalg.norm(errors, axis=-1)
     return times, q_hat, k_hat, inside_hat, cost
 
@@ -178,8 +176,8 @@ def select_mode(
         np.broadcast_to(pose_now.contacts, (len(modes), geom.n - 1, 2, 2)),
         common,
     )
-    cond8 = inside_hat[:-1].all(axis=0)
-    cond9 = (k_hat[:-1] > settings.c_s).all(axis=0)
+    cond8: NDArray[np.bool_] = np.all(inside_hat[:-1], axis=0)
+    cond9: NDArray[np.bool_] = np.all(k_hat[:-1] > settings.c_s, axis=0)
     admissible = cond7 & cond8 & cond9
     if admissible.any():
         chosen = _least_cost_mode(modes, cost, admissible, previous_mode)

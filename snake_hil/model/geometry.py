@@ -13,7 +13,6 @@ otherwise; its axle midpoint is ``P_i`` at ``l_f`` behind the anterior end; its 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -48,6 +47,7 @@ class ChainGeometry:
     l_w: float = PAPER_L_W
     #: mass of every link [kg]; ``None`` means equal masses (only the ratios matter here)
     link_masses: tuple[float, ...] | None = field(default=None)
+    _weights: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if isinstance(self.n, bool) or not isinstance(self.n, int) or self.n < 4:
@@ -60,6 +60,10 @@ class ChainGeometry:
                 raise ConfigError("link_masses", self.link_masses, f"needs one value per link ({self.n})")
             if any(not m > 0 for m in self.link_masses):
                 raise ConfigError("link_masses", self.link_masses, "must all be > 0")
+        masses = np.ones(self.n) if self.link_masses is None else np.asarray(self.link_masses, dtype=float)
+        weights = masses / masses.sum()
+        weights.setflags(write=False)
+        object.__setattr__(self, "_weights", weights)
 
     @property
     def link_length(self) -> float:
@@ -68,11 +72,8 @@ class ChainGeometry:
 
     @property
     def mass_weights(self) -> FloatArray:
-        """Link masses normalised to sum to one, shape (n,)."""
-        if self.link_masses is None:
-            return np.full(self.n, 1.0 / self.n)
-        masses = np.asarray(self.link_masses, dtype=float)
-        return masses / masses.sum()
+        """Link masses normalised to sum to one, shape (n,) (read-only)."""
+        return self._weights
 
     def check_q(self, q: FloatArray) -> FloatArray:
         """Return ``q`` as a float array, checking its last dimension is n + 2."""
@@ -85,81 +86,56 @@ class ChainGeometry:
 def headings(q: FloatArray) -> FloatArray:
     """Absolute link headings theta_1..theta_n, shape (..., n)."""
     q = np.asarray(q, dtype=float)
-    theta = np.cumsum(q[..., 2:], axis=-1)  # theta_h, theta_h + phi_1, ...
+    theta: FloatArray = q[..., 2:].cumsum(axis=-1)  # theta_h, theta_h + phi_1, ...
     return theta
 
 
 def unit_vectors(theta: FloatArray) -> tuple[FloatArray, FloatArray]:
     """(e_i, n_i) for headings ``theta`` (..., n): each of shape (..., n, 2)."""
     c, s = np.cos(theta), np.sin(theta)
-    e = np.stack([c, s], axis=-1)
-    nrm = np.stack([-s, c], axis=-1)
+    e = np.empty((*theta.shape, 2))
+    e[..., 0] = c
+    e[..., 1] = s
+    nrm = np.empty_like(e)
+    nrm[..., 0] = -s
+    nrm[..., 1] = c
     return e, nrm
 
 
 class ChainPose:
-    """Every point of the chain for configurations ``q`` (..., n + 2), each computed once on use."""
+    """Every point of the chain for configurations ``q`` (..., n + 2), computed once.
+
+    Attributes (all arrays with the leading shape of ``q``): ``theta`` (n) link headings;
+    ``e``, ``normals`` (n, 2) unit vectors along the links (towards the head) and their left
+    normals; ``anterior`` (n, 2) anterior end of every link, p_h, J_1 .. J_{n-1}, which are also
+    the paper's n tracked points; ``joints`` (n, 2) posterior ends J_1 .. J_n (J_n the tail tip);
+    ``axles`` (n, 2) axle midpoints P_1 .. P_n (P_1 is virtual, the head has no wheels); ``cogs``
+    (n, 2) link centres of gravity; ``body_cog`` (2) the mass-weighted CoG; ``contacts``
+    (n - 1, 2, 2) wheel contacts P_i -/+ l_w n_i of links 2..n as (right, left).
+    """
+
+    __slots__ = ("anterior", "axles", "body_cog", "cogs", "contacts", "e", "geom", "joints", "normals", "q", "theta")
 
     def __init__(self, geom: ChainGeometry, q: FloatArray) -> None:
         self.geom = geom
         self.q = geom.check_q(q)
-
-    @cached_property
-    def theta(self) -> FloatArray:
-        """Link headings theta_1..theta_n, (..., n)."""
-        return headings(self.q)
-
-    @cached_property
-    def _frames(self) -> tuple[FloatArray, FloatArray]:
-        return unit_vectors(self.theta)
-
-    @property
-    def e(self) -> FloatArray:
-        """Unit vectors along the links (towards the head), (..., n, 2)."""
-        return self._frames[0]
-
-    @property
-    def normals(self) -> FloatArray:
-        """Left normals n_i of the links, (..., n, 2)."""
-        return self._frames[1]
-
-    @cached_property
-    def anterior(self) -> FloatArray:
-        """Anterior end of every link: p_h, J_1, .., J_{n-1}, (..., n, 2).
-
-        These are also the paper's n tracked points ("joints") p_1..p_n.
-        """
-        head = self.q[..., None, 0:2]
-        steps = self.geom.link_length * np.cumsum(self.e[..., :-1, :], axis=-2)
-        return np.concatenate([head, head - steps], axis=-2)
-
-    @cached_property
-    def joints(self) -> FloatArray:
-        """Posterior ends J_1..J_n (J_n is the tail tip), (..., n, 2)."""
-        return self.anterior - self.geom.link_length * self.e
-
-    @cached_property
-    def axles(self) -> FloatArray:
-        """Axle midpoints P_1..P_n, (..., n, 2) (P_1 is virtual: the head has no wheels)."""
-        return self.anterior - self.geom.l_f * self.e
-
-    @cached_property
-    def cogs(self) -> FloatArray:
-        """Centre of gravity of every link, l_g behind its anterior end, (..., n, 2)."""
-        return self.anterior - self.geom.l_g * self.e
-
-    @cached_property
-    def body_cog(self) -> FloatArray:
-        """Mass-weighted centre of gravity of the whole body, (..., 2)."""
-        out: FloatArray = self.geom.mass_weights @ self.cogs
-        return out
-
-    @cached_property
-    def contacts(self) -> FloatArray:
-        """Wheel contacts P_i -/+ l_w n_i of links 2..n, (..., n - 1, 2, 2): (right, left) wheel."""
+        self.theta = headings(self.q)
+        self.e, self.normals = unit_vectors(self.theta)
+        length = geom.link_length
+        anterior = np.empty(self.e.shape)
+        anterior[..., 0, :] = self.q[..., 0:2]
+        anterior[..., 1:, :] = self.q[..., None, 0:2] - length * self.e[..., :-1, :].cumsum(axis=-2)
+        self.anterior = anterior
+        self.joints = anterior - length * self.e
+        self.axles = anterior - geom.l_f * self.e
+        self.cogs = self.axles if geom.l_g == geom.l_f else anterior - geom.l_g * self.e
+        self.body_cog: FloatArray = geom.mass_weights @ self.cogs
+        side = geom.l_w * self.normals[..., 1:, :]
         axles = self.axles[..., 1:, :]
-        side = self.geom.l_w * self.normals[..., 1:, :]
-        return np.stack([axles - side, axles + side], axis=-2)
+        contacts = np.empty((*axles.shape[:-1], 2, 2))
+        contacts[..., 0, :] = axles - side
+        contacts[..., 1, :] = axles + side
+        self.contacts = contacts
 
 
 def tracked_points(geom: ChainGeometry, q: FloatArray) -> FloatArray:

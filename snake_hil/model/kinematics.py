@@ -12,14 +12,20 @@ from __future__ import annotations
 
 import numpy as np
 
-from snake_hil.model.constraints import constraint_rows_from_headings, head_velocity
+from snake_hil.model.constraints import a_rows_from_headings, head_velocity_from_input_rows, input_rows
 from snake_hil.model.geometry import ChainGeometry, FloatArray, headings
 
 
 def chain_rate(geom: ChainGeometry, q: FloatArray, u: FloatArray, mask: FloatArray) -> FloatArray:
-    """q_dot for joint velocities ``u`` in the mode given by the grounded ``mask`` (n - 1,)."""
-    a_full, b_full = constraint_rows_from_headings(geom, headings(q))
-    out: FloatArray = np.concatenate([head_velocity(a_full, b_full, mask, u), u], axis=-1)
+    """q_dot for joint velocities ``u`` in the mode given by the grounded ``mask`` (n - 1,).
+
+    ``B u`` is formed in O(n) from prefix sums (see :func:`input_rows`), not from B itself.
+    """
+    theta = headings(q)
+    a_full = a_rows_from_headings(geom, theta)
+    out: FloatArray = np.empty(q.shape)
+    out[..., :3] = head_velocity_from_input_rows(a_full, input_rows(geom, theta, u), mask)
+    out[..., 3:] = u
     return out
 
 

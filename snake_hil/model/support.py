@@ -18,6 +18,8 @@ from numpy.typing import NDArray
 
 from snake_hil.model.geometry import ChainGeometry, ChainPose, FloatArray
 
+_QUARTER_TURN = np.array([[0.0, 1.0], [-1.0, 0.0]])  # row vector (x, y) @ this = (-y, x)
+
 
 @lru_cache(maxsize=64)
 def _pair_indices(count: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
@@ -41,17 +43,15 @@ def signed_distance_to_hull(point: FloatArray, points: FloatArray) -> float:
     first, second = _pair_indices(len(pts))
     rel = pts - x
     edge = rel[second] - rel[first]
-    directions = np.empty((2 * len(first) + len(pts), 2))
-    pairs = len(first)
-    directions[:pairs, 0] = -edge[:, 1]
-    directions[:pairs, 1] = edge[:, 0]
-    directions[pairs : 2 * pairs] = -directions[:pairs]
-    directions[2 * pairs :] = -rel
-    norms = np.sqrt(directions[:, 0] ** 2 + directions[:, 1] ** 2)
+    normal = edge @ _QUARTER_TURN
+    directions = np.concatenate([normal, -normal, -rel])
+    norms = np.hypot(directions[:, 0], directions[:, 1])
     valid = norms > 1e-15
-    if not valid.any():
-        return 0.0
-    support = (directions[valid] @ rel.T).max(axis=-1) / norms[valid]
+    if not valid.all():
+        if not valid.any():
+            return 0.0
+        directions, norms = directions[valid], norms[valid]
+    support = (directions @ rel.T).max(axis=-1) / norms
     return float(support.min())
 
 
@@ -68,7 +68,7 @@ def margin_of_pose(pose: ChainPose, grounded: tuple[int, ...]) -> float:
     return signed_distance_to_hull(pose.body_cog, pose.contacts[rows].reshape(-1, 2))
 
 
-def inside_support_batch(cog: FloatArray, contacts: FloatArray, mask: FloatArray) -> FloatArray:
+def inside_support_batch(cog: FloatArray, contacts: FloatArray, mask: FloatArray) -> NDArray[np.bool_]:
     """Batched strict-inside test of the CoG in the support polygon.
 
     ``cog`` (..., 2); ``contacts`` (..., n - 1, 2, 2) from :func:`wheel_contacts`; ``mask``
@@ -87,5 +87,5 @@ def inside_support_batch(cog: FloatArray, contacts: FloatArray, mask: FloatArray
     gaps = np.diff(ordered, axis=-1)
     wrap = ordered[..., :1] - ordered[..., -1:] + 2 * np.pi
     max_gap = np.maximum(gaps.max(axis=-1), wrap[..., 0])
-    result: FloatArray = (max_gap < np.pi - 1e-12) & any_grounded
+    result: NDArray[np.bool_] = (max_gap < np.pi - 1e-12) & any_grounded
     return result

@@ -13,6 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy.interpolate import CubicSpline
 
 from snake_hil.model.geometry import FloatArray
@@ -30,6 +31,7 @@ class ArcLengthPath:
     points: FloatArray
     tangents: FloatArray
     _uniform_spacing: float | None = field(init=False, repr=False, compare=False, default=None)
+    _coefficients: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.s_nodes.ndim != 1 or len(self.s_nodes) < 2:
@@ -39,6 +41,13 @@ class ArcLengthPath:
             raise ValueError("path nodes must be strictly increasing in arc length")
         uniform = bool(np.allclose(steps, steps[0], rtol=1e-6, atol=0.0))
         object.__setattr__(self, "_uniform_spacing", float(steps[0]) if uniform else None)
+        # cubic Hermite on every interval as c0 + c1 u + c2 u^2 + c3 u^3 in u = (s - s_k) / h_k
+        h = steps[:, None]
+        p0, p1 = self.points[:-1], self.points[1:]
+        m0, m1 = self.tangents[:-1] * h, self.tangents[1:] * h
+        coefficients = np.stack([p0, m0, 3 * (p1 - p0) - 2 * m0 - m1, 2 * (p0 - p1) + m0 + m1], axis=1)
+        coefficients.setflags(write=False)
+        object.__setattr__(self, "_coefficients", coefficients)
 
     @property
     def s_min(self) -> float:
@@ -48,7 +57,7 @@ class ArcLengthPath:
     def s_max(self) -> float:
         return float(self.s_nodes[-1])
 
-    def _locate(self, s: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    def _locate(self, s: FloatArray) -> tuple[NDArray[np.intp], FloatArray, FloatArray]:
         s = np.asarray(s, dtype=float)
         if np.any(s < self.s_min - 1e-9) or np.any(s > self.s_max + 1e-9):
             bad = s[(s < self.s_min - 1e-9) | (s > self.s_max + 1e-9)].ravel()[0]
@@ -65,33 +74,18 @@ class ArcLengthPath:
 
     def position(self, s: FloatArray) -> FloatArray:
         """c(s), shape (*s.shape, 2)."""
-        k, u, h = self._locate(s)
-        u2, u3 = u * u, u * u * u
-        h00 = 2 * u3 - 3 * u2 + 1
-        h10 = u3 - 2 * u2 + u
-        h01 = -2 * u3 + 3 * u2
-        h11 = u3 - u2
-        p0, p1 = self.points[k], self.points[k + 1]
-        m0, m1 = self.tangents[k], self.tangents[k + 1]
-        out: FloatArray = (
-            h00[..., None] * p0
-            + (h10 * h)[..., None] * m0
-            + h01[..., None] * p1
-            + (h11 * h)[..., None] * m1
-        )
+        k, u, _ = self._locate(s)
+        c = self._coefficients[k]  # (..., 4, 2)
+        uu = u[..., None]
+        out: FloatArray = ((c[..., 3, :] * uu + c[..., 2, :]) * uu + c[..., 1, :]) * uu + c[..., 0, :]
         return out
 
     def tangent(self, s: FloatArray) -> FloatArray:
         """Unit tangent dc/ds, shape (*s.shape, 2)."""
-        k, u, h = self._locate(s)
-        u2 = u * u
-        d00 = (6 * u2 - 6 * u) / h
-        d10 = 3 * u2 - 4 * u + 1
-        d01 = (-6 * u2 + 6 * u) / h
-        d11 = 3 * u2 - 2 * u
-        p0, p1 = self.points[k], self.points[k + 1]
-        m0, m1 = self.tangents[k], self.tangents[k + 1]
-        d = d00[..., None] * p0 + d10[..., None] * m0 + d01[..., None] * p1 + d11[..., None] * m1
+        k, u, _ = self._locate(s)
+        c = self._coefficients[k]
+        uu = u[..., None]
+        d = (3.0 * c[..., 3, :] * uu + 2.0 * c[..., 2, :]) * uu + c[..., 1, :]
         out: FloatArray = d / np.linalg.norm(d, axis=-1, keepdims=True)
         return out
 
@@ -130,7 +124,7 @@ def _cumulative_gl(integrand: Callable[[FloatArray], FloatArray], nodes: FloatAr
     values = integrand(xs)  # shape (intervals, points, ...)
     weighted = (values * _GL_W.reshape((1, -1) + (1,) * (values.ndim - 2))).sum(axis=1)
     weighted = weighted * half.reshape((-1,) + (1,) * (weighted.ndim - 1))
-    zero = np.zeros((1,) + weighted.shape[1:])
+    zero = np.zeros((1, *weighted.shape[1:]))
     out: FloatArray = np.concatenate([zero, np.cumsum(weighted, axis=0)], axis=0)
     return out
 

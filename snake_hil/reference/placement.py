@@ -20,9 +20,9 @@ import numpy as np
 from snake_hil.model.geometry import FloatArray
 from snake_hil.reference.paths import ArcLengthPath
 
-_BRACKET_STEP = 0.25  # outward search in units of L
+_BRACKET_FIRST_STEP = 1.0 / 64  # first outward bracket step, in units of L (doubles each time)
 _BRACKET_MAX = 6.0  # give up beyond this many L of arc per link
-_BISECTION_ITERATIONS = 42  # bracket <= L/4: 0.044 m / 2**42 ~ 1e-14 m
+_BISECTION_TOLERANCE = 1e-13  # [m] width of the final bracket on arc length
 
 
 class PlacementError(ValueError):
@@ -47,7 +47,9 @@ def minimum_head_arc(path: ArcLengthPath, n: int, link_length: float) -> float:
     return float(s[0]) + 1e-9
 
 
-def _chord(path: ArcLengthPath, s_from: FloatArray, anchor: FloatArray, delta: FloatArray, direction: float) -> FloatArray:
+def _chord(
+    path: ArcLengthPath, s_from: FloatArray, anchor: FloatArray, delta: FloatArray, direction: float
+) -> FloatArray:
     out: FloatArray = np.linalg.norm(path.position(s_from + direction * delta) - anchor, axis=-1)
     return out
 
@@ -62,10 +64,11 @@ def _next_point(
         _off_path(path, s_from + direction * length, direction)
     lo = np.full_like(s_from, length)  # chord <= arc length, so chord(L) <= L
     hi = np.full_like(s_from, np.nan)
-    delta = length
+    # the chord falls short of the arc by ~L^3 kappa^2 / 24: bracket outwards with a doubling step
+    step = _BRACKET_FIRST_STEP * length
     while np.isnan(hi).any():
-        delta += _BRACKET_STEP * length
-        if delta > _BRACKET_MAX * length + _BRACKET_STEP * length:
+        delta = length + step
+        if delta > _BRACKET_MAX * length:
             raise PlacementError(
                 f"no chord of length {length} m from point {point_number - 1} along the path "
                 f"within {_BRACKET_MAX} link lengths of arc (the path is too tightly curved)"
@@ -78,7 +81,9 @@ def _next_point(
             _off_path(path, s_from[open_][exhausted] + direction * delta, direction)
         hi[open_[reached]] = step_to[reached]
         lo[open_[~reached]] = step_to[~reached]
-    for _ in range(_BISECTION_ITERATIONS):
+        step *= 2.0
+    iterations = int(np.ceil(np.log2(float(np.max(hi - lo)) / _BISECTION_TOLERANCE)))
+    for _ in range(max(iterations, 1)):
         mid = 0.5 * (lo + hi)
         longer = _chord(path, s_from, anchor, mid, direction) >= length
         hi = np.where(longer, mid, hi)
@@ -196,7 +201,7 @@ class ReferenceTable:
         lead = value.shape[:-1]
         return ReferenceSample(
             value[..., :3], rate[..., :3], value[..., 3 : n + 2], rate[..., 3 : n + 2],
-            value[..., n + 2 :].reshape(lead + (n, 2)),
+            value[..., n + 2 :].reshape((*lead, n, 2)),
         )
 
     def sample(self, t: float | FloatArray) -> ReferenceSample:
@@ -204,7 +209,7 @@ class ReferenceTable:
         t_arr = np.asarray(t, dtype=float)
         if t_arr.ndim == 0 and self._uniform_dt is not None:
             node = (float(t_arr) - self.t0) / self._uniform_dt
-            index = int(round(node))
+            index = round(node)
             if abs(node - index) < 1e-9 and 0 <= index < len(times):
                 return self._split(self._values[index], self._rates[index])
         if np.any(t_arr < self.t0 - 1e-9) or np.any(t_arr > self.t_end + 1e-9):
@@ -230,8 +235,8 @@ def reference_table(
     if not dt > 0 or not t_end > 0:
         raise ValueError(f"reference table needs dt > 0 and t_end > 0, got dt={dt}, t_end={t_end}")
     count = int(np.ceil(t_end / dt - 1e-9))
-    t = dt * np.arange(count + 1)
-    s_head = s_start + speed * t
+    t = dt * np.arange(count + 1, dtype=np.float64)
+    s_head = np.asarray(s_start + speed * t, dtype=np.float64)
     if s_head[-1] > path.s_max:
         raise PlacementError(
             f"the head leaves the end of the path at t = {(path.s_max - s_start) / speed:.2f} s "

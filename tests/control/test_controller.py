@@ -20,7 +20,7 @@ def converge(setup: RunSetup, mode: int, rng: np.random.Generator, t0: float = 1
     q[3:] += rng.uniform(-0.05, 0.05, setup.geom.n - 1)
     mask = grounded_mask(setup.geom.n, ModeSet.for_robot(setup.geom.n).by_number(mode).grounded)
     errors, times = [], []
-    for tick in range(int(round(duration / dt)) + 1):
+    for tick in range(round(duration / dt) + 1):
         t = t0 + tick * dt
         out = controller.step(t, q[:3], q[3:])
         errors.append(q[:3] - out.w_d)

@@ -24,7 +24,7 @@ def loop_selection(geom: ChainGeometry, table: ReferenceTable, modes: ModeSet, t
                    phi: np.ndarray, previous: tuple[int, ...], previous_number: int,
                    settings: SelectionSettings) -> tuple[int, np.ndarray, np.ndarray]:
     """The paper's full search, one mode at a time, with pinv, RK4 and scipy's hull."""
-    steps = int(round(settings.horizon / settings.prediction_dt))
+    steps = round(settings.horizon / settings.prediction_dt)
     h = settings.horizon / steps
     e_k = w - table.sample(t_k).w_d
     q_now = np.concatenate([w, phi])
@@ -44,20 +44,25 @@ def loop_selection(geom: ChainGeometry, table: ReferenceTable, modes: ModeSet, t
 
         common = tuple(sorted(set(previous) & set(mode.grounded)))
         ok = cog_strictly_inside(geom, q_now, common)  # (7)
+
+        def conditions_hold(t: float, phi_at: np.ndarray, grounded: tuple[int, ...] = mode.grounded) -> bool:
+            q_at = np.concatenate([w_hat(t), phi_at])
+            a = a_sigma(geom, q_at, grounded)
+            return cog_strictly_inside(geom, q_at, grounded) and np.linalg.det(a.T @ a) > settings.c_s  # (8), (9)
+
         phi_hat = phi.copy()
-        for j in range(steps + 1):
+        for j in range(steps):
             t = t_k + j * h
-            q_hat = np.concatenate([w_hat(t), phi_hat])
-            if j == steps:
-                break
-            a = a_sigma(geom, q_hat, mode.grounded)
-            ok &= cog_strictly_inside(geom, q_hat, mode.grounded)  # (8)
-            ok &= np.linalg.det(a.T @ a) > settings.c_s  # (9)
             k1 = phi_rate(t, phi_hat)
             k2 = phi_rate(t + h / 2, phi_hat + h / 2 * k1)
             k3 = phi_rate(t + h / 2, phi_hat + h / 2 * k2)
             k4 = phi_rate(t + h, phi_hat + h * k3)
-            phi_hat = phi_hat + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            phi_next = phi_hat + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            # half step from the cubic Hermite interpolant through both nodes and their slopes
+            phi_half = (phi_hat + phi_next) / 2 + h / 8 * (k1 - phi_rate(t + h, phi_next))
+            ok = ok and conditions_hold(t, phi_hat) and conditions_hold(t + h / 2, phi_half)
+            phi_hat = phi_next
+        q_hat = np.concatenate([w_hat(t_k + settings.horizon), phi_hat])
         desired = ChainPose(geom, table.sample(t_k + settings.horizon).q_d).anterior
         costs.append(np.linalg.norm(np.linalg.norm(ChainPose(geom, q_hat).anterior - desired, axis=1)))
         admissible.append(bool(ok))

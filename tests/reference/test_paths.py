@@ -22,7 +22,9 @@ def serpenoid_by_quadrature(params: SerpenoidParams, s: float) -> tuple[float, f
     return params.x0 + x, params.y0 + y, nu(s)
 
 
-@pytest.mark.parametrize("params", [SerpenoidParams(), SerpenoidParams(alpha=0.6, period=1.0, x0=0.2, y0=-0.1, nu0=0.3)])
+@pytest.mark.parametrize(
+    "params", [SerpenoidParams(), SerpenoidParams(alpha=0.6, period=1.0, x0=0.2, y0=-0.1, nu0=0.3)]
+)
 def test_serpenoid_matches_quadrature(params: SerpenoidParams) -> None:
     path = serpenoid_path(params, -1.2, 1.0)
     for s in (-1.1, -0.4377, 0.0, 0.123456, 0.75, 0.99):
