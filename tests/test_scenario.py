@@ -70,22 +70,19 @@ def test_bad_values_are_rejected_with_file_key_and_value(tmp_path: Path, body: s
     assert expected in message
 
 
-def test_missing_spec_bad_toml_and_missing_file(tmp_path: Path) -> None:
-    no_spec = tmp_path / "no_spec.toml"
-    no_spec.write_text("[robot]\nn = 6\n")
-    with pytest.raises(ScenarioError, match="missing key 'spec'"):
-        load_scenario(no_spec)
-    broken = tmp_path / "broken.toml"
-    broken.write_text("spec = 1\n[robot\n")
-    with pytest.raises(ScenarioError, match="not valid TOML"):
-        load_scenario(broken)
-    with pytest.raises(ScenarioError, match="cannot read"):
-        load_scenario(tmp_path / "absent.toml")
-    wrong_spec = tmp_path / "spec2.toml"
-    wrong_spec.write_text("spec = 2\n[robot]\nn = 6\n")
-    with pytest.raises(ScenarioError, match="spec = 2"):
-        load_scenario(wrong_spec)
-    no_n = tmp_path / "no_n.toml"
-    no_n.write_text("spec = 1\n")
-    with pytest.raises(ScenarioError, match="n is required"):
-        load_scenario(no_n)
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("[robot]\nn = 6\n", "missing key 'spec'"),
+        ("spec = 1\n[robot\n", "not valid TOML"),
+        ("spec = 2\n[robot]\nn = 6\n", "spec = 2"),
+        ("spec = 1\n", "n is required"),
+        (None, "cannot read"),
+    ],
+)
+def test_unreadable_or_incomplete_files(tmp_path: Path, text: str | None, expected: str) -> None:
+    path = tmp_path / "scenario.toml"
+    if text is not None:
+        path.write_text(text)
+    with pytest.raises(ScenarioError, match=expected):
+        load_scenario(path)

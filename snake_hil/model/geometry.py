@@ -141,28 +141,3 @@ class ChainPose:
 def tracked_points(geom: ChainGeometry, q: FloatArray) -> FloatArray:
     """The n tracked points p_1 = p_h, p_{i+1} = J_i, shape (..., n, 2)."""
     return ChainPose(geom, q).anterior
-
-
-def joint_points(geom: ChainGeometry, q: FloatArray) -> FloatArray:
-    """Posterior ends J_1..J_n (J_n is the tail tip), shape (..., n, 2)."""
-    return ChainPose(geom, q).joints
-
-
-def axle_points(geom: ChainGeometry, q: FloatArray) -> FloatArray:
-    """Axle midpoints P_1..P_n, shape (..., n, 2)."""
-    return ChainPose(geom, q).axles
-
-
-def link_cogs(geom: ChainGeometry, q: FloatArray) -> FloatArray:
-    """Centre of gravity of every link, shape (..., n, 2)."""
-    return ChainPose(geom, q).cogs
-
-
-def body_cog(geom: ChainGeometry, q: FloatArray) -> FloatArray:
-    """Mass-weighted centre of gravity of the whole body, shape (..., 2)."""
-    return ChainPose(geom, q).body_cog
-
-
-def wheel_contacts(geom: ChainGeometry, q: FloatArray) -> FloatArray:
-    """Wheel contact points of links 2..n, shape (..., n - 1, 2, 2) (right, left)."""
-    return ChainPose(geom, q).contacts

@@ -71,7 +71,7 @@ def margin_of_pose(pose: ChainPose, grounded: tuple[int, ...]) -> float:
 def inside_support_batch(cog: FloatArray, contacts: FloatArray, mask: FloatArray) -> NDArray[np.bool_]:
     """Batched strict-inside test of the CoG in the support polygon.
 
-    ``cog`` (..., 2); ``contacts`` (..., n - 1, 2, 2) from :func:`wheel_contacts`; ``mask``
+    ``cog`` (..., 2); ``contacts`` (..., n - 1, 2, 2) as :attr:`ChainPose.contacts`; ``mask``
     (..., n - 1) marks grounded links. Returns a bool array (...). A mask with no grounded link
     gives False; one grounded link (a segment) gives False.
     """
