@@ -2,8 +2,9 @@
 
 Usage::
 
-    snake-hil run SCENARIO.toml --mode kinematic [--duration S] [--out DIR] [--no-plots]
+    snake-hil run SCENARIO.toml --mode kinematic|direct [--duration S] [--out DIR] [--no-plots]
     snake-hil plot RUN_DIR
+    snake-hil urdf N [--out FILE]
     snake-hil modes N [--lift-limit]
     snake-hil check SCENARIO.toml [...]
 
@@ -23,7 +24,7 @@ from typing import Any
 from snake_hil.reference.placement import PlacementError
 from snake_hil.scenario import ScenarioError, load_scenario
 
-RUN_MODES = ("kinematic",)
+RUN_MODES = ("kinematic", "direct")
 EXIT_USAGE = 2
 
 
@@ -38,7 +39,8 @@ def _parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run a scenario and write a run folder")
     run.add_argument("scenario", type=Path, help="scenario TOML file (see scenarios/)")
     run.add_argument("--mode", choices=RUN_MODES, default="kinematic",
-                     help="kinematic: the paper's model as the plant on a virtual clock")
+                     help="kinematic: the paper's model as the plant; direct: the PyBullet plant with the "
+                          "controller on its servo model (virtual clock, no bus yet)")
     run.add_argument("--duration", type=float, help="override [run] duration [s]")
     run.add_argument("--out", type=Path, default=Path("runs"),
                      help="folder that receives the run folder (default: runs)")
@@ -52,6 +54,10 @@ def _parser() -> argparse.ArgumentParser:
     modes.add_argument("--lift-limit", action="store_true",
                        help="exclude modes with three or more consecutive wheel-less links")
 
+    urdf = sub.add_parser("urdf", help="write the generated robot URDF (paper geometry)")
+    urdf.add_argument("n", type=int, help="number of links")
+    urdf.add_argument("--out", type=Path, help="file to write (default: print to stdout)")
+
     check = sub.add_parser("check", help="validate scenario files without running them")
     check.add_argument("scenarios", type=Path, nargs="+")
     return parser
@@ -62,7 +68,7 @@ def _format_list(values: Sequence[float], digits: int = 4) -> str:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from snake_hil.runner import prepare, run_kinematic
+    from snake_hil.runner import prepare, run_direct, run_kinematic
 
     scenario = load_scenario(args.scenario)
     if args.duration is not None:
@@ -73,7 +79,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     setup = prepare(scenario)
     print(f"{scenario.name}: n={scenario.robot.n}, case {scenario.controller.case}, "
           f"{scenario.run.duration:g} s at {scenario.run.control_rate:g} Hz, mode {args.mode}")
-    result = run_kinematic(scenario, args.out, setup=setup)
+    runner = run_direct if args.mode == "direct" else run_kinematic
+    result = runner(scenario, args.out, setup=setup)
     summary: dict[str, Any] = result.summary
     print(f"run folder: {result.run_dir}")
     state = "completed" if summary["completed"] else f"stopped early ({summary['stop_reason']})"
@@ -84,6 +91,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     min_d, min_k = summary["min_d"], summary["min_k"]
     print(f"  min d = {min_d:.4f} m, min k = {min_k:.3g}, modes used: {summary['modes_used']} "
           f"({summary['mode_switches']} switches)")
+    if "sideslip_mean_fraction_of_head_speed" in summary:
+        print(f"  sideslip of loaded wheels: mean {100 * summary['sideslip_mean_fraction_of_head_speed']:.2f} %, "
+              f"max {100 * summary['sideslip_max_fraction_of_head_speed']:.1f} % of head speed")
     if not args.no_plots:
         from snake_hil.plots import plot_run
 
@@ -125,6 +135,23 @@ def _cmd_modes(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_urdf(args: argparse.Namespace) -> int:
+    from snake_hil.config import ConfigError
+    from snake_hil.sim.urdf import SnakeUrdfParams, generate_urdf
+
+    try:
+        text = generate_urdf(SnakeUrdfParams(args.n))
+    except ConfigError as err:
+        print(f"snake-hil: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    if args.out is None:
+        sys.stdout.write(text)
+    else:
+        args.out.write_text(text, encoding="utf-8")
+        print(f"wrote {args.out}")
+    return 0
+
+
 def _cmd_check(args: argparse.Namespace) -> int:
     from snake_hil.runner import prepare
 
@@ -139,7 +166,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
-    commands = {"run": _cmd_run, "plot": _cmd_plot, "modes": _cmd_modes, "check": _cmd_check}
+    commands = {"run": _cmd_run, "plot": _cmd_plot, "modes": _cmd_modes, "check": _cmd_check, "urdf": _cmd_urdf}
     try:
         return commands[args.command](args)
     except (ScenarioError, PlacementError) as err:

@@ -1,4 +1,5 @@
-"""Scenario runners. ``kinematic``: the paper's model (Sec. IV) as the plant, on a virtual clock.
+"""Scenario runners on a virtual clock: ``kinematic`` (the paper's model as the plant) and
+``direct`` (the PyBullet plant, the controller on its servo interface, no bus or mocap yet).
 
 The controller sees only (t, w, phi) and returns u and sigma; the runner owns the plant and the
 clock and records every tick to the run folder. Ctrl-C (KeyboardInterrupt) or an error still
@@ -13,7 +14,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -112,29 +113,87 @@ class RunResult:
     summary: dict[str, Any]
 
 
+class LoopPlant(Protocol):
+    """What the shared run loop needs from a plant: measure, apply one control period, report."""
+
+    mode: str
+
+    def measure(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(w, phi, psi) as the controller sees them."""
+        ...
+
+    def apply(self, t: float, dt: float, out: ControlOutput) -> None:
+        """Apply the controller's output and advance the plant by one control period ``dt``."""
+        ...
+
+    def summary(self) -> dict[str, Any]:
+        """Plant-specific figures for summary.json."""
+        ...
+
+    def close(self) -> None: ...
+
+
+class KinematicPlant:
+    """The paper's kinematic model (Sec. IV) as the plant; psi is 0 (the model has no pitch)."""
+
+    mode = "kinematic"
+
+    def __init__(self, setup: RunSetup) -> None:
+        self.geom = setup.geom
+        self.q = setup.reference.sample(0.0).q_d.copy()
+        self._psi = np.zeros(self.geom.n - 1)
+
+    def measure(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        return self.q[:3], self.q[3:], self._psi
+
+    def apply(self, t: float, dt: float, out: ControlOutput) -> None:
+        self.q = step_zoh(self.geom, self.q, out.u, out.mask, dt)
+
+    def summary(self) -> dict[str, Any]:
+        return {}
+
+    def close(self) -> None:
+        pass
+
+
 def run_kinematic(
     scenario: Scenario, out_root: str | Path, progress: ProgressCallback | None = None,
     setup: RunSetup | None = None,
 ) -> RunResult:
     """Integrate the closed loop with the paper's kinematic model as the plant."""
-    wall_start = time.perf_counter()
     setup = setup or prepare(scenario)
+    return run_loop(scenario, setup, KinematicPlant(setup), out_root, progress)
+
+
+def run_direct(
+    scenario: Scenario, out_root: str | Path, progress: ProgressCallback | None = None,
+    setup: RunSetup | None = None,
+) -> RunResult:
+    """The controller on the PyBullet plant's servo interface, w from ground truth (no bus yet)."""
+    from snake_hil.direct import DirectPlant
+
+    setup = setup or prepare(scenario)
+    return run_loop(scenario, setup, DirectPlant(scenario, setup), out_root, progress)
+
+
+def run_loop(scenario: Scenario, setup: RunSetup, plant: LoopPlant, out_root: str | Path,
+             progress: ProgressCallback | None = None) -> RunResult:
+    """The control loop on a virtual clock: measure, control, log, apply; one row per tick."""
+    wall_start = time.perf_counter()
     controller = setup.controller()
     geom = setup.geom
     dt = scenario.run.control_period
     ticks = scenario.run.ticks
-    q = setup.reference.sample(0.0).q_d.copy()
-    psi = np.zeros(geom.n - 1)  # the kinematic model has no pitch joints (psi ~ 0)
     stats = RunStats(geom.n)
     reason = "completed"
     t = 0.0
     with RunFolder(out_root, scenario.name, geom.n, scenario_to_toml(scenario)) as folder:
-        folder.event(0.0, "run_start", mode="kinematic", scenario=scenario.name, ticks=ticks,
+        folder.event(0.0, "run_start", mode=plant.mode, scenario=scenario.name, ticks=ticks,
                      control_rate_hz=scenario.run.control_rate, modes=len(controller.modes))
         try:
             for tick in range(ticks):
                 t = tick * dt
-                w, phi = q[:3], q[3:]
+                w, phi, psi = plant.measure()
                 out = controller.step(t, w, phi)
                 if out.selection is not None:
                     stats.add_decision(out.selection.kept_because_none_admissible)
@@ -144,30 +203,31 @@ def run_kinematic(
                 stats.add_tick(t, out.f, w - out.w_d, out.d, out.k, out.sigma)
                 if progress is not None:
                     progress(t, out)
-                q = step_zoh(geom, q, out.u, out.mask, dt)
+                plant.apply(t, dt, out)
         except KeyboardInterrupt:
             reason = "interrupted"
             folder.event(t, "run_stopped", reason="interrupted by the user (Ctrl-C)")
         except Exception as err:  # a run that fails still leaves its folder
             reason = "error"
             folder.event(t, "run_stopped", reason=f"error: {type(err).__name__}: {err}")
-            log.exception("kinematic run failed at t=%.3f s", t)
-            summary = _summary(scenario, stats, "kinematic", reason, wall_start, controller)
-            folder.write_summary(summary)
+            log.exception("%s run failed at t=%.3f s", plant.mode, t)
+            folder.write_summary(_summary(scenario, stats, plant, reason, wall_start, controller))
+            plant.close()
             raise
-        summary = _summary(scenario, stats, "kinematic", reason, wall_start, controller)
+        summary = _summary(scenario, stats, plant, reason, wall_start, controller)
+        plant.close()
         folder.event(stats.t_last if stats.ticks else 0.0, "run_end", reason=reason, rows=folder.rows)
         folder.write_summary(summary)
     return RunResult(folder.path, summary)
 
 
-def _summary(scenario: Scenario, stats: RunStats, mode: str, reason: str, wall_start: float,
+def _summary(scenario: Scenario, stats: RunStats, plant: LoopPlant, reason: str, wall_start: float,
              controller: PathTrackingController) -> dict[str, Any]:
     wall = time.perf_counter() - wall_start
     simulated = stats.ticks * scenario.run.control_period
     return {
         "scenario": scenario.name,
-        "mode": mode,
+        "mode": plant.mode,
         "case": scenario.controller.case,
         "n": scenario.robot.n,
         "mode_count": len(controller.modes),
@@ -181,4 +241,5 @@ def _summary(scenario: Scenario, stats: RunStats, mode: str, reason: str, wall_s
         "wall_time_s": wall,
         "realtime_factor": simulated / wall if wall > 0 else None,
         **stats.as_dict(),
+        **plant.summary(),
     }

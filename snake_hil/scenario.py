@@ -9,7 +9,10 @@ A scenario names the robot, the reference path, the controller and the run lengt
                   head_start, table_dt
     [controller]  case, K, K_r, switch_period, prediction_dt, c_s, lift_limit, fixed_mode,
                   initial_mode
-    [run]         duration, control_rate
+    [run]         duration, control_rate, yaw_command = "velocity" | "position"
+    [pitch]       k_p, k_i, epsilon, pattern = "table1" | "geometric"   (plant modes)
+    [plant]       time_step, solver_iterations, gravity, wheel/floor/body friction,
+                  wheel_contact_stiffness, wheel_contact_damping, grounded_force_threshold, gui
 
 Every key is optional except ``spec``; defaults are the paper's. Unknown keys, wrong types and
 out-of-range values raise :class:`ScenarioError` naming the file, the key and the value, before
@@ -29,8 +32,10 @@ from typing import Any
 
 from snake_hil.config import ConfigError, require_choice, require_positive
 from snake_hil.control.controller import ControllerConfig
+from snake_hil.control.pitch import PitchConfig
 from snake_hil.model.geometry import ChainGeometry
 from snake_hil.model.modes import enumerate_modes
+from snake_hil.sim.world import PhysicsConfig
 
 #: the scenario format version this code reads
 SPEC_VERSION = 1
@@ -89,9 +94,13 @@ class RunConfig:
     duration: float = 100.0
     #: control loop rate [Hz]
     control_rate: float = 50.0
+    #: how yaw joints receive u on a plant: "velocity" (Goal Velocity, quantised to 0.229 rpm)
+    #: or "position" (u integrated into Goal Position, 0.088 deg resolution)
+    yaw_command: str = "velocity"
 
     def __post_init__(self) -> None:
         require_positive(self, "duration", "control_rate")
+        require_choice(self, "yaw_command", ("velocity", "position"))
         if self.control_rate > 2000:
             raise ConfigError("control_rate", self.control_rate, "must be <= 2000 Hz")
 
@@ -114,6 +123,8 @@ class Scenario:
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     run: RunConfig = field(default_factory=RunConfig)
+    pitch: PitchConfig = field(default_factory=PitchConfig)
+    plant: PhysicsConfig = field(default_factory=PhysicsConfig)
     description: str = ""
     spec: int = SPEC_VERSION
     source: str = ""
@@ -127,6 +138,8 @@ _SECTIONS: dict[str, type] = {
     "reference": ReferenceConfig,
     "controller": ControllerConfig,
     "run": RunConfig,
+    "pitch": PitchConfig,
+    "plant": PhysicsConfig,
 }
 _TOP_LEVEL = {"spec", "name", "description", *_SECTIONS}
 

@@ -1,0 +1,121 @@
+"""Pitch set-points of Table I and the PI law (16) that lift the wheels of a mode's lifted links.
+
+Pitch joint i sits at the wheel axle of link i (i = 2..n). Table I gives psi_id from the state
+(grounded or lifting) of link i and of its neighbours i - 1 and i + 1::
+
+    link i    i-1 / i+1 grounded   one lifting   both lifting
+    grounded          0                eps           2 eps
+    lifting        -2 eps             -eps             0
+
+The head (link 1) has no wheels and counts as lifting; so does the missing link n + 1 behind
+the tail. Seen from the side the chain bends at the axles: a lifted link between grounded
+neighbours is a peak of -2 eps with the neighbours bent by +eps, raising its axle by about
+L sin(eps) (2.8 mm for eps = pi/200).
+
+In a curved posture the pitch axes are not parallel, so Table I's side-view pattern also rolls
+the links behind a bent axle (by about eps sin(theta_j - theta_k)) and leaves grounded wheels up
+to ~1 mm off a common plane. :func:`geometric_setpoints` corrects for this to first order: hinge
+k at P_k raises a point p behind it by ``-psi_k (p - P_k) . e_k``, and the pitch angles of links
+3..n-1 are chosen in least squares so that every grounded wheel lies on one plane (the floor the
+body settles on) and every lifted wheel ``L eps`` above it -- exactly Table I on a straight
+chain. psi of link 2 (head attitude) and of link n (tail stub) carry no wheels and keep Table I.
+
+PI law (16): psi_dot_i = -K_P (psi_i - psi_id) - K_I integral (psi_i - psi_id) dt, with the
+paper's K_P = 4, K_I = 0.1. Time steps are passed in.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from snake_hil.config import ConfigError, require_choice, require_positive
+from snake_hil.model.geometry import ChainGeometry, ChainPose, FloatArray
+
+#: paper's epsilon (Table I)
+PAPER_EPSILON = math.pi / 200
+
+
+def table1_setpoints(n: int, grounded: tuple[int, ...], epsilon: float = PAPER_EPSILON) -> FloatArray:
+    """psi_d for the pitch joints of links 2..n (shape (n - 1,)) for the grounded set of a mode."""
+    ground = set(grounded)
+    out = np.empty(n - 1)
+    for link in range(2, n + 1):
+        lifted_neighbours = sum(1 for other in (link - 1, link + 1) if other not in ground)
+        if link in ground:
+            out[link - 2] = epsilon * lifted_neighbours
+        else:
+            out[link - 2] = -epsilon * (2 - lifted_neighbours)
+    return out
+
+
+def geometric_setpoints(
+    geom: ChainGeometry, q: FloatArray, grounded: tuple[int, ...], epsilon: float = PAPER_EPSILON
+) -> tuple[FloatArray, float]:
+    """3-D corrected set-points for posture ``q``; returns (psi_d, worst residual height [m])."""
+    n = geom.n
+    psi = table1_setpoints(n, grounded, epsilon)
+    hinges = list(range(3, n))  # links whose pitch moves wheels behind it relative to each other
+    if not hinges:
+        return psi, 0.0
+    pose = ChainPose(geom, q)
+    wheels = pose.contacts.reshape(-1, 2)  # (2 (n - 1), 2): link 2 right, link 2 left, ...
+    wheel_link = np.repeat(np.arange(2, n + 1), 2)
+    system = np.zeros((len(wheels), len(hinges) + 3))
+    for col, k in enumerate(hinges):
+        behind = wheel_link > k
+        system[behind, col] = -((wheels[behind] - pose.axles[k - 1]) @ pose.e[k - 1])
+    system[:, len(hinges):] = -np.column_stack([np.ones(len(wheels)), wheels])  # floor plane a + b x + c y
+    lifted = ~np.isin(wheel_link, grounded)
+    target = np.where(lifted, geom.link_length * epsilon, 0.0)  # first order, as the heights
+    solution, *_ = np.linalg.lstsq(system, target, rcond=None)
+    psi[1 : n - 2] = solution[: len(hinges)]
+    return psi, float(np.abs(system @ solution - target).max())
+
+
+#: set-point patterns a run can choose
+PITCH_PATTERNS = ("table1", "geometric")
+
+
+@dataclass(frozen=True)
+class PitchConfig:
+    """Gains of the PI law (16) and Table I's epsilon."""
+
+    k_p: float = 4.0
+    k_i: float = 0.1
+    epsilon: float = PAPER_EPSILON
+    #: "table1" (the paper) or "geometric" (3-D corrected, see module docstring)
+    pattern: str = "table1"
+
+    def __post_init__(self) -> None:
+        require_positive(self, "k_p", "epsilon")
+        require_choice(self, "pattern", PITCH_PATTERNS)
+        if self.k_i < 0:
+            raise ConfigError("k_i", self.k_i, "must be >= 0")
+
+
+class PitchController:
+    """PI law (16) on the pitch joints; keeps the integral of the error between calls."""
+
+    def __init__(self, n: int, config: PitchConfig | None = None) -> None:
+        self.n = n
+        self.config = config or PitchConfig()
+        self._integral = np.zeros(n - 1)
+
+    def setpoints(self, geom: ChainGeometry, q: FloatArray, grounded: tuple[int, ...]) -> FloatArray:
+        """psi_d for a mode's grounded set in posture ``q`` with the configured pattern."""
+        if self.config.pattern == "geometric":
+            return geometric_setpoints(geom, q, grounded, self.config.epsilon)[0]
+        return table1_setpoints(self.n, grounded, self.config.epsilon)
+
+    def step(self, dt: float, psi: FloatArray, psi_d: FloatArray) -> FloatArray:
+        """Pitch joint velocity command for measured ``psi`` and set-points ``psi_d``."""
+        error = np.asarray(psi, dtype=float) - psi_d
+        self._integral += error * dt
+        out: FloatArray = -self.config.k_p * error - self.config.k_i * self._integral
+        return out
+
+    def reset(self) -> None:
+        self._integral[:] = 0.0

@@ -1,0 +1,334 @@
+"""The PyBullet plant: the generated URDF robot on a flat floor with passive wheels and MX-64 servos.
+
+One :class:`SnakePlant` owns one PyBullet client (DIRECT by default, GUI on request). Every
+reset rebuilds the world (``resetSimulation`` + ``loadURDF``) and sets every engine parameter
+again, so the same commands give bit-identical trajectories. Time advances only through
+:meth:`step` / :meth:`advance`; nothing here reads a clock.
+
+Contact model (see ``shared/notes/pybullet.md``): wheels are real rolling bodies on continuous
+joints whose default motors are disabled; they collide as spheres (one contact point each) with
+lateral friction 1.0 on wheel and floor (combined 1.0), rolling and spinning friction 0,
+restitution 0, and a soft contact (1e4 N/m, a rubber tyre's deflection of 0.3-1 mm) so that load
+is shared among the grounded wheels; the floor is an infinite plane. The body parts collide as boxes that clear the
+floor by 10 mm. Grounded or not is decided by the contact normal force, not by the existence of
+a contact point. Does not model: wheel compliance, floor unevenness, cable drag.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import math
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from snake_hil.config import require_positive
+from snake_hil.model.geometry import FloatArray
+from snake_hil.sim.servo import Mx64Params, ServoBank
+from snake_hil.sim.urdf import SnakeUrdfParams, generate_urdf
+
+log = logging.getLogger(__name__)
+
+
+def _import_pybullet() -> Any:
+    """Import pybullet without its build-time banner on stdout (it is printed from C on import)."""
+    import os
+    import sys
+
+    if "pybullet" in sys.modules:
+        return sys.modules["pybullet"]
+    import ctypes
+
+    libc = ctypes.CDLL(None)
+    sys.stdout.flush()
+    libc.fflush(None)
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 1)
+            import pybullet
+
+            libc.fflush(None)  # the banner sits in C's stdio buffer until flushed
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+    return pybullet
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    """Engine and contact settings, applied after every reset."""
+
+    #: physics step [s]; runs shorten it so that whole steps fit one control period
+    time_step: float = 1.0 / 240.0
+    solver_iterations: int = 50
+    gravity: float = 9.81
+    #: lateral friction of wheels and floor (Bullet multiplies the pair)
+    wheel_friction: float = 1.0
+    floor_friction: float = 1.0
+    body_friction: float = 0.5
+    #: tyre compliance of the wheel contacts [N/m] (about 0.3-1 mm under the static load);
+    #: without it, more than three coplanar wheels share load arbitrarily (statically indeterminate)
+    wheel_contact_stiffness: float = 1e4
+    #: contact damping [N s/m]; near critical for a link's mass on that stiffness
+    wheel_contact_damping: float = 120.0
+    #: a wheel carries load when its contact normal force exceeds this [N]
+    grounded_force_threshold: float = 0.05
+    gui: bool = False
+
+    def __post_init__(self) -> None:
+        require_positive(self, "time_step", "solver_iterations", "gravity", "wheel_friction", "floor_friction",
+                         "grounded_force_threshold", "wheel_contact_stiffness", "wheel_contact_damping")
+
+
+class SnakePlant:
+    """PyBullet world with one snake robot; the servo bank is the actuator interface."""
+
+    def __init__(self, robot: SnakeUrdfParams, physics: PhysicsConfig | None = None,
+                 servo: Mx64Params | None = None, urdf_path: str | Path | None = None) -> None:
+        self.robot = robot
+        self.physics = physics or PhysicsConfig()
+        self._pb = _import_pybullet()
+        pb = self._pb
+        self._urdf_dir: tempfile.TemporaryDirectory[str] | None = None
+        if urdf_path is None:
+            self._urdf_dir = tempfile.TemporaryDirectory(prefix="snake_hil_urdf_")
+            urdf_path = Path(self._urdf_dir.name) / f"snake{robot.n}.urdf"
+            urdf_path.write_text(generate_urdf(robot), encoding="utf-8")
+        self.urdf_path = Path(urdf_path)
+        self._client: int | None = pb.connect(pb.GUI if self.physics.gui else pb.DIRECT)
+        n = robot.n
+        self.yaw_names = [f"yaw{i}" for i in range(1, n)]
+        self.pitch_names = [f"pitch{i}" for i in range(2, n + 1)]
+        self.servos = ServoBank(self.yaw_names + self.pitch_names, servo)
+        self.time = 0.0
+        self.body = -1
+        self.floor = -1
+        self.reset(np.zeros(n + 2))
+
+    # --- lifecycle ---------------------------------------------------------------------------
+    def close(self) -> None:
+        if self._client is not None:
+            self._pb.disconnect(physicsClientId=self._client)
+            self._client = None
+        if self._urdf_dir is not None:
+            self._urdf_dir.cleanup()
+            self._urdf_dir = None
+
+    def __enter__(self) -> SnakePlant:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def client(self) -> int:
+        if self._client is None:
+            raise RuntimeError("the plant is closed")
+        return self._client
+
+    def reset(self, q: FloatArray, psi: FloatArray | None = None) -> None:
+        """Rebuild the world with the robot in planar posture ``q`` and pitch angles ``psi``."""
+        pb, cid, cfg = self._pb, self.client, self.physics
+        n = self.robot.n
+        q = np.asarray(q, dtype=float)
+        if q.shape != (n + 2,):
+            raise ValueError(f"q must have n + 2 = {n + 2} values, got shape {q.shape}")
+        psi = np.zeros(n - 1) if psi is None else np.asarray(psi, dtype=float)
+        pb.resetSimulation(physicsClientId=cid)
+        pb.setPhysicsEngineParameter(fixedTimeStep=cfg.time_step, numSolverIterations=cfg.solver_iterations,
+                                     numSubSteps=0, deterministicOverlappingPairs=1, physicsClientId=cid)
+        pb.setGravity(0, 0, -cfg.gravity, physicsClientId=cid)
+        plane = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=cid)
+        self.floor = pb.createMultiBody(0, plane, physicsClientId=cid)
+        pb.changeDynamics(self.floor, -1, lateralFriction=cfg.floor_friction, rollingFriction=0.0,
+                          spinningFriction=0.0, restitution=0.0, physicsClientId=cid)
+        origin = [float(q[0]), float(q[1]), self.robot.wheel_radius]
+        orientation = pb.getQuaternionFromEuler([0.0, 0.0, float(q[2])])
+        flags = pb.URDF_USE_INERTIA_FROM_FILE | pb.URDF_MAINTAIN_LINK_ORDER
+        self.body = pb.loadURDF(str(self.urdf_path), origin, orientation, flags=flags, physicsClientId=cid)
+        self._index_joints()
+        for j, angle in zip(self._yaw, q[3:], strict=True):
+            pb.resetJointState(self.body, j, float(angle), 0.0, physicsClientId=cid)
+        for j, angle in zip(self._pitch, psi, strict=True):
+            pb.resetJointState(self.body, j, float(angle), 0.0, physicsClientId=cid)
+        for link in range(-1, pb.getNumJoints(self.body, physicsClientId=cid)):
+            if link in self._wheel_set:
+                pb.changeDynamics(self.body, link, lateralFriction=cfg.wheel_friction, rollingFriction=0.0,
+                                  spinningFriction=0.0, restitution=0.0, contactStiffness=cfg.wheel_contact_stiffness,
+                                  contactDamping=cfg.wheel_contact_damping, physicsClientId=cid)
+            else:
+                pb.changeDynamics(self.body, link, lateralFriction=cfg.body_friction, rollingFriction=0.0,
+                                  spinningFriction=0.0, restitution=0.0, physicsClientId=cid)
+        pb.setJointMotorControlArray(self.body, self._wheels, pb.VELOCITY_CONTROL,
+                                     forces=[0.0] * len(self._wheels), physicsClientId=cid)
+        self.time = 0.0
+        bank = self.servos
+        bank.observe(np.concatenate([q[3:], psi]), np.zeros(len(bank.names)), np.zeros(len(bank.names)))
+        bank.goal_position[:] = bank.position
+        bank.goal_velocity[:] = 0.0
+
+    def _index_joints(self) -> None:
+        pb, cid = self._pb, self.client
+        by_name = {}
+        for j in range(pb.getNumJoints(self.body, physicsClientId=cid)):
+            info = pb.getJointInfo(self.body, j, physicsClientId=cid)
+            by_name[info[1].decode()] = j
+        n = self.robot.n
+        self._yaw = [by_name[name] for name in self.yaw_names]
+        self._pitch = [by_name[name] for name in self.pitch_names]
+        self._actuated = self._yaw + self._pitch
+        self._wheels = [by_name[f"wheel{i}_{side}"] for i in range(2, n + 1) for side in ("right", "left")]
+        self._wheel_set = set(self._wheels)
+        self._wheel_row = {link: k for k, link in enumerate(self._wheels)}
+        # J_i is the frame origin of link i+1's front part, the child of yaw joint i
+        self._joint_frames = list(self._yaw)
+        self._links = list(range(pb.getNumJoints(self.body, physicsClientId=cid)))
+        self._masses = np.array([pb.getDynamicsInfo(self.body, link, physicsClientId=cid)[0]
+                                 for link in [-1, *self._links]])
+        self._base_inertial = np.array(pb.getDynamicsInfo(self.body, -1, physicsClientId=cid)[3])
+
+    # --- stepping ----------------------------------------------------------------------------
+    def step(self) -> None:
+        """One physics step: servo commands -> joint motors, step, read joint states back."""
+        pb, cid = self._pb, self.client
+        dt = self.physics.time_step
+        target, force = self.servos.motor_commands(dt)
+        pb.setJointMotorControlArray(self.body, self._actuated, pb.VELOCITY_CONTROL,
+                                     targetVelocities=target.tolist(), forces=force.tolist(), physicsClientId=cid)
+        pb.stepSimulation(physicsClientId=cid)
+        self.time += dt
+        states = pb.getJointStates(self.body, self._actuated, physicsClientId=cid)
+        self.servos.observe(np.array([s[0] for s in states]), np.array([s[1] for s in states]),
+                            np.array([s[3] for s in states]))
+
+    def advance(self, duration: float) -> int:
+        """Step until ``duration`` more seconds have passed (whole steps); returns the step count."""
+        steps = max(0, round(duration / self.physics.time_step))
+        for _ in range(steps):
+            self.step()
+        return steps
+
+    def hold_posture(self, q: FloatArray, psi: FloatArray, settle_time: float = 1.0) -> None:
+        """Reset to ``q`` and let the servos hold its yaw angles and pitch set-points ``psi``.
+
+        All servos run in position mode with torque on; after ``settle_time`` the wheel loads show
+        which links the posture actually rests on.
+        """
+        from snake_hil.sim.servo import OperatingMode
+
+        n = self.robot.n
+        self.reset(q, np.zeros(n - 1))
+        bank = self.servos
+        bank.set_mode(slice(None), OperatingMode.POSITION)
+        bank.set_torque(slice(None), True)
+        bank.goal_position[: n - 1] = np.asarray(q, dtype=float)[3:]
+        bank.goal_position[n - 1 :] = psi
+        self.advance(settle_time)
+
+    # --- ground truth ------------------------------------------------------------------------
+    def _base_frame(self) -> tuple[FloatArray, FloatArray]:
+        pb, cid = self._pb, self.client
+        com, orn = pb.getBasePositionAndOrientation(self.body, physicsClientId=cid)
+        rot = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        return np.asarray(com) - rot @ self._base_inertial, rot
+
+    def head_pose(self) -> FloatArray:
+        """w = (x_h, y_h, theta_h): head tip on the floor plane and heading of link 1."""
+        origin, rot = self._base_frame()
+        return np.array([origin[0], origin[1], math.atan2(rot[1, 0], rot[0, 0])])
+
+    def head_pose_3d(self) -> tuple[FloatArray, FloatArray]:
+        """Head link frame: position of the tip (3,) and orientation quaternion (x, y, z, w)."""
+        pb, cid = self._pb, self.client
+        origin, _ = self._base_frame()
+        _, orn = pb.getBasePositionAndOrientation(self.body, physicsClientId=cid)
+        return origin, np.asarray(orn)
+
+    def joint_angles(self) -> FloatArray:
+        """True yaw angles phi_1..phi_{n-1} [rad] (not quantised)."""
+        return self.servos.position[: self.robot.n - 1].copy()
+
+    def pitch_angles(self) -> FloatArray:
+        """True pitch angles psi of links 2..n [rad]."""
+        return self.servos.position[self.robot.n - 1 :].copy()
+
+    def planar_state(self) -> FloatArray:
+        """q = [w, phi] from ground truth."""
+        return np.concatenate([self.head_pose(), self.joint_angles()])
+
+    def wheel_normal_forces(self) -> FloatArray:
+        """Normal force on every wheel, shape (n - 1, 2): rows links 2..n, columns (right, left)."""
+        pb, cid = self._pb, self.client
+        forces = np.zeros(len(self._wheels))
+        for contact in pb.getContactPoints(bodyA=self.body, bodyB=self.floor, physicsClientId=cid):
+            row = self._wheel_row.get(contact[3])
+            if row is not None:
+                forces[row] += contact[9]
+        return forces.reshape(-1, 2)
+
+    def body_floor_contacts(self) -> int:
+        """Contact points with positive force between the floor and anything but a wheel."""
+        pb, cid = self._pb, self.client
+        contacts = pb.getContactPoints(bodyA=self.body, bodyB=self.floor, physicsClientId=cid)
+        return sum(1 for c in contacts if c[3] not in self._wheel_set and c[9] > 0)
+
+    def grounded_wheels(self) -> NDArray[np.bool_]:
+        """Bool (n - 1, 2): wheel carries more than the threshold force."""
+        out: NDArray[np.bool_] = self.wheel_normal_forces() > self.physics.grounded_force_threshold
+        return out
+
+    def grounded_links(self) -> tuple[int, ...]:
+        """Links (2..n) with at least one wheel carrying load."""
+        loaded = self.grounded_wheels().any(axis=1)
+        return tuple(int(i) + 2 for i in np.flatnonzero(loaded))
+
+    def wheel_sideways_velocity(self) -> FloatArray:
+        """Velocity of every wheel centre along its axle projected on the floor [m/s], (n - 1, 2)."""
+        pb, cid = self._pb, self.client
+        states = pb.getLinkStates(self.body, self._wheels, computeLinkVelocity=1, physicsClientId=cid)
+        out = np.empty(len(self._wheels))
+        for k, state in enumerate(states):
+            rot = np.array(pb.getMatrixFromQuaternion(state[5])).reshape(3, 3)
+            axis = rot[:2, 1]
+            out[k] = float(np.dot(state[6][:2], axis / np.linalg.norm(axis)))
+        return out.reshape(-1, 2)
+
+    def forward_speed(self) -> float:
+        """Speed of the head tip on the floor plane [m/s]."""
+        pb, cid = self._pb, self.client
+        linear, angular = pb.getBaseVelocity(self.body, physicsClientId=cid)
+        origin, _ = self._base_frame()
+        com, _ = pb.getBasePositionAndOrientation(self.body, physicsClientId=cid)
+        tip_velocity = np.asarray(linear) + np.cross(angular, origin - np.asarray(com))
+        return float(np.hypot(tip_velocity[0], tip_velocity[1]))
+
+    def body_cog(self) -> FloatArray:
+        """Mass-weighted centre of gravity of the whole robot, (x, y, z)."""
+        pb, cid = self._pb, self.client
+        com, _ = pb.getBasePositionAndOrientation(self.body, physicsClientId=cid)
+        links = pb.getLinkStates(self.body, self._links, physicsClientId=cid)
+        points = np.array([com] + [s[0] for s in links])
+        out: FloatArray = (self._masses[:, None] * points).sum(axis=0) / self._masses.sum()
+        return out
+
+    def tracked_points(self) -> FloatArray:
+        """Head tip and yaw joints J_1..J_{n-1} on the floor plane, (n, 2)."""
+        pb, cid = self._pb, self.client
+        origin, _ = self._base_frame()
+        frames = pb.getLinkStates(self.body, self._joint_frames, physicsClientId=cid)
+        return np.array([origin[:2]] + [s[4][:2] for s in frames])
+
+    def state_hash(self) -> str:
+        """Hash of the full multibody state (for determinism checks)."""
+        pb, cid = self._pb, self.client
+        base = pb.getBasePositionAndOrientation(self.body, physicsClientId=cid)
+        velocity = pb.getBaseVelocity(self.body, physicsClientId=cid)
+        joints = pb.getJointStates(self.body, self._links, physicsClientId=cid)
+        data = np.array([*base[0], *base[1], *velocity[0], *velocity[1]] + [v for s in joints for v in s[:2]])
+        return hashlib.sha256(data.tobytes()).hexdigest()

@@ -1,0 +1,76 @@
+"""The MX-64 model: limits, torque-speed line, quantised readings."""
+
+import math
+
+import numpy as np
+import pytest
+
+from snake_hil.sim.servo import Mx64Params, OperatingMode, ServoBank
+
+P = Mx64Params()
+
+
+def bank_with(velocity: float, goal: float, mode: OperatingMode = OperatingMode.VELOCITY) -> ServoBank:
+    bank = ServoBank(["j"])
+    bank.set_mode(0, mode)
+    bank.set_torque(0, True)
+    bank.observe(np.array([0.0]), np.array([velocity]), np.array([0.0]))
+    if mode == OperatingMode.VELOCITY:
+        bank.set_goal_velocity(0, goal)
+    else:
+        bank.set_goal_position(0, goal)
+    return bank
+
+
+def test_goal_velocity_is_quantised_and_clipped_to_no_load() -> None:
+    bank = bank_with(0.0, 20.0)
+    target, force = bank.motor_commands(0.004)
+    assert target[0] == pytest.approx(P.no_load_speed)
+    assert force[0] == pytest.approx(P.stall_torque)  # at standstill the full stall torque is available
+    assert bank.goal_velocity[0] / P.velocity_unit == pytest.approx(round(20.0 / P.velocity_unit))
+    bank.set_goal_velocity(0, 0.05)
+    assert bank.goal_velocity[0] == pytest.approx(2 * 0.229 * 2 * math.pi / 60)  # 0.05 rad/s -> 2 units
+
+
+def test_torque_speed_line_while_driving_and_full_torque_while_braking() -> None:
+    half = P.no_load_speed / 2
+    _, force = bank_with(half, 10.0).motor_commands(0.004)
+    assert force[0] == pytest.approx(P.stall_torque / 2)
+    _, force = bank_with(half, -10.0).motor_commands(0.004)
+    assert force[0] == pytest.approx(P.stall_torque)
+    _, force = bank_with(P.no_load_speed, 10.0).motor_commands(0.004)
+    assert force[0] == pytest.approx(0.0)
+
+
+def test_position_mode_and_profiles() -> None:
+    bank = bank_with(0.0, 0.01, OperatingMode.POSITION)
+    target, _ = bank.motor_commands(0.004)
+    assert target[0] == pytest.approx(850 / 128 * 4.0 * 0.01)
+    bank.profile_velocity[0] = 0.02
+    target, _ = bank.motor_commands(0.004)
+    assert target[0] == pytest.approx(0.02)
+    ramp = bank_with(0.0, 1.0)
+    ramp.profile_acceleration[0] = 2.0
+    target, _ = ramp.motor_commands(0.01)
+    assert target[0] == pytest.approx(0.02)
+
+
+def test_torque_off_holds_with_friction_only() -> None:
+    bank = bank_with(0.0, 3.0)
+    bank.set_torque(0, False)
+    target, force = bank.motor_commands(0.004)
+    assert target[0] == 0.0
+    assert force[0] == pytest.approx(P.holding_friction)
+    assert bank.present_current[0] == 0.0
+
+
+def test_readings_are_quantised() -> None:
+    bank = ServoBank(["a", "b"])
+    bank.observe(np.array([0.12345, -1.0]), np.array([0.0333, -0.5]), np.array([1.0, -2.0]))
+    ticks = bank.present_position / P.position_unit
+    np.testing.assert_allclose(ticks, np.round(ticks), atol=1e-9)
+    units = bank.present_velocity / P.velocity_unit
+    np.testing.assert_allclose(units, np.round(units), atol=1e-9)
+    assert abs(bank.present_position[0] - 0.12345) <= P.position_unit / 2
+    with pytest.raises(KeyError, match="no servo named"):
+        bank.index("c")
