@@ -3,8 +3,10 @@
 For n = 6 (16 modes) and n = 8 with the lift limit (67 modes), in serpenoid postures of the paper's
 reference, every mode's pitch set-points are held by the servos (position mode) for 1 s; a link
 counts as grounded when one of its wheels carries more than the threshold force. A mode whose
-CoG lies less than 5 mm inside its support polygon cannot rest on it (it tips onto other wheels),
-so it is counted as not applicable. Patterns: the paper's Table I and the 3-D corrected one,
+posture whose grounded links cannot all carry load cannot pass: on equally stiff tyres a rigid body
+loads its wheels affinely in position, so a CoG near an edge of the polygon unloads the far links
+(``elastic_link_loads``); modes where some grounded link would carry under 5 % of the weight are
+counted as not applicable. Patterns: the paper's Table I and the 3-D corrected one,
 each at eps = pi/200 and 2 pi/200.
 
 Usage: python benchmarks/liftoff.py [--n 6 8] [--times 10 30 60] [--verbose]
@@ -19,14 +21,14 @@ from pathlib import Path
 
 from snake_hil.control.pitch import geometric_setpoints, table1_setpoints
 from snake_hil.model.modes import enumerate_modes
-from snake_hil.model.support import support_margin
+from snake_hil.model.support import elastic_link_loads
 from snake_hil.runner import prepare
 from snake_hil.scenario import load_scenario
 from snake_hil.sim.urdf import SnakeUrdfParams
 from snake_hil.sim.world import PhysicsConfig, SnakePlant
 
 ROOT = Path(__file__).resolve().parents[1]
-STABLE_MARGIN = 0.005  # m
+MIN_LINK_LOAD = 0.05  # share of the weight every grounded link must carry to count
 
 
 def sweep(n: int, times: list[float], verbose: bool, physics: PhysicsConfig) -> None:
@@ -36,7 +38,7 @@ def sweep(n: int, times: list[float], verbose: bool, physics: PhysicsConfig) -> 
     with SnakePlant(SnakeUrdfParams(n), physics) as plant:
         for t in times:
             q = setup.reference.sample(t).q_d
-            stable = [m for m in modes if support_margin(setup.geom, q, m.grounded) > STABLE_MARGIN]
+            stable = [m for m in modes if elastic_link_loads(setup.geom, q, m.grounded).min() >= MIN_LINK_LOAD]
             for pattern in ("table1", "geometric"):
                 for scale in (1.0, 2.0):
                     eps = scale * math.pi / 200
@@ -53,8 +55,8 @@ def sweep(n: int, times: list[float], verbose: bool, physics: PhysicsConfig) -> 
                             failures.append((mode.number, mode.grounded, got))
                     ok = len(stable) - len(failures)
                     print(f"n={n} t={t:5.1f}s {pattern:9s} eps={scale:.0f}*pi/200: "
-                          f"{ok:3d}/{len(stable):3d} stable modes lift exactly (of {len(modes)}; "
-                          f"{len(modes) - len(stable)} not statically stable here) "
+                          f"{ok:3d}/{len(stable):3d} loadable modes lift exactly (of {len(modes)}; "
+                          f"{len(modes) - len(stable)} cannot load every grounded link here) "
                           f"[{time.perf_counter() - start:.1f} s]")
                     if verbose:
                         for number, grounded, got in failures:

@@ -4,7 +4,8 @@ Runs Case 1 and Case 2 for n = 6 (100 s) with the controller on the plant's serv
 from ground truth, as fast as possible, with the yaw joints commanded by velocity and by position;
 prints max/mean f_i, sideslip of the loaded wheels of grounded links as a fraction of head speed,
 modes used and the real-time factor, then the real-time factor for n = 8. The kinematic run of the
-same scenario is printed beside it as the baseline the physics should approach.
+same scenario is printed beside it as the baseline the physics should approach, and Case 2 once
+more with 150 solver iterations (friction converges better; slower).
 
 Targets (issue 3): Case 2 below Case 1; mean sideslip < 2 % of forward speed; real-time factor
 >= 10 for n = 8 with the servo model in the loop.
@@ -25,9 +26,13 @@ from snake_hil.scenario import Scenario, load_scenario
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _scenario(name: str, duration: float, yaw_command: str) -> Scenario:
+def _scenario(name: str, duration: float, yaw_command: str, solver_iterations: int | None = None) -> Scenario:
     scenario = load_scenario(ROOT / "scenarios" / f"{name}.toml").with_duration(duration)
-    return dataclasses.replace(scenario, run=dataclasses.replace(scenario.run, yaw_command=yaw_command))
+    scenario = dataclasses.replace(scenario, run=dataclasses.replace(scenario.run, yaw_command=yaw_command))
+    if solver_iterations is not None:
+        scenario = dataclasses.replace(scenario, plant=dataclasses.replace(scenario.plant,
+                                                                           solver_iterations=solver_iterations))
+    return scenario
 
 
 def _line(label: str, s: dict[str, Any]) -> str:
@@ -64,6 +69,8 @@ def main() -> None:
             m1, m2 = sum(results[(1, yaw)]["mean_f"]), sum(results[(2, yaw)]["mean_f"])
             print(f"yaw by {yaw}: case 2 / case 1 worst max f = {c2 / c1:.2f}, sum of mean f = {m2 / m1:.2f} "
                   f"({'below' if c2 < c1 else 'NOT below'})")
+        accurate = run_direct(_scenario("paper_n6_case2", args.duration, "position", 150), out).summary
+        print(_line("n=6 case 2 PyBullet, yaw by position, 150 solver iterations (accuracy vs speed)", accurate))
         for n in (6, 8):
             summary = run_direct(_scenario(f"paper_n{n}_case2", args.rtf_duration, "position"), out).summary
             rtf = summary["realtime_factor"]

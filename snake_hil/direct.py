@@ -78,6 +78,7 @@ class DirectPlant:
         bank.set_torque(slice(None), True)
         self._grounded = grounded
         self._psi_d = psi0
+        self._next_refresh = 0.0
         self._speed = scenario.reference.speed
         self._side_sum = 0.0
         self._side_max = 0.0
@@ -102,15 +103,19 @@ class DirectPlant:
         else:
             bank.set_goal_velocity(slice(0, n - 1), out.u)
         psi = bank.present_position[n - 1 :]
-        if out.grounded != self._grounded:
+        switched = out.grounded != self._grounded
+        if switched:
             self._last_switch = t
-        if self.pitch.config.pattern == "geometric" or out.grounded != self._grounded:
+        stale = self.pitch.config.pattern == "geometric" and t >= self._next_refresh - 1e-9
+        if switched or stale:  # set-points for the current posture
             q = np.concatenate([self.plant.head_pose(), bank.present_position[: n - 1]])
             self._psi_d = self.pitch.setpoints(self.setup.geom, q, out.grounded)
             self._grounded = out.grounded
+            self._next_refresh = t + self.pitch.config.refresh_period
         bank.set_goal_velocity(slice(n - 1, None), self.pitch.step(dt, psi, self._psi_d))
         self.plant.advance(dt)
-        loaded_all: NDArray[np.bool_] = self.plant.grounded_wheels()
+        forces, body_contacts = self.plant.floor_contacts()
+        loaded_all: NDArray[np.bool_] = self.plant.grounded_wheels(forces)
         intended = np.isin(np.arange(2, n + 1), out.grounded)[:, None]
         unintended = loaded_all & ~intended
         self._unintended_ticks += bool(unintended.any())
@@ -123,7 +128,7 @@ class DirectPlant:
             if t - self._last_switch > STEADY_AFTER_SWITCH_S:
                 self._steady_sum += float(side.mean())
                 self._steady_samples += 1
-        self._body_contacts += self.plant.body_floor_contacts() > 0
+        self._body_contacts += body_contacts > 0
         self._ticks += 1
 
     def summary(self) -> dict[str, Any]:

@@ -47,6 +47,10 @@ class ControllerConfig:
     fixed_mode: int = 1
     #: mode before the first switching time (c(t_-1) of condition (7))
     initial_mode: int = 1
+    #: extension (not in the paper): condition (8) also requires every grounded wheel to carry at
+    #: least this share of the weight on equally stiff tyres, so that no grounded link rests
+    #: unloaded; unset keeps the paper's conditions
+    min_wheel_load: float | None = None
 
     def __post_init__(self) -> None:
         require_choice(self, "case", (1, 2))
@@ -55,6 +59,8 @@ class ControllerConfig:
             raise ConfigError(
                 "prediction_dt", self.prediction_dt, f"must not exceed switch_period ({self.switch_period})"
             )
+        if self.min_wheel_load is not None and not 0 <= self.min_wheel_load < 1:
+            raise ConfigError("min_wheel_load", self.min_wheel_load, "must be a share of the weight in [0, 1)")
         for name in ("fixed_mode", "initial_mode"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -62,7 +68,8 @@ class ControllerConfig:
 
     @property
     def selection(self) -> SelectionSettings:
-        return SelectionSettings(self.k, self.k_r, self.switch_period, self.prediction_dt, self.c_s)
+        return SelectionSettings(self.k, self.k_r, self.switch_period, self.prediction_dt, self.c_s,
+                                 self.min_wheel_load)
 
 
 @dataclass(frozen=True, slots=True)

@@ -28,7 +28,7 @@ from snake_hil.control.joint_input import head_command, joint_input_from_rows, r
 from snake_hil.model.constraints import a_rows_from_headings, constraint_rows_from_headings, masked_k
 from snake_hil.model.geometry import ChainGeometry, ChainPose, FloatArray
 from snake_hil.model.modes import ModeSet
-from snake_hil.model.support import inside_support_batch
+from snake_hil.model.support import inside_support_batch, min_elastic_wheel_load
 from snake_hil.reference.placement import ReferenceTable
 
 
@@ -41,6 +41,9 @@ class SelectionSettings:
     horizon: float
     prediction_dt: float
     c_s: float
+    #: optional extension of (8): every grounded wheel carries at least this share of the weight
+    #: on equally stiff tyres; None keeps the paper's condition
+    min_wheel_load: float | None = None
 
 
 @dataclass(frozen=True)
@@ -137,6 +140,9 @@ def predict_modes(
     sample_masks = np.broadcast_to(masks, a_all.shape[:-1])
     k_hat = masked_k(a_all, sample_masks)
     inside_hat = inside_support_batch(pose.body_cog, pose.contacts, sample_masks)
+    if settings.min_wheel_load is not None:
+        loadable = min_elastic_wheel_load(pose.body_cog, pose.contacts, sample_masks) >= settings.min_wheel_load
+        inside_hat = inside_hat & loadable
     errors = np.linalg.norm(pose.anterior[-1] - ref.points_d[-1], axis=-1)
     cost: FloatArray = np.linalg.norm(errors, axis=-1)
     return times, q_hat, k_hat, inside_hat, cost

@@ -17,7 +17,7 @@ the links behind a bent axle (by about eps sin(theta_j - theta_k)) and leaves gr
 to ~1 mm off a common plane. :func:`geometric_setpoints` corrects for this to first order: hinge
 k at P_k raises a point p behind it by ``-psi_k (p - P_k) . e_k``, and the pitch angles of links
 3..n-1 are chosen in least squares so that every grounded wheel lies on one plane (the floor the
-body settles on) and every lifted wheel ``L eps`` above it -- exactly Table I on a straight
+body settles on) and every lifted wheel at least ``L eps`` above it -- Table I on a straight
 chain. psi of link 2 (head attitude) and of link n (tail stub) carry no wheels and keep Table I.
 
 PI law (16): psi_dot_i = -K_P (psi_i - psi_id) - K_I integral (psi_i - psi_id) dt, with the
@@ -54,7 +54,14 @@ def table1_setpoints(n: int, grounded: tuple[int, ...], epsilon: float = PAPER_E
 def geometric_setpoints(
     geom: ChainGeometry, q: FloatArray, grounded: tuple[int, ...], epsilon: float = PAPER_EPSILON
 ) -> tuple[FloatArray, float]:
-    """3-D corrected set-points for posture ``q``; returns (psi_d, worst residual height [m])."""
+    """3-D corrected set-points for posture ``q``; returns (psi_d, worst grounded-wheel height [m]).
+
+    Least squares on the first-order wheel heights: grounded wheels on the floor plane, lifted
+    wheels at least ``L eps`` above it (an inequality, through non-negative slack, so that the
+    freedom it leaves reduces the grounded wheels' scatter).
+    """
+    from scipy.optimize import lsq_linear
+
     n = geom.n
     psi = table1_setpoints(n, grounded, epsilon)
     hinges = list(range(3, n))  # links whose pitch moves wheels behind it relative to each other
@@ -63,16 +70,41 @@ def geometric_setpoints(
     pose = ChainPose(geom, q)
     wheels = pose.contacts.reshape(-1, 2)  # (2 (n - 1), 2): link 2 right, link 2 left, ...
     wheel_link = np.repeat(np.arange(2, n + 1), 2)
-    system = np.zeros((len(wheels), len(hinges) + 3))
+    heights = np.zeros((len(wheels), len(hinges) + 3))  # wheel height above the plane = heights @ x
     for col, k in enumerate(hinges):
         behind = wheel_link > k
-        system[behind, col] = -((wheels[behind] - pose.axles[k - 1]) @ pose.e[k - 1])
-    system[:, len(hinges):] = -np.column_stack([np.ones(len(wheels)), wheels])  # floor plane a + b x + c y
+        heights[behind, col] = -((wheels[behind] - pose.axles[k - 1]) @ pose.e[k - 1])
+    heights[:, len(hinges):] = -np.column_stack([np.ones(len(wheels)), wheels])  # floor plane a + b x + c y
     lifted = ~np.isin(wheel_link, grounded)
-    target = np.where(lifted, geom.link_length * epsilon, 0.0)  # first order, as the heights
-    solution, *_ = np.linalg.lstsq(system, target, rcond=None)
+    lift = geom.link_length * epsilon  # first order, as the heights
+    unknowns, slack = heights.shape[1], int(lifted.sum())
+    hinge_count = len(hinges)
+    system = np.zeros((len(wheels) + hinge_count, unknowns + slack))
+    target = np.zeros(len(wheels) + hinge_count)
+    system[: len(wheels)][~lifted, :unknowns] = heights[~lifted]
+    lifted_rows = np.flatnonzero(lifted)
+    system[lifted_rows, :unknowns] = _LIFT_WEIGHT * heights[lifted]
+    system[lifted_rows, unknowns + np.arange(slack)] = -_LIFT_WEIGHT  # height - slack = lift, slack >= 0
+    target[lifted_rows] = _LIFT_WEIGHT * lift
+    # stay near Table I: a small price per radian of deviation, and the angles bounded
+    regular = len(wheels) + np.arange(hinge_count)
+    system[regular, np.arange(hinge_count)] = _TABLE1_PULL
+    target[regular] = _TABLE1_PULL * psi[1 : n - 2]
+    bound = _HINGE_BOUND * epsilon
+    lower = np.concatenate([np.full(hinge_count, -bound), np.full(3, -np.inf), np.zeros(slack)])
+    upper = np.concatenate([np.full(hinge_count, bound), np.full(3 + slack, np.inf)])
+    solution = lsq_linear(system, target, bounds=(lower, upper), method="bvls").x
     psi[1 : n - 2] = solution[: len(hinges)]
-    return psi, float(np.abs(system @ solution - target).max())
+    residual = heights[~lifted] @ solution[:unknowns]
+    return psi, float(np.abs(residual).max()) if residual.size else 0.0
+
+
+#: how much more a lifted wheel's clearance counts than a grounded wheel's height error
+_LIFT_WEIGHT = 30.0
+#: metres of height error that one radian of deviation from Table I is worth
+_TABLE1_PULL = 0.01
+#: hinge angles stay within this many epsilon
+_HINGE_BOUND = 4.0
 
 
 #: set-point patterns a run can choose
@@ -88,9 +120,11 @@ class PitchConfig:
     epsilon: float = PAPER_EPSILON
     #: "table1" (the paper) or "geometric" (3-D corrected, see module docstring)
     pattern: str = "table1"
+    #: geometric pattern: recompute the set-points for the current posture this often [s]
+    refresh_period: float = 0.1
 
     def __post_init__(self) -> None:
-        require_positive(self, "k_p", "epsilon")
+        require_positive(self, "k_p", "epsilon", "refresh_period")
         require_choice(self, "pattern", PITCH_PATTERNS)
         if self.k_i < 0:
             raise ConfigError("k_i", self.k_i, "must be >= 0")

@@ -89,3 +89,54 @@ def inside_support_batch(cog: FloatArray, contacts: FloatArray, mask: FloatArray
     max_gap = np.maximum(gaps.max(axis=-1), wrap[..., 0])
     result: NDArray[np.bool_] = (max_gap < np.pi - 1e-12) & any_grounded
     return result
+
+
+def elastic_link_loads(geom: ChainGeometry, q: FloatArray, grounded: tuple[int, ...]) -> FloatArray:
+    """Share of the robot's weight each grounded link carries on equally stiff tyres (one q).
+
+    A rigid body on vertical springs of equal stiffness at equal heights deflects as a plane, so
+    the wheel loads are affine in position, F_i = a + b x_i + c y_i, with a, b, c fixed by the
+    force and moment balance about the CoG. A wheel that would pull (F_i < 0) lifts, and the
+    balance is solved again without it. Returns the load of each grounded link (sorted, shape
+    (|G|,)), summing to 1; a link at 0 rests on the floor without load -- its wheels cannot hold
+    the no-sideslip constraint. Does not model: pitch-joint compliance, unequal tyre heights.
+    """
+    if not grounded:
+        return np.zeros(0)
+    pose = ChainPose(geom, q)
+    rows = [g - 2 for g in sorted(grounded)]
+    points = pose.contacts[rows].reshape(-1, 2)
+    active = np.ones(len(points), dtype=bool)
+    loads = np.zeros(len(points))
+    for _ in range(len(points)):
+        basis = np.column_stack([np.ones(int(active.sum())), points[active]])
+        gram = basis.T @ basis
+        if abs(np.linalg.det(gram)) < 1e-18:
+            return np.zeros(len(rows))  # collinear supports: no stable elastic solution
+        coefficients = np.linalg.solve(gram, np.array([1.0, *pose.body_cog]))
+        loads[:] = 0.0
+        loads[active] = basis @ coefficients
+        if np.all(loads[active] >= 0.0):
+            break
+        active &= loads > 0.0
+    out: FloatArray = loads.reshape(-1, 2).sum(axis=1)
+    return out
+
+
+def min_elastic_wheel_load(cog: FloatArray, contacts: FloatArray, mask: FloatArray) -> FloatArray:
+    """Batched: the smallest share of the weight any grounded wheel carries on equal tyres.
+
+    ``cog`` (..., 2), ``contacts`` (..., n - 1, 2, 2), ``mask`` (..., n - 1). One affine solve of
+    :func:`elastic_link_loads` without lifting wheels off: a negative value means some grounded
+    wheel would have to pull, i.e. the body cannot rest on all the wheels of the mode.
+    """
+    points = contacts.reshape(*contacts.shape[:-3], -1, 2)
+    weights = np.repeat(mask, 2, axis=-1)
+    basis = np.concatenate([np.ones((*points.shape[:-1], 1)), points], axis=-1)  # (..., m, 3)
+    gram = np.swapaxes(basis * weights[..., None], -1, -2) @ basis
+    gram = gram + np.eye(3) * 1e-12
+    rhs = np.concatenate([np.ones((*cog.shape[:-1], 1)), cog], axis=-1)
+    coefficients = np.linalg.solve(gram, rhs[..., None])[..., 0]
+    loads = (basis @ coefficients[..., None])[..., 0]
+    out: FloatArray = np.where(weights > 0, loads, np.inf).min(axis=-1)
+    return out

@@ -19,7 +19,11 @@ from __future__ import annotations
 import hashlib
 import logging
 import math
+import os
+import sys
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,29 +39,30 @@ from snake_hil.sim.urdf import SnakeUrdfParams, generate_urdf
 log = logging.getLogger(__name__)
 
 
-def _import_pybullet() -> Any:
-    """Import pybullet without its build-time banner on stdout (it is printed from C on import)."""
-    import os
-    import sys
-
-    if "pybullet" in sys.modules:
-        return sys.modules["pybullet"]
-    import ctypes
-
-    libc = ctypes.CDLL(None)
-    sys.stdout.flush()
-    libc.fflush(None)
-    saved = os.dup(1)
+@contextmanager
+def _quiet_c_stderr() -> Iterator[None]:
+    """Send what C code writes to stderr to /dev/null (pybullet's build banner on import)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
     try:
         with open(os.devnull, "w") as devnull:
-            os.dup2(devnull.fileno(), 1)
-            import pybullet
-
-            libc.fflush(None)  # the banner sits in C's stdio buffer until flushed
+            os.dup2(devnull.fileno(), 2)
+            yield
     finally:
-        os.dup2(saved, 1)
+        os.dup2(saved, 2)
         os.close(saved)
+
+
+def _import_pybullet() -> Any:
+    with _quiet_c_stderr():
+        import pybullet
     return pybullet
+
+
+def connect_quietly(pb: Any, mode: int) -> int:
+    """``pybullet.connect`` without anything it prints on stderr."""
+    with _quiet_c_stderr():
+        return int(pb.connect(mode))
 
 
 @dataclass(frozen=True)
@@ -65,7 +70,7 @@ class PhysicsConfig:
     """Engine and contact settings, applied after every reset."""
 
     #: physics step [s]; runs shorten it so that whole steps fit one control period
-    time_step: float = 1.0 / 240.0
+    time_step: float = 1.0 / 200.0
     solver_iterations: int = 50
     gravity: float = 9.81
     #: lateral friction of wheels and floor (Bullet multiplies the pair)
@@ -101,7 +106,7 @@ class SnakePlant:
             urdf_path = Path(self._urdf_dir.name) / f"snake{robot.n}.urdf"
             urdf_path.write_text(generate_urdf(robot), encoding="utf-8")
         self.urdf_path = Path(urdf_path)
-        self._client: int | None = pb.connect(pb.GUI if self.physics.gui else pb.DIRECT)
+        self._client: int | None = connect_quietly(pb, pb.GUI if self.physics.gui else pb.DIRECT)
         n = robot.n
         self.yaw_names = [f"yaw{i}" for i in range(1, n)]
         self.pitch_names = [f"pitch{i}" for i in range(2, n + 1)]
@@ -262,25 +267,32 @@ class SnakePlant:
         """q = [w, phi] from ground truth."""
         return np.concatenate([self.head_pose(), self.joint_angles()])
 
-    def wheel_normal_forces(self) -> FloatArray:
-        """Normal force on every wheel, shape (n - 1, 2): rows links 2..n, columns (right, left)."""
+    def floor_contacts(self) -> tuple[FloatArray, int]:
+        """One contact query: normal force on every wheel (n - 1, 2) as (right, left), and the
+        number of loaded contact points between the floor and anything but a wheel."""
         pb, cid = self._pb, self.client
         forces = np.zeros(len(self._wheels))
+        body = 0
         for contact in pb.getContactPoints(bodyA=self.body, bodyB=self.floor, physicsClientId=cid):
             row = self._wheel_row.get(contact[3])
             if row is not None:
                 forces[row] += contact[9]
-        return forces.reshape(-1, 2)
+            elif contact[9] > 0:
+                body += 1
+        return forces.reshape(-1, 2), body
+
+    def wheel_normal_forces(self) -> FloatArray:
+        """Normal force on every wheel, shape (n - 1, 2): rows links 2..n, columns (right, left)."""
+        return self.floor_contacts()[0]
 
     def body_floor_contacts(self) -> int:
         """Contact points with positive force between the floor and anything but a wheel."""
-        pb, cid = self._pb, self.client
-        contacts = pb.getContactPoints(bodyA=self.body, bodyB=self.floor, physicsClientId=cid)
-        return sum(1 for c in contacts if c[3] not in self._wheel_set and c[9] > 0)
+        return self.floor_contacts()[1]
 
-    def grounded_wheels(self) -> NDArray[np.bool_]:
+    def grounded_wheels(self, forces: FloatArray | None = None) -> NDArray[np.bool_]:
         """Bool (n - 1, 2): wheel carries more than the threshold force."""
-        out: NDArray[np.bool_] = self.wheel_normal_forces() > self.physics.grounded_force_threshold
+        forces = self.wheel_normal_forces() if forces is None else forces
+        out: NDArray[np.bool_] = forces > self.physics.grounded_force_threshold
         return out
 
     def grounded_links(self) -> tuple[int, ...]:
@@ -292,12 +304,13 @@ class SnakePlant:
         """Velocity of every wheel centre along its axle projected on the floor [m/s], (n - 1, 2)."""
         pb, cid = self._pb, self.client
         states = pb.getLinkStates(self.body, self._wheels, computeLinkVelocity=1, physicsClientId=cid)
-        out = np.empty(len(self._wheels))
-        for k, state in enumerate(states):
-            rot = np.array(pb.getMatrixFromQuaternion(state[5])).reshape(3, 3)
-            axis = rot[:2, 1]
-            out[k] = float(np.dot(state[6][:2], axis / np.linalg.norm(axis)))
-        return out.reshape(-1, 2)
+        quat = np.array([s[5] for s in states])  # (x, y, z, w) of each wheel frame
+        velocity = np.array([s[6] for s in states])
+        x, y, z, w = quat.T
+        axis = np.stack([2 * (x * y - w * z), 1 - 2 * (x * x + z * z)], axis=1)  # wheel y-axis, floor part
+        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+        out: FloatArray = np.einsum("ij,ij->i", velocity[:, :2], axis).reshape(-1, 2)
+        return out
 
     def forward_speed(self) -> float:
         """Speed of the head tip on the floor plane [m/s]."""

@@ -133,3 +133,19 @@ def test_no_admissible_mode_keeps_the_current_one(setup_n6) -> None:
     assert result.kept_because_none_admissible
     assert result.chosen == 9
     assert result.rejection_counts()["cond9_singular"] == len(modes)
+
+
+def test_wheel_load_extension_rejects_modes_that_cannot_load_their_wheels(setup_n6) -> None:
+    import dataclasses
+
+    geom, table = setup_n6.geom, setup_n6.reference
+    modes = ModeSet.for_robot(6)
+    q = table.sample(10.0).q_d
+    paper = setup_n6.scenario.controller.selection
+    strict = dataclasses.replace(paper, min_wheel_load=0.04)
+    plain = select_mode(geom, table, modes, 10.0, q[:3], q[3:], np.ones(5), 1, paper)
+    loaded = select_mode(geom, table, modes, 10.0, q[:3], q[3:], np.ones(5), 1, strict)
+    # the extension only removes modes, and here it removes some that the paper's (8) admits
+    assert np.all(loaded.cog_in_polygon_ok <= plain.cog_in_polygon_ok)
+    assert loaded.cog_in_polygon_ok.sum() < plain.cog_in_polygon_ok.sum()
+    assert loaded.admissible[0]  # all wheels grounded still carries every wheel

@@ -61,3 +61,46 @@ def test_batched_inside_degenerate_masks() -> None:
     one = inside_support_batch(pose.body_cog, pose.contacts, np.array([0, 0, 1.0, 0, 0]))
     assert not none
     assert not one
+
+
+def test_elastic_loads_balance_force_and_moment() -> None:
+    from snake_hil.model.support import elastic_link_loads
+
+    rng = np.random.default_rng(5)
+    geom = ChainGeometry(7)
+    for _ in range(20):
+        q = rng.uniform(-0.6, 0.6, 9)
+        grounded = tuple(sorted(rng.choice(np.arange(2, 8), size=rng.integers(3, 7), replace=False).tolist()))
+        loads = elastic_link_loads(geom, q, grounded)
+        pose = ChainPose(geom, q)
+        if support_margin(geom, q, grounded) <= 0:
+            continue
+        assert loads.sum() == pytest.approx(1.0)
+        assert np.all(loads >= -1e-12)
+        # a link's share sits at its axle (both wheels symmetric about it only if loads are equal,
+        # so check the moment balance on the full wheel solution instead)
+        centres = pose.axles[[g - 1 for g in grounded]]
+        moment_error = np.linalg.norm(loads @ centres - pose.body_cog)
+        assert moment_error < geom.l_w  # wheel-level loads differ from link level by at most l_w
+
+
+def test_elastic_loads_straight_chain_and_batched_minimum() -> None:
+    from snake_hil.model.support import elastic_link_loads, min_elastic_wheel_load
+
+    geom = ChainGeometry(6)
+    q = np.zeros(8)  # straight; CoG between P_3 and P_4
+    all_grounded = (2, 3, 4, 5, 6)
+    loads = elastic_link_loads(geom, q, all_grounded)
+    axles_x = -geom.l_f - geom.link_length * np.arange(1, 6)
+    cog_x = ChainPose(geom, q).body_cog[0]
+    # affine in x: F = a + b x with sum F = 1 and sum F x = x_G
+    basis = np.column_stack([np.ones(5), axles_x])
+    a, b = np.linalg.solve(basis.T @ basis, [1.0, cog_x])
+    np.testing.assert_allclose(loads, a + b * axles_x, atol=1e-12)
+    pose = ChainPose(geom, q)
+    batched = min_elastic_wheel_load(pose.body_cog, pose.contacts, np.ones(5))
+    assert batched == pytest.approx((a + b * axles_x).min() / 2)
+    # rear three links only: the CoG is ahead of them, the rearmost wheels would have to pull
+    rear = np.array([0, 0, 1.0, 1.0, 1.0])
+    assert min_elastic_wheel_load(pose.body_cog, pose.contacts, rear) < 0
+    assert elastic_link_loads(geom, q, (4, 5, 6))[-1] == 0.0

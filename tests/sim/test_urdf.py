@@ -12,7 +12,7 @@ from snake_hil.sim.urdf import (
     committed_urdf_path,
     generate_urdf,
 )
-from snake_hil.sim.world import _import_pybullet
+from snake_hil.sim.world import _import_pybullet, connect_quietly
 
 
 @pytest.mark.parametrize("n", [6, 8])
@@ -75,7 +75,7 @@ def test_structure(n: int) -> None:
 @pytest.mark.parametrize("n", [6, 8])
 def test_loads_in_pybullet(n: int) -> None:
     pb = _import_pybullet()
-    client = pb.connect(pb.DIRECT)
+    client = connect_quietly(pb, pb.DIRECT)
     try:
         body = pb.loadURDF(str(committed_urdf_path(n)), flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=client)
         assert pb.getNumJoints(body, physicsClientId=client) == 4 * (n - 1)
