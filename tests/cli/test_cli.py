@@ -55,3 +55,25 @@ def test_modes_and_check(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["check", *[str(p) for p in sorted(SCENARIOS.glob("paper_*.toml"))]]) == 0
     assert capsys.readouterr().out.count(": ok (") == 4
     assert main(["modes", "3"]) == 2
+
+
+def test_direct_mode_runs_on_the_plant(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code = main(["run", str(SCENARIOS / "paper_n6_case2.toml"), "--mode", "direct", "--duration", "3",
+                 "--no-plots", "--out", str(tmp_path)])
+    assert code == 0
+    captured = capsys.readouterr()
+    assert "sideslip of loaded wheels" in captured.out
+    assert "pybullet build time" not in captured.out + captured.err
+    (folder,) = list(tmp_path.iterdir())
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["mode"] == "direct"
+    assert summary["physics_time_step_s"] == pytest.approx(0.005)
+    assert summary["ticks"] == 150
+    assert summary["ticks_with_body_on_floor"] == 0
+
+
+def test_urdf_command_matches_committed_file(tmp_path: Path) -> None:
+    out = tmp_path / "snake6.urdf"
+    assert main(["urdf", "6", "--out", str(out)]) == 0
+    assert out.read_text() == (SCENARIOS.parent / "urdf" / "snake6.urdf").read_text()
+    assert main(["urdf", "1"]) == 2
