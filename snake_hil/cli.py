@@ -5,6 +5,8 @@ Usage::
     snake-hil run SCENARIO.toml --mode kinematic|direct [--duration S] [--out DIR] [--no-plots]
     snake-hil plot RUN_DIR
     snake-hil urdf N [--out FILE]
+    snake-hil bus serve --bus bus/sim6.toml [--link PATH] [--no-timing]
+    snake-hil scan --port P [--protocol 1|2] [--baud B]
     snake-hil modes N [--lift-limit]
     snake-hil check SCENARIO.toml [...]
 
@@ -21,6 +23,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from snake_hil.dynamixel.wiring import WiringError
 from snake_hil.reference.placement import PlacementError
 from snake_hil.scenario import ScenarioError, load_scenario
 
@@ -57,6 +60,19 @@ def _parser() -> argparse.ArgumentParser:
     urdf = sub.add_parser("urdf", help="write the generated robot URDF (paper geometry)")
     urdf.add_argument("n", type=int, help="number of links")
     urdf.add_argument("--out", type=Path, help="file to write (default: print to stdout)")
+
+    bus = sub.add_parser("bus", help="emulated Dynamixel chains")
+    bus_sub = bus.add_subparsers(dest="bus_command", required=True)
+    serve = bus_sub.add_parser("serve", help="serve an emulated MX-64 chain on a pty until Ctrl-C")
+    serve.add_argument("--bus", type=Path, required=True, help="wiring file, e.g. bus/sim6.toml")
+    serve.add_argument("--link", type=Path, help="also publish the pty under this path (a symlink)")
+    serve.add_argument("--no-timing", action="store_true", help="answer instantly (no bus timing model)")
+
+    scan = sub.add_parser("scan", help="list every servo on a port (emulated or real), like a Wizard scan")
+    scan.add_argument("--port", required=True, help="serial port, e.g. /dev/ttyUSB0 or the emulator's pty")
+    scan.add_argument("--protocol", type=int, choices=(1, 2), default=2)
+    scan.add_argument("--baud", type=int, default=1_000_000)
+    scan.add_argument("--ids", default="0-252", help="Protocol 1.0 ID range to ping (default 0-252)")
 
     check = sub.add_parser("check", help="validate scenario files without running them")
     check.add_argument("scenarios", type=Path, nargs="+")
@@ -152,6 +168,83 @@ def _cmd_urdf(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bus(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from snake_hil.dynamixel.chain import TimingModel
+    from snake_hil.dynamixel.emulator import EmulatedBus
+    from snake_hil.dynamixel.wiring import load_wiring
+
+    wiring = load_wiring(args.bus)
+    bus = EmulatedBus(wiring, timing=TimingModel(enabled=not args.no_timing))
+    path = bus.start(symlink=args.link)
+    ids = ", ".join(f"{s.id}:{s.joint}" for s in wiring.servos)
+    print(f"emulated chain of {len(wiring.servos)} servos (Protocol {wiring.protocol}.0, {wiring.baud} bps, "
+          f"timing {'off' if args.no_timing else 'on'}) on {path}")
+    print(f"  servos {ids}")
+    print(f"  try: snake-hil scan --port {path} --protocol {wiring.protocol} --baud {wiring.baud}")
+    print("  Ctrl-C stops", flush=True)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        while not stop.wait(0.5):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        bus.stop()
+        print(f"stopped after {bus.chain.requests} requests ({bus.chain.bad_packets} bad packets)")
+    return 0
+
+
+def _parse_ids(text: str) -> list[int]:
+    ids: list[int] = []
+    for part in text.split(","):
+        low, _, high = part.partition("-")
+        ids.extend(range(int(low), int(high or low) + 1))
+    return ids
+
+
+def _cmd_scan(args: argparse.Namespace) -> int:
+    from dynamixel_sdk import COMM_SUCCESS, PacketHandler, PortHandler
+
+    from snake_hil.dynamixel.control_table import MODELS
+
+    port = PortHandler(args.port)
+    try:
+        opened = port.openPort() and port.setBaudRate(args.baud)
+    except Exception as err:  # pyserial raises SerialException for a missing or busy port
+        print(f"snake-hil: error: cannot open {args.port}: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    if not opened:
+        print(f"snake-hil: error: cannot open {args.port} at {args.baud} bps", file=sys.stderr)
+        return EXIT_USAGE
+    handler = PacketHandler(float(args.protocol))
+    found: dict[int, tuple[int, int]] = {}
+    try:
+        if args.protocol == 2:
+            replies, result = handler.broadcastPing(port)
+            if result == COMM_SUCCESS:
+                found = {i: (model, fw) for i, (model, fw) in replies.items()}
+        else:
+            for servo_id in _parse_ids(args.ids):
+                model, result, _ = handler.ping(port, servo_id)
+                if result == COMM_SUCCESS:
+                    firmware, _, _ = handler.read1ByteTxRx(port, servo_id, 2)
+                    found[servo_id] = (model, firmware)
+    finally:
+        port.closePort()
+    print(f"{args.port}: Protocol {args.protocol}.0 at {args.baud} bps: {len(found)} servo(s)")
+    if found:
+        print("  ID  model  name          firmware")
+        for servo_id in sorted(found):
+            model, firmware = found[servo_id]
+            name = MODELS[model].name if model in MODELS else "unknown"
+            print(f"{servo_id:>4}  {model:>5}  {name:<12}  {firmware:>8}")
+    return 0 if found else 1
+
+
 def _cmd_check(args: argparse.Namespace) -> int:
     from snake_hil.runner import prepare
 
@@ -166,10 +259,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
-    commands = {"run": _cmd_run, "plot": _cmd_plot, "modes": _cmd_modes, "check": _cmd_check, "urdf": _cmd_urdf}
+    commands = {"run": _cmd_run, "plot": _cmd_plot, "modes": _cmd_modes, "check": _cmd_check, "urdf": _cmd_urdf,
+                "bus": _cmd_bus, "scan": _cmd_scan}
     try:
         return commands[args.command](args)
-    except (ScenarioError, PlacementError) as err:
+    except (ScenarioError, PlacementError, WiringError) as err:
         print(f"snake-hil: error: {err}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -77,3 +77,35 @@ def test_urdf_command_matches_committed_file(tmp_path: Path) -> None:
     assert main(["urdf", "6", "--out", str(out)]) == 0
     assert out.read_text() == (SCENARIOS.parent / "urdf" / "snake6.urdf").read_text()
     assert main(["urdf", "1"]) == 2
+
+
+def test_bus_serve_and_scan_as_processes(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+    import time
+
+    link = tmp_path / "dxl"
+    serve = subprocess.Popen(
+        [sys.executable, "-m", "snake_hil.cli", "bus", "serve", "--bus", str(SCENARIOS.parent / "bus" / "sim6.toml"),
+         "--link", str(link)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 10
+        while not link.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert link.exists(), serve.stderr.read() if serve.poll() is not None else "no pty link"
+        scan = subprocess.run([sys.executable, "-m", "snake_hil.cli", "scan", "--port", str(link)],
+                              capture_output=True, text=True, timeout=30)
+        assert scan.returncode == 0, scan.stderr
+        assert "10 servo(s)" in scan.stdout
+        assert scan.stdout.count("MX-64(2.0)") == 10
+    finally:
+        serve.terminate()
+        out, _ = serve.communicate(timeout=10)
+    assert "stopped after" in out
+    assert not link.exists()  # the symlink is removed on exit
+
+
+def test_scan_of_a_missing_port_is_one_clear_line(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["scan", "--port", "/dev/does-not-exist"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("snake-hil: error: cannot open /dev/does-not-exist")

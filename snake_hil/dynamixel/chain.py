@@ -1,0 +1,262 @@
+"""A chain of emulated servos on one half-duplex link, with the bus timing of real MX-64s.
+
+:meth:`Chain.receive` takes the bytes the host wrote and returns the status packets the servos
+send back, each with the time at which its last byte is on the wire. Timing model (switchable):
+the request occupies the wire for its bytes x 10 bits / baud; each reply starts a processing
+delay plus the servo's Return Delay Time after the previous transmission ends and lasts its own
+bytes x 10 / baud. Chained SYNC_READ / BULK_READ replies follow the request's ID order; a servo
+that stays silent (missing, wrong baud, Status Return Level 0, fault) silences every later one,
+as on the real bus where each servo waits for its predecessor's status. Two servos with the same
+ID answer at once: their bytes collide (bitwise OR of the frames, each one byte time later than
+the previous, as real servos never start bit-aligned) and the host sees garbage.
+A servo answers only when its Baud Rate register matches the port's speed (within 3 %).
+Not modelled: bus arbitration glitches, FTDI latency timer, line noise (use the fault hooks).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from snake_hil.dynamixel.device import Mx64Device
+from snake_hil.dynamixel.protocol import BROADCAST_ID, BadPacket, Decoder, Instruction, Packet
+
+
+@dataclass(frozen=True)
+class TimingModel:
+    """How long the wire and the servos take; ``enabled=False`` answers instantly."""
+
+    enabled: bool = True
+    processing_delay: float = 50e-6  # s, from the end of the request (or predecessor) to RDT start
+    bits_per_byte: int = 10  # 8N1
+
+    def wire_time(self, nbytes: int, baud: int) -> float:
+        return nbytes * self.bits_per_byte / baud if self.enabled else 0.0
+
+
+@dataclass(frozen=True)
+class Reply:
+    """Bytes the chain sends and the time their last byte reaches the host."""
+
+    time: float
+    data: bytes
+    ids: tuple[int, ...] = ()
+
+
+ReplyFilter = Callable[[int, bytes], bytes | None]
+
+
+@dataclass
+class Chain:
+    """Every servo on one link, all speaking the same protocol."""
+
+    devices: list[Mx64Device]
+    protocol: int = 2
+    timing: TimingModel = field(default_factory=TimingModel)
+    #: the link's speed in bits per second (the pty's termios setting, or the in-process port's)
+    port_baud: int = 1_000_000
+    #: fault hook: called with (servo ID, status bytes); returns the bytes to send, or None to drop
+    reply_filter: ReplyFilter | None = None
+
+    def __post_init__(self) -> None:
+        if any(d.protocol != self.protocol for d in self.devices):
+            raise ValueError(f"every servo of a Protocol {self.protocol} chain must use that protocol")
+        self.decoder = Decoder(self.protocol)
+        self.requests = 0
+        self.bad_packets = 0
+        self._last_tick: float | None = None
+
+    # --- topology ----------------------------------------------------------------------------
+    def by_id(self, servo_id: int) -> list[Mx64Device]:
+        return [d for d in self.devices if d.id == servo_id]
+
+    def _hears(self, device: Mx64Device) -> bool:
+        return abs(device.baud - self.port_baud) <= 0.03 * self.port_baud
+
+    # --- time ----------------------------------------------------------------------------------
+    def tick(self, now: float, min_interval: float = 0.0) -> None:
+        """Advance standalone servos to ``now`` and run the bus watchdogs.
+
+        ``min_interval``: do nothing if the last tick is more recent than this (the pty link
+        ticks at most once a millisecond; the watchdog's resolution is 20 ms).
+        """
+        if self._last_tick is not None and now - self._last_tick < min_interval:
+            return
+        if self._last_tick is not None:
+            dt = max(0.0, now - self._last_tick)
+            for device in self.devices:
+                advance = getattr(device.backend, "advance", None)
+                if advance is not None:
+                    advance(dt)
+        self._last_tick = now
+        for device in self.devices:
+            device.check_watchdog(now)
+
+    # --- traffic -----------------------------------------------------------------------------
+    def receive(self, data: bytes, now: float) -> list[Reply]:
+        """Bytes written by the host at ``now`` -> status packets the chain sends back."""
+        replies: list[Reply] = []
+        cursor = now
+        for item in self.decoder.feed(data):
+            cursor += self.timing.wire_time(len(item.raw), self.port_baud)
+            if isinstance(item, BadPacket):
+                self.bad_packets += 1
+                cursor = self._bad_packet(item, cursor, replies)
+                continue
+            if item.error is not None:
+                continue  # a status packet on the bus (another master's echo): servos ignore it
+            self.requests += 1
+            cursor = self._dispatch(item, cursor, replies)
+        return replies
+
+    def _send(self, device: Mx64Device, status: bytes, cursor: float, replies: list[Reply]) -> tuple[float, bool]:
+        """Queue one servo's status after ``cursor``; returns (new cursor, sent)."""
+        start = cursor + (self.timing.processing_delay + device.return_delay if self.timing.enabled else 0.0)
+        if self.reply_filter is not None:
+            filtered = self.reply_filter(device.id, status)
+            if filtered is None:
+                return cursor, False
+            status = filtered
+        end = start + self.timing.wire_time(len(status), self.port_baud)
+        replies.append(Reply(end, status, (device.id,)))
+        return end, True
+
+    def _bad_packet(self, item: BadPacket, cursor: float, replies: list[Reply]) -> float:
+        from snake_hil.dynamixel.device import CRC_ERROR, P1_CHECKSUM
+
+        for device in self.by_id(item.id):
+            if device.config.reply_to_bad_crc and self._hears(device) and not device.silent:
+                code = CRC_ERROR if self.protocol == 2 else P1_CHECKSUM
+                cursor, _ = self._send(device, device.status(code), cursor, replies)
+        return cursor
+
+    def _unicast(self, packet: Packet, cursor: float, replies: list[Reply]) -> float:
+        targets = [d for d in self.by_id(packet.id) if self._hears(d)]
+        statuses = []
+        for device in targets:
+            device.last_contact = cursor
+            status = device.handle(packet.instruction or 0, packet.params, broadcast=False)
+            if status is not None and not device.silent:
+                statuses.append((device, status))
+        if len(statuses) == 1:
+            cursor, _ = self._send(statuses[0][0], statuses[0][1], cursor, replies)
+        elif len(statuses) > 1:  # duplicate IDs: the frames collide on the wire, never bit-aligned
+            length = max(len(s) for _, s in statuses) + len(statuses) - 1
+            garbage = bytearray(length)
+            for offset, (_, status) in enumerate(statuses):
+                for i, byte in enumerate(status):
+                    garbage[i + offset] |= byte
+            cursor, _ = self._send(statuses[0][0], bytes(garbage), cursor, replies)
+        return cursor
+
+    def _dispatch(self, packet: Packet, cursor: float, replies: list[Reply]) -> float:
+        instruction = packet.instruction
+        params = packet.params
+        p2 = self.protocol == 2
+        if instruction == Instruction.SYNC_READ and p2:
+            if len(params) < 5:
+                return cursor
+            address, length = params[0] | params[1] << 8, params[2] | params[3] << 8
+            return self._chained_read(list(params[4:]), [(address, length)] * (len(params) - 4), cursor, replies)
+        if instruction == Instruction.BULK_READ:
+            ids, spans = [], []
+            if p2:
+                for i in range(0, len(params) - 4, 5):
+                    ids.append(params[i])
+                    spans.append((params[i + 1] | params[i + 2] << 8, params[i + 3] | params[i + 4] << 8))
+            else:
+                body = params[1:] if params[:1] == b"\x00" else params
+                for i in range(0, len(body) - 2, 3):
+                    ids.append(body[i + 1])
+                    spans.append((body[i + 2], body[i]))
+            return self._chained_read(ids, spans, cursor, replies)
+        if instruction == Instruction.SYNC_WRITE:
+            head = 4 if p2 else 2
+            if len(params) < head:
+                return cursor
+            address = params[0] | (params[1] << 8 if p2 else 0)
+            length = (params[2] | params[3] << 8) if p2 else params[1]
+            stride = 1 + length
+            for i in range(head, len(params) - stride + 1, stride):
+                self._silent_write(params[i], address, params[i + 1 : i + stride], cursor)
+            return cursor
+        if instruction == Instruction.BULK_WRITE and p2:
+            i = 0
+            while i + 5 <= len(params):
+                servo_id = params[i]
+                address, length = params[i + 1] | params[i + 2] << 8, params[i + 3] | params[i + 4] << 8
+                self._silent_write(servo_id, address, params[i + 5 : i + 5 + length], cursor)
+                i += 5 + length
+            return cursor
+        if instruction in (Instruction.FAST_SYNC_READ, Instruction.FAST_BULK_READ) and p2:
+            if instruction == Instruction.FAST_SYNC_READ:
+                if len(params) < 5:
+                    return cursor
+                address, length = params[0] | params[1] << 8, params[2] | params[3] << 8
+                ids, spans = list(params[4:]), [(address, length)] * (len(params) - 4)
+            else:
+                ids = [params[i] for i in range(0, len(params) - 4, 5)]
+                spans = [(params[i + 1] | params[i + 2] << 8, params[i + 3] | params[i + 4] << 8)
+                         for i in range(0, len(params) - 4, 5)]
+            return self._fast_read(ids, spans, cursor, replies)
+        if packet.id == BROADCAST_ID:
+            for device in sorted(self.devices, key=lambda d: d.id):
+                if not self._hears(device):
+                    continue
+                device.last_contact = cursor
+                status = device.handle(instruction or 0, params, broadcast=True)
+                if status is not None and not device.silent:  # broadcast PING, in ID order
+                    cursor, _ = self._send(device, status, cursor, replies)
+            return cursor
+        return self._unicast(packet, cursor, replies)
+
+    def _fast_read(self, ids: list[int], spans: list[tuple[int, int]], cursor: float,
+                   replies: list[Reply]) -> float:
+        """FAST_SYNC_READ / FAST_BULK_READ: one status from ID 0xFE with a block per servo.
+
+        Each block is ERR, ID, data, CRC16 -- the running CRC of every byte before it, so the last
+        block's CRC is the packet's. Not byte-stuffed. Answered only if every listed servo has
+        ``fast_read`` enabled (MX(2.0) does not list the instruction); otherwise silence.
+        """
+        from snake_hil.dynamixel.protocol import HEADER2, crc16
+
+        devices = []
+        for servo_id in ids:
+            targets = [d for d in self.by_id(servo_id) if self._hears(d) and not d.silent]
+            if not targets or not targets[0].config.fast_read:
+                return cursor
+            devices.append(targets[0])
+        for device in devices:
+            device.last_contact = cursor
+        blocks_length = sum(4 + length for _, length in spans)
+        frame = bytearray(HEADER2 + bytes([BROADCAST_ID, (1 + blocks_length) & 0xFF, (1 + blocks_length) >> 8, 0x55]))
+        for device, (address, length) in zip(devices, spans, strict=True):
+            error, data = device.read(address, length)
+            alert = 0x80 if device.hardware_error else 0
+            frame += bytes([error | alert, device.id]) + data.ljust(length, b"\x00")
+            crc = crc16(bytes(frame))
+            frame += bytes([crc & 0xFF, crc >> 8])
+        cursor, _ = self._send(devices[0], bytes(frame), cursor, replies)
+        return cursor
+
+    def _silent_write(self, servo_id: int, address: int, data: bytes, cursor: float) -> None:
+        for device in self.by_id(servo_id):
+            if self._hears(device):
+                device.last_contact = cursor
+                device.write(address, data)
+
+    def _chained_read(self, ids: list[int], spans: list[tuple[int, int]], cursor: float,
+                      replies: list[Reply]) -> float:
+        for servo_id, (address, length) in zip(ids, spans, strict=True):
+            targets = [d for d in self.by_id(servo_id) if self._hears(d)]
+            for device in targets:
+                device.last_contact = cursor
+            answering = [d for d in targets if not d.silent and d.answers(Instruction.SYNC_READ)]
+            if not answering:
+                break  # the next servo waits for a status that never comes
+            device = answering[0]
+            error, data = device.read(address, length)
+            cursor, sent = self._send(device, device.status(error, data), cursor, replies)
+            if not sent:
+                break
+        return cursor

@@ -1,0 +1,136 @@
+"""Bus wiring files (``bus/*.toml``): which servo drives which joint, for the emulator and the robot.
+
+::
+
+    spec = 1
+    port = "/dev/ttyUSB0"       # or a pty path; the emulator ignores it
+    baud = 1000000
+    protocol = 2
+    [[servo]]
+    id = 1
+    model = 311                 # 311 = MX-64 2.0 firmware, 310 = MX-64 Protocol 1.0
+    joint = "yaw1"              # yaw1..yaw{n-1}, pitch2..pitch{n}
+    direction = 1               # +1 or -1: joint angle sign relative to the servo's
+    zero_offset = 2048          # raw position at joint angle 0
+
+The same file configures the controller's chain client and the emulated chain, so "swap the
+port" stays true. Unknown keys, wrong types and bad values raise :class:`WiringError` naming the
+file, the key and the value.
+"""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from snake_hil.dynamixel.control_table import MODELS
+
+SPEC_VERSION = 1
+_JOINT = re.compile(r"^(yaw[1-9][0-9]*|pitch[2-9][0-9]*|pitch1[0-9]+)$")
+
+
+class WiringError(ValueError):
+    """A wiring file cannot be used; the message names the file, key and value."""
+
+
+@dataclass(frozen=True)
+class ServoWiring:
+    id: int
+    model: int
+    joint: str
+    direction: int = 1
+    zero_offset: int = 2048
+
+
+@dataclass(frozen=True)
+class BusWiring:
+    port: str
+    baud: int
+    protocol: int
+    servos: tuple[ServoWiring, ...]
+    source: str = ""
+
+    def by_joint(self, joint: str) -> ServoWiring:
+        for servo in self.servos:
+            if servo.joint == joint:
+                return servo
+        raise KeyError(f"{self.source}: no servo drives joint {joint!r}")
+
+
+_TOP = {"spec": int, "port": str, "baud": int, "protocol": int, "servo": list}
+_SERVO = {"id": int, "model": int, "joint": str, "direction": int, "zero_offset": int}
+BAUDS = (9600, 57600, 115200, 1_000_000, 2_000_000, 3_000_000, 4_000_000)
+
+
+def _typed(file: str, where: str, key: str, value: Any, kind: type) -> Any:
+    if kind is int and (isinstance(value, bool) or not isinstance(value, int)):
+        raise WiringError(f"{file}: {where}{key} = {value!r}: must be an integer")
+    if kind is not int and not isinstance(value, kind):
+        raise WiringError(f"{file}: {where}{key} = {value!r}: must be a {kind.__name__}")
+    return value
+
+
+def wiring_from_dict(data: dict[str, Any], file: str = "<wiring>") -> BusWiring:
+    for key, value in data.items():
+        if key not in _TOP:
+            raise WiringError(f"{file}: unknown key {key!r} (= {value!r}); known keys: {', '.join(_TOP)}")
+        _typed(file, "", key, value, _TOP[key])
+    if data.get("spec") != SPEC_VERSION:
+        raise WiringError(f"{file}: spec = {data.get('spec')!r}: this version reads spec = {SPEC_VERSION}")
+    for key in ("port", "baud", "protocol", "servo"):
+        if key not in data:
+            raise WiringError(f"{file}: missing key {key!r}")
+    protocol = data["protocol"]
+    if protocol not in (1, 2):
+        raise WiringError(f"{file}: protocol = {protocol!r}: must be 1 or 2")
+    if data["baud"] not in BAUDS:
+        raise WiringError(f"{file}: baud = {data['baud']!r}: must be one of {list(BAUDS)}")
+    servos = []
+    for index, table in enumerate(data["servo"]):
+        where = f"[[servo]] #{index + 1} "
+        if not isinstance(table, dict):
+            raise WiringError(f"{file}: {where}must be a table")
+        for key, value in table.items():
+            if key not in _SERVO:
+                raise WiringError(f"{file}: {where}unknown key {key!r} (= {value!r}); known keys: {', '.join(_SERVO)}")
+            _typed(file, where, key, value, _SERVO[key])
+        for key in ("id", "model", "joint"):
+            if key not in table:
+                raise WiringError(f"{file}: {where}missing key {key!r}")
+        servo = ServoWiring(**table)
+        limit = 252 if protocol == 2 else 253
+        if not 0 <= servo.id <= limit:
+            raise WiringError(f"{file}: {where}id = {servo.id}: must be 0..{limit}")
+        if servo.model not in MODELS:
+            raise WiringError(f"{file}: {where}model = {servo.model}: known models {sorted(MODELS)} (MX-64 2.0 / 1.0)")
+        if MODELS[servo.model].protocol != protocol:
+            raise WiringError(f"{file}: {where}model = {servo.model}: speaks Protocol {MODELS[servo.model].protocol}, "
+                              f"the bus is Protocol {protocol}")
+        if servo.direction not in (1, -1):
+            raise WiringError(f"{file}: {where}direction = {servo.direction}: must be 1 or -1")
+        if not _JOINT.match(servo.joint):
+            raise WiringError(f"{file}: {where}joint = {servo.joint!r}: must be yaw<i> or pitch<i>")
+        if not 0 <= servo.zero_offset <= 4095:
+            raise WiringError(f"{file}: {where}zero_offset = {servo.zero_offset}: must be 0..4095")
+        servos.append(servo)
+    ids = [s.id for s in servos]
+    if len(set(ids)) != len(ids):
+        raise WiringError(f"{file}: servo ids {ids}: every id must be unique")
+    joints = [s.joint for s in servos]
+    if len(set(joints)) != len(joints):
+        raise WiringError(f"{file}: joints {joints}: every joint must appear once")
+    return BusWiring(data["port"], data["baud"], protocol, tuple(servos), file)
+
+
+def load_wiring(path: str | Path) -> BusWiring:
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as err:
+        raise WiringError(f"{path}: cannot read wiring file ({err.strerror})") from None
+    except tomllib.TOMLDecodeError as err:
+        raise WiringError(f"{path}: not valid TOML: {err}") from None
+    return wiring_from_dict(data, str(path))
