@@ -15,11 +15,14 @@ Not modelled: bus arbitration glitches, FTDI latency timer, line noise (use the 
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from snake_hil.dynamixel.device import Mx64Device
 from snake_hil.dynamixel.protocol import BROADCAST_ID, BadPacket, Decoder, Instruction, Packet
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -64,6 +67,7 @@ class Chain:
         self.decoder = Decoder(self.protocol)
         self.requests = 0
         self.bad_packets = 0
+        self.internal_errors = 0
         self._last_tick: float | None = None
 
     # --- topology ----------------------------------------------------------------------------
@@ -106,7 +110,11 @@ class Chain:
             if item.error is not None:
                 continue  # a status packet on the bus (another master's echo): servos ignore it
             self.requests += 1
-            cursor = self._dispatch(item, cursor, replies)
+            try:
+                cursor = self._dispatch(item, cursor, replies)
+            except Exception:  # a malformed request must never take the bus down
+                self.internal_errors += 1
+                log.exception("chain: error while handling %r", item)
         return replies
 
     def _send(self, device: Mx64Device, status: bytes, cursor: float, replies: list[Reply]) -> tuple[float, bool]:
@@ -221,6 +229,8 @@ class Chain:
         from snake_hil.dynamixel.protocol import HEADER2, crc16
 
         devices = []
+        if not ids:
+            return cursor
         for servo_id in ids:
             targets = [d for d in self.by_id(servo_id) if self._hears(d) and not d.silent]
             if not targets or not targets[0].config.fast_read:

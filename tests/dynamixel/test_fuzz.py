@@ -48,6 +48,7 @@ def test_chain_survives_random_and_mutated_packets(seed: int, protocol: int) -> 
         bus.chain.receive(stream[position : position + step], 0.0)
         position += step
     _fed[protocol] += PACKETS_PER_EXAMPLE
+    assert bus.chain.internal_errors == 0, "a request raised inside the chain (see the log)"
     # afterwards every servo still answers a clean ping at its current ID and baud (the random but
     # valid WRITEs in the stream may have changed both, as they would on a real servo)
     encode = encode_instruction2 if protocol == 2 else encode_instruction1
