@@ -6,7 +6,8 @@
 2. Sync write (Goal Velocity, 4 B) + sync read (Present Velocity + Position, 8 B) cycles per
    second for 10 and 14 servos with timing off, and with timing on beside the limit computed from
    the byte counts at 1 Mbps (10 bits a byte, plus Return Delay Time and 50 us processing per
-   reply). Target >= 90 % of that limit.
+   reply). Target >= 90 % of that limit. Measured with the emulator as a thread of this process and
+   in its own process (``snake-hil bus serve``, as in a real HIL run: no shared interpreter lock).
 Usage: python benchmarks/bus.py [--seconds 2]
 """
 
@@ -16,9 +17,13 @@ import argparse
 import os
 import select
 import statistics
+import subprocess
+import sys
+import tempfile
 import threading
 import time
 import tty
+from pathlib import Path
 
 from dynamixel_sdk import COMM_SUCCESS, GroupSyncRead, GroupSyncWrite, PacketHandler, PortHandler
 
@@ -106,35 +111,67 @@ def cycle_limit(servos: int, rdt_units: int) -> float:
     return 1.0 / cycle
 
 
-def cycle_benchmark(servos: int, timing_on: bool, rdt_units: int, seconds: float) -> float:
+def _cycles(path: str, servos: int, rdt_units: int, seconds: float) -> tuple[float, dict[int, int]]:
+    """Set Return Delay Time and velocity mode over the bus (as a controller's start-up does),
+    then run sync write + sync read cycles for ``seconds``."""
+    port = PortHandler(path)
+    port.openPort()
+    port.setBaudRate(BAUD)
+    handler = PacketHandler(2.0)
+    ids = list(range(1, servos + 1))
+    for servo_id in ids:
+        handler.write1ByteTxRx(port, servo_id, 9, rdt_units)
+        handler.write1ByteTxRx(port, servo_id, 11, 1)
+    write = GroupSyncWrite(port, handler, 104, 4)
+    read = GroupSyncRead(port, handler, 128, 8)
+    for servo_id in ids:
+        write.addParam(servo_id, [10, 0, 0, 0])
+        read.addParam(servo_id)
+    failures: dict[int, int] = {}
+
+    def cycle() -> None:
+        for result in (write.txPacket(), read.txRxPacket()):
+            if result != COMM_SUCCESS:
+                failures[result] = failures.get(result, 0) + 1
+
+    cycles = rate(cycle, seconds)
+    port.closePort()
+    return cycles, failures
+
+
+def cycle_benchmark(servos: int, timing_on: bool, rdt_units: int, seconds: float, separate: bool) -> float:
+    """Emulator in a thread of this process, or in its own process as in a real HIL run."""
     n = servos // 2 + 1
-    with EmulatedBus(default_wiring(n), timing=TimingModel(enabled=timing_on)) as bus:
-        for device in bus.devices:
-            device.memory.set("Return Delay Time", rdt_units)
-            device.memory.set("Operating Mode", 1)
-        port = PortHandler(bus.port)
-        port.openPort()
-        port.setBaudRate(BAUD)
-        handler = PacketHandler(2.0)
-        ids = [d.id for d in bus.devices][:servos]
-        write = GroupSyncWrite(port, handler, 104, 4)
-        read = GroupSyncRead(port, handler, 128, 8)
-        for servo_id in ids:
-            write.addParam(servo_id, [10, 0, 0, 0])
-            read.addParam(servo_id)
-
-        failures: dict[int, int] = {}
-
-        def cycle() -> None:
-            for result in (write.txPacket(), read.txRxPacket()):
-                if result != COMM_SUCCESS:
-                    failures[result] = failures.get(result, 0) + 1
-
-        cycles = rate(cycle, seconds)
-        port.closePort()
+    if not separate:
+        with EmulatedBus(default_wiring(n), timing=TimingModel(enabled=timing_on)) as bus:
+            cycles, failures = _cycles(bus.port, servos, rdt_units, seconds)
+    else:
+        with tempfile.TemporaryDirectory() as tmp:
+            wiring = Path(tmp) / "bus.toml"
+            _write_wiring(wiring, n)
+            link = Path(tmp) / "dxl"
+            command = [sys.executable, "-m", "snake_hil.cli", "bus", "serve", "--bus", str(wiring), "--link", str(link)]
+            if not timing_on:
+                command.append("--no-timing")
+            server = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            try:
+                deadline = time.monotonic() + 15
+                while not link.exists() and time.monotonic() < deadline:
+                    time.sleep(0.05)
+                cycles, failures = _cycles(str(link), servos, rdt_units, seconds)
+            finally:
+                server.terminate()
+                server.wait(timeout=10)
     if failures:
         print(f"    {servos} servos, timing {'on' if timing_on else 'off'}: failed exchanges {failures}")
     return cycles
+
+
+def _write_wiring(path: Path, n: int) -> None:
+    lines = ["spec = 1", 'port = "sim"', f"baud = {BAUD}", "protocol = 2"]
+    for servo in default_wiring(n).servos:
+        lines += ["[[servo]]", f"id = {servo.id}", "model = 311", f'joint = "{servo.joint}"']
+    path.write_text("\n".join(lines) + "\n")
 
 
 def main() -> None:
@@ -142,15 +179,18 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=2.0)
     args = parser.parse_args()
     ping_benchmark(args.seconds)
-    for servos in (10, 14):
-        off = cycle_benchmark(servos, False, 0, args.seconds)
-        print(f"{servos} servos, timing off: {off:.0f} cycles/s (sync write + sync read)")
-        for rdt in (0, 250):
-            on = cycle_benchmark(servos, True, rdt, args.seconds)
-            limit = cycle_limit(servos, rdt)
-            share = on / limit
-            print(f"{servos} servos, timing on, Return Delay Time {rdt * 2} us: {on:.0f} cycles/s vs wire limit "
-                  f"{limit:.0f} -> {100 * share:.0f} % (target >= 90 %: {'met' if share >= 0.9 else 'MISSED'})")
+    for separate in (False, True):
+        where = "emulator in its own process" if separate else "emulator thread in this process"
+        print(f"-- {where}")
+        for servos in (10, 14):
+            off = cycle_benchmark(servos, False, 0, args.seconds, separate)
+            print(f"{servos} servos, timing off: {off:.0f} cycles/s (sync write + sync read)")
+            for rdt in (0, 250):
+                on = cycle_benchmark(servos, True, rdt, args.seconds, separate)
+                limit = cycle_limit(servos, rdt)
+                share = on / limit
+                print(f"{servos} servos, timing on, Return Delay Time {rdt * 2} us: {on:.0f} cycles/s vs wire limit "
+                      f"{limit:.0f} -> {100 * share:.0f} % (target >= 90 %: {'met' if share >= 0.9 else 'MISSED'})")
 
 
 if __name__ == "__main__":
