@@ -7,6 +7,7 @@ Usage::
     snake-hil urdf N [--out FILE]
     snake-hil bus serve --bus bus/sim6.toml [--link PATH] [--no-timing]
     snake-hil scan --port P [--protocol 1|2] [--baud B]
+    snake-hil mocap serve [--rate HZ] [--path circle|serpenoid|static] [--version 4.0] [--multicast]
     snake-hil modes N [--lift-limit]
     snake-hil check SCENARIO.toml [...]
 
@@ -73,6 +74,19 @@ def _parser() -> argparse.ArgumentParser:
     scan.add_argument("--protocol", type=int, choices=(1, 2), default=2)
     scan.add_argument("--baud", type=int, default=1_000_000)
     scan.add_argument("--ids", default="0-252", help="Protocol 1.0 ID range to ping (default 0-252)")
+
+    mocap = sub.add_parser("mocap", help="emulated OptiTrack Motive (NatNet)")
+    mocap_sub = mocap.add_subparsers(dest="mocap_command", required=True)
+    mserve = mocap_sub.add_parser("serve", help="stream a scripted head pose over NatNet until Ctrl-C")
+    mserve.add_argument("--rate", type=float, default=120.0, help="frames per second (default 120)")
+    mserve.add_argument("--path", choices=("circle", "serpenoid", "static"), default="circle")
+    mserve.add_argument("--speed", type=float, default=0.05, help="head speed along the path [m/s]")
+    mserve.add_argument("--version", default="4.0", help="NatNet version: 3.1, 4.0 or 4.1")
+    mserve.add_argument("--multicast", action="store_true", help="stream to 239.255.42.99 on loopback")
+    mserve.add_argument("--up", choices=("y", "z"), default="y", help="up axis of the stream (Motive default y)")
+    mserve.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback)")
+    mserve.add_argument("--command-port", type=int, default=1510)
+    mserve.add_argument("--data-port", type=int, default=1511)
 
     check = sub.add_parser("check", help="validate scenario files without running them")
     check.add_argument("scenarios", type=Path, nargs="+")
@@ -198,6 +212,44 @@ def _cmd_bus(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_mocap(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from snake_hil.config import ConfigError
+    from snake_hil.mocap.server import MocapConfig, NatNetServer
+    from snake_hil.mocap.sources import ScriptedPose
+
+    try:
+        config = MocapConfig(host=args.host, command_port=args.command_port, data_port=args.data_port,
+                             multicast=args.multicast, version=args.version, rate=args.rate, up_axis=args.up)
+    except ConfigError as err:
+        print(f"snake-hil: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        server = NatNetServer(config, ScriptedPose(args.path, speed=args.speed))
+    except OSError as err:
+        print(f"snake-hil: error: cannot bind {args.host}:{args.command_port}/{args.data_port}: {err.strerror}",
+              file=sys.stderr)
+        return EXIT_USAGE
+    server.start()
+    mode = f"multicast {config.multicast_group}:{config.data_port}" if args.multicast else "unicast"
+    print(f"NatNet {args.version} server on {args.host} (command {server.command_port}, data {server.data_port}, "
+          f"{mode}), {args.rate:g} Hz, {args.path} path, {args.up.upper()}-up")
+    print("  rigid body 1 'snake_head'; Ctrl-C stops", flush=True)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        while not stop.wait(0.5):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.stop()
+        print(f"stopped after {server.stats.frames_sent} frames to {len(server.stats.clients)} client(s)")
+    return 0
+
+
 def _parse_ids(text: str) -> list[int]:
     ids: list[int] = []
     for part in text.split(","):
@@ -260,7 +312,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     commands = {"run": _cmd_run, "plot": _cmd_plot, "modes": _cmd_modes, "check": _cmd_check, "urdf": _cmd_urdf,
-                "bus": _cmd_bus, "scan": _cmd_scan}
+                "bus": _cmd_bus, "scan": _cmd_scan, "mocap": _cmd_mocap}
     try:
         return commands[args.command](args)
     except (ScenarioError, PlacementError, WiringError) as err:

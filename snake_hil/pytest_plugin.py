@@ -9,6 +9,11 @@ Fixtures:
 - ``dxl_port``: just a port path -- the emulator's, or the real chain's when the environment
   variable ``SNAKE_HIL_PORT`` names one (then the test is marked ``hardware``).
 
+- ``natnet_server``: an emulated Motive host streaming a scripted head pose on loopback
+  (ephemeral ports). ``natnet_server.command_port`` / ``.data_port`` for the client;
+  ``natnet_server.pose.set_pose((x, y, theta))``, ``.drop_frames(n)``, ``.set_tracking(False)``,
+  ``.set_noise(position, yaw)``. Configure with ``@pytest.mark.snake_hil_mocap(rate=240, version="4.1")``.
+
 Choose the chain with ``@pytest.mark.snake_hil_bus(wiring="bus/sim8.toml")`` or
 ``@pytest.mark.snake_hil_bus(n=8, protocol=1, timing=False)``; the default is the n = 6 chain of
 ``bus/sim6.toml`` (Protocol 2.0, 1 Mbps, bus timing on).
@@ -31,6 +36,7 @@ def pytest_configure(config: pytest.Config) -> None:
         "markers", "snake_hil_bus(wiring=None, n=6, protocol=2, timing=True): emulated Dynamixel chain for dxl_bus"
     )
     config.addinivalue_line("markers", "hardware: runs against a physical chain (SNAKE_HIL_PORT)")
+    config.addinivalue_line("markers", "snake_hil_mocap(**MocapConfig fields, path='static'): emulated NatNet server")
 
 
 def _bus_for(request: pytest.FixtureRequest) -> EmulatedBus:
@@ -67,3 +73,21 @@ def dxl_port(request: pytest.FixtureRequest) -> Iterator[str]:
         yield bus.port
     finally:
         bus.stop()
+
+
+@pytest.fixture
+def natnet_server(request: pytest.FixtureRequest) -> Iterator[object]:
+    """An emulated NatNet server with a scripted pose; stopped (thread joined, sockets closed) after."""
+    from snake_hil.mocap.server import MocapConfig, NatNetServer
+    from snake_hil.mocap.sources import ScriptedPose
+
+    marker = request.node.get_closest_marker("snake_hil_mocap")
+    options = dict(marker.kwargs) if marker else {}
+    path = options.pop("path", "static")
+    pose = ScriptedPose(path)
+    server = NatNetServer(MocapConfig(command_port=0, data_port=0, **options), pose).start()
+    server.pose = pose  # type: ignore[attr-defined]
+    try:
+        yield server
+    finally:
+        server.stop()

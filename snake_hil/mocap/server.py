@@ -1,0 +1,340 @@
+"""A NatNet server that streams the snake's head as one rigid body, like OptiTrack Motive.
+
+Sockets: command (default 1510) and data (default 1511), bound to 127.0.0.1 unless configured
+otherwise. Unicast: a client's NAT_CONNECT registers the datagram's source endpoint; SERVERINFO
+and command replies go there from the command socket, frames from the data socket (as libNatNet
+requires). Multicast: frames go to 239.255.42.99 on the loopback interface (TTL 1). No frame is
+sent before a handshake: in multicast, streaming starts with the first NAT_CONNECT.
+
+Realism (each configurable, seeded): frame rate; latency = OptiTrack's camera latency at that
+rate plus software time (frames are sampled at mid-exposure and sent that much later, with
+consistent high-resolution stamps); Gaussian position and yaw noise; random dropouts and scripted
+ones (tracking-valid cleared, last pose held); Y-up or Z-up; a rigid-body pivot offset from the
+head tip. Requests: FrameRate, UnitsToMillimeters, CurrentMode; others -> UNRECOGNIZED.
+Keepalives are ignored, echo requests answered; malformed datagrams are counted and dropped.
+Not modelled: markers, skeletons, several rigid bodies, Motive's discovery broadcast.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import select
+import socket
+import struct
+import threading
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from snake_hil.clock import Clock, WallClock
+from snake_hil.config import ConfigError, require_choice, require_positive
+from snake_hil.mocap import natnet
+from snake_hil.model.frames import UP_AXES, pivot_from_tip, quat_multiply, to_stream, yaw_quaternion
+from snake_hil.model.geometry import FloatArray
+
+log = logging.getLogger(__name__)
+
+#: a pose source: time [s] -> (head tip position (3,), orientation (x, y, z, w)) in the world (z up)
+PoseSource = Callable[[float], tuple[FloatArray, FloatArray]]
+
+CLOCK_FREQUENCY = 10_000_000  # high-resolution ticks per second
+
+
+def camera_latency(rate: float) -> float:
+    """OptiTrack's camera latency at a frame rate (latency-measurements table)."""
+    if rate <= 180:
+        return 5.56e-3
+    if rate <= 240:
+        return 4.17e-3
+    if rate <= 360:
+        return 2.78e-3
+    if rate <= 500:
+        return 2.0e-3
+    return 1.0e-3
+
+
+@dataclass(frozen=True)
+class MocapConfig:
+    """The emulated Motive host and its measurement quality."""
+
+    host: str = "127.0.0.1"
+    command_port: int = natnet.COMMAND_PORT
+    data_port: int = natnet.DATA_PORT
+    multicast: bool = False
+    multicast_group: str = natnet.MULTICAST_GROUP
+    version: str = "4.0"
+    #: frames per second
+    rate: float = 120.0
+    #: capture to transmission [s]; unset = camera latency at the rate + 1 ms software
+    latency: float | None = None
+    #: Gaussian noise: position sigma [m], yaw sigma [rad]
+    position_noise: float = 5e-5
+    yaw_noise: float = math.radians(0.05)
+    #: probability that a frame is a dropout (tracking valid cleared, last pose held)
+    dropout_probability: float = 0.0
+    up_axis: str = "y"
+    #: rigid-body pivot in the head link's frame (x forward, y left, z up) [m]
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rigid_body_id: int = 1
+    rigid_body_name: str = "snake_head"
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        require_positive(self, "rate")
+        require_choice(self, "up_axis", UP_AXES)
+        try:
+            natnet.parse_version(self.version)
+        except ValueError as err:
+            raise ConfigError("version", self.version, str(err)) from None
+        for name in ("position_noise", "yaw_noise"):
+            if getattr(self, name) < 0:
+                raise ConfigError(name, getattr(self, name), "must be >= 0")
+        if not 0 <= self.dropout_probability < 1:
+            raise ConfigError("dropout_probability", self.dropout_probability, "must be in [0, 1)")
+        if self.latency is not None and self.latency < 0:
+            raise ConfigError("latency", self.latency, "must be >= 0")
+
+    @property
+    def protocol_version(self) -> tuple[int, int]:
+        return natnet.parse_version(self.version)
+
+    @property
+    def total_latency(self) -> float:
+        return self.latency if self.latency is not None else camera_latency(self.rate) + 1e-3
+
+
+@dataclass
+class _Pending:
+    send_time: float
+    packet: bytes
+
+
+@dataclass
+class ServerStats:
+    frames_sent: int = 0
+    malformed: int = 0
+    keepalives: int = 0
+    requests: int = 0
+    clients: list[tuple[str, int]] = field(default_factory=list)
+
+
+class NatNetServer:
+    """Streams the head pose from ``pose_source`` until stopped; thread-safe handle methods."""
+
+    def __init__(self, config: MocapConfig, pose_source: PoseSource, clock: Clock | None = None) -> None:
+        self.config = config
+        self.pose_source = pose_source
+        self.clock = clock or WallClock()
+        self.version = config.protocol_version
+        self.stats = ServerStats()
+        self._rng = np.random.default_rng(config.seed)
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._clients: set[tuple[str, int]] = set()
+        self._scripted_drops = 0
+        self._forced_invalid = False
+        self._held: tuple[FloatArray, FloatArray] | None = None
+        self._pending: deque[_Pending] = deque()
+        self._frame = 0
+        self._start = 0.0
+        #: clock time at which each recent frame's pose was sampled (mid-exposure), by frame number
+        self.capture_times: dict[int, float] = {}
+        self.command = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.command.bind((config.host, config.command_port))
+        self.data.bind((config.host, config.data_port if not config.multicast else 0))
+        if config.multicast:
+            self.data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(config.host))
+            self.data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+            self.data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 1)
+
+    # --- lifecycle ---------------------------------------------------------------------------
+    @property
+    def command_port(self) -> int:
+        return int(self.command.getsockname()[1])
+
+    @property
+    def data_port(self) -> int:
+        """The port frames are addressed to (the multicast port, or our data socket's)."""
+        return self.config.data_port if self.config.multicast else int(self.data.getsockname()[1])
+
+    def start(self) -> NatNetServer:
+        self._start = self.clock.now()
+        self._thread = threading.Thread(target=self._serve, name="natnet-server", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        self.command.close()
+        self.data.close()
+
+    def __enter__(self) -> NatNetServer:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # --- handle for tests and fault injection ---------------------------------------------------
+    def drop_frames(self, count: int) -> None:
+        """The next ``count`` frames report the body as not tracked (last pose held)."""
+        with self._lock:
+            self._scripted_drops += count
+
+    def set_tracking(self, valid: bool) -> None:
+        """Lose (False) or regain (True) the rigid body until told otherwise."""
+        with self._lock:
+            self._forced_invalid = not valid
+
+    def set_noise(self, position: float, yaw: float) -> None:
+        with self._lock:
+            self.config = _replace(self.config, position_noise=position, yaw_noise=yaw)
+
+    # --- serving ---------------------------------------------------------------------------
+    def _serve(self) -> None:
+        period = 1.0 / self.config.rate
+        next_capture = self._start
+        while not self._stop.is_set():
+            now = self.clock.now()
+            wait = next_capture - now
+            if self._pending:
+                wait = min(wait, self._pending[0].send_time - now)
+            try:
+                ready, _, _ = select.select([self.command, self.data], [], [], max(0.0, min(wait, 0.05)))
+            except (OSError, ValueError):
+                return
+            for sock in ready:
+                self._receive(sock)
+            now = self.clock.now()
+            if now >= next_capture:
+                if self._streaming():
+                    self._capture(next_capture)
+                next_capture += period
+                if now - next_capture > 10 * period:  # fell far behind (paused): resynchronise
+                    next_capture = now
+            while self._pending and self._pending[0].send_time <= self.clock.now():
+                self._send_frame(self._pending.popleft().packet)
+
+    def _streaming(self) -> bool:
+        return bool(self._clients)
+
+    def _receive(self, sock: socket.socket) -> None:
+        try:
+            data, address = sock.recvfrom(65536)
+        except OSError:
+            return
+        try:
+            self._handle(sock, data, address)
+        except Exception:  # a malformed datagram must never stop the server
+            self.stats.malformed += 1
+            log.exception("natnet server: error handling a datagram from %s", address)
+
+    def _reply(self, packet: bytes, address: tuple[str, int]) -> None:
+        try:
+            self.command.sendto(packet, address)
+        except OSError as err:
+            log.warning("natnet server: cannot reply to %s: %s", address, err)
+
+    def _handle(self, sock: socket.socket, data: bytes, address: tuple[str, int]) -> None:
+        parsed = natnet.parse_header(data)
+        if parsed is None:
+            self.stats.malformed += 1
+            return
+        message, payload = parsed
+        if message == natnet.Message.KEEPALIVE:
+            self.stats.keepalives += 1
+            return
+        self.stats.requests += 1
+        if message == natnet.Message.CONNECT:
+            self._clients.add(address)
+            self.stats.clients = sorted(self._clients)
+            self._reply(natnet.server_info(self.version, CLOCK_FREQUENCY, self.data_port, self.config.multicast,
+                                           self.config.multicast_group), address)
+        elif message == natnet.Message.DISCONNECT:
+            self._clients.discard(address)
+            self.stats.clients = sorted(self._clients)
+        elif message == natnet.Message.REQUEST_MODELDEF:
+            body = natnet.RigidBodyDefinition(self.config.rigid_body_id, self.config.rigid_body_name)
+            self._reply(natnet.model_definitions(self.version, (body,)), address)
+        elif message == natnet.Message.REQUEST:
+            self._reply(self._answer(natnet.command_string(payload)), address)
+        elif message == natnet.Message.ECHOREQUEST:
+            self._reply(natnet.echo_response(payload, self._ticks(self.clock.now())), address)
+        else:
+            self.stats.malformed += 1  # unknown or server-side message IDs are not requests
+
+    def _answer(self, command: str) -> bytes:
+        name = command.split(",", 1)[0].strip().lower()
+        if name == "framerate":
+            return natnet.response(float(self.config.rate))
+        if name == "unitstomillimeters":
+            return natnet.response(1000.0)
+        if name == "currentmode":
+            return natnet.response(0)  # live
+        return natnet.unrecognized()
+
+    def _ticks(self, t: float) -> int:
+        return max(0, round(t * CLOCK_FREQUENCY))
+
+    def _capture(self, capture_time: float) -> None:
+        cfg = self.config
+        tip, quaternion = self.pose_source(capture_time - self._start)
+        with self._lock:
+            drop = self._forced_invalid or self._scripted_drops > 0 or self._rng.random() < cfg.dropout_probability
+            if self._scripted_drops > 0:
+                self._scripted_drops -= 1
+            position_noise, yaw_noise = cfg.position_noise, cfg.yaw_noise
+        if drop and self._held is not None:
+            position, q = self._held
+            valid = False
+        else:
+            q = quat_multiply(yaw_quaternion(float(self._rng.normal(0.0, yaw_noise))) if yaw_noise else
+                              np.array([0.0, 0.0, 0.0, 1.0]), np.asarray(quaternion, dtype=float))
+            pivot = pivot_from_tip(np.asarray(tip, dtype=float), q, np.asarray(cfg.offset, dtype=float))
+            position = pivot + self._rng.normal(0.0, position_noise, 3) if position_noise else pivot
+            valid = not drop
+            if valid:
+                self._held = (position, q)
+        stream_position, stream_quaternion = to_stream(position, q, cfg.up_axis)
+        body = natnet.RigidBodySample(cfg.rigid_body_id, tuple(float(v) for v in stream_position),  # type: ignore[arg-type]
+                                      tuple(float(v) for v in stream_quaternion), tracking_valid=valid)  # type: ignore[arg-type]
+        send_time = capture_time + cfg.total_latency
+        stamps = natnet.FrameStamps(
+            timestamp=self._frame / cfg.rate,
+            mid_exposure=self._ticks(capture_time),
+            data_received=self._ticks(capture_time + camera_latency(cfg.rate)),
+            transmit=self._ticks(send_time),
+        )
+        packet = natnet.frame_of_data(self.version, self._frame, (body,), stamps)
+        self.capture_times[self._frame] = capture_time
+        self.capture_times.pop(self._frame - 100_000, None)
+        self._frame += 1
+        self._pending.append(_Pending(send_time, packet))
+
+    def _send_frame(self, packet: bytes) -> None:
+        cfg = self.config
+        targets = [(cfg.multicast_group, cfg.data_port)] if cfg.multicast else list(self._clients)
+        for target in targets:
+            try:
+                self.data.sendto(packet, target)
+            except OSError as err:
+                log.warning("natnet server: cannot send a frame to %s: %s", target, err)
+        self.stats.frames_sent += 1
+
+
+def _replace(config: MocapConfig, **changes: object) -> MocapConfig:
+    import dataclasses
+
+    return dataclasses.replace(config, **changes)  # type: ignore[arg-type]
+
+
+def frame_number_of(packet: bytes) -> int:
+    """The frame number of a NAT_FRAMEOFDATA datagram (for diagnostics)."""
+    return int(struct.unpack_from("<i", packet, 4)[0])
