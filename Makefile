@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/snake-hil run scenarios/paper_n6_case2.toml --mode kinematic --out runs
+	$(BIN)/snake-hil hil scenarios/paper_n6_case2.toml --out runs
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

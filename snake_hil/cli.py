@@ -18,17 +18,20 @@ problem and exit with status 2 before anything runs.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from snake_hil.dynamixel.wiring import WiringError
 from snake_hil.reference.placement import PlacementError
+from snake_hil.rig.chain import ChainError
 from snake_hil.scenario import ScenarioError, load_scenario
+from snake_hil.wiring import WiringError
 
-RUN_MODES = ("kinematic", "direct")
+RUN_MODES = ("kinematic", "direct", "lockstep", "realtime", "robot")
 EXIT_USAGE = 2
 
 
@@ -42,9 +45,16 @@ def _parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="run a scenario and write a run folder")
     run.add_argument("scenario", type=Path, help="scenario TOML file (see scenarios/)")
-    run.add_argument("--mode", choices=RUN_MODES, default="kinematic",
-                     help="kinematic: the paper's model as the plant; direct: the PyBullet plant with the "
-                          "controller on its servo model (virtual clock, no bus yet)")
+    run.add_argument("--mode", choices=RUN_MODES, default=None,
+                     help="kinematic: the paper's model as the plant; direct: PyBullet with the controller on "
+                          "its servo model; lockstep: PyBullet + emulated bus + NatNet frames in one process, "
+                          "virtual clock; realtime / robot: against --port and --mocap on the wall clock "
+                          "(default: realtime when --port is given, else kinematic)")
+    run.add_argument("--port", help="serial port of the chain: an emulator's pty or /dev/ttyUSB0")
+    run.add_argument("--mocap", help="NatNet host[:command port] (default 127.0.0.1:1510)")
+    run.add_argument("--bus", type=Path, help="wiring file (default bus/sim{n}.toml or the built-in chain)")
+    run.add_argument("--dry-run", action="store_true",
+                     help="connect, check models and read positions without enabling torque, then exit")
     run.add_argument("--duration", type=float, help="override [run] duration [s]")
     run.add_argument("--out", type=Path, default=Path("runs"),
                      help="folder that receives the run folder (default: runs)")
@@ -68,6 +78,25 @@ def _parser() -> argparse.ArgumentParser:
     serve.add_argument("--bus", type=Path, required=True, help="wiring file, e.g. bus/sim6.toml")
     serve.add_argument("--link", type=Path, help="also publish the pty under this path (a symlink)")
     serve.add_argument("--no-timing", action="store_true", help="answer instantly (no bus timing model)")
+
+    plant = sub.add_parser("plant", help="run PyBullet + the emulated chain on a pty + NatNet, in real time")
+    plant.add_argument("--bus", type=Path, help="wiring file (default bus/sim{n}.toml)")
+    plant.add_argument("--scenario", type=Path, default=Path("scenarios/paper_n6_case2.toml"),
+                       help="scenario whose robot and initial posture to use")
+    plant.add_argument("--link", type=Path, help="also publish the pty under this path")
+    plant.add_argument("--mocap-port", type=int, default=1510, help="NatNet command port (0: any free port)")
+
+    hil = sub.add_parser("hil", help="start the plant process and the controller together")
+    hil.add_argument("scenario", type=Path)
+    hil.add_argument("--mode", choices=("realtime", "lockstep", "kinematic"), default="realtime")
+    hil.add_argument("--duration", type=float, help="override [run] duration [s]")
+    hil.add_argument("--out", type=Path, default=Path("runs"))
+    hil.add_argument("--bus", type=Path, help="wiring file (default bus/sim{n}.toml)")
+    hil.add_argument("--no-plots", action="store_true")
+
+    compare = sub.add_parser("compare", help="print two runs' max and mean f_i side by side")
+    compare.add_argument("run_a", type=Path)
+    compare.add_argument("run_b", type=Path)
 
     scan = sub.add_parser("scan", help="list every servo on a port (emulated or real), like a Wizard scan")
     scan.add_argument("--port", required=True, help="serial port, e.g. /dev/ttyUSB0 or the emulator's pty")
@@ -97,6 +126,55 @@ def _format_list(values: Sequence[float], digits: int = 4) -> str:
     return "[" + ", ".join(f"{v:.{digits}f}" for v in values) + "]"
 
 
+class _Progress:
+    """One status line on stderr: simulated time, sigma and the current largest f_i."""
+
+    def __init__(self, duration: float) -> None:
+        self.duration = duration
+        self._last = 0.0
+        self._tty = sys.stderr.isatty()
+
+    def __call__(self, t: float, out: Any) -> None:
+        now = time.monotonic()
+        if now - self._last < (0.25 if self._tty else 10.0):
+            return
+        self._last = now
+        line = f"  t = {t:6.1f} / {self.duration:g} s   sigma = {out.sigma:>3}   max f = {max(out.f):.4f} m"
+        print(f"\r{line}" if self._tty else line, end="" if self._tty else "\n", file=sys.stderr, flush=True)
+
+    def done(self) -> None:
+        if self._tty:
+            print(file=sys.stderr)
+
+
+def _report(result: Any, scenario: Any, setup: Any, no_plots: bool) -> int:
+    summary: dict[str, Any] = result.summary
+    print(f"run folder: {result.run_dir}")
+    state = "completed" if summary["completed"] else f"stopped early ({summary['stop_reason']})"
+    print(f"  {state}: {summary['duration_s']:.2f} s simulated in {summary['wall_time_s']:.2f} s "
+          f"({summary['realtime_factor']:.1f}x real time)")
+    print(f"  max f_i [m]:  {_format_list(summary['max_f'])}")
+    print(f"  mean f_i [m]: {_format_list(summary['mean_f'])}")
+    min_d, min_k = summary["min_d"], summary["min_k"]
+    print(f"  min d = {min_d:.4f} m, min k = {min_k:.3g}, modes used: {summary['modes_used']} "
+          f"({summary['mode_switches']} switches)")
+    if "sideslip_mean_fraction_of_head_speed" in summary:
+        print(f"  sideslip of loaded wheels: mean {100 * summary['sideslip_mean_fraction_of_head_speed']:.2f} %, "
+              f"max {100 * summary['sideslip_max_fraction_of_head_speed']:.1f} % of head speed")
+    if summary.get("mode") in ("realtime", "robot", "lockstep"):
+        loop = summary.get("loop_hz")
+        print(f"  loop {loop:.1f} Hz, {summary['deadline_misses']} deadline misses, "
+              f"{summary.get('stale_mocap_ticks', 0)} stale mocap ticks, "
+              f"{summary.get('bus_read_failures', 0)} failed reads" if loop else "  loop: no ticks")
+    if not no_plots and summary["ticks"] > 1:
+        from snake_hil.plots import plot_run
+
+        figures = plot_run(result.run_dir, scenario.robot, setup.reference_curve(summary["duration_s"]),
+                           title=scenario.name)
+        print(f"  figures: {result.run_dir}/{{{','.join(p.name for p in figures)}}}")
+    return 0 if summary["completed"] else 130
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from snake_hil.runner import prepare, run_direct, run_kinematic
 
@@ -106,31 +184,120 @@ def _cmd_run(args: argparse.Namespace) -> int:
             print(f"snake-hil: error: --duration {args.duration}: must be > 0", file=sys.stderr)
             return EXIT_USAGE
         scenario = scenario.with_duration(args.duration)
+    mode = args.mode or ("realtime" if args.port else "kinematic")
+    if mode in ("realtime", "robot") and not args.port:
+        print(f"snake-hil: error: --mode {mode} needs --port (and --mocap)", file=sys.stderr)
+        return EXIT_USAGE
+    from snake_hil import hil
+
+    wiring = hil.default_wiring_for(scenario, str(args.bus) if args.bus else None)
+    if args.dry_run:
+        if not args.port:
+            print("snake-hil: error: --dry-run needs --port", file=sys.stderr)
+            return EXIT_USAGE
+        for line in hil.dry_run(args.port, wiring, scenario.robot.n):
+            print(line)
+        print("dry run: torque was not enabled")
+        return 0
     setup = prepare(scenario)
     print(f"{scenario.name}: n={scenario.robot.n}, case {scenario.controller.case}, "
-          f"{scenario.run.duration:g} s at {scenario.run.control_rate:g} Hz, mode {args.mode}")
-    runner = run_direct if args.mode == "direct" else run_kinematic
-    result = runner(scenario, args.out, setup=setup)
-    summary: dict[str, Any] = result.summary
-    print(f"run folder: {result.run_dir}")
-    state = "completed" if summary["completed"] else f"stopped early ({summary['stop_reason']})"
-    print(f"  {state}: {summary['duration_s']:.2f} s simulated in {summary['wall_time_s']:.2f} s "
-          f"({summary['realtime_factor']:.0f}x real time)")
-    print(f"  max f_i [m]:  {_format_list(summary['max_f'])}")
-    print(f"  mean f_i [m]: {_format_list(summary['mean_f'])}")
-    min_d, min_k = summary["min_d"], summary["min_k"]
-    print(f"  min d = {min_d:.4f} m, min k = {min_k:.3g}, modes used: {summary['modes_used']} "
-          f"({summary['mode_switches']} switches)")
-    if "sideslip_mean_fraction_of_head_speed" in summary:
-        print(f"  sideslip of loaded wheels: mean {100 * summary['sideslip_mean_fraction_of_head_speed']:.2f} %, "
-              f"max {100 * summary['sideslip_max_fraction_of_head_speed']:.1f} % of head speed")
-    if not args.no_plots:
-        from snake_hil.plots import plot_run
+          f"{scenario.run.duration:g} s at {scenario.run.control_rate:g} Hz, mode {mode}")
+    progress = _Progress(scenario.run.duration)
+    try:
+        if mode == "kinematic":
+            result = run_kinematic(scenario, args.out, progress, setup)
+        elif mode == "direct":
+            result = run_direct(scenario, args.out, progress, setup)
+        elif mode == "lockstep":
+            result = hil.run_lockstep(scenario, args.out, wiring, progress, setup)
+        else:
+            result = hil.run_on_wire(scenario, args.out, args.port, args.mocap or "127.0.0.1", wiring, mode,
+                                     progress, setup)
+    finally:
+        progress.done()
+    return _report(result, scenario, setup, args.no_plots)
 
-        figures = plot_run(result.run_dir, scenario.robot, setup.reference_curve(summary["duration_s"]),
-                           title=scenario.name)
-        print(f"  figures: {result.run_dir}/{{{','.join(p.name for p in figures)}}}")
-    return 0 if summary["completed"] else 130
+
+def _cmd_plant(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from snake_hil import hil
+    from snake_hil.runner import prepare
+
+    scenario = load_scenario(args.scenario)
+    wiring = hil.default_wiring_for(scenario, str(args.bus) if args.bus else None)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    def ready(port: str, mocap_port: int) -> None:
+        print(f"plant ready: port {port} mocap 127.0.0.1:{mocap_port}", flush=True)
+
+    link = str(args.link) if args.link else None
+    with contextlib.suppress(KeyboardInterrupt):
+        hil.serve_plant(scenario, prepare(scenario.with_duration(1.0)), wiring, link, args.mocap_port,
+                        ready=ready, stop=stop)
+    print("plant stopped")
+    return 0
+
+
+def _cmd_hil(args: argparse.Namespace) -> int:
+    import subprocess
+    import tempfile
+
+    scenario_file = str(args.scenario)
+    common = ["--out", str(args.out)] + (["--duration", str(args.duration)] if args.duration else [])
+    common += ["--no-plots"] if args.no_plots else []
+    common += ["--bus", str(args.bus)] if args.bus else []
+    if args.mode != "realtime":
+        return main(["run", scenario_file, "--mode", args.mode, *common])
+    with tempfile.TemporaryDirectory(prefix="snake_hil_") as tmp:
+        link = Path(tmp) / "dxl"
+        command = [sys.executable, "-m", "snake_hil.cli", "plant", "--scenario", scenario_file,
+                   "--link", str(link), "--mocap-port", "0"] + (["--bus", str(args.bus)] if args.bus else [])
+        plant = subprocess.Popen(command, stdout=subprocess.PIPE, text=True)
+        try:
+            line = plant.stdout.readline() if plant.stdout else ""
+            if not line.startswith("plant ready"):
+                print(f"snake-hil: error: the plant process did not start ({line.strip() or 'no output'})",
+                      file=sys.stderr)
+                return 1
+            mocap = line.split("mocap ")[1].strip()
+            print(f"plant process {plant.pid}: {line.strip()}")
+            return main(["run", scenario_file, "--mode", "realtime", "--port", str(link), "--mocap", mocap, *common])
+        finally:
+            plant.terminate()
+            try:
+                plant.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                plant.kill()
+                plant.wait()
+            if plant.stdout is not None:
+                plant.stdout.close()
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    import json
+
+    runs = []
+    for run_dir in (args.run_a, args.run_b):
+        path = run_dir / "summary.json"
+        if not path.is_file():
+            print(f"snake-hil: error: {run_dir} has no summary.json", file=sys.stderr)
+            return EXIT_USAGE
+        runs.append(json.loads(path.read_text()))
+    a, b = runs
+    print(f"{'':8}{args.run_a.name[:30]:>32}{args.run_b.name[:30]:>32}")
+    print(f"{'mode':8}{a.get('mode', '?'):>32}{b.get('mode', '?'):>32}")
+    for i in range(max(len(a["max_f"]), len(b["max_f"]))):
+        cells = []
+        for run in (a, b):
+            if i < len(run["max_f"]):
+                cells.append(f"max {run['max_f'][i]:.4f} mean {run['mean_f'][i]:.4f}")
+            else:
+                cells.append("-")
+        print(f"{'f_' + str(i + 1):8}{cells[0]:>32}{cells[1]:>32}")
+    print(f"{'worst':8}{max(a['max_f']):>32.4f}{max(b['max_f']):>32.4f}")
+    return 0
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
@@ -188,7 +355,7 @@ def _cmd_bus(args: argparse.Namespace) -> int:
 
     from snake_hil.dynamixel.chain import TimingModel
     from snake_hil.dynamixel.emulator import EmulatedBus
-    from snake_hil.dynamixel.wiring import load_wiring
+    from snake_hil.wiring import load_wiring
 
     wiring = load_wiring(args.bus)
     bus = EmulatedBus(wiring, timing=TimingModel(enabled=not args.no_timing))
@@ -312,10 +479,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     commands = {"run": _cmd_run, "plot": _cmd_plot, "modes": _cmd_modes, "check": _cmd_check, "urdf": _cmd_urdf,
-                "bus": _cmd_bus, "scan": _cmd_scan, "mocap": _cmd_mocap}
+                "bus": _cmd_bus, "scan": _cmd_scan, "mocap": _cmd_mocap, "plant": _cmd_plant, "hil": _cmd_hil,
+                "compare": _cmd_compare}
     try:
         return commands[args.command](args)
-    except (ScenarioError, PlacementError, WiringError) as err:
+    except (ScenarioError, PlacementError, WiringError, ChainError, TimeoutError) as err:
         print(f"snake-hil: error: {err}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

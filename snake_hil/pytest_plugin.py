@@ -28,7 +28,7 @@ import pytest
 
 from snake_hil.dynamixel.chain import TimingModel
 from snake_hil.dynamixel.emulator import EmulatedBus, default_wiring
-from snake_hil.dynamixel.wiring import load_wiring
+from snake_hil.wiring import load_wiring
 
 
 def pytest_configure(config: pytest.Config) -> None:

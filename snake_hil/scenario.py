@@ -94,9 +94,10 @@ class RunConfig:
     duration: float = 100.0
     #: control loop rate [Hz]
     control_rate: float = 50.0
-    #: how yaw joints receive u on a plant: "velocity" (Goal Velocity, quantised to 0.229 rpm)
-    #: or "position" (u integrated into Goal Position, 0.088 deg resolution)
-    yaw_command: str = "velocity"
+    #: how yaw joints receive u on a plant: "position" (u integrated into Goal Position, 0.088 deg
+    #: resolution; the default: lower head and joint errors in lockstep and direct runs) or
+    #: "velocity" (Goal Velocity, quantised to 0.229 rpm, comparable to the gait's joint rates)
+    yaw_command: str = "position"
 
     def __post_init__(self) -> None:
         require_positive(self, "duration", "control_rate")

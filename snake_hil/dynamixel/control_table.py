@@ -231,3 +231,15 @@ class Memory:
     def set(self, name: str, value: int) -> None:
         reg = self.spec.register(name)
         self.data[reg.address : reg.end] = int(value).to_bytes(reg.size, "little", signed=reg.signed)
+
+
+def _check_known_models() -> None:
+    from snake_hil.wiring import KNOWN_MODELS
+
+    for number, (name, protocol) in KNOWN_MODELS.items():
+        spec = MODELS[number]
+        if (spec.name, spec.protocol) != (name, protocol):
+            raise RuntimeError(f"wiring model table disagrees with the control table for model {number}")
+
+
+_check_known_models()

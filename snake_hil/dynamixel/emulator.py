@@ -15,7 +15,7 @@ from snake_hil.dynamixel.chain import Chain, ReplyFilter, TimingModel
 from snake_hil.dynamixel.control_table import MODELS
 from snake_hil.dynamixel.device import DeviceConfig, IdealServo, Mx64Device, ServoBackend
 from snake_hil.dynamixel.link import PtyLink
-from snake_hil.dynamixel.wiring import BusWiring, ServoWiring
+from snake_hil.wiring import BusWiring, ServoWiring
 
 
 def default_wiring(n: int = 6, protocol: int = 2, baud: int = 1_000_000) -> BusWiring:

@@ -130,16 +130,11 @@ class NatNetServer:
         self.clock = clock or WallClock()
         self.version = config.protocol_version
         self.stats = ServerStats()
-        self._rng = np.random.default_rng(config.seed)
-        self._lock = threading.Lock()
+        self.maker = FrameMaker(config, self.clock)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._clients: set[tuple[str, int]] = set()
-        self._scripted_drops = 0
-        self._forced_invalid = False
-        self._held: tuple[FloatArray, FloatArray] | None = None
         self._pending: deque[_Pending] = deque()
-        self._frame = 0
         self._start = 0.0
         #: clock time at which each recent frame's pose was sampled (mid-exposure), by frame number
         self.capture_times: dict[int, float] = {}
@@ -185,17 +180,14 @@ class NatNetServer:
     # --- handle for tests and fault injection ---------------------------------------------------
     def drop_frames(self, count: int) -> None:
         """The next ``count`` frames report the body as not tracked (last pose held)."""
-        with self._lock:
-            self._scripted_drops += count
+        self.maker.drop_frames(count)
 
     def set_tracking(self, valid: bool) -> None:
         """Lose (False) or regain (True) the rigid body until told otherwise."""
-        with self._lock:
-            self._forced_invalid = not valid
+        self.maker.set_tracking(valid)
 
     def set_noise(self, position: float, yaw: float) -> None:
-        with self._lock:
-            self.config = _replace(self.config, position_noise=position, yaw_noise=yaw)
+        self.maker.set_noise(position, yaw)
 
     # --- serving ---------------------------------------------------------------------------
     def _serve(self) -> None:
@@ -266,7 +258,7 @@ class NatNetServer:
         elif message == natnet.Message.REQUEST:
             self._reply(self._answer(natnet.command_string(payload)), address)
         elif message == natnet.Message.ECHOREQUEST:
-            self._reply(natnet.echo_response(payload, self._ticks(self.clock.now())), address)
+            self._reply(natnet.echo_response(payload, _ticks(self.clock.now())), address)
         else:
             self.stats.malformed += 1  # unknown or server-side message IDs are not requests
 
@@ -280,43 +272,12 @@ class NatNetServer:
             return natnet.response(0)  # live
         return natnet.unrecognized()
 
-    def _ticks(self, t: float) -> int:
-        return max(0, round(t * CLOCK_FREQUENCY))
-
     def _capture(self, capture_time: float) -> None:
-        cfg = self.config
         tip, quaternion = self.pose_source(capture_time - self._start)
-        with self._lock:
-            drop = self._forced_invalid or self._scripted_drops > 0 or self._rng.random() < cfg.dropout_probability
-            if self._scripted_drops > 0:
-                self._scripted_drops -= 1
-            position_noise, yaw_noise = cfg.position_noise, cfg.yaw_noise
-        if drop and self._held is not None:
-            position, q = self._held
-            valid = False
-        else:
-            q = quat_multiply(yaw_quaternion(float(self._rng.normal(0.0, yaw_noise))) if yaw_noise else
-                              np.array([0.0, 0.0, 0.0, 1.0]), np.asarray(quaternion, dtype=float))
-            pivot = pivot_from_tip(np.asarray(tip, dtype=float), q, np.asarray(cfg.offset, dtype=float))
-            position = pivot + self._rng.normal(0.0, position_noise, 3) if position_noise else pivot
-            valid = not drop
-            if valid:
-                self._held = (position, q)
-        stream_position, stream_quaternion = to_stream(position, q, cfg.up_axis)
-        body = natnet.RigidBodySample(cfg.rigid_body_id, tuple(float(v) for v in stream_position),  # type: ignore[arg-type]
-                                      tuple(float(v) for v in stream_quaternion), tracking_valid=valid)  # type: ignore[arg-type]
-        send_time = capture_time + cfg.total_latency
-        stamps = natnet.FrameStamps(
-            timestamp=self._frame / cfg.rate,
-            mid_exposure=self._ticks(capture_time),
-            data_received=self._ticks(capture_time + camera_latency(cfg.rate)),
-            transmit=self._ticks(send_time),
-        )
-        packet = natnet.frame_of_data(self.version, self._frame, (body,), stamps)
-        self.capture_times[self._frame] = capture_time
-        self.capture_times.pop(self._frame - 100_000, None)
-        self._frame += 1
-        self._pending.append(_Pending(send_time, packet))
+        packet, number = self.maker.make(tip, quaternion, capture_time)
+        self.capture_times[number] = capture_time
+        self.capture_times.pop(number - 100_000, None)
+        self._pending.append(_Pending(capture_time + self.config.total_latency, packet))
 
     def _send_frame(self, packet: bytes) -> None:
         cfg = self.config
@@ -327,6 +288,74 @@ class NatNetServer:
             except OSError as err:
                 log.warning("natnet server: cannot send a frame to %s: %s", target, err)
         self.stats.frames_sent += 1
+
+
+class FrameMaker:
+    """Turns head poses into NAT_FRAMEOFDATA datagrams: noise, dropouts, held pose, axes, stamps.
+
+    Shared by the UDP server and the lockstep runner (which decodes the datagrams with the
+    natnet client's parser instead of sending them).
+    """
+
+    def __init__(self, config: MocapConfig, clock: Clock) -> None:
+        self.config = config
+        self.clock = clock
+        self.version = config.protocol_version
+        self._rng = np.random.default_rng(config.seed)
+        self._lock = threading.Lock()
+        self._scripted_drops = 0
+        self._forced_invalid = False
+        self._held: tuple[FloatArray, FloatArray] | None = None
+        self.frame = 0
+
+    def drop_frames(self, count: int) -> None:
+        with self._lock:
+            self._scripted_drops += count
+
+    def set_tracking(self, valid: bool) -> None:
+        with self._lock:
+            self._forced_invalid = not valid
+
+    def set_noise(self, position: float, yaw: float) -> None:
+        with self._lock:
+            self.config = _replace(self.config, position_noise=position, yaw_noise=yaw)
+
+    def make(self, tip: FloatArray, quaternion: FloatArray, capture_time: float) -> tuple[bytes, int]:
+        """The datagram for a pose sampled at ``capture_time`` and its frame number."""
+        with self._lock:
+            cfg = self.config
+            drop = self._forced_invalid or self._scripted_drops > 0 or self._rng.random() < cfg.dropout_probability
+            if self._scripted_drops > 0:
+                self._scripted_drops -= 1
+        if drop and self._held is not None:
+            position, q = self._held
+            valid = False
+        else:
+            noise = np.array([0.0, 0.0, 0.0, 1.0])
+            if cfg.yaw_noise:
+                noise = yaw_quaternion(float(self._rng.normal(0.0, cfg.yaw_noise)))
+            q = quat_multiply(noise, np.asarray(quaternion, dtype=float))
+            pivot = pivot_from_tip(np.asarray(tip, dtype=float), q, np.asarray(cfg.offset, dtype=float))
+            position = pivot + self._rng.normal(0.0, cfg.position_noise, 3) if cfg.position_noise else pivot
+            valid = not drop
+            if valid:
+                self._held = (position, q)
+        stream_position, stream_quaternion = to_stream(position, q, cfg.up_axis)
+        body = natnet.RigidBodySample(cfg.rigid_body_id, tuple(float(v) for v in stream_position),  # type: ignore[arg-type]
+                                      tuple(float(v) for v in stream_quaternion), tracking_valid=valid)  # type: ignore[arg-type]
+        stamps = natnet.FrameStamps(
+            timestamp=self.frame / cfg.rate,
+            mid_exposure=_ticks(capture_time),
+            data_received=_ticks(capture_time + camera_latency(cfg.rate)),
+            transmit=_ticks(capture_time + cfg.total_latency),
+        )
+        number = self.frame
+        self.frame += 1
+        return natnet.frame_of_data(self.version, number, (body,), stamps), number
+
+
+def _ticks(t: float) -> int:
+    return max(0, round(t * CLOCK_FREQUENCY))
 
 
 def _replace(config: MocapConfig, **changes: object) -> MocapConfig:

@@ -51,8 +51,8 @@ class Mx64Params:
     position_p_gain: int = 850
     #: position loop: velocity command per rad of error = P / 128 * this [1/s]
     position_gain_scale: float = 4.0
-    #: torque the gearbox resists with when torque is disabled [N m]
-    holding_friction: float = 0.15
+    #: torque the unpowered 200:1 gearbox resists with when torque is disabled [N m] (estimate)
+    holding_friction: float = 1.0
 
     def __post_init__(self) -> None:
         require_positive(self, "stall_torque", "no_load_speed", "stall_current", "velocity_unit",

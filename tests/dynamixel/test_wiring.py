@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from snake_hil.dynamixel.wiring import WiringError, load_wiring
+from snake_hil.wiring import WiringError, load_wiring
 from tests.paths import ROOT
 
 

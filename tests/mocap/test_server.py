@@ -34,11 +34,11 @@ def test_handshake_model_definitions_and_frame_rate(mocap_pair, version: str, mu
     assert wait_for(lambda: client.descriptions is not None)
     assert client.descriptions.rigid_bodies[0].name == "snake_head"
     assert wait_for(lambda: client.latest().frames > 5)
-    start = client.latest().frames
+    first, t_first = client.latest().frames, time.monotonic()
     time.sleep(1.0)
-    sample = client.latest()
-    rate = sample.frames - start
-    assert 85 <= rate <= 105  # 100 Hz configured
+    sample, t_last = client.latest(), time.monotonic()
+    rate = (sample.frames - first) / (t_last - t_first)
+    assert 85 <= rate <= 110  # 100 Hz configured
     assert not sample.stale
     np.testing.assert_allclose(sample.w, [0.3, -0.2, 0.4], atol=1e-6)
 

@@ -26,7 +26,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from snake_hil.dynamixel.control_table import MODELS
+#: servo models a wiring may name: model number -> (name, protocol); the emulator's control
+#: tables (snake_hil.dynamixel.control_table) implement exactly these
+KNOWN_MODELS = {311: ("MX-64(2.0)", 2), 310: ("MX-64(1.0)", 1)}
 
 SPEC_VERSION = 1
 _JOINT = re.compile(r"^(yaw[1-9][0-9]*|pitch[2-9][0-9]*|pitch1[0-9]+)$")
@@ -104,10 +106,11 @@ def wiring_from_dict(data: dict[str, Any], file: str = "<wiring>") -> BusWiring:
         limit = 252 if protocol == 2 else 253
         if not 0 <= servo.id <= limit:
             raise WiringError(f"{file}: {where}id = {servo.id}: must be 0..{limit}")
-        if servo.model not in MODELS:
-            raise WiringError(f"{file}: {where}model = {servo.model}: known models {sorted(MODELS)} (MX-64 2.0 / 1.0)")
-        if MODELS[servo.model].protocol != protocol:
-            raise WiringError(f"{file}: {where}model = {servo.model}: speaks Protocol {MODELS[servo.model].protocol}, "
+        if servo.model not in KNOWN_MODELS:
+            raise WiringError(f"{file}: {where}model = {servo.model}: known models {sorted(KNOWN_MODELS)} "
+                              "(MX-64 2.0 / 1.0)")
+        if KNOWN_MODELS[servo.model][1] != protocol:
+            raise WiringError(f"{file}: {where}model = {servo.model}: speaks Protocol {KNOWN_MODELS[servo.model][1]}, "
                               f"the bus is Protocol {protocol}")
         if servo.direction not in (1, -1):
             raise WiringError(f"{file}: {where}direction = {servo.direction}: must be 1 or -1")

@@ -1,0 +1,79 @@
+"""The controller's chain client through the SDK: start-up checks, limits, dry run, safe stop."""
+
+import numpy as np
+import pytest
+
+from snake_hil.clock import VirtualClock
+from snake_hil.dynamixel.chain import TimingModel
+from snake_hil.dynamixel.emulator import EmulatedBus, default_wiring
+from snake_hil.dynamixel.link import InProcessPort
+from snake_hil.rig.chain import ChainError, ChainLimits, DynamixelChain
+from snake_hil.wiring import BusWiring, ServoWiring
+
+
+def chain_on(bus: EmulatedBus, **kwargs) -> DynamixelChain:
+    chain = DynamixelChain(bus.wiring, InProcessPort(bus.chain, VirtualClock()), 6, **kwargs)
+    chain.open()
+    return chain
+
+
+def test_start_sets_modes_and_torque_and_stop_turns_it_off() -> None:
+    bus = EmulatedBus(default_wiring(6), timing=TimingModel(enabled=False))
+    chain = chain_on(bus, yaw_command="position")
+    assert chain.check() == {i: 311 for i in range(1, 11)}
+    chain.start()
+    assert [bus.read_register(i, "Operating Mode") for i in range(1, 11)] == [3] * 5 + [1] * 5
+    assert all(bus.read_register(i, "Torque Enable") == 1 for i in range(1, 11))
+    assert all(bus.read_register(i, "Return Delay Time") == 0 for i in range(1, 11))
+    chain.stop()
+    assert all(bus.read_register(i, "Torque Enable") == 0 for i in range(1, 11))
+
+
+def test_speed_and_angle_limits_apply_to_every_command() -> None:
+    bus = EmulatedBus(default_wiring(6), timing=TimingModel(enabled=False))
+    chain = chain_on(bus, yaw_command="velocity", limits=ChainLimits(max_speed=1.0, yaw_limit=0.5, pitch_limit=0.2))
+    chain.start()
+    chain.write(np.full(5, 10.0), np.full(5, -10.0))
+    unit = 0.229 * 2 * np.pi / 60
+    assert bus.read_register(1, "Goal Velocity") == round(1.0 / unit)  # clamped to 1 rad/s
+    assert bus.read_register(6, "Goal Velocity") == -round(1.0 / unit)
+    bus.ideal[2].set_goal_position(0.6)  # joint 2 beyond its 0.5 rad limit
+    bus.ideal[2]._position = 0.6
+    chain.read()
+    chain.write(np.full(5, 0.5), np.zeros(5))
+    assert bus.read_register(2, "Goal Velocity") == 0  # would push further out: refused
+    assert bus.read_register(3, "Goal Velocity") != 0
+    chain.write(np.full(5, -0.5), np.zeros(5))
+    assert bus.read_register(2, "Goal Velocity") < 0  # moving back in is allowed
+
+
+def test_missing_servo_and_wrong_model_are_named() -> None:
+    bus = EmulatedBus(default_wiring(6), timing=TimingModel(enabled=False))
+    servos = (*default_wiring(6).servos, ServoWiring(42, 311, "pitch7"))
+    wiring = BusWiring("sim", 1_000_000, 2, servos, "extra.toml")
+    chain = DynamixelChain(wiring, InProcessPort(bus.chain, VirtualClock()), 6)
+    chain.servos.append(servos[-1])
+    chain.open()
+    with pytest.raises(ChainError, match="servo ID 42 \\(pitch7\\) does not answer"):
+        chain.check()
+    bus.device(3).spec = type(bus.device(3).spec)(312, "other", 2, 1, bus.device(3).spec.registers, True)
+    with pytest.raises(ChainError, match="servo ID 3 \\(yaw3\\) is model 312"):
+        chain_on(bus).check()
+
+
+def test_dry_run_reads_without_torque(capsys) -> None:
+    from snake_hil.cli import main
+
+    with EmulatedBus(default_wiring(6)) as bus:
+        assert main(["run", "scenarios/paper_n6_case2.toml", "--port", bus.port, "--dry-run"]) == 0
+        out = capsys.readouterr().out
+        assert "10 servos answer" in out
+        assert "torque was not enabled" in out
+        assert all(bus.read_register(i, "Torque Enable") == 0 for i in range(1, 11))
+
+
+def test_a_port_that_does_not_exist_is_one_clear_line(capsys) -> None:
+    from snake_hil.cli import main
+
+    assert main(["run", "scenarios/paper_n6_case2.toml", "--port", "/dev/no-such-port", "--dry-run"]) == 2
+    assert "cannot open port /dev/no-such-port" in capsys.readouterr().err
