@@ -77,3 +77,27 @@ def test_a_port_that_does_not_exist_is_one_clear_line(capsys) -> None:
 
     assert main(["run", "scenarios/paper_n6_case2.toml", "--port", "/dev/no-such-port", "--dry-run"]) == 2
     assert "cannot open port /dev/no-such-port" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("yaw_command", ["velocity", "position"])
+def test_protocol1_chain_falls_back_to_what_the_sdk_has(yaw_command: str) -> None:
+    bus = EmulatedBus(default_wiring(6, protocol=1), timing=TimingModel(enabled=False))
+    clock = VirtualClock()
+    chain = DynamixelChain(bus.wiring, InProcessPort(bus.chain, clock), 6, yaw_command=yaw_command)
+    chain.open()
+    assert chain.check() == {i: 310 for i in range(1, 11)}
+    start = chain.start()
+    assert start.ok
+    # pitch joints in wheel mode (both angle limits 0); yaw joints in wheel or joint mode
+    assert bus.read_register(6, "CCW Angle Limit") == 0
+    assert bus.read_register(1, "CCW Angle Limit") == (4095 if yaw_command == "position" else 0)
+    for _ in range(10):
+        chain.write(np.full(5, 0.2), np.full(5, -0.1), dt=0.02)
+        clock.advance(0.02)
+        bus.chain.tick(clock.now())
+    reading = chain.read()
+    assert reading.ok
+    assert np.all(reading.phi > start.phi + 0.02)  # yaw joints moved forwards
+    assert np.all(reading.psi < start.psi - 0.005)  # pitch joints backwards
+    chain.stop()
+    assert all(bus.read_register(i, "Torque Enable") == 0 for i in range(1, 11))
