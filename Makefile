@@ -20,6 +20,8 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/mode_selection.py
+	$(BIN)/python benchmarks/bus.py
+	$(BIN)/python benchmarks/mocap.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check snake_hil tests benchmarks
