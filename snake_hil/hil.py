@@ -90,16 +90,68 @@ class RigPlant:
         self._wall = wall or WallClock()
         self._wall_start = self._wall.now()
         self._reading = chain.start()
+        self.safety = scenario.safety
+        chain.arm_watchdog(self.safety.bus_watchdog)
+        self._t = 0.0
+        self._next_hw_poll = 0.0
+        self._fault_since: dict[str, float] = {}
+        self._events: Any = None
+        self._controller: Any = None
+        self._previous_w: FloatArray | None = None
+        self.detected: list[tuple[float, str]] = []
+
+    def attach(self, events: Any, controller: Any) -> None:
+        """Called by the run loop: where to log events, and the controller to degrade."""
+        self._events = events
+        self._controller = controller
+
+    def _event(self, kind: str, **data: Any) -> None:
+        if self._events is not None:
+            self._events(self._t, kind, **data)
+
+    def _fault(self, name: str, present: bool, **data: Any) -> None:
+        """Track a detected fault; hold/degrade while present; safe stop beyond the bound."""
+        from snake_hil.runner import SafeStop
+
+        if present and name not in self._fault_since:
+            self._fault_since[name] = self._t
+            self.detected.append((self._t, name))
+            self._event("fault_detected", fault=name, **data)
+        elif not present and name in self._fault_since:
+            since = self._fault_since.pop(name)
+            self._event("fault_recovered", fault=name, lasted=round(self._t - since, 6))
+        if self._controller is not None:
+            self._controller.hold_mode = bool(self._fault_since)
+        for fault, since in self._fault_since.items():
+            if self._t - since > self.safety.safe_stop_after:
+                self._event("safe_stop", fault=fault, lasted=round(self._t - since, 6))
+                raise SafeStop(f"{fault} for more than {self.safety.safe_stop_after} s")
 
     def measure(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        from snake_hil.runner import SafeStop
+
         sample = self.mocap.latest()
-        if sample.stale or sample.w is None:
+        stale = sample.stale or sample.w is None
+        if stale:
             self.counters.stale_mocap_ticks += 1
         w = sample.w if sample.w is not None else self._last_w
         if w is None:
             raise RuntimeError("no valid head pose from the motion capture yet")
         self._last_w = w
         self._reading = self.chain.read()
+        if self._t >= self._next_hw_poll - 1e-9:
+            self._next_hw_poll = self._t + self.safety.hardware_poll
+            errors = self.chain.hardware_errors()
+            if errors:
+                self.detected.append((self._t, "hardware_error"))
+                self._event("fault_detected", fault="hardware_error", servos=errors)
+                self._event("safe_stop", fault="hardware_error")
+                raise SafeStop(f"hardware error on servo(s) {sorted(errors)}")
+        self._fault("mocap_stale", stale, age=round(sample.age, 6) if sample.w is not None else None)
+        jump = self._previous_w is not None and float(np.hypot(*(w[:2] - self._previous_w[:2]))) > self.safety.mocap_jump
+        self._previous_w = w
+        self._fault("mocap_jump", jump)
+        self._fault("bus_read", not self._reading.ok, failed=self._reading.failures)
         return w, self._reading.phi, self._reading.psi
 
     def apply(self, t: float, dt: float, out: ControlOutput) -> None:
@@ -108,8 +160,12 @@ class RigPlant:
             self._psi_d = self.pitch.setpoints(self.setup.geom, q, out.grounded)
             self._grounded = out.grounded
         pitch_rate = self.pitch.step(dt, self._reading.psi, self._psi_d)
-        self.chain.write(out.u, pitch_rate, dt)
+        if self._fault_since:  # hold: do not act on stale data
+            self.chain.write(np.zeros_like(out.u), np.zeros_like(pitch_rate), dt)
+        else:
+            self.chain.write(out.u, pitch_rate, dt)
         self.counters.ticks += 1
+        self._t = t + dt
         if self._advance is not None:
             self._advance(t + dt)
         if self.pacer.wait_until(t + dt):
@@ -124,6 +180,7 @@ class RigPlant:
             "bus_read_failures": self.chain.read_failures,
             "bus_write_failures": self.chain.write_failures,
             "yaw_command": self.chain.yaw_command,
+            "faults_detected": [{"t": round(t, 6), "fault": name} for t, name in self.detected],
         }
 
     def close(self) -> None:
@@ -149,6 +206,8 @@ class LockstepMocap:
         self._version = Version(*config.protocol_version)
         self._w: FloatArray | None = None
         self._received = -math.inf
+        self._last_number = -1
+        self._queue: list[tuple[float, bytes]] = []
 
     def capture(self) -> None:
         from natnet.data_frame import DataFrame
@@ -157,15 +216,25 @@ class LockstepMocap:
         from snake_hil.model.frames import planar_head_pose
 
         tip, quaternion = self.plant.head_pose_3d()
-        packet, _ = self.maker.make(tip, quaternion, self.clock.now())
-        buffer = PacketBuffer(packet)
+        now = self.clock.now()
+        packet, _ = self.maker.make(tip, quaternion, now)
+        self._queue.append((now + self.maker.extra_latency, packet))
+        arrived = [p for t, p in self._queue if t <= now + 1e-12]
+        self._queue = [(t, p) for t, p in self._queue if t > now + 1e-12]
+        for packet in arrived:
+            self._decode(packet, DataFrame, PacketBuffer, planar_head_pose)
+
+    def _decode(self, packet: bytes, data_frame: Any, packet_buffer: Any, planar: Any) -> None:
+        buffer = packet_buffer(packet)
         buffer.read_uint16()
         buffer.read_uint16()
-        frame = DataFrame.read_from_buffer(buffer, self._version)
+        frame = data_frame.read_from_buffer(buffer, self._version)
         body = frame.rigid_bodies[0]
+        if frame.prefix.frame_number <= self._last_number:
+            return  # frozen stream: no news
+        self._last_number = frame.prefix.frame_number
         if body.tracking_valid:
-            self._w = planar_head_pose(np.array(body.pos), np.array(body.rot), self.config.up_axis,
-                                       np.array(self.config.offset))
+            self._w = planar(np.array(body.pos), np.array(body.rot), self.config.up_axis, np.array(self.config.offset))
             self._received = self.clock.now()
 
     def latest(self) -> Any:
@@ -199,8 +268,12 @@ def lockstep_plant(scenario: Scenario, setup: RunSetup, wiring: Any) -> RigPlant
     chain.check()
     mocap = LockstepMocap(plant, MocapConfig(), clock)
     mocap.capture()
+    from snake_hil.faults import FaultInjector
+
+    injector = FaultInjector(scenario.faults, bus, mocap.maker)
 
     def advance(t: float) -> None:
+        injector.tick(t)
         plant.advance(t - plant.time)
         clock.advance_to(t)
         bus.chain.tick(t)
@@ -211,6 +284,7 @@ def lockstep_plant(scenario: Scenario, setup: RunSetup, wiring: Any) -> RigPlant
             return False
 
     rig = RigPlant("lockstep", scenario, setup, chain, mocap, _Instant(), advance=advance)
+    injector.events = lambda t, kind, **data: rig._event(kind, **data)
     rig._extra_close = plant.close  # type: ignore[attr-defined]
     original_close = rig.close
 
@@ -244,6 +318,12 @@ def serve_plant(scenario: Scenario, setup: RunSetup, wiring: Any, link: str | No
     source = PlantHeadSource(plant)
     source._lock = lock  # the server samples the head under the same lock as the physics step
     server = NatNetServer(MocapConfig(command_port=mocap_port, data_port=0), source)
+    from snake_hil.faults import FaultInjector
+
+    def injected(t: float, kind: str, **data: Any) -> None:
+        log.warning("plant t=%.3f s: %s %s", t, kind, data)
+
+    injector = FaultInjector(scenario.faults, bus, server.maker, events=injected)
     stop = stop or threading.Event()
     try:
         port = bus.start(symlink=link)
@@ -261,6 +341,7 @@ def serve_plant(scenario: Scenario, setup: RunSetup, wiring: Any, link: str | No
                 time.sleep(remaining)
             with lock:
                 plant.step()
+                injector.tick(steps * dt)  # fault times count from the plant's start
             steps += 1
     finally:
         server.stop()

@@ -113,6 +113,10 @@ class RunResult:
     summary: dict[str, Any]
 
 
+class SafeStop(Exception):
+    """Raised by a plant adapter that stopped the robot because of a fault; ends the run cleanly."""
+
+
 class LoopPlant(Protocol):
     """What the shared run loop needs from a plant: measure, apply one control period, report."""
 
@@ -190,6 +194,9 @@ def run_loop(scenario: Scenario, setup: RunSetup, plant: LoopPlant, out_root: st
     with RunFolder(out_root, scenario.name, geom.n, scenario_to_toml(scenario)) as folder:
         folder.event(0.0, "run_start", mode=plant.mode, scenario=scenario.name, ticks=ticks,
                      control_rate_hz=scenario.run.control_rate, modes=len(controller.modes))
+        attach = getattr(plant, "attach", None)
+        if attach is not None:
+            attach(folder.event, controller)
         try:
             for tick in range(ticks):
                 t = tick * dt
@@ -207,6 +214,9 @@ def run_loop(scenario: Scenario, setup: RunSetup, plant: LoopPlant, out_root: st
         except KeyboardInterrupt:
             reason = "interrupted"
             folder.event(t, "run_stopped", reason="interrupted by the user (Ctrl-C)")
+        except SafeStop as stop:
+            reason = "safe_stop"
+            folder.event(t, "run_stopped", reason=f"safe stop: {stop}")
         except Exception as err:  # a run that fails still leaves its folder
             reason = "error"
             folder.event(t, "run_stopped", reason=f"error: {type(err).__name__}: {err}")

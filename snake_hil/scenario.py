@@ -33,6 +33,7 @@ from typing import Any
 from snake_hil.config import ConfigError, require_choice, require_positive
 from snake_hil.control.controller import ControllerConfig
 from snake_hil.control.pitch import PitchConfig
+from snake_hil.faults import FaultSpec, SafetyConfig
 from snake_hil.model.geometry import ChainGeometry
 from snake_hil.model.modes import enumerate_modes
 from snake_hil.sim.world import PhysicsConfig
@@ -126,6 +127,8 @@ class Scenario:
     run: RunConfig = field(default_factory=RunConfig)
     pitch: PitchConfig = field(default_factory=PitchConfig)
     plant: PhysicsConfig = field(default_factory=PhysicsConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    faults: tuple[FaultSpec, ...] = ()
     description: str = ""
     spec: int = SPEC_VERSION
     source: str = ""
@@ -141,8 +144,9 @@ _SECTIONS: dict[str, type] = {
     "run": RunConfig,
     "pitch": PitchConfig,
     "plant": PhysicsConfig,
+    "safety": SafetyConfig,
 }
-_TOP_LEVEL = {"spec", "name", "description", *_SECTIONS}
+_TOP_LEVEL = {"spec", "name", "description", "faults", *_SECTIONS}
 
 
 def _key_of(f: dataclasses.Field[Any]) -> str:
@@ -226,7 +230,11 @@ def scenario_from_dict(data: dict[str, Any], file: str = "<scenario>") -> Scenar
     if "robot" not in data or "n" not in data.get("robot", {}):
         raise ScenarioError(f"{file}: [robot] n is required (number of links, >= 4)")
     sections = {key: build_section(cls, data.get(key, {}), file, key) for key, cls in _SECTIONS.items()}
-    scenario = Scenario(name=name, description=description, source=file, **sections)
+    faults_data = data.get("faults", [])
+    if not isinstance(faults_data, list):
+        raise ScenarioError(f"{file}: faults = {faults_data!r}: must be an array of tables ([[faults]])")
+    faults = tuple(build_section(FaultSpec, entry, file, f"faults #{i + 1}") for i, entry in enumerate(faults_data))
+    scenario = Scenario(name=name, description=description, source=file, faults=faults, **sections)
     _check_across_sections(scenario, file)
     return scenario
 
@@ -284,6 +292,11 @@ def scenario_to_toml(scenario: Scenario) -> str:
         f"name = {_toml_value(scenario.name)}",
         f"description = {_toml_value(scenario.description)}",
     ]
+    for fault in scenario.faults:
+        lines += ["", "[[faults]]"]
+        for f in dataclasses.fields(fault):
+            value = getattr(fault, f.name)
+            lines.append(f"# {f.name} = (unset)" if value is None else f"{f.name} = {_toml_value(value)}")
     for section in _SECTIONS:
         obj = getattr(scenario, section)
         lines += ["", f"[{section}]"]

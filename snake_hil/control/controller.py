@@ -107,6 +107,8 @@ class PathTrackingController:
         self._all_modes = full
         start = config.fixed_mode if config.case == 1 else config.initial_mode
         self._next_switch = 0.0
+        #: degrade on faults: while True, switching times pass without a new selection
+        self.hold_mode = False
         self._set_mode(start)
 
     def _set_mode(self, number: int) -> None:
@@ -117,6 +119,9 @@ class PathTrackingController:
     def step(self, t: float, w: FloatArray, phi: FloatArray) -> ControlOutput:
         """Control input at time ``t`` for the measured head pose ``w`` and joint angles ``phi``."""
         selection = None
+        if self.config.case == 2 and t >= self._next_switch - 1e-9 and self.hold_mode:
+            while self._next_switch <= t + 1e-9:
+                self._next_switch += self.config.switch_period
         if self.config.case == 2 and t >= self._next_switch - 1e-9:
             selection = select_mode(
                 self.geom, self.reference, self.modes, t, w, phi, self._mask, self.sigma, self.config.selection

@@ -60,6 +60,8 @@ class Chain:
     port_baud: int = 1_000_000
     #: fault hook: called with (servo ID, status bytes); returns the bytes to send, or None to drop
     reply_filter: ReplyFilter | None = None
+    #: fault hook: extra seconds before a servo's status starts (added latency)
+    reply_delay: Callable[[int], float] | None = None
 
     def __post_init__(self) -> None:
         if any(d.protocol != self.protocol for d in self.devices):
@@ -120,6 +122,8 @@ class Chain:
     def _send(self, device: Mx64Device, status: bytes, cursor: float, replies: list[Reply]) -> tuple[float, bool]:
         """Queue one servo's status after ``cursor``; returns (new cursor, sent)."""
         start = cursor + (self.timing.processing_delay + device.return_delay if self.timing.enabled else 0.0)
+        if self.reply_delay is not None:
+            start += self.reply_delay(device.id)
         if self.reply_filter is not None:
             filtered = self.reply_filter(device.id, status)
             if filtered is None:

@@ -177,10 +177,11 @@ class InProcessPort(_port_handler_base()):  # type: ignore[misc]
     def readPort(self, length: int) -> bytes:  # noqa: N802
         self._collect()
         if not self._arrived:
+            # wait as a real port would: in small steps, so the SDK's timeout can expire first
+            step_to = self.clock.now() + self.idle_step
             if self._pending:
-                self.clock.advance_to(self._pending[0].time)
-            else:
-                self.clock.advance(self.idle_step)
+                step_to = min(step_to, self._pending[0].time)
+            self.clock.advance_to(step_to)
             self.chain.tick(self.clock.now())
             self._collect()
         out = bytes(self._arrived[:length])

@@ -275,9 +275,9 @@ class NatNetServer:
     def _capture(self, capture_time: float) -> None:
         tip, quaternion = self.pose_source(capture_time - self._start)
         packet, number = self.maker.make(tip, quaternion, capture_time)
-        self.capture_times[number] = capture_time
+        self.capture_times.setdefault(number, capture_time)
         self.capture_times.pop(number - 100_000, None)
-        self._pending.append(_Pending(capture_time + self.config.total_latency, packet))
+        self._pending.append(_Pending(capture_time + self.config.total_latency + self.maker.extra_latency, packet))
 
     def _send_frame(self, packet: bytes) -> None:
         cfg = self.config
@@ -307,6 +307,10 @@ class FrameMaker:
         self._forced_invalid = False
         self._held: tuple[FloatArray, FloatArray] | None = None
         self.frame = 0
+        #: fault hooks: repeat the last datagram as it was (frozen stream), extra transmission delay [s]
+        self.frozen = False
+        self.extra_latency = 0.0
+        self._last_packet: tuple[bytes, int] | None = None
 
     def drop_frames(self, count: int) -> None:
         with self._lock:
@@ -322,6 +326,8 @@ class FrameMaker:
 
     def make(self, tip: FloatArray, quaternion: FloatArray, capture_time: float) -> tuple[bytes, int]:
         """The datagram for a pose sampled at ``capture_time`` and its frame number."""
+        if self.frozen and self._last_packet is not None:
+            return self._last_packet
         with self._lock:
             cfg = self.config
             drop = self._forced_invalid or self._scripted_drops > 0 or self._rng.random() < cfg.dropout_probability
@@ -351,7 +357,8 @@ class FrameMaker:
         )
         number = self.frame
         self.frame += 1
-        return natnet.frame_of_data(self.version, number, (body,), stamps), number
+        self._last_packet = (natnet.frame_of_data(self.version, number, (body,), stamps), number)
+        return self._last_packet
 
 
 def _ticks(t: float) -> int:

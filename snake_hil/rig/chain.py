@@ -28,7 +28,8 @@ VELOCITY_UNIT_P2 = 0.229 * 2 * math.pi / 60
 SPEED_UNIT_P1 = 0.114 * 2 * math.pi / 60
 
 # Protocol 2.0 addresses (MX-64 2.0 firmware) and Protocol 1.0 addresses
-P2 = {"mode": 11, "rdt": 9, "torque": 64, "goal_velocity": 104, "goal_position": 116, "position": 132}
+P2 = {"mode": 11, "rdt": 9, "torque": 64, "goal_velocity": 104, "goal_position": 116, "position": 132,
+      "watchdog": 98, "hardware_error": 70}
 P1 = {"cw": 6, "ccw": 8, "rdt": 5, "torque": 24, "goal_position": 30, "speed": 32, "position": 36}
 
 
@@ -79,6 +80,7 @@ class DynamixelChain:
         self._last = JointReading(np.zeros(n - 1), np.zeros(n - 1), False, 0)
         self._torque = False
         self._reader: Any = None
+        self._hw_reader: Any = None
         self.read_failures = 0
         self.write_failures = 0
 
@@ -126,6 +128,29 @@ class DynamixelChain:
         if result != COMM_SUCCESS or error:
             raise ChainError(f"servo ID {servo.id} ({servo.joint}): writing {value} to address {address} failed")
 
+    def arm_watchdog(self, seconds: float) -> None:
+        """Bus Watchdog (2.0): each servo stops by itself when the controller is silent this long."""
+        if not self.p2:
+            return
+        units = max(1, min(127, round(seconds / 0.020)))
+        for servo in self.servos:
+            self._write1(servo, P2["watchdog"], units)
+
+    def hardware_errors(self) -> dict[int, int]:
+        """Hardware Error Status of every servo that reports one (2.0; {} on 1.0 or a failed read)."""
+        from dynamixel_sdk import COMM_SUCCESS, GroupSyncRead
+
+        if not self.p2:
+            return {}
+        if self._hw_reader is None:
+            self._hw_reader = GroupSyncRead(self.port, self.handler, P2["hardware_error"], 1)
+            for servo in self.servos:
+                self._hw_reader.addParam(servo.id)
+        if self._hw_reader.txRxPacket() != COMM_SUCCESS:
+            return {}
+        errors = {s.id: self._hw_reader.getData(s.id, P2["hardware_error"], 1) for s in self.servos}
+        return {i: e for i, e in errors.items() if e}
+
     def start(self) -> JointReading:
         """Torque off, operating modes and Return Delay Time, goals = present positions, torque on."""
         for servo in self.servos:
@@ -158,6 +183,8 @@ class DynamixelChain:
                 self._yaw_goal = self._last.phi.copy()
                 self.write(np.zeros(self.n - 1), np.zeros(self.n - 1))
             for servo in self.servos:
+                if self.p2:  # a stopped controller must not trip the watchdog's "-1" state
+                    self.handler.write1ByteTxRx(self.port, servo.id, P2["watchdog"], 0)
                 self.handler.write1ByteTxRx(self.port, servo.id, P2["torque"] if self.p2 else P1["torque"], 0)
         except Exception:  # the bus may be the problem; stopping must still finish
             log.exception("chain: error during the safe stop")

@@ -71,6 +71,7 @@ class MocapSource:
         self._received = float("-inf")
         self._frames = 0
         self._invalid = 0
+        self._repeated = 0
         self._client.on_data_frame_received_event.handlers.append(self._on_frame)
         self.descriptions: Any = None
         self._client.on_data_description_received_event.handlers.append(self._on_descriptions)
@@ -117,6 +118,9 @@ class MocapSource:
                 self._frames += 1
                 if not body.tracking_valid:
                     self._invalid += 1
+                    return
+                if frame.prefix.frame_number <= self._frame:
+                    self._repeated += 1  # a frozen or replayed stream is no news: let the sample age
                     return
                 self._w = planar_head_pose(np.array(body.pos), np.array(body.rot), self.config.up_axis,
                                            np.array(self.config.offset))
