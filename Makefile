@@ -22,6 +22,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/mode_selection.py
 	$(BIN)/python benchmarks/bus.py
 	$(BIN)/python benchmarks/mocap.py
+	$(BIN)/python benchmarks/faults.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check snake_hil tests benchmarks

@@ -74,7 +74,8 @@ class RigPlant:
     """The controller's I/O for the shared run loop (see :func:`snake_hil.runner.run_loop`)."""
 
     def __init__(self, mode: str, scenario: Scenario, setup: RunSetup, chain: DynamixelChain, mocap: PoseInput,
-                 pacer: Pacer, advance: Any = None, wall: Clock | None = None) -> None:
+                 pacer: Pacer, advance: Any = None, wall: Clock | None = None,
+                 on_close: Any = None) -> None:
         self.mode = mode
         self.scenario = scenario
         self.setup = setup
@@ -82,6 +83,7 @@ class RigPlant:
         self.mocap = mocap
         self.pacer = pacer
         self._advance = advance  # lockstep: steps the in-process plant by dt
+        self._on_close = on_close  # lockstep: closes the in-process plant after the chain
         self.pitch = PitchController(setup.geom.n, scenario.pitch)
         self.counters = LoopCounters()
         self._grounded: tuple[int, ...] | None = None
@@ -111,7 +113,7 @@ class RigPlant:
 
     def _fault(self, name: str, present: bool, **data: Any) -> None:
         """Track a detected fault; hold/degrade while present; safe stop beyond the bound."""
-        from snake_hil.runner import SafeStop
+        from snake_hil.runner import SafeStopError
 
         if present and name not in self._fault_since:
             self._fault_since[name] = self._t
@@ -125,10 +127,10 @@ class RigPlant:
         for fault, since in self._fault_since.items():
             if self._t - since > self.safety.safe_stop_after:
                 self._event("safe_stop", fault=fault, lasted=round(self._t - since, 6))
-                raise SafeStop(f"{fault} for more than {self.safety.safe_stop_after} s")
+                raise SafeStopError(f"{fault} for more than {self.safety.safe_stop_after} s")
 
     def measure(self) -> tuple[FloatArray, FloatArray, FloatArray]:
-        from snake_hil.runner import SafeStop
+        from snake_hil.runner import SafeStopError
 
         sample = self.mocap.latest()
         stale = sample.stale or sample.w is None
@@ -146,9 +148,10 @@ class RigPlant:
                 self.detected.append((self._t, "hardware_error"))
                 self._event("fault_detected", fault="hardware_error", servos=errors)
                 self._event("safe_stop", fault="hardware_error")
-                raise SafeStop(f"hardware error on servo(s) {sorted(errors)}")
+                raise SafeStopError(f"hardware error on servo(s) {sorted(errors)}")
         self._fault("mocap_stale", stale, age=round(sample.age, 6) if sample.w is not None else None)
-        jump = self._previous_w is not None and float(np.hypot(*(w[:2] - self._previous_w[:2]))) > self.safety.mocap_jump
+        step = float(np.hypot(*(w[:2] - self._previous_w[:2]))) if self._previous_w is not None else 0.0
+        jump = step > self.safety.mocap_jump
         self._previous_w = w
         self._fault("mocap_jump", jump)
         self._fault("bus_read", not self._reading.ok, failed=self._reading.failures)
@@ -184,9 +187,13 @@ class RigPlant:
         }
 
     def close(self) -> None:
-        self.chain.stop()
-        self.chain.close()
-        self.mocap.close()
+        try:
+            self.chain.stop()
+            self.chain.close()
+            self.mocap.close()
+        finally:
+            if self._on_close is not None:
+                self._on_close()
 
 
 # --- lockstep ----------------------------------------------------------------------------------
@@ -283,16 +290,8 @@ def lockstep_plant(scenario: Scenario, setup: RunSetup, wiring: Any) -> RigPlant
         def wait_until(self, t: float) -> bool:
             return False
 
-    rig = RigPlant("lockstep", scenario, setup, chain, mocap, _Instant(), advance=advance)
+    rig = RigPlant("lockstep", scenario, setup, chain, mocap, _Instant(), advance=advance, on_close=plant.close)
     injector.events = lambda t, kind, **data: rig._event(kind, **data)
-    rig._extra_close = plant.close  # type: ignore[attr-defined]
-    original_close = rig.close
-
-    def close() -> None:
-        original_close()
-        plant.close()
-
-    rig.close = close  # type: ignore[method-assign]
     return rig
 
 

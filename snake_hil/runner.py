@@ -113,7 +113,7 @@ class RunResult:
     summary: dict[str, Any]
 
 
-class SafeStop(Exception):
+class SafeStopError(Exception):
     """Raised by a plant adapter that stopped the robot because of a fault; ends the run cleanly."""
 
 
@@ -214,7 +214,7 @@ def run_loop(scenario: Scenario, setup: RunSetup, plant: LoopPlant, out_root: st
         except KeyboardInterrupt:
             reason = "interrupted"
             folder.event(t, "run_stopped", reason="interrupted by the user (Ctrl-C)")
-        except SafeStop as stop:
+        except SafeStopError as stop:
             reason = "safe_stop"
             folder.event(t, "run_stopped", reason=f"safe stop: {stop}")
         except Exception as err:  # a run that fails still leaves its folder
