@@ -400,13 +400,19 @@ def run_on_wire(scenario: Scenario, out_root: Any, port: str, mocap: str, wiring
     try:
         chain.check()
         host, command_port = parse_mocap_address(mocap)
-        source = MocapSource(MocapClientConfig(server=host, command_port=command_port)).connect()
+        config = MocapClientConfig(server=host, command_port=command_port)
+        source = MocapSource(config).connect()
     except Exception:
         chain.close()
         raise
     deadline = time.monotonic() + 2.0
     while source.latest().w is None and time.monotonic() < deadline:
         time.sleep(0.01)
+    if source.latest().w is None:  # before torque is enabled
+        source.close()
+        chain.close()
+        raise TimeoutError(f"the NatNet server at {mocap} answers but sent no tracked pose of rigid body "
+                           f"{config.rigid_body_id} within 2 s")
     rig = RigPlant(mode, scenario, setup, chain, source, WallPacer())
     return run_loop(scenario, setup, rig, out_root, progress)
 

@@ -96,6 +96,22 @@ class DynamixelChain:
             raise ChainError(f"cannot open port {self.port.getPortName()}: {err}") from None
         if not opened or not self.port.setBaudRate(self.wiring.baud):
             raise ChainError(f"cannot open port {self.port.getPortName()} at {self.wiring.baud} bps")
+        self._lock_port()
+
+    def _lock_port(self) -> None:
+        """Take the port for this process (flock, as pyserial's ``exclusive``): two controllers on
+        one bus would fight over the servos. A port another process holds is 'busy'."""
+        import fcntl
+
+        serial_port = getattr(self.port, "ser", None)  # the SDK's PortHandler; in-process ports have none
+        if serial_port is None or not hasattr(serial_port, "fileno"):
+            return
+        try:
+            fcntl.flock(serial_port.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self.port.closePort()
+            raise ChainError(f"port {self.port.getPortName()} is busy: another process holds it "
+                             "(a running controller, scan or Dynamixel Wizard?)") from None
 
     def check(self) -> dict[int, int]:
         """Ping every wired servo and compare model numbers; raises ChainError naming the first problem."""

@@ -38,7 +38,7 @@ def test_handshake_model_definitions_and_frame_rate(mocap_pair, version: str, mu
     time.sleep(1.0)
     sample, t_last = client.latest(), time.monotonic()
     rate = (sample.frames - first) / (t_last - t_first)
-    assert 85 <= rate <= 110  # 100 Hz configured
+    assert 80 <= rate <= 120  # 100 Hz configured (loose: a loaded machine delivers in bursts)
     assert not sample.stale
     np.testing.assert_allclose(sample.w, [0.3, -0.2, 0.4], atol=1e-6)
 

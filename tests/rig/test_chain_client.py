@@ -101,3 +101,45 @@ def test_protocol1_chain_falls_back_to_what_the_sdk_has(yaw_command: str) -> Non
     assert np.all(reading.psi < start.psi - 0.005)  # pitch joints backwards
     chain.stop()
     assert all(bus.read_register(i, "Torque Enable") == 0 for i in range(1, 11))
+
+
+def test_a_busy_port_is_one_clear_line(capsys) -> None:
+    from snake_hil.cli import main
+
+    with EmulatedBus(default_wiring(6)) as bus:
+        holder = DynamixelChain(bus.wiring, bus.port, 6)
+        holder.open()
+        try:
+            assert main(["run", "scenarios/paper_n6_case2.toml", "--port", bus.port, "--dry-run"]) == 2
+            assert f"port {bus.port} is busy" in capsys.readouterr().err
+        finally:
+            holder.close()
+        assert main(["run", "scenarios/paper_n6_case2.toml", "--port", bus.port, "--dry-run"]) == 0  # released
+
+
+@pytest.mark.parametrize("streams", [False, True])
+def test_a_mocap_host_that_does_not_answer_stops_before_torque(capsys, tmp_path, streams: bool) -> None:
+    import socket
+
+    from snake_hil.cli import main
+    from snake_hil.mocap.server import MocapConfig, NatNetServer
+    from snake_hil.mocap.sources import ScriptedPose
+
+    pose = ScriptedPose("static")
+    pose.set_pose([0.0, 0.0, 0.0])
+    with EmulatedBus(default_wiring(6)) as bus:
+        if streams:  # answers the handshake, but its rigid body 7 is not the one the controller tracks
+            with NatNetServer(MocapConfig(command_port=0, data_port=0, rigid_body_id=7), pose) as server:
+                code = main(["run", "scenarios/paper_n6_case2.toml", "--port", bus.port,
+                             "--mocap", f"127.0.0.1:{server.command_port}", "--no-plots", "--out", str(tmp_path)])
+            expected = "sent no tracked pose of rigid body 1"
+        else:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:
+                silent.bind(("127.0.0.1", 0))  # a port where nobody answers
+                code = main(["run", "scenarios/paper_n6_case2.toml", "--port", bus.port,
+                             "--mocap", f"127.0.0.1:{silent.getsockname()[1]}", "--no-plots", "--out", str(tmp_path)])
+            expected = "no NatNet server answered"
+        assert code == 2
+        assert expected in capsys.readouterr().err
+        assert all(bus.read_register(i, "Torque Enable") == 0 for i in range(1, 11))  # nothing moved
+        assert not list(tmp_path.iterdir())  # and no run folder was started
