@@ -150,7 +150,8 @@ class _Progress:
 def _report(result: Any, scenario: Any, setup: Any, no_plots: bool) -> int:
     summary: dict[str, Any] = result.summary
     print(f"run folder: {result.run_dir}")
-    state = "completed" if summary["completed"] else f"stopped early ({summary['stop_reason']})"
+    why = summary.get("stop_detail") or summary["stop_reason"]
+    state = "completed" if summary["completed"] else f"stopped early ({why})"
     print(f"  {state}: {summary['duration_s']:.2f} s simulated in {summary['wall_time_s']:.2f} s "
           f"({summary['realtime_factor']:.1f}x real time)")
     print(f"  max f_i [m]:  {_format_list(summary['max_f'])}")
@@ -166,6 +167,11 @@ def _report(result: Any, scenario: Any, setup: Any, no_plots: bool) -> int:
         print(f"  loop {loop:.1f} Hz, {summary['deadline_misses']} deadline misses, "
               f"{summary.get('stale_mocap_ticks', 0)} stale mocap ticks, "
               f"{summary.get('bus_read_failures', 0)} failed reads" if loop else "  loop: no ticks")
+    faults = summary.get("faults_detected") or []
+    if faults:
+        shown = ", ".join(f"{f['fault']} at {f['t']:.2f} s" for f in faults[:6])
+        more = f" and {len(faults) - 6} more" if len(faults) > 6 else ""
+        print(f"  faults detected: {shown}{more} (events.jsonl has each reaction)")
     if not no_plots and summary["ticks"] > 1:
         from snake_hil.plots import plot_run
 

@@ -8,6 +8,7 @@ Everything is drawn from ``log.csv`` (and the resolved scenario for the referenc
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -20,6 +21,20 @@ FIGURE_NAMES = ("paths.png", "f.png", "joint_angles.png", "w_sigma.png", "error.
 def _columns(columns: list[str], data: FloatArray, prefix: str, count: int) -> FloatArray:
     index = [columns.index(f"{prefix}{i}") for i in range(1, count + 1)]
     return data[:, index]
+
+
+def fault_spans(events: list[dict], t_end: float) -> list[tuple[float, float, str]]:
+    """(start, end, fault) of every detected fault, from ``fault_detected`` to ``fault_recovered``
+    (or the end of the run)."""
+    open_since: dict[str, float] = {}
+    spans: list[tuple[float, float, str]] = []
+    for event in events:
+        if event.get("event") == "fault_detected":
+            open_since.setdefault(event["fault"], event["t"])
+        elif event.get("event") == "fault_recovered" and event["fault"] in open_since:
+            spans.append((open_since.pop(event["fault"]), event["t"], event["fault"]))
+    spans += [(since, t_end, fault) for fault, since in open_since.items()]
+    return sorted(spans)
 
 
 def plot_run(
@@ -50,6 +65,16 @@ def plot_run(
     d = data[:, columns.index("d")]
     k = data[:, columns.index("k")]
     label = title or run_dir.name
+    events = read_events(run_dir)
+    spans = fault_spans(events, float(t[-1]))
+    stop = next((e["t"] for e in events if e.get("event") == "safe_stop"), None)
+
+    def mark_faults(ax: Any) -> None:
+        """Shade the detected faults and mark a safe stop (time axes only)."""
+        for start, end, _fault in spans:
+            ax.axvspan(start, max(end, start + 0.02), color="tab:red", alpha=0.15, lw=0)
+        if stop is not None:
+            ax.axvline(stop, color="tab:red", lw=1.2, ls="--")
     cmap = plt.get_cmap("viridis")
     colours = [cmap(i / max(n - 1, 1)) for i in range(n)]
     written: list[Path] = []
@@ -91,7 +116,10 @@ def plot_run(
         ax.plot(t, f[:, i], color=colours[i], lw=1.0, label=f"f_{i + 1}")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("f_i [m]")
-    ax.set_title(f"Positional error of the tracked points - {label}")
+    mark_faults(ax)
+    faults_note = f"; {len(spans)} faults shaded" if spans else ""
+    faults_note += "; dashed: safe stop" if stop is not None else ""
+    ax.set_title(f"Positional error of the tracked points - {label}{faults_note}", fontsize=10)
     ax.legend(fontsize=7, ncol=n)
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -122,8 +150,10 @@ def plot_run(
     axes[3].set_ylabel("sigma")
     axes[3].set_xlabel("t [s]")
     axes[3].grid(alpha=0.3)
-    switches = [e for e in read_events(run_dir) if e.get("event") == "mode_switch"]
-    axes[3].set_title(f"{len(switches)} mode switches", fontsize=8)
+    for ax in axes:
+        mark_faults(ax)
+    switches = int(np.count_nonzero(np.diff(sigma)))  # as in the summary: changes during the run
+    axes[3].set_title(f"{switches} mode switches", fontsize=8)
     fig.suptitle(f"Head pose and mode - {label}")
     fig.tight_layout()
     save(fig, "w_sigma.png")
@@ -133,6 +163,7 @@ def plot_run(
     fig, axes = plt.subplots(3, 1, figsize=(8, 6), sharex=True)
     for i, name in enumerate(("e_x [m]", "e_y [m]", "e_theta [rad]")):
         axes[i].plot(t, e[:, i], lw=1.0)
+        mark_faults(axes[i])
         axes[i].set_ylabel(name)
         axes[i].grid(alpha=0.3)
     axes[2].set_xlabel("t [s]")

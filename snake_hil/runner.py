@@ -197,6 +197,8 @@ def run_loop(scenario: Scenario, setup: RunSetup, plant: LoopPlant, out_root: st
         attach = getattr(plant, "attach", None)
         if attach is not None:
             attach(folder.event, controller)
+        t = 0.0
+        detail = None
         try:
             for tick in range(ticks):
                 t = tick * dt
@@ -212,27 +214,27 @@ def run_loop(scenario: Scenario, setup: RunSetup, plant: LoopPlant, out_root: st
                     progress(t, out)
                 plant.apply(t, dt, out)
         except KeyboardInterrupt:
-            reason = "interrupted"
-            folder.event(t, "run_stopped", reason="interrupted by the user (Ctrl-C)")
+            reason, detail = "interrupted", "interrupted by the user (Ctrl-C)"
+            folder.event(t, "run_stopped", reason=detail)
         except SafeStopError as stop:
-            reason = "safe_stop"
-            folder.event(t, "run_stopped", reason=f"safe stop: {stop}")
+            reason, detail = "safe_stop", f"safe stop at t = {t:.2f} s: {stop}"
+            folder.event(t, "run_stopped", reason=detail)
         except Exception as err:  # a run that fails still leaves its folder
-            reason = "error"
-            folder.event(t, "run_stopped", reason=f"error: {type(err).__name__}: {err}")
+            reason, detail = "error", f"error: {type(err).__name__}: {err}"
+            folder.event(t, "run_stopped", reason=detail)
             log.exception("%s run failed at t=%.3f s", plant.mode, t)
-            folder.write_summary(_summary(scenario, stats, plant, reason, wall_start, controller))
+            folder.write_summary(_summary(scenario, stats, plant, reason, wall_start, controller, detail))
             plant.close()
             raise
-        summary = _summary(scenario, stats, plant, reason, wall_start, controller)
+        summary = _summary(scenario, stats, plant, reason, wall_start, controller, detail)
         plant.close()
-        folder.event(stats.t_last if stats.ticks else 0.0, "run_end", reason=reason, rows=folder.rows)
+        folder.event(t, "run_end", reason=reason, rows=folder.rows)
         folder.write_summary(summary)
     return RunResult(folder.path, summary)
 
 
 def _summary(scenario: Scenario, stats: RunStats, plant: LoopPlant, reason: str, wall_start: float,
-             controller: PathTrackingController) -> dict[str, Any]:
+             controller: PathTrackingController, detail: str | None = None) -> dict[str, Any]:
     wall = time.perf_counter() - wall_start
     simulated = stats.ticks * scenario.run.control_period
     return {
@@ -243,6 +245,7 @@ def _summary(scenario: Scenario, stats: RunStats, plant: LoopPlant, reason: str,
         "mode_count": len(controller.modes),
         "completed": reason == "completed",
         "stop_reason": reason,
+        "stop_detail": detail,
         "duration_s": simulated,
         "requested_duration_s": scenario.run.duration,
         "control_rate_hz": scenario.run.control_rate,

@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -126,3 +127,31 @@ def test_killed_controller_stops_the_servos_and_loses_at_most_a_second(tmp_path:
     _, data = read_log(folder)
     assert len(data) >= (3.0 - 1.0) * 50  # SIGKILL loses at most the last second
     assert not (folder / "summary.json").exists() or json.loads((folder / "summary.json").read_text())
+
+
+def test_fault_spans_for_the_figures() -> None:
+    from snake_hil.plots import fault_spans
+
+    events = [{"t": 1.0, "event": "fault_detected", "fault": "bus_read"},
+              {"t": 1.2, "event": "fault_detected", "fault": "mocap_stale"},
+              {"t": 1.4, "event": "fault_recovered", "fault": "bus_read"},
+              {"t": 2.0, "event": "fault_detected", "fault": "bus_read"},
+              {"t": 2.1, "event": "mode_kept"}]
+    assert fault_spans(events, 3.0) == [(1.0, 1.4, "bus_read"), (1.2, 3.0, "mocap_stale"), (2.0, 3.0, "bus_read")]
+
+
+def test_a_safe_stopped_run_has_figures_and_says_why(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from snake_hil.cli import main
+
+    scenario = tmp_path / "lost.toml"
+    scenario.write_text((SCENARIOS / "paper_n6_case2.toml").read_text()
+                        + '\n[[faults]]\nkind = "mocap_lost"\nat = 1.0\n')
+    assert main(["hil", str(scenario), "--mode", "lockstep", "--duration", "3", "--out", str(tmp_path / "runs")]) == 130
+    out = capsys.readouterr().out
+    assert "stopped early (safe stop at t = 1.6" in out
+    assert "mocap_stale for more than 0.5 s" in out
+    assert re.search(r"faults detected: mocap_stale at 1\.(0[5-9]|1[0-5]) s", out)
+    (folder,) = list((tmp_path / "runs").iterdir())
+    assert all((folder / name).stat().st_size > 10_000 for name in ("f.png", "w_sigma.png", "error.png"))
+    events = read_events(folder)
+    assert [e["t"] for e in events] == sorted(e["t"] for e in events)  # event times never go back
