@@ -12,9 +12,11 @@
     seed = 0
 
 The controller sees the faults exactly as it would on the robot: missing, truncated, corrupted or
-late status packets; a silent servo; an overload that raises Alert and turns torque off until
-REBOOT; tracking-invalid, frozen, noisy or late mocap frames; a lost rigid body. (Bus Watchdog
-expiry needs no injection: it is what happens when the controller stops talking.)
+late status packets; a blackout of the whole link (a loose cable or hung adapter: no packet gets
+through either way, so after the Bus Watchdog time every servo stops and refuses goals until it is
+re-armed); a silent servo; an overload that raises Alert and turns torque off until REBOOT;
+tracking-invalid, frozen, noisy or late mocap frames; a lost rigid body. (A controller that dies
+needs no injection: kill it and the Bus Watchdog expires.)
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ from typing import Any
 
 from snake_hil.config import ConfigError, require_choice
 
-BUS_KINDS = ("bus_drop", "bus_truncate", "bus_corrupt", "bus_latency", "servo_silent", "servo_overload")
+BUS_KINDS = ("bus_drop", "bus_truncate", "bus_corrupt", "bus_latency", "bus_blackout", "servo_silent",
+             "servo_overload")
 MOCAP_KINDS = ("mocap_dropout", "mocap_freeze", "mocap_noise", "mocap_latency", "mocap_lost")
 FAULT_KINDS = BUS_KINDS + MOCAP_KINDS
 
@@ -147,7 +150,9 @@ class FaultInjector:
             self._apply(fault, active)
 
     def _apply(self, fault: FaultSpec, active: bool) -> None:
-        if fault.kind == "servo_silent" and self.bus is not None:
+        if fault.kind == "bus_blackout" and self.bus is not None:
+            self.bus.chain.blackout = active
+        elif fault.kind == "servo_silent" and self.bus is not None:
             for device in self.bus.devices:
                 if fault.servo is None or device.id == fault.servo:
                     device.silent = active

@@ -149,6 +149,11 @@ class RigPlant:
                 self._event("fault_detected", fault="hardware_error", servos=errors)
                 self._event("safe_stop", fault="hardware_error")
                 raise SafeStopError(f"hardware error on servo(s) {sorted(errors)}")
+            expired = self.chain.expired_watchdogs()
+            if expired:  # the bus was silent too long: the servos stopped; re-arm them and go on
+                self._fault("watchdog_expired", True, servos=expired)
+                self.chain.rearm_watchdog(expired)
+                self._fault("watchdog_expired", False)
         self._fault("mocap_stale", stale, age=round(sample.age, 6) if sample.w is not None else None)
         step = float(np.hypot(*(w[:2] - self._previous_w[:2]))) if self._previous_w is not None else 0.0
         jump = step > self.safety.mocap_jump

@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from snake_hil import hil
@@ -26,6 +27,7 @@ CASES = [
     ("bus_truncate", {}, "bus_read", False),
     ("bus_corrupt", {}, "bus_read", False),
     ("bus_latency", {"value": 0.05}, "bus_read", False),
+    ("bus_blackout", {}, "bus_read", False),
     ("servo_silent", {"servo": 3}, "bus_read", False),
     ("servo_overload", {"servo": 2, "duration": None}, "hardware_error", True),
     ("mocap_dropout", {}, "mocap_stale", False),
@@ -69,6 +71,23 @@ def test_a_fault_longer_than_the_bound_ends_in_a_safe_stop(tmp_path: Path) -> No
     stop = next(e for e in read_events(result.run_dir) if e["event"] == "safe_stop")
     assert stop["fault"] == "bus_read"
     assert 1.5 <= stop["t"] <= 1.6  # 0.5 s after the fault began
+
+
+def test_a_blackout_expires_the_watchdogs_and_the_controller_rearms_them(tmp_path: Path) -> None:
+    result = run_with(FaultSpec("bus_blackout", at=1.5, duration=0.3), tmp_path)
+    events = read_events(result.run_dir)
+    expired = next(e for e in events if e["event"] == "fault_detected" and e["fault"] == "watchdog_expired")
+    assert expired["servos"] == list(range(1, 11))  # every servo stopped by itself
+    assert 1.8 <= expired["t"] <= 2.01  # found by the next poll after the link came back
+    assert any(e["event"] == "fault_recovered" and e["fault"] == "watchdog_expired" for e in events)
+    assert result.summary["completed"]
+    columns, data = read_log(result.run_dir)
+    t = data[:, columns.index("t")]
+    phi = data[:, [columns.index(f"phi_{i}") for i in range(1, 6)]]
+    after = (t > 2.1) & (t < 3.0)
+    # re-armed: every joint moves again (not re-armed, they stay exactly still: expired servos refuse goals)
+    assert np.ptp(phi[after], axis=0).min() > 0.005
+    assert len(data) == result.summary["ticks"]
 
 
 def test_random_faults_are_seeded(tmp_path: Path) -> None:

@@ -62,6 +62,8 @@ class Chain:
     reply_filter: ReplyFilter | None = None
     #: fault hook: extra seconds before a servo's status starts (added latency)
     reply_delay: Callable[[int], float] | None = None
+    #: fault: the link is down, no byte reaches the servos (their Bus Watchdog runs out)
+    blackout: bool = False
 
     def __post_init__(self) -> None:
         if any(d.protocol != self.protocol for d in self.devices):
@@ -101,6 +103,8 @@ class Chain:
     # --- traffic -----------------------------------------------------------------------------
     def receive(self, data: bytes, now: float) -> list[Reply]:
         """Bytes written by the host at ``now`` -> status packets the chain sends back."""
+        if self.blackout:  # the link is down: the servos hear nothing (and so do not reset their watchdog)
+            return []
         replies: list[Reply] = []
         cursor = now
         for item in self.decoder.feed(data):

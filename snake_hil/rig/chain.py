@@ -28,6 +28,8 @@ VELOCITY_UNIT_P2 = 0.229 * 2 * math.pi / 60
 SPEED_UNIT_P1 = 0.114 * 2 * math.pi / 60
 
 # Protocol 2.0 addresses (MX-64 2.0 firmware) and Protocol 1.0 addresses
+ALERT_BIT = 0x80  # status packet error byte (2.0): a hardware error is present
+
 P2 = {"mode": 11, "rdt": 9, "torque": 64, "goal_velocity": 104, "goal_position": 116, "position": 132,
       "watchdog": 98, "hardware_error": 70}
 P1 = {"cw": 6, "ccw": 8, "rdt": 5, "torque": 24, "goal_position": 30, "speed": 32, "position": 36}
@@ -80,7 +82,8 @@ class DynamixelChain:
         self._last = JointReading(np.zeros(n - 1), np.zeros(n - 1), False, 0)
         self._torque = False
         self._reader: Any = None
-        self._hw_reader: Any = None
+        self._byte_readers: dict[str, Any] = {}
+        self._watchdog_units = 0
         self.read_failures = 0
         self.write_failures = 0
 
@@ -148,24 +151,63 @@ class DynamixelChain:
         """Bus Watchdog (2.0): each servo stops by itself when the controller is silent this long."""
         if not self.p2:
             return
-        units = max(1, min(127, round(seconds / 0.020)))
+        self._watchdog_units = max(1, min(127, round(seconds / 0.020)))
         for servo in self.servos:
-            self._write1(servo, P2["watchdog"], units)
+            self._write1(servo, P2["watchdog"], self._watchdog_units)
 
-    def hardware_errors(self) -> dict[int, int]:
-        """Hardware Error Status of every servo that reports one (2.0; {} on 1.0 or a failed read)."""
+    def _read_byte_of_all(self, name: str) -> dict[int, int] | None:
+        """One sync read of a 1-byte register of every servo (2.0); None if the read failed."""
         from dynamixel_sdk import COMM_SUCCESS, GroupSyncRead
 
-        if not self.p2:
-            return {}
-        if self._hw_reader is None:
-            self._hw_reader = GroupSyncRead(self.port, self.handler, P2["hardware_error"], 1)
+        reader = self._byte_readers.get(name)
+        if reader is None:
+            reader = self._byte_readers[name] = GroupSyncRead(self.port, self.handler, P2[name], 1)
             for servo in self.servos:
-                self._hw_reader.addParam(servo.id)
-        if self._hw_reader.txRxPacket() != COMM_SUCCESS:
-            return {}
-        errors = {s.id: self._hw_reader.getData(s.id, P2["hardware_error"], 1) for s in self.servos}
-        return {i: e for i, e in errors.items() if e}
+                reader.addParam(servo.id)
+        if reader.txRxPacket() != COMM_SUCCESS:
+            return None
+        try:
+            return {s.id: reader.getData(s.id, P2[name], 1) for s in self.servos}
+        except IndexError:  # a late, empty reply (of a write) was taken for one of these
+            return None
+
+    def _confirm(self, servo_id: int, name: str) -> tuple[int, int] | None:
+        """Read one servo's 1-byte register alone: (value, status error byte), None on failure.
+
+        A group read's status packets carry no address: after a timeout, a late reply of an
+        earlier transaction can be taken for this one's. Every alarming value is read again.
+        """
+        from dynamixel_sdk import COMM_SUCCESS
+
+        value, result, error = self.handler.read1ByteTxRx(self.port, servo_id, P2[name])
+        return (value, error) if result == COMM_SUCCESS else None
+
+    def hardware_errors(self) -> dict[int, int]:
+        """Hardware Error Status of every servo that reports one (2.0; {} on 1.0 or a failed read).
+
+        Confirmed by a single read whose status has the Alert bit set."""
+        errors = self._read_byte_of_all("hardware_error") if self.p2 else None
+        confirmed = {}
+        for servo_id in [i for i, e in (errors or {}).items() if e]:
+            check = self._confirm(servo_id, "hardware_error")
+            if check is not None and check[0] and check[1] & ALERT_BIT:
+                confirmed[servo_id] = check[0]
+        return confirmed
+
+    def expired_watchdogs(self) -> list[int]:
+        """IDs whose Bus Watchdog expired (reads -1): they stopped and refuse goals until re-armed."""
+        values = self._read_byte_of_all("watchdog") if self.p2 and self._watchdog_units else None
+        suspects = [i for i, v in (values or {}).items() if v == 255]
+        return [i for i in suspects if (check := self._confirm(i, "watchdog")) is not None and check[0] == 255]
+
+    def rearm_watchdog(self, ids: list[int]) -> None:
+        """Clear an expired Bus Watchdog (write 0, then the period again) and restart the yaw
+        goals from where the joints stopped."""
+        for servo in self.servos:
+            if servo.id in ids:
+                self._write1(servo, P2["watchdog"], 0)
+                self._write1(servo, P2["watchdog"], self._watchdog_units)
+        self._yaw_goal = self._last.phi.copy()
 
     def start(self) -> JointReading:
         """Torque off, operating modes and Return Delay Time, goals = present positions, torque on."""
@@ -232,7 +274,11 @@ class DynamixelChain:
                     self._reader.addParam(servo.id)
             if self._reader.txRxPacket() == COMM_SUCCESS:
                 for servo in self.servos:
-                    value = self._reader.getData(servo.id, P2["position"], 4)
+                    try:
+                        value = self._reader.getData(servo.id, P2["position"], 4)
+                    except IndexError:  # a late, shorter reply of another transaction was taken for this one
+                        failures += 1
+                        continue
                     raw[servo.id] = value - (1 << 32) if value >= 1 << 31 else value
             else:
                 failures = len(self.servos)
