@@ -59,7 +59,8 @@ def matrix_row(label: str, scenario: Scenario, out: Path) -> None:
     injected = next((e["t"] for e in events if e["event"] == "fault_injected"), None)
     detected = [e for e in events if e["event"] == "fault_detected"]
     if detected and injected is not None:
-        found = f"{detected[0]['fault']:14s} {1e3 * (detected[0]['t'] - injected):6.0f} ms"
+        names = "+".join(dict.fromkeys(e["fault"] for e in detected))  # every kind, in order of detection
+        found = f"{names:14s} {1e3 * (detected[0]['t'] - injected):6.0f} ms"
     elif detected:
         found = f"{'FALSE: ' + detected[0]['fault']:14s} {detected[0]['t']:6.2f} s "
     else:
@@ -148,7 +149,13 @@ def soak(base: Scenario, minutes: float, tmp: Path, seed: int) -> None:
     simulated = 0.0
     while time.monotonic() < deadline:
         faults = random_faults(rng, scenario.run.duration)
-        summary, events, rows = run_lockstep(dataclasses.replace(scenario, faults=faults), tmp / f"soak{runs}")
+        try:
+            summary, events, rows = run_lockstep(dataclasses.replace(scenario, faults=faults), tmp / f"soak{runs}")
+        except Exception as err:  # an undefined end: report it with its faults, keep soaking
+            runs += 1
+            outcomes[f"UNDEFINED:{type(err).__name__}"] = outcomes.get(f"UNDEFINED:{type(err).__name__}", 0) + 1
+            print(f"  run {runs} raised {type(err).__name__}: {err} with faults {faults}", flush=True)
+            continue
         runs += 1
         simulated += summary["ticks"] / scenario.run.control_rate
         lost += summary["ticks"] - rows

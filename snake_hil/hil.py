@@ -141,7 +141,7 @@ class RigPlant:
             raise RuntimeError("no valid head pose from the motion capture yet")
         self._last_w = w
         self._reading = self.chain.read()
-        if self._t >= self._next_hw_poll - 1e-9:
+        if self._reading.ok and self._t >= self._next_hw_poll - 1e-9:  # not while reads time out
             self._next_hw_poll = self._t + self.safety.hardware_poll
             errors = self.chain.hardware_errors()
             if errors:

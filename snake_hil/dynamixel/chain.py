@@ -265,10 +265,12 @@ class Chain:
 
     def _chained_read(self, ids: list[int], spans: list[tuple[int, int]], cursor: float,
                       replies: list[Reply]) -> float:
+        for servo_id in ids:  # every addressed servo heard the instruction (resets its Bus Watchdog)
+            for device in self.by_id(servo_id):
+                if self._hears(device):
+                    device.last_contact = cursor
         for servo_id, (address, length) in zip(ids, spans, strict=True):
             targets = [d for d in self.by_id(servo_id) if self._hears(d)]
-            for device in targets:
-                device.last_contact = cursor
             answering = [d for d in targets if not d.silent and d.answers(Instruction.SYNC_READ)]
             if not answering:
                 break  # the next servo waits for a status that never comes

@@ -188,6 +188,25 @@ def test_bus_watchdog_stops_the_servo(sdk) -> None:
     assert h.write4ByteTxRx(port, 2, GOAL_VELOCITY, 50) == (COMM_SUCCESS, 0)
 
 
+def test_servos_after_a_silent_one_still_hear_the_sync_read(sdk) -> None:
+    """Their replies never come (each waits for its predecessor), but the instruction reached them."""
+    port, h, bus = sdk
+    for i in (2, 4):
+        assert h.write1ByteTxRx(port, i, WATCHDOG, 5) == (COMM_SUCCESS, 0)  # 100 ms
+        assert h.write1ByteTxRx(port, i, TORQUE, 1) == (COMM_SUCCESS, 0)
+    bus.device(3).silent = True
+    group = GroupSyncRead(port, h, PRESENT_POSITION, 4)
+    for i in (1, 2, 3, 4):
+        group.addParam(i)
+    for _ in range(8):  # 0.4 s of sync reads only, each timing out at servo 3
+        assert group.txRxPacket() == COMM_RX_TIMEOUT
+        time.sleep(0.05)
+    assert not bus.device(2).watchdog_expired
+    assert not bus.device(4).watchdog_expired  # after the silent servo, yet addressed
+    time.sleep(0.3)
+    assert bus.device(4).watchdog_expired  # and with no traffic at all it does expire
+
+
 def test_wrong_baud_is_silent(dxl_bus) -> None:
     port = PortHandler(dxl_bus.port)
     assert port.openPort()
