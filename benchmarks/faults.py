@@ -60,11 +60,11 @@ def matrix_row(label: str, scenario: Scenario, out: Path) -> None:
     detected = [e for e in events if e["event"] == "fault_detected"]
     if detected and injected is not None:
         names = "+".join(dict.fromkeys(e["fault"] for e in detected))  # every kind, in order of detection
-        found = f"{names:14s} {1e3 * (detected[0]['t'] - injected):6.0f} ms"
+        found = f"{names:25s} {1e3 * (detected[0]['t'] - injected):6.0f} ms"
     elif detected:
-        found = f"{'FALSE: ' + detected[0]['fault']:14s} {detected[0]['t']:6.2f} s "
+        found = f"{'FALSE: ' + detected[0]['fault']:25s} {detected[0]['t']:6.2f} s "
     else:
-        found = f"{'NOT DETECTED' if injected is not None else 'nothing':14s} {'-':>6s}   "
+        found = f"{'NOT DETECTED' if injected is not None else 'nothing':25s} {'-':>6s}   "
     recovered = any(e["event"] == "fault_recovered" for e in events)
     final = summary["stop_reason"] + (" (recovered)" if recovered and summary["completed"] else "")
     print(f"{label:26s} {found}  {final:22s} {summary['ticks'] - rows:5d}")
@@ -105,13 +105,13 @@ def killed_controller_row(out: Path) -> None:
     _, data = read_log(folder)
     expected = round((killed - torque_on) * scenario.run.control_rate)  # ticks the controller ran
     lost = max(0, expected - len(data))
-    print(f"{'controller SIGKILL':26s} {'watchdog':14s} {1e3 * stopped:6.0f} ms  "
+    print(f"{'controller SIGKILL':26s} {'watchdog':25s} {1e3 * stopped:6.0f} ms  "
           f"{'servos stopped':22s} {lost:5d}  (stopped {1e3 * silent:.0f} ms after the last packet; "
           f"bound {scenario.run.control_rate:.0f} rows = 1 s; {len(data)} rows kept)")
 
 
 def matrix(base: Scenario, tmp: Path) -> None:
-    print(f"{'fault':26s} {'detected as':14s} {'after':>9s}  {'final state':22s} {'rows lost':>5s}")
+    print(f"{'fault':26s} {'detected as':25s} {'after':>9s}  {'final state':22s} {'rows lost':>5s}")
     for kind in FAULT_KINDS:
         fields = {"kind": kind, "at": 1.5, "duration": 0.3, **EXTRA.get(kind, {})}
         if kind in ("servo_overload", "mocap_lost"):
