@@ -90,3 +90,28 @@ def test_compare_prints_both_runs(tmp_path: Path, capsys: pytest.CaptureFixture[
     out = capsys.readouterr().out
     assert out.count("max ") == 12
     assert "worst" in out
+
+
+def test_realtime_faults_act_in_the_plant_process(tmp_path: Path) -> None:
+    scenario = tmp_path / "faults.toml"
+    scenario.write_text((SCENARIOS / "paper_n6_case2.toml").read_text() + """
+[[faults]]
+kind = "bus_blackout"
+at = 4.0
+duration = 0.3
+
+[[faults]]
+kind = "mocap_dropout"
+at = 6.0
+duration = 0.3
+""")
+    code = main(["hil", str(scenario), "--duration", "8", "--out", str(tmp_path / "runs"), "--no-plots"])
+    assert code == 0
+    (folder,) = list((tmp_path / "runs").iterdir())
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["completed"]
+    detected = {e["fault"] for e in read_events(folder) if e["event"] == "fault_detected"}
+    recovered = {e["fault"] for e in read_events(folder) if e["event"] == "fault_recovered"}
+    assert detected == recovered == {"bus_read", "watchdog_expired", "mocap_stale"}
+    _, data = read_log(folder)
+    assert len(data) == summary["ticks"] == 400
