@@ -71,8 +71,9 @@ def plot_run(
 
     def mark_faults(ax: Any) -> None:
         """Shade the detected faults and mark a safe stop (time axes only)."""
+        visible = 0.003 * float(t[-1] - t[0])  # a one-tick fault still shows on a long run
         for start, end, _fault in spans:
-            ax.axvspan(start, max(end, start + 0.02), color="tab:red", alpha=0.15, lw=0)
+            ax.axvspan(start, max(end, start + visible), color="tab:red", alpha=0.15, lw=0)
         if stop is not None:
             ax.axvline(stop, color="tab:red", lw=1.2, ls="--")
     cmap = plt.get_cmap("viridis")
