@@ -159,6 +159,9 @@ def _report(result: Any, scenario: Any, setup: Any, no_plots: bool) -> int:
     min_d, min_k = summary["min_d"], summary["min_k"]
     print(f"  min d = {min_d:.4f} m, min k = {min_k:.3g}, modes used: {summary['modes_used']} "
           f"({summary['mode_switches']} switches)")
+    if summary.get("decisions_without_admissible_mode"):
+        print(f"  {summary['decisions_without_admissible_mode']} of {summary['decisions']} mode decisions found no "
+              "admissible mode and kept the current one (reasons in events.jsonl)")
     if "sideslip_mean_fraction_of_head_speed" in summary:
         print(f"  sideslip of loaded wheels: mean {100 * summary['sideslip_mean_fraction_of_head_speed']:.2f} %, "
               f"max {100 * summary['sideslip_max_fraction_of_head_speed']:.1f} % of head speed")

@@ -127,8 +127,8 @@ class PathTrackingController:
                 self.geom, self.reference, self.modes, t, w, phi, self._mask, self.sigma, self.config.selection
             )
             if selection.kept_because_none_admissible:
-                log.warning("t=%.3f s: no admissible mode, keeping mode %d (%s)", t, self.sigma,
-                            selection.rejection_counts())
+                log.info("t=%.3f s: no admissible mode, keeping mode %d (%s)", t, self.sigma,
+                     selection.rejection_counts())
             if selection.chosen != self.sigma:
                 self._set_mode(selection.chosen)
             while self._next_switch <= t + 1e-9:
