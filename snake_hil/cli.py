@@ -20,7 +20,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
+import signal
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -227,17 +229,29 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return _report(result, scenario, setup, args.no_plots)
 
 
-def _cmd_plant(args: argparse.Namespace) -> int:
-    import signal
-    import threading
+def _stop_on_sigterm() -> threading.Event:
+    """An event that SIGTERM sets (a service stopped by its parent process)."""
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    return stop
 
+
+def _wait_for_stop() -> None:
+    """Block until Ctrl-C or SIGTERM (the emulator services run in their own threads)."""
+    stop = _stop_on_sigterm()
+    with contextlib.suppress(KeyboardInterrupt):
+        while not stop.wait(0.5):
+            pass
+
+
+def _cmd_plant(args: argparse.Namespace) -> int:
     from snake_hil import hil
     from snake_hil.runner import prepare
 
     scenario = load_scenario(args.scenario)
     wiring = hil.default_wiring_for(scenario, str(args.bus) if args.bus else None)
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    stop = _stop_on_sigterm()
+
     def ready(port: str, mocap_port: int) -> None:
         print(f"plant ready: port {port} mocap 127.0.0.1:{mocap_port}", flush=True)
 
@@ -359,9 +373,6 @@ def _cmd_urdf(args: argparse.Namespace) -> int:
 
 
 def _cmd_bus(args: argparse.Namespace) -> int:
-    import signal
-    import threading
-
     from snake_hil.dynamixel.chain import TimingModel
     from snake_hil.dynamixel.emulator import EmulatedBus
     from snake_hil.wiring import load_wiring
@@ -375,13 +386,8 @@ def _cmd_bus(args: argparse.Namespace) -> int:
     print(f"  servos {ids}")
     print(f"  try: snake-hil scan --port {path} --protocol {wiring.protocol} --baud {wiring.baud}")
     print("  Ctrl-C stops", flush=True)
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
-        while not stop.wait(0.5):
-            pass
-    except KeyboardInterrupt:
-        pass
+        _wait_for_stop()
     finally:
         bus.stop()
         print(f"stopped after {bus.chain.requests} requests ({bus.chain.bad_packets} bad packets)")
@@ -389,9 +395,6 @@ def _cmd_bus(args: argparse.Namespace) -> int:
 
 
 def _cmd_mocap(args: argparse.Namespace) -> int:
-    import signal
-    import threading
-
     from snake_hil.config import ConfigError
     from snake_hil.mocap.server import MocapConfig, NatNetServer
     from snake_hil.mocap.sources import ScriptedPose
@@ -413,13 +416,8 @@ def _cmd_mocap(args: argparse.Namespace) -> int:
     print(f"NatNet {args.version} server on {args.host} (command {server.command_port}, data {server.data_port}, "
           f"{mode}), {args.rate:g} Hz, {args.path} path, {args.up.upper()}-up")
     print("  rigid body 1 'snake_head'; Ctrl-C stops", flush=True)
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
-        while not stop.wait(0.5):
-            pass
-    except KeyboardInterrupt:
-        pass
+        _wait_for_stop()
     finally:
         server.stop()
         print(f"stopped after {server.stats.frames_sent} frames to {len(server.stats.clients)} client(s)")

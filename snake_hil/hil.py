@@ -30,7 +30,7 @@ from snake_hil.control.pitch import PitchController
 from snake_hil.model.geometry import FloatArray
 from snake_hil.model.modes import ModeSet
 from snake_hil.rig.chain import DynamixelChain
-from snake_hil.runner import RunSetup
+from snake_hil.runner import RunSetup, SafeStopError
 from snake_hil.scenario import Scenario
 
 log = logging.getLogger(__name__)
@@ -113,8 +113,6 @@ class RigPlant:
 
     def _fault(self, name: str, present: bool, **data: Any) -> None:
         """Track a detected fault; hold/degrade while present; safe stop beyond the bound."""
-        from snake_hil.runner import SafeStopError
-
         if present and name not in self._fault_since:
             self._fault_since[name] = self._t
             self.detected.append((self._t, name))
@@ -130,8 +128,6 @@ class RigPlant:
                 raise SafeStopError(f"{fault} for more than {self.safety.safe_stop_after} s")
 
     def measure(self) -> tuple[FloatArray, FloatArray, FloatArray]:
-        from snake_hil.runner import SafeStopError
-
         sample = self.mocap.latest()
         stale = sample.stale or sample.w is None
         if stale:
