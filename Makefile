@@ -19,7 +19,9 @@ test: $(STAMP)
 	$(BIN)/python -m pytest
 
 bench: $(STAMP)
+	$(BIN)/python benchmarks/kinematic.py
 	$(BIN)/python benchmarks/mode_selection.py
+	$(BIN)/python benchmarks/lockstep.py
 	$(BIN)/python benchmarks/bus.py
 	$(BIN)/python benchmarks/mocap.py
 	$(BIN)/python benchmarks/faults.py

@@ -15,6 +15,7 @@ import contextlib
 import logging
 import math
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -23,11 +24,12 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from snake_hil.control.controller import ControlOutput, PathTrackingController
+from snake_hil.control.mode_selection import SelectionResult
 from snake_hil.control.safety import SafeStopError
 from snake_hil.model.geometry import FloatArray
 from snake_hil.model.modes import ModeSet
 from snake_hil.run_setup import RunSetup
-from snake_hil.runs import RunFolder, RunStats
+from snake_hil.runs import RunFolder, RunStats, encode_fields
 from snake_hil.scenario import Scenario, scenario_to_toml
 
 log = logging.getLogger(__name__)
@@ -41,19 +43,36 @@ def log_row(t: float, w: FloatArray, phi: FloatArray, psi: FloatArray, out: Cont
     ]
 
 
-def selection_event(out: ControlOutput, modes: ModeSet) -> dict[str, Any]:
-    """events.jsonl payload of one mode-selection decision."""
-    sel = out.selection
-    assert sel is not None
-    admissible = sel.admissible
+def selection_fields(sel: SelectionResult, modes: ModeSet) -> dict[str, Any]:
+    """The bulk of a decision's event: the admissible modes, every predicted cost, the rejections."""
     return {
-        "from": sel.previous,
-        "to": sel.chosen,
-        "kept_because_none_admissible": sel.kept_because_none_admissible,
-        "admissible": [int(m) for m in modes.numbers[admissible]],
+        "admissible": [int(m) for m in modes.numbers[sel.admissible]],
         "predicted_cost": {int(m): round(float(c), 9) for m, c in zip(modes.numbers, sel.predicted_cost, strict=True)},
         "rejected": sel.rejection_counts(),
     }
+
+
+def selection_event(out: ControlOutput, modes: ModeSet) -> tuple[dict[str, Any], str | None]:
+    """events.jsonl payload of one mode-selection decision: (fields, pre-encoded fields or None).
+
+    A decision made ahead in a worker arrives with its bulk already encoded there (see
+    :func:`encode_selection`), so the loop only encodes the few fields known at t_k."""
+    sel = out.selection
+    assert sel is not None
+    head: dict[str, Any] = {
+        "from": sel.previous,
+        "to": sel.chosen,
+        "kept_because_none_admissible": sel.kept_because_none_admissible,
+    }
+    ahead = out.decision
+    if ahead is not None and isinstance(ahead.prepared, str):
+        return {**head, **ahead.record()}, ahead.prepared
+    return {**head, **selection_fields(sel, modes), **(ahead.record() if ahead is not None else {})}, None
+
+
+def encode_selection(modes: ModeSet) -> Callable[[SelectionResult], str]:
+    """What the decision worker runs on each result: its :func:`selection_fields` as JSON."""
+    return lambda sel: encode_fields(selection_fields(sel, modes))
 
 
 ProgressCallback = Callable[[float, ControlOutput], None]
@@ -79,6 +98,8 @@ class RunFolderError(OSError):
 
 #: a tracked point further than this many body lengths from its reference: the loop diverged
 DIVERGED_BODY_LENGTHS = 1000.0
+#: the GIL switch interval of a real-time run [s] (Python's default is 5 ms; see _short_gil_slices)
+REALTIME_SWITCH_INTERVAL = 0.0005
 
 #: how a run ended -> what the summary's ``stop_reason`` says
 STOP_REASONS = ("completed", "interrupted", "terminated", "safe_stop", "diverged", "error")
@@ -90,7 +111,9 @@ class ControlIO(Protocol):
     Implemented by each run mode: the kinematic model, the PyBullet servo interface (direct),
     or :class:`~snake_hil.robot.io.RobotIO` on the wire. It may also have ``attach(events,
     controller)``, ``open_records(run_dir)`` (a simulated robot writes its ground truth there)
-    and ``start()`` (called once the run folder exists: on the wire, torque is enabled here).
+    and ``start()`` (called once the run folder exists: on the wire, torque is enabled here),
+    and ``wall_clock = True`` when the loop is paced by the wall clock (then mode decisions are
+    computed ahead in a worker, see :mod:`snake_hil.control.controller`).
     """
 
     mode: str
@@ -144,6 +167,34 @@ def run_loop(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: st
     """
     wall_start = time.perf_counter()
     controller = setup.controller()
+    wall_clock = bool(getattr(plant, "wall_clock", False))
+    with _short_gil_slices(wall_clock):
+        return _run(scenario, setup, plant, out_root, progress, controller, wall_clock, wall_start)
+
+
+@contextlib.contextmanager
+def _short_gil_slices(wall_clock: bool) -> Iterator[None]:
+    """On the wall clock, let threads hand over the GIL every ``REALTIME_SWITCH_INTERVAL``.
+
+    Python's default (5 ms) lets the decision worker's Python code, or its event encoding, hold
+    the loop thread for 5 ms each time the loop waits for the GIL back -- after every blocking
+    read of the serial port: a 22-servo sync read took 22-25 ms instead of 5 ms that way."""
+    previous = sys.getswitchinterval()
+    if wall_clock:
+        sys.setswitchinterval(REALTIME_SWITCH_INTERVAL)
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(previous)
+
+
+def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | Path,
+         progress: ProgressCallback | None, controller: PathTrackingController, wall_clock: bool,
+         wall_start: float) -> RunResult:
+    timing = scenario.controller.decision
+    if timing == "ahead" or (timing == "auto" and wall_clock):
+        controller.decide_ahead(scenario.run.control_period, in_worker=wall_clock,
+                                prepare=encode_selection(controller.modes) if wall_clock else None)
     geom = setup.geom
     dt = scenario.run.control_period
     ticks = scenario.run.ticks
@@ -158,6 +209,7 @@ def run_loop(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: st
     except OSError as err:
         with signals_deferred():
             _close(plant)
+            controller.close()
         raise RunFolderError(f"cannot create the run folder under {out_root}: {err.strerror or err}") from None
     with folder:
         try:
@@ -181,9 +233,12 @@ def run_loop(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: st
                 if not worst <= diverged_beyond or not math.isfinite(float(out.u.sum())):
                     raise DivergedError(f"non-finite or runaway state at t = {t:.2f} s (max f = {worst:.3g} m)")
                 if out.selection is not None:
-                    stats.add_decision(out.selection.kept_because_none_admissible)
-                    payload = selection_event(out, controller.modes)
-                    folder.event(t, "mode_switch" if payload["from"] != payload["to"] else "mode_kept", **payload)
+                    ahead = out.decision
+                    stats.add_decision(out.selection.kept_because_none_admissible,
+                                       ahead.late_ticks if ahead else 0, ahead.compute_s if ahead else 0.0)
+                    payload, encoded = selection_event(out, controller.modes)
+                    folder.event(t, "mode_switch" if payload["from"] != payload["to"] else "mode_kept",
+                                 encoded_fields=encoded, **payload)
                 folder.write_row(t, log_row(t, w, phi, psi, out))
                 stats.add_tick(t, out.f, w - out.w_d, out.d, out.k, out.sigma)
                 if progress is not None:
@@ -203,7 +258,8 @@ def run_loop(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: st
         with signals_deferred():
             if reason != "completed":
                 _quietly(folder.event, t, "run_stopped", reason=detail)
-            _close(plant)
+            _close(plant)  # the safe stop first: a decision still computing must not delay it
+            controller.close()
             summary = _summary(scenario, stats, plant, reason, wall_start, controller, detail)
             _quietly(folder.event, t, "run_end", reason=reason, rows=folder.rows,
                      servos_not_stopped=summary.get("servos_not_stopped", []))
@@ -236,6 +292,8 @@ def _summary(scenario: Scenario, stats: RunStats, plant: ControlIO, reason: str,
         "case": scenario.controller.case,
         "n": scenario.robot.n,
         "mode_count": len(controller.modes),
+        "decision_timing": "ahead" if controller.decides_ahead else "at_switch",
+        "decision_lead_s": scenario.controller.decision_lead if controller.decides_ahead else None,
         "completed": reason == "completed",
         "stop_reason": reason,
         "stop_detail": detail,

@@ -63,6 +63,10 @@ class RunStats:
     mode_switches: int = 0
     decisions: int = 0
     decisions_without_admissible_mode: int = 0
+    #: decisions computed ahead of their switching time: how many were applied late, and the
+    #: longest compute time of one [s]
+    decisions_late: int = 0
+    decision_compute_max_s: float = 0.0
     _last_sigma: int | None = None
 
     def __post_init__(self) -> None:
@@ -87,10 +91,13 @@ class RunStats:
             self.mode_switches += 1
         self._last_sigma = sigma
 
-    def add_decision(self, kept_because_none_admissible: bool) -> None:
+    def add_decision(self, kept_because_none_admissible: bool, late_ticks: int = 0, compute_s: float = 0.0) -> None:
         self.decisions += 1
         if kept_because_none_admissible:
             self.decisions_without_admissible_mode += 1
+        if late_ticks > 0:
+            self.decisions_late += 1
+        self.decision_compute_max_s = max(self.decision_compute_max_s, compute_s)
 
     def as_dict(self) -> dict[str, Any]:
         ticks = max(self.ticks, 1)
@@ -105,6 +112,8 @@ class RunStats:
             "mode_switches": self.mode_switches,
             "decisions": self.decisions,
             "decisions_without_admissible_mode": self.decisions_without_admissible_mode,
+            "decisions_late": self.decisions_late,
+            "decision_compute_max_ms": round(self.decision_compute_max_s * 1e3, 3),
         }
 
 
@@ -147,6 +156,12 @@ def _dumps(value: Any, **options: Any) -> str:
     return json.dumps(json_safe(value), allow_nan=False, **options)
 
 
+def encode_fields(fields: dict[str, Any]) -> str:
+    """``fields`` as the inside of a JSON object (no braces), for :meth:`RunFolder.event`'s
+    ``encoded_fields``: a large payload can be encoded away from the control loop."""
+    return _dumps(fields)[1:-1]
+
+
 class RunFolder:
     """Writes one run folder; use as a context manager so files are always closed."""
 
@@ -186,9 +201,13 @@ class RunFolder:
             self._log.flush()
             self._last_flush_t = t
 
-    def event(self, t: float, kind: str, **data: Any) -> None:
+    def event(self, t: float, kind: str, encoded_fields: str | None = None, **data: Any) -> None:
+        """One events.jsonl line; ``encoded_fields`` (from :func:`encode_fields`) are appended as is."""
         record = {"t": round(t, 9) if math.isfinite(t) else t, "event": kind, **data}
-        self._events.write(_dumps(record) + "\n")
+        text = _dumps(record)
+        if encoded_fields:
+            text = f"{text[:-1]}, {encoded_fields}}}"
+        self._events.write(text + "\n")
         self._events.flush()
         self._log.flush()
 

@@ -184,6 +184,11 @@ def report(result: Any, scenario: Scenario, setup: Any, no_plots: bool) -> int:
     if summary.get("decisions_without_admissible_mode"):
         print(f"  {summary['decisions_without_admissible_mode']} of {summary['decisions']} mode decisions found no "
               "admissible mode and kept the current one (reasons in events.jsonl)")
+    if summary.get("decision_timing") == "ahead" and summary.get("decisions"):
+        print(f"  mode decisions started {summary['decision_lead_s']:g} s ahead of their switching times: longest "
+              f"{summary['decision_compute_max_ms']:.1f} ms, {summary['decisions_late']} of {summary['decisions']} "
+              "late" + (f", {summary['deadline_misses_while_deciding']} deadline misses while one was computing"
+                        if "deadline_misses_while_deciding" in summary else ""))
     if "lift_mismatch_fraction" in summary:  # the plant's ground truth
         print(f"  ground truth: sideslip of grounded wheels mean {100 * (summary['sideslip_mean'] or 0):.2f} %, "
               f"p95 {100 * (summary['sideslip_p95'] or 0):.1f} % of their forward speed; commanded mode not met "

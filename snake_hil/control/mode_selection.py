@@ -13,12 +13,32 @@ sampled at every half step). A mode is admissible when
 
 Among admissible modes the one with the least predicted V(t_k + Delta T) = |f| is chosen. Costs
 within ``COST_TIE_TOLERANCE`` of the least are ties, so that round-off never decides: a tie
-keeps the current mode if it is among them, else goes to the lowest mode number. All modes are
-predicted at once as one batch.
+keeps the current mode if it is among them, else goes to the lowest mode number.
+
+Two searches give the same choice and the same admissible set:
+
+- the full search (``SelectionSettings.exhaustive = True``, :func:`predict_modes`): every mode
+  predicted over the whole horizon as one numpy batch, every condition evaluated at every
+  sample. It is the reference; its memory grows as modes x samples x links (~1.4 GB at n = 16).
+- the pruned search (the default, :mod:`snake_hil.control.selection_kernel`): a compiled kernel
+  predicts one mode at a time, on up to ``SelectionSettings.threads`` threads, and stops a mode
+  at its first failing check -- (7), (8) and (9) at t_k, then (8) and (9) sample by sample. A
+  mode that fails any check is inadmissible whatever the rest of its prediction, so stopping it
+  cannot change the admissible set nor the argmin over it. Memory is O(modes x links).
+
+What a stopped mode records differs (SelectionResult): its ``predicted_cost`` is NaN (the events
+file writes it as null), its condition flags are False only for the conditions seen failing up
+to where it stopped (a mode rejected by (7) has (8) and (9) checked at t_k only), and
+``min_predicted_k`` is the least k over the samples it was checked at. The costs of the modes
+predicted to the end agree with the full search to round-off (~1e-12 m).
 """
 
 from __future__ import annotations
 
+import os
+import threading
+import weakref
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,7 +49,7 @@ from snake_hil.model.constraints import a_rows_from_headings, constraint_rows_fr
 from snake_hil.model.geometry import ChainGeometry, ChainPose, FloatArray
 from snake_hil.model.modes import ModeSet
 from snake_hil.model.support import inside_support_batch, min_elastic_wheel_load
-from snake_hil.reference.placement import ReferenceTable
+from snake_hil.reference.placement import ReferenceSample, ReferenceTable
 from snake_hil.scenario.sections import ControllerConfig
 
 
@@ -45,6 +65,11 @@ class SelectionSettings:
     #: optional extension of (8): every grounded wheel carries at least this share of the weight
     #: on equally stiff tyres; None keeps the paper's condition
     min_wheel_load: float | None = None
+    #: True: the full search (every mode predicted to the end, every condition at every sample);
+    #: False: the pruned search, same choice and admissible set (see the module docstring)
+    exhaustive: bool = False
+    #: threads the pruned search splits the modes between (it releases the GIL)
+    threads: int = 2
 
     @classmethod
     def from_config(cls, config: ControllerConfig) -> SelectionSettings:
@@ -61,10 +86,14 @@ class SelectionResult:
     chosen: int  # mode number
     previous: int  # mode number before the decision
     kept_because_none_admissible: bool
-    predicted_cost: FloatArray  # V_hat(t_k + Delta T) per mode
-    cog_before_after_ok: NDArray[np.bool_]  # condition (7)
-    cog_in_polygon_ok: NDArray[np.bool_]  # condition (8)
-    nonsingular_ok: NDArray[np.bool_]  # condition (9)
+    #: V_hat(t_k + Delta T) per mode; NaN for a mode the pruned search stopped (inadmissible)
+    predicted_cost: FloatArray
+    #: conditions (7), (8), (9); the pruned search sets False only what it saw failing before it
+    #: stopped a mode, so the admissible set is exact and each flag a lower bound on rejections
+    cog_before_after_ok: NDArray[np.bool_]
+    cog_in_polygon_ok: NDArray[np.bool_]
+    nonsingular_ok: NDArray[np.bool_]
+    #: least k over the samples checked (all but the last one, or up to where a mode was stopped)
     min_predicted_k: FloatArray
 
     @property
@@ -73,7 +102,8 @@ class SelectionResult:
         return out
 
     def rejection_counts(self) -> dict[str, int]:
-        """How many modes each condition rejected (a mode can fail several)."""
+        """How many modes each condition rejected (a mode can fail several; the pruned search
+        counts only the failures it saw before stopping a mode)."""
         return {
             "cond7_cog_common_polygon": int((~self.cog_before_after_ok).sum()),
             "cond8_cog_predicted_polygon": int((~self.cog_in_polygon_ok).sum()),
@@ -89,6 +119,20 @@ def prediction_times(t_k: float, settings: SelectionSettings, t_limit: float) ->
     return out
 
 
+def _horizon(
+    reference: ReferenceTable, t_k: float, w: FloatArray, settings: SelectionSettings
+) -> tuple[FloatArray, float, ReferenceSample, FloatArray, FloatArray]:
+    """Sample times (nodes at even, half steps at odd indices), step h, the reference there, the
+    head pose on the solution of (5) and its commanded velocity."""
+    nodes = prediction_times(t_k, settings, reference.t_end)
+    h = float(nodes[1] - nodes[0])
+    times = np.linspace(nodes[0], nodes[-1], 2 * (len(nodes) - 1) + 1)
+    ref = reference.sample(times)
+    w_hat = ref.w_d + (w - reference.sample(t_k).w_d) * np.exp(-settings.k * (times - t_k))[:, None]
+    v_all = head_command(w_hat, ref.w_d, ref.w_d_dot, settings.k)
+    return times, h, ref, w_hat, v_all
+
+
 def predict_modes(
     geom: ChainGeometry,
     reference: ReferenceTable,
@@ -98,7 +142,7 @@ def predict_modes(
     phi: FloatArray,
     settings: SelectionSettings,
 ) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.bool_], FloatArray]:
-    """Predict every mode of ``masks`` (M, n - 1) from (w, phi) at t_k.
+    """Predict every mode of ``masks`` (M, n - 1) from (w, phi) at t_k (the full search).
 
     The joints are integrated with classical RK4 at step h = ``prediction_dt``; the states at
     half steps come from the cubic Hermite interpolant through the nodes (the derivative at
@@ -107,14 +151,9 @@ def predict_modes(
     sample times, q_hat (S, M, n + 2), k_hat and inside_hat (S, M), and cost (M,) = |f| at the
     end of the horizon.
     """
-    nodes = prediction_times(t_k, settings, reference.t_end)
-    h = float(nodes[1] - nodes[0])
-    steps = len(nodes) - 1
+    times, h, ref, w_hat, v_all = _horizon(reference, t_k, w, settings)
+    steps = (len(times) - 1) // 2
     mode_count = masks.shape[0]
-    times = np.linspace(nodes[0], nodes[-1], 2 * steps + 1)  # nodes at even, half steps at odd indices
-    ref = reference.sample(times)
-    w_hat = ref.w_d + (w - reference.sample(t_k).w_d) * np.exp(-settings.k * (times - t_k))[:, None]
-    v_all = head_command(w_hat, ref.w_d, ref.w_d_dot, settings.k)
 
     def rate(sample: int, phi_now: FloatArray) -> FloatArray:
         theta = np.empty((mode_count, geom.n))
@@ -168,7 +207,13 @@ def _least_cost_mode(modes: ModeSet, cost: FloatArray, admissible: NDArray[np.bo
     return int(numbers[0])
 
 
-def select_mode(
+#: the pruned search splits the modes between threads only from this many modes on
+PARALLEL_MIN_MODES = 256
+
+_Conditions = tuple[FloatArray, NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_], FloatArray]
+
+
+def _full_search(
     geom: ChainGeometry,
     reference: ReferenceTable,
     modes: ModeSet,
@@ -176,10 +221,9 @@ def select_mode(
     w: FloatArray,
     phi: FloatArray,
     previous_mask: FloatArray,
-    previous_mode: int,
     settings: SelectionSettings,
-) -> SelectionResult:
-    """One decision of eq. (11) over every mode of ``modes``."""
+) -> _Conditions:
+    """(cost, (7), (8), (9), min k) of every mode, predicted to the end (the reference)."""
     masks = modes.masks
     _, _, k_hat, inside_hat, cost = predict_modes(geom, reference, masks, t_k, w, phi, settings)
     pose_now = ChainPose(geom, np.concatenate([w, phi]))
@@ -191,6 +235,130 @@ def select_mode(
     )
     cond8: NDArray[np.bool_] = np.all(inside_hat[:-1], axis=0)
     cond9: NDArray[np.bool_] = np.all(k_hat[:-1] > settings.c_s, axis=0)
+    return cost, cond7, cond8, cond9, k_hat[:-1].min(axis=0)
+
+
+def grounded_rows(masks: FloatArray) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Each mode's grounded rows ascending, padded with -1, (M, n - 1); and their counts (M,)."""
+    mode, row = np.nonzero(masks > 0)  # row-major: by mode, then by row
+    counts = np.bincount(mode, minlength=masks.shape[0]).astype(np.int64)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    rows = np.full(masks.shape, -1, dtype=np.int64)
+    rows[mode, np.arange(len(mode)) - starts[mode]] = row
+    return rows, counts
+
+
+#: the last mode set's grounded rows (a controller passes the same ModeSet at every decision)
+_rows_cache: tuple[weakref.ref[ModeSet], NDArray[np.int64], NDArray[np.int64]] | None = None
+_rows_lock = threading.Lock()
+
+
+def _grounded_rows_of(modes: ModeSet) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    global _rows_cache
+    with _rows_lock:
+        cached = _rows_cache
+        if cached is not None and cached[0]() is modes:
+            return cached[1], cached[2]
+        rows, counts = grounded_rows(modes.masks)
+        _rows_cache = (weakref.ref(modes), rows, counts)
+        return rows, counts
+
+
+def _in_threads(work: Callable[[NDArray[np.int64]], None], chunks: list[NDArray[np.int64]]) -> None:
+    """``work`` on every chunk, the first in this thread and the others in their own threads."""
+    errors: list[BaseException] = []
+
+    def run(chunk: NDArray[np.int64]) -> None:
+        try:
+            work(chunk)
+        except BaseException as error:  # re-raised in the calling thread
+            errors.append(error)
+
+    others = [threading.Thread(target=run, args=(chunk,), name="mode-selection", daemon=True)
+              for chunk in chunks[1:]]
+    for thread in others:
+        thread.start()
+    run(chunks[0])
+    for thread in others:
+        thread.join()
+    if errors:
+        raise errors[0]
+
+
+def compile_selection_kernel() -> None:
+    """Compile the pruned search's kernel now (or load it from numba's on-disk cache).
+
+    The first decision of a process does this otherwise: about 5 s on a machine that has never
+    compiled it (a fresh clone), about 0.2 s from the cache. Call it before a run's clock starts.
+    """
+    from snake_hil.control import selection_kernel
+
+    selection_kernel.compile_kernels()
+
+
+def _pruned_search(
+    geom: ChainGeometry,
+    reference: ReferenceTable,
+    modes: ModeSet,
+    t_k: float,
+    w: FloatArray,
+    phi: FloatArray,
+    previous_mask: FloatArray,
+    settings: SelectionSettings,
+) -> _Conditions:
+    """(cost, (7), (8), (9), min k) with every mode stopped at its first failing check."""
+    from snake_hil.control import selection_kernel  # numba is imported on first use only
+
+    selection_kernel.compile_kernels()
+    _, h, ref, w_hat, v_all = _horizon(reference, t_k, w, settings)
+    rows, counts = _grounded_rows_of(modes)
+    count = len(modes)
+    cost = np.empty(count)
+    ok7 = np.empty(count, dtype=np.bool_)
+    ok8 = np.empty(count, dtype=np.bool_)
+    ok9 = np.empty(count, dtype=np.bool_)
+    min_k = np.empty(count)
+    min_load = settings.min_wheel_load
+
+    def fresh(values: FloatArray) -> FloatArray:
+        # a writable C array: the kernel is compiled for those only (a read-only array, such as
+        # geom.mass_weights, would compile a second specialisation)
+        return np.array(values, dtype=np.float64, order="C")
+
+    previous = np.array(previous_mask > 0, dtype=np.bool_)
+    w_now, phi_now, head, vel = fresh(w), fresh(phi), fresh(w_hat), fresh(v_all)
+    phi_d, phi_d_dot, points_end, weights = fresh(ref.phi_d), fresh(ref.phi_d_dot), fresh(ref.points_d[-1]), fresh(
+        geom.mass_weights)
+
+    def work(todo: NDArray[np.int64]) -> None:
+        selection_kernel.predict_and_check(
+            todo, rows, counts, previous, w_now, phi_now, head, vel, phi_d, phi_d_dot, points_end, weights,
+            float(geom.link_length), float(geom.l_f), float(geom.l_g), float(geom.l_w), float(settings.k_r),
+            float(settings.c_s), h, min_load is not None, 0.0 if min_load is None else float(min_load),
+            cost, ok7, ok8, ok9, min_k,
+        )
+
+    everything = np.arange(count, dtype=np.int64)
+    threads = max(1, min(settings.threads, os.cpu_count() or 1, count // PARALLEL_MIN_MODES))
+    # interleaved: neighbouring modes have similar sizes, so the halves get similar work
+    _in_threads(work, [np.ascontiguousarray(everything[i::threads]) for i in range(threads)])
+    return cost, ok7, ok8, ok9, min_k
+
+
+def select_mode(
+    geom: ChainGeometry,
+    reference: ReferenceTable,
+    modes: ModeSet,
+    t_k: float,
+    w: FloatArray,
+    phi: FloatArray,
+    previous_mask: FloatArray,
+    previous_mode: int,
+    settings: SelectionSettings,
+) -> SelectionResult:
+    """One decision of eq. (11) over every mode of ``modes`` (pruned or full search, same choice)."""
+    search = _full_search if settings.exhaustive else _pruned_search
+    cost, cond7, cond8, cond9, min_k = search(geom, reference, modes, t_k, w, phi, previous_mask, settings)
     admissible = cond7 & cond8 & cond9
     if admissible.any():
         chosen = _least_cost_mode(modes, cost, admissible, previous_mode)
@@ -207,5 +375,5 @@ def select_mode(
         cog_before_after_ok=cond7,
         cog_in_polygon_ok=cond8,
         nonsingular_ok=cond9,
-        min_predicted_k=k_hat[:-1].min(axis=0),
+        min_predicted_k=min_k,
     )

@@ -243,7 +243,7 @@ class FaultInjector:
                        for spec, seed in zip(faults, seeds, strict=True)]
         self.events = events  # callable(t, kind, **data) or None
         self.t = 0.0
-        if bus is not None:
+        if bus is not None and self.faults:  # no declared fault: nothing to hook on every status packet
             bus.chain.reply_filter = self._on_status
             bus.chain.reply_delay = self._reply_delay
 

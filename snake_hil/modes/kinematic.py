@@ -10,7 +10,7 @@ import numpy as np
 from snake_hil.control.controller import ControlOutput
 from snake_hil.loop import ProgressCallback, RunResult, run_loop
 from snake_hil.model.geometry import FloatArray
-from snake_hil.model.kinematics import step_zoh
+from snake_hil.model.kernels import TickKernels
 from snake_hil.modes import RunMode, register
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.scenario import Scenario
@@ -24,6 +24,7 @@ class KinematicPlant:
 
     def __init__(self, setup: RunSetup) -> None:
         self.geom = setup.geom
+        self._kernels = TickKernels(setup.geom)
         self.q = setup.reference.sample(0.0).q_d.copy()
         self._psi = np.zeros(self.geom.n - 1)
 
@@ -31,7 +32,7 @@ class KinematicPlant:
         return self.q[:3], self.q[3:], self._psi
 
     def apply(self, t: float, dt: float, out: ControlOutput) -> None:
-        self.q = step_zoh(self.geom, self.q, out.u, out.mask, dt)
+        self.q = self._kernels.step_zoh(self.q, out.u, out.mask, dt)
 
     def summary(self) -> dict[str, Any]:
         return {}

@@ -115,6 +115,15 @@ class ArcLengthPath:
         out: FloatArray = ((c[..., 3, :] * uu + c[..., 2, :]) * uu + c[..., 1, :]) * uu + c[..., 0, :]
         return out
 
+    def position_and_derivative(self, s: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """c(s) and dc/ds of the interpolant (not normalised), each (*s.shape, 2), from one lookup."""
+        k, u, h = self._locate(s)
+        c = self._coefficients[k]
+        uu = u[..., None]
+        position: FloatArray = ((c[..., 3, :] * uu + c[..., 2, :]) * uu + c[..., 1, :]) * uu + c[..., 0, :]
+        derivative: FloatArray = ((3.0 * c[..., 3, :] * uu + 2.0 * c[..., 2, :]) * uu + c[..., 1, :]) / h[..., None]
+        return position, derivative
+
     def tangent(self, s: FloatArray) -> FloatArray:
         """Unit tangent dc/ds, shape (*s.shape, 2)."""
         k, u, _ = self._locate(s)

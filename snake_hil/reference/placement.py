@@ -1,7 +1,8 @@
 """Desired posture on a path: head pose w_d and joint angles phi_d with every joint on the path.
 
-Given the head's arc length s_1 on the path, the joints are placed behind it by bisection on
-chord length: s_{i+1} < s_i is the nearest arc length with |c(s_i) - c(s_{i+1})| = L. Points
+Given the head's arc length s_1 on the path, the joints are placed behind it on chord length:
+s_{i+1} < s_i is the nearest arc length with |c(s_i) - c(s_{i+1})| = L, bracketed outwards and
+then solved by Newton's method safeguarded by bisection. Points
 1..n are the tracked points (head tip, yaw joints J_1..J_{n-1}); point n + 1 is the tail tip
 J_n, placed too so that the last link (and so phi_{n-1}) lies on the path.
 
@@ -27,7 +28,8 @@ __all__ = [
 
 _BRACKET_FIRST_STEP = 1.0 / 64  # first outward bracket step, in units of L (doubles each time)
 _BRACKET_MAX = 6.0  # give up beyond this many L of arc per link
-_BISECTION_TOLERANCE = 1e-13  # [m] width of the final bracket on arc length
+_BISECTION_TOLERANCE = 1e-13  # [m] last correction of the arc length at convergence
+_MAX_CHORD_ITERATIONS = 200  # safeguarded Newton; bisection alone would need ~40 steps
 
 
 def place_on_path(path: ArcLengthPath, s_head: FloatArray, n: int, link_length: float) -> FloatArray:
@@ -83,13 +85,37 @@ def _next_point(
         hi[open_[reached]] = step_to[reached]
         lo[open_[~reached]] = step_to[~reached]
         step *= 2.0
-    iterations = int(np.ceil(np.log2(float(np.max(hi - lo)) / _BISECTION_TOLERANCE)))
-    for _ in range(max(iterations, 1)):
-        mid = 0.5 * (lo + hi)
-        longer = _chord(path, s_from, anchor, mid, direction) >= length
-        hi = np.where(longer, mid, hi)
-        lo = np.where(longer, lo, mid)
-    return s_from + direction * 0.5 * (lo + hi)
+    return s_from + direction * _solve_chord(path, s_from, anchor, lo, hi, length, direction)
+
+
+def _solve_chord(path: ArcLengthPath, s_from: FloatArray, anchor: FloatArray, lo: FloatArray, hi: FloatArray,
+                 length: float, direction: float) -> FloatArray:
+    """The arc offset in [lo, hi] at which the chord from ``anchor`` equals ``length``.
+
+    The chord is below ``length`` at ``lo`` and not below it at ``hi``. Newton's method on the
+    interpolant, safeguarded: a step that leaves the current bracket is replaced by bisection, and
+    every evaluation narrows the bracket, so it converges wherever bisection would -- in a handful
+    of iterations instead of the ~40 that bisection to ``_BISECTION_TOLERANCE`` takes.
+    """
+    delta = 0.5 * (lo + hi)
+    for _ in range(_MAX_CHORD_ITERATIONS):
+        position, derivative = path.position_and_derivative(s_from + direction * delta)
+        offset = position - anchor
+        chord = np.hypot(offset[..., 0], offset[..., 1])
+        longer = chord >= length
+        hi = np.where(longer, delta, hi)
+        lo = np.where(longer, lo, delta)
+        slope = direction * (offset * derivative).sum(axis=-1) / chord  # d chord / d delta
+        with np.errstate(divide="ignore", invalid="ignore"):
+            newton = delta - (chord - length) / slope
+        inside = (newton >= lo) & (newton <= hi)
+        step = np.where(inside, newton, 0.5 * (lo + hi)) - delta
+        delta = delta + step
+        if float(np.max(np.abs(step))) <= _BISECTION_TOLERANCE:
+            break
+    else:
+        raise PlacementError(f"chord of length {length} m did not converge within {_MAX_CHORD_ITERATIONS} iterations")
+    return delta
 
 
 def _off_path(path: ArcLengthPath, needed: FloatArray, direction: float) -> None:

@@ -142,6 +142,7 @@ class ChainClient:
         self._opened = False
         self._reader: Any = None
         self._byte_readers: dict[str, Any] = {}
+        self._wiring_arrays: dict[int, tuple[list[ServoWiring], FloatArray, FloatArray]] = {}
         self._watchdog_units = 0
         self.read_failures = 0
         self.write_failures = 0
@@ -187,6 +188,11 @@ class ChainClient:
             self.last_port_error = f"{type(err).__name__}: {err}"
             log.warning("chain: port %s raised: %s", self.url, self.last_port_error)
             raise ChainError(f"port {self.url} failed ({self.last_port_error})") from None
+        except BaseException:
+            # a signal (Ctrl-C, SIGTERM) raised inside an exchange: the same mark would make the
+            # safe stop's every exchange "port busy"
+            self.port.is_using = False
+            raise
         self._port_errors = 0
         return result
 
@@ -460,16 +466,46 @@ class ChainClient:
     def _write_p2(self, yaw_rate: FloatArray, pitch_rate: FloatArray) -> bool:
         from dynamixel_sdk import COMM_SUCCESS, GroupBulkWrite
 
+        if self.yaw_command == "position":
+            yaw_raw = self._raw_positions(self.yaw, self._yaw_goal)
+            yaw_address = self.reg["goal_position"]
+        else:
+            yaw_raw = self._raw_velocities(self.yaw, yaw_rate)
+            yaw_address = self.reg["goal_velocity"]
+        pitch_raw = self._raw_velocities(self.pitch, pitch_rate)
         group = GroupBulkWrite(self.port, self.handler)
-        for index, (servo, rate) in enumerate(zip(self.yaw, yaw_rate, strict=True)):
-            if self.yaw_command == "position":
-                raw = self._to_raw_position(servo, self._yaw_goal[index])
-                group.addParam(servo.id, self.reg["goal_position"], 4, _le(raw, 4))
-            else:
-                group.addParam(servo.id, self.reg["goal_velocity"], 4, _le(self._raw_velocity(servo, rate), 4))
-        for servo, rate in zip(self.pitch, pitch_rate, strict=True):
-            group.addParam(servo.id, self.reg["goal_velocity"], 4, _le(self._raw_velocity(servo, rate), 4))
+        for servo, raw in zip(self.yaw, yaw_raw, strict=True):
+            group.addParam(servo.id, yaw_address, 4, _le(raw, 4))
+        velocity_address = self.reg["goal_velocity"]
+        for servo, raw in zip(self.pitch, pitch_raw, strict=True):
+            group.addParam(servo.id, velocity_address, 4, _le(raw, 4))
         return bool(self._guard(group.txPacket) == COMM_SUCCESS)
+
+    def _signs(self, servos: list[ServoWiring]) -> tuple[FloatArray, FloatArray]:
+        """Direction signs and zero offsets of ``servos`` (the yaw or the pitch list), as arrays."""
+        key = id(servos)
+        cached = self._wiring_arrays.get(key)
+        if cached is None or cached[0] is not servos:
+            arrays = (np.array([s.direction for s in servos], dtype=float),
+                      np.array([s.zero_offset for s in servos], dtype=float))
+            cached = self._wiring_arrays[key] = (servos, *arrays)
+        return cached[1], cached[2]
+
+    def _raw_positions(self, servos: list[ServoWiring], angles: FloatArray) -> list[int]:
+        """:meth:`_to_raw_position` of every servo at once (the same arithmetic, element by element)."""
+        angles = np.asarray(angles, dtype=float)
+        if not np.isfinite(angles).all():  # round() refuses them: fail exactly as one by one
+            return [self._to_raw_position(s, a) for s, a in zip(servos, angles, strict=True)]
+        directions, offsets = self._signs(servos)
+        return [int(v) for v in np.rint(offsets + directions * angles / self._position_unit)]
+
+    def _raw_velocities(self, servos: list[ServoWiring], rates: FloatArray) -> list[int]:
+        """:meth:`_raw_velocity` of every servo at once (the same arithmetic, element by element)."""
+        rates = np.asarray(rates, dtype=float)
+        if not np.isfinite(rates).all():
+            return [self._raw_velocity(s, r) for s, r in zip(servos, rates, strict=True)]
+        directions, _ = self._signs(servos)
+        return [int(v) for v in np.rint(directions * rates / self._velocity_unit)]
 
     def _write_p1(self, yaw_rate: FloatArray, pitch_rate: FloatArray, dt: float) -> bool:
         """Goal Position stepped by rate x dt (at most one period at max speed ahead of the joint)

@@ -62,8 +62,12 @@ class WallPacer:
     def restart(self) -> None:
         self.start = self.clock.now()
 
+    #: how far past its deadline the last tick ended [s] (negative: early)
+    lateness = 0.0
+
     def wait_until(self, t: float) -> bool:
         remaining = self.start + t - self.clock.now()
+        self.lateness = -remaining
         if remaining > 0:
             time.sleep(remaining)
             return False
@@ -84,7 +88,32 @@ class InstantPacer:
 class LoopCounters:
     ticks: int = 0
     deadline_misses: int = 0
+    #: deadline misses on ticks while a mode decision was computing in the worker
+    deadline_misses_while_deciding: int = 0
     stale_mocap_ticks: int = 0
+    #: the latest a tick ended past its deadline [s]
+    worst_lateness: float = 0.0
+
+
+#: deadline misses written to the events file, each with where its tick's time went (the
+#: summary counts them all)
+MAX_DEADLINE_MISS_EVENTS = 100
+
+
+@dataclass
+class TickPhases:
+    """Wall-clock time of one real-time tick's phases [s], to say where a deadline miss came from."""
+
+    started: float = 0.0  # perf_counter at the start of measure()
+    read: float = 0.0  # the chain's sync read (and the mocap sample)
+    poll: float = 0.0  # the hardware poll (0 on the ticks without one)
+    measured: float = 0.0  # perf_counter at the end of measure()
+    control: float = 0.0  # from measure() to apply(): the controller and the run loop's log
+    write: float = 0.0  # pitch law and the chain's write
+
+    def record(self) -> dict[str, float]:
+        return {f"{name}_ms": round(1e3 * value, 3) for name, value in
+                (("read", self.read), ("poll", self.poll), ("control", self.control), ("write", self.write))}
 
 
 def chain_limits(scenario: Scenario) -> ChainLimits:
@@ -141,12 +170,21 @@ class RobotIO:
         self.safety = scenario.safety
         self.supervisor = SafetySupervisor(scenario.safety)
         self._t = 0.0
+        #: next times to read every servo's Hardware Error Status and Bus Watchdog (on different
+        #: ticks, half a poll apart: one extra sync read on a tick, not two)
         self._next_hw_poll = 0.0
+        self._next_watchdog_poll = 0.5 * scenario.safety.hardware_poll
         self._events: Any = None
         self._controller: Any = None
         self._previous_w: FloatArray | None = None
         self.stop_report: StopReport | None = None
         self._closed = False
+        self._phases = TickPhases()
+
+    @property
+    def wall_clock(self) -> bool:
+        """Paced by the wall clock (real time): mode decisions are then computed ahead."""
+        return isinstance(self.pacer, WallPacer)
 
     @property
     def detected(self) -> list[tuple[float, str]]:
@@ -164,7 +202,12 @@ class RobotIO:
             self._events(self._t, kind, **data)
 
     def start(self) -> None:
-        """Torque on (the run folder exists by now), Bus Watchdog armed, start posture checked."""
+        """The first mode decision (robot at rest), then torque on (the run folder exists by now),
+        Bus Watchdog armed, start posture checked, and the clock starts."""
+        w = self.mocap.latest().w
+        begin = getattr(self._controller, "begin", None)
+        if begin is not None and w is not None:  # the decision for t = 0, before torque and the clock
+            begin(w, self.chain.read().phi)
         self._reading = self.chain.start()
         self.chain.arm_watchdog(self.safety.bus_watchdog)
         self._check_start_posture(self._reading.phi)
@@ -194,6 +237,9 @@ class RobotIO:
                 self._controller.hold_mode = self.supervisor.holding
 
     def measure(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        phases = self._phases
+        phases.started = time.perf_counter()
+        phases.poll = 0.0
         sample = self.mocap.latest()
         stale = sample.stale or sample.w is None
         if stale:
@@ -203,29 +249,43 @@ class RobotIO:
             raise RuntimeError("no valid head pose from the motion capture yet")
         self._last_w = w
         self._reading = self.chain.read()
+        phases.read = time.perf_counter() - phases.started
         if self.chain.port_lost is not None:  # nothing can reach the servos any more
             self.supervisor.stop_now(self._t, "port_lost", f"the port failed: {self.chain.port_lost}",
                                      detail=self.chain.port_lost)
-        if self._reading.ok and self._t >= self._next_hw_poll - 1e-9:  # not while reads time out
-            self._poll_hardware()
+        if self._reading.ok:  # not while reads time out; one poll a tick, the longest due first
+            due = [(when, poll) for when, poll in ((self._next_hw_poll, self._poll_hardware_errors),
+                                                   (self._next_watchdog_poll, self._poll_watchdogs))
+                   if self._t >= when - 1e-9]
+            if due:
+                min(due, key=lambda item: item[0])[1]()
+                phases.poll = time.perf_counter() - phases.started - phases.read
         self._observe("mocap_stale", stale, age=round(sample.age, 6) if sample.w is not None else None)
         step = float(np.hypot(*(w[:2] - self._previous_w[:2]))) if self._previous_w is not None else 0.0
         self._previous_w = w
         self._observe("mocap_jump", step > self.safety.mocap_jump)
         self._observe("bus_read", not self._reading.ok, failed=self._reading.failures)
+        phases.measured = time.perf_counter()
         return w, self._reading.phi, self._reading.psi
 
-    def _poll_hardware(self) -> None:
-        """Hardware Error Status and Bus Watchdog of every servo, every ``hardware_poll`` seconds."""
+    def _poll_hardware_errors(self) -> None:
+        """Hardware Error Status of every servo, every ``hardware_poll`` seconds."""
         self._next_hw_poll = self._t + self.safety.hardware_poll
         try:
             errors = self.chain.hardware_errors()
-            expired = [] if errors else self.chain.expired_watchdogs()
         except ChainError:  # the port failed during the poll: the next read finds it
-            errors, expired = {}, []
+            errors = {}
         if errors:
             self.supervisor.stop_now(self._t, "hardware_error", f"hardware error on servo(s) {sorted(errors)}",
                                      servos=errors)
+
+    def _poll_watchdogs(self) -> None:
+        """Bus Watchdog of every servo, every ``hardware_poll`` seconds (between the error polls)."""
+        self._next_watchdog_poll = self._t + self.safety.hardware_poll
+        try:
+            expired = self.chain.expired_watchdogs()
+        except ChainError:
+            expired = []
         if expired:  # the bus was silent too long: the servos stopped; re-arm them and go on
             self._observe("watchdog_expired", True, servos=expired)
             try:
@@ -235,6 +295,9 @@ class RobotIO:
                 log.warning("re-arming the Bus Watchdog failed: %s", err)
 
     def apply(self, t: float, dt: float, out: ControlOutput) -> None:
+        phases = self._phases
+        applying = time.perf_counter()
+        phases.control = applying - phases.measured
         q = np.concatenate([self._last_w if self._last_w is not None else np.zeros(3), self._reading.phi])
         psi_d = self.schedule.update(t, q, out.grounded)
         pitch_rate = self.pitch.step(dt, self._reading.psi, psi_d)
@@ -242,12 +305,25 @@ class RobotIO:
             self.chain.write(np.zeros_like(out.u), np.zeros_like(pitch_rate), dt)
         else:
             self.chain.write(out.u, pitch_rate, dt)
+        phases.write = time.perf_counter() - applying
         self.counters.ticks += 1
         self._t = t + dt
         if self._advance is not None:
             self._advance(t + dt)
+        deciding = bool(getattr(self._controller, "deciding", False))
         if self.pacer.wait_until(t + dt):
-            self.counters.deadline_misses += 1
+            self._deadline_missed(t, float(getattr(self.pacer, "lateness", 0.0)), deciding)
+
+    def _deadline_missed(self, t: float, lateness: float, deciding: bool) -> None:
+        """Count a tick that ended past its deadline; the first ones are events with its phases."""
+        counters = self.counters
+        counters.deadline_misses += 1
+        if deciding:
+            counters.deadline_misses_while_deciding += 1
+        counters.worst_lateness = max(counters.worst_lateness, lateness)
+        if counters.deadline_misses <= MAX_DEADLINE_MISS_EVENTS:
+            self.event("deadline_miss", tick_t=round(t, 6), late_ms=round(1e3 * lateness, 3), deciding=deciding,
+                       **self._phases.record(), last=counters.deadline_misses == MAX_DEADLINE_MISS_EVENTS)
 
     def summary(self) -> dict[str, Any]:
         wall = self._wall.now() - self._wall_start
@@ -256,6 +332,8 @@ class RobotIO:
             "loop_hz": self.counters.ticks / wall if wall > 0 else None,
             "monotonic_start": self._wall_start,  # the wall clock at t = 0 (another process's records align to it)
             "deadline_misses": self.counters.deadline_misses,
+            "deadline_misses_while_deciding": self.counters.deadline_misses_while_deciding,
+            "deadline_miss_worst_ms": round(1e3 * self.counters.worst_lateness, 3),
             "stale_mocap_ticks": self.counters.stale_mocap_ticks,
             "bus_read_failures": self.chain.read_failures,
             "bus_write_failures": self.chain.write_failures,

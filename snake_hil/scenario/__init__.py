@@ -84,9 +84,11 @@ MAX_TABLE_ROWS = 100_000
 MAX_PATH_NODES = 500_000
 #: PyBullet steps of one plant run (50,000 s at the default 200 Hz)
 MAX_PHYSICS_STEPS = 10_000_000
-#: modes x prediction samples x links of one mode decision (Case 2): ~240 B each (~480 MB)
-MAX_PREDICTION_LINK_SAMPLES = 2_000_000
-_BYTES_PER_PREDICTION_LINK_SAMPLE = 240
+#: modes x prediction samples x links of one mode decision (Case 2): ~3 B each with the pruned
+#: search (2.2 B measured at n = 14 and 16; ~60 MB at the limit), which also keeps one decision
+#: near 1 s on 2 cores (n = 16 at the default prediction_dt: 5.7e6, ~0.3 s)
+MAX_PREDICTION_LINK_SAMPLES = 20_000_000
+_BYTES_PER_PREDICTION_LINK_SAMPLE = 3
 
 
 class ScenarioError(ValueError):

@@ -129,6 +129,10 @@ class RunConfig:
         return math.ceil(self.duration * self.control_rate - 1e-9)
 
 
+#: when a mode decision is computed (ControllerConfig.decision)
+DECISION_TIMINGS = ("auto", "at_switch", "ahead")
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     """Gains and switching settings (paper defaults: K = 2, K_r = 1, Delta T = 2 s)."""
@@ -155,9 +159,24 @@ class ControllerConfig:
     #: least this share of the weight on equally stiff tyres, so that no grounded link rests
     #: unloaded; unset keeps the paper's conditions
     min_wheel_load: float | None = None
+    #: when the decision for a switching time t_k is computed: "at_switch" -- at t_k from the state
+    #: measured then, the loop waiting for it (the paper); "ahead" -- started ``decision_lead``
+    #: before t_k in a worker thread, from the state measured then and predicted to t_k by the
+    #: model, and applied at t_k (the loop never waits); "auto" -- ahead on the wall clock
+    #: (realtime, robot), at_switch on a virtual clock (kinematic, direct, lockstep)
+    decision: str = "auto"
+    #: how long before t_k an "ahead" decision starts [s], rounded up to whole control periods;
+    #: must exceed the decision's compute time (benchmarks/mode_selection.py) and stay below
+    #: switch_period
+    decision_lead: float = 0.2
 
     def __post_init__(self) -> None:
         require_choice(self, "case", (1, 2))
+        require_choice(self, "decision", DECISION_TIMINGS)
+        require_positive(self, "decision_lead")
+        if self.decision_lead >= self.switch_period:
+            raise ConfigError("decision_lead", self.decision_lead,
+                              f"must be shorter than switch_period ({self.switch_period})")
         require_positive(self, "k", "k_r", "switch_period", "prediction_dt", "c_s")
         if self.prediction_dt > self.switch_period:
             raise ConfigError(

@@ -208,13 +208,16 @@ class ServoHandle:
     def torque_enabled(self) -> bool:
         return bool(self.bank.torque_enabled[self.index])
 
+    # the bank's sensor arrays element by element, with the same float64 arithmetic (the emulator
+    # asks once per servo and register: the whole arrays each time would cost k times more)
     @property
     def present_position(self) -> float:
-        return float(self.bank.present_position[self.index])
+        return float(self.bank._measured[self.index])
 
     @property
     def present_velocity(self) -> float:
-        return float(self.bank.present_velocity[self.index])
+        unit = self.bank.params.velocity_unit
+        return float(np.round(self.bank.velocity[self.index] / unit) * unit)
 
     @property
     def present_torque(self) -> float:
@@ -222,8 +225,12 @@ class ServoHandle:
 
     @property
     def present_current(self) -> float:
-        return float(self.bank.present_current[self.index])
+        bank = self.bank
+        if not bank.torque_enabled[self.index]:
+            return 0.0
+        return float(bank.torque[self.index] * (bank.params.stall_current / bank.params.stall_torque))
 
     @property
     def moving(self) -> bool:
-        return bool(self.bank.moving[self.index])
+        bank = self.bank
+        return bool(np.abs(bank.velocity[self.index]) > 10 * bank.params.velocity_unit)

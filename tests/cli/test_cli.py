@@ -52,8 +52,10 @@ def test_modes_and_check(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["modes", "8", "--lift-limit"]) == 0
     out = capsys.readouterr().out
     assert out.splitlines()[0] == "n = 8: 67 modes (lift limit)"
-    assert main(["check", *[str(p) for p in sorted(SCENARIOS.glob("paper_*.toml"))]]) == 0
-    assert capsys.readouterr().out.count(": ok (") == 4
+    papers = sorted(SCENARIOS.glob("paper_*.toml"))
+    assert len(papers) >= 5  # n = 6, 8 (Case 1, 2) and n = 12 Case 2
+    assert main(["check", *[str(p) for p in papers]]) == 0
+    assert capsys.readouterr().out.count(": ok (") == len(papers)
     assert main(["modes", "3"]) == 2
 
 

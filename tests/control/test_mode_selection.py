@@ -1,14 +1,23 @@
-"""Mode selection (11) against an independent per-mode loop written here."""
+"""Mode selection (11) against an independent per-mode loop written here, and the pruned search
+(the default) against the full search on random states."""
+
+import dataclasses
+import json
 
 import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
 
-from snake_hil.control.mode_selection import COST_TIE_TOLERANCE, SelectionSettings, select_mode
+from snake_hil.control import mode_selection
+from snake_hil.control.mode_selection import COST_TIE_TOLERANCE, SelectionResult, SelectionSettings, select_mode
 from snake_hil.model.constraints import a_sigma, b_sigma
 from snake_hil.model.geometry import ChainGeometry, ChainPose
 from snake_hil.model.modes import ModeSet, grounded_mask
 from snake_hil.reference.placement import ReferenceTable
+from snake_hil.run_setup import RunSetup, prepare
+from snake_hil.runs import json_safe
+from snake_hil.scenario import load_scenario
+from tests.paths import SCENARIOS
 
 
 def cog_strictly_inside(geom: ChainGeometry, q: np.ndarray, grounded: tuple[int, ...]) -> bool:
@@ -75,11 +84,14 @@ def loop_selection(geom: ChainGeometry, table: ReferenceTable, modes: ModeSet, t
     return (previous_number if previous_number in tied else tied[0]), costs_arr, ok_arr
 
 
+@pytest.mark.parametrize("exhaustive", [True, False], ids=["full", "pruned"])
 @pytest.mark.parametrize("fixture_name", ["setup_n6", "setup_n8"])
-def test_batched_selection_matches_per_mode_loop(fixture_name: str, request: pytest.FixtureRequest) -> None:
+def test_batched_selection_matches_per_mode_loop(fixture_name: str, exhaustive: bool,
+                                                 request: pytest.FixtureRequest) -> None:
     setup = request.getfixturevalue(fixture_name)
     geom, table = setup.geom, setup.reference
     config = setup.scenario.controller
+    settings = dataclasses.replace(SelectionSettings.from_config(config), exhaustive=exhaustive)
     modes = ModeSet.for_robot(geom.n, config.lift_limit)
     rng = np.random.default_rng(geom.n)
     previous_choices = [modes.modes[0], modes.modes[len(modes) // 2], modes.modes[-1]]
@@ -89,10 +101,12 @@ def test_batched_selection_matches_per_mode_loop(fixture_name: str, request: pyt
         q = q_d + np.concatenate([rng.normal(0, 0.004, 2), rng.normal(0, 0.02, 1), rng.normal(0, 0.08, geom.n - 1)])
         previous = previous_choices[int(t_k) % 3]
         result = select_mode(geom, table, modes, t_k, q[:3], q[3:], grounded_mask(geom.n, previous.grounded),
-                             previous.number, SelectionSettings.from_config(config))
+                             previous.number, settings)
         chosen, costs, admissible = loop_selection(geom, table, modes, t_k, q[:3], q[3:], previous.grounded,
-                                                   previous.number, SelectionSettings.from_config(config))
-        np.testing.assert_allclose(result.predicted_cost, costs, atol=1e-10)
+                                                   previous.number, settings)
+        predicted = np.isfinite(result.predicted_cost)  # all for the full search; the pruned one stops modes
+        assert predicted.all() if exhaustive else predicted[admissible].all()
+        np.testing.assert_allclose(result.predicted_cost[predicted], costs[predicted], atol=1e-10)
         np.testing.assert_array_equal(result.admissible, admissible)
         assert result.chosen == chosen
         decided.append(admissible.sum())
@@ -149,3 +163,104 @@ def test_wheel_load_extension_rejects_modes_that_cannot_load_their_wheels(setup_
     assert np.all(loaded.cog_in_polygon_ok <= plain.cog_in_polygon_ok)
     assert loaded.cog_in_polygon_ok.sum() < plain.cog_in_polygon_ok.sum()
     assert loaded.admissible[0]  # all wheels grounded still carries every wheel
+
+
+def check_pruned_equals_full(pruned: SelectionResult, full: SelectionResult, c_s: float) -> None:
+    """The pruned search decides as the full search; what it records for stopped modes is consistent."""
+    assert pruned.chosen == full.chosen
+    assert pruned.kept_because_none_admissible == full.kept_because_none_admissible
+    np.testing.assert_array_equal(pruned.admissible, full.admissible)
+    predicted = np.isfinite(pruned.predicted_cost)
+    assert predicted[full.admissible].all()  # every admissible mode is predicted to the end ...
+    np.testing.assert_allclose(pruned.predicted_cost[predicted], full.predicted_cost[predicted], rtol=0, atol=1e-10)
+    # ... and a mode predicted to the end went through every check, so its record is the full one
+    for pruned_flag, full_flag in ((pruned.cog_before_after_ok, full.cog_before_after_ok),
+                                   (pruned.cog_in_polygon_ok, full.cog_in_polygon_ok),
+                                   (pruned.nonsingular_ok, full.nonsingular_ok)):
+        np.testing.assert_array_equal(pruned_flag[predicted], full_flag[predicted])
+        assert not full_flag[~pruned_flag].any()  # a failure the pruned search saw, the full search sees
+    np.testing.assert_allclose(pruned.min_predicted_k[predicted], full.min_predicted_k[predicted], rtol=1e-9,
+                               atol=1e-15)
+    # a stopped mode was checked on fewer samples: its least k is no lower, and it failed something
+    assert np.all(pruned.min_predicted_k[~predicted] >= full.min_predicted_k[~predicted] * (1 - 1e-9) - 1e-15)
+    stopped = ~predicted
+    saw_failure = ~(pruned.cog_before_after_ok & pruned.cog_in_polygon_ok & pruned.nonsingular_ok)
+    assert np.all(saw_failure[stopped])
+    np.testing.assert_array_equal(pruned.cog_before_after_ok, full.cog_before_after_ok)  # (7) is always checked
+    assert np.all((pruned.min_predicted_k > c_s) >= pruned.nonsingular_ok)
+
+
+@pytest.fixture(scope="module")
+def setup_n10() -> RunSetup:
+    base = load_scenario(SCENARIOS / "paper_n6_case2.toml").with_duration(30.0)
+    return prepare(dataclasses.replace(base, robot=ChainGeometry(10), name="n10"))
+
+
+@pytest.mark.parametrize(("fixture_name", "lift_limit", "states"), [
+    ("setup_n6", False, 80), ("setup_n8", False, 50), ("setup_n8", True, 30), ("setup_n10", False, 15),
+])
+def test_pruned_search_equals_full_search_on_random_states(fixture_name: str, lift_limit: bool, states: int,
+                                                           request: pytest.FixtureRequest) -> None:
+    setup = request.getfixturevalue(fixture_name)
+    geom, table = setup.geom, setup.reference
+    paper = SelectionSettings.from_config(setup.scenario.controller)
+    modes = ModeSet.for_robot(geom.n, lift_limit)
+    rng = np.random.default_rng(100 + geom.n + lift_limit)
+    admissible_counts = []
+    for state in range(states):
+        t_k = float(rng.uniform(0.0, 25.0))
+        # from the benchmark's noise to postures far off the reference (few admissible modes)
+        scale = (0.05, 0.15, 0.4)[state % 3]
+        q = table.sample(t_k).q_d + np.concatenate([rng.normal(0, 0.003, 3), rng.normal(0, scale, geom.n - 1)])
+        previous = modes.modes[0] if state % 2 else modes.modes[int(rng.integers(len(modes)))]
+        settings = paper
+        if state % 5 == 3:  # the wheel-load extension of (8)
+            settings = dataclasses.replace(paper, min_wheel_load=float(rng.uniform(0.0, 0.06)))
+        args = (geom, table, modes, t_k, q[:3], q[3:], grounded_mask(geom.n, previous.grounded), previous.number)
+        full = select_mode(*args, dataclasses.replace(settings, exhaustive=True))
+        check_pruned_equals_full(select_mode(*args, settings), full, settings.c_s)
+        admissible_counts.append(int(full.admissible.sum()))
+        # a stricter (9) that leaves two admissible modes, or none: most of them pass at t_k and
+        # are stopped later in the horizon
+        least_k = np.sort(full.min_predicted_k[full.admissible])
+        # (c_s halfway between two modes' least k: a threshold at a mode's own k would let round-off decide)
+        if len(least_k) >= 3 and least_k[-2] - least_k[-3] > 1e-6 * least_k[-2]:
+            c_s = float(0.5 * (least_k[-3] + least_k[-2]) if state % 2 else least_k[-1] * (1 + 1e-6))
+            strict = dataclasses.replace(settings, c_s=c_s)
+            full = select_mode(*args, dataclasses.replace(strict, exhaustive=True))
+            check_pruned_equals_full(select_mode(*args, strict), full, c_s)
+            admissible_counts.append(int(full.admissible.sum()))
+    counts = np.array(admissible_counts)
+    assert (counts == 0).any()  # decisions that keep the mode because none is admissible ...
+    assert ((counts > 0) & (counts <= 3)).any()  # ... decisions among very few ...
+    assert counts.max() >= len(modes) // 2  # ... and among many
+
+
+def test_threads_split_the_modes_without_changing_anything(setup_n8, monkeypatch: pytest.MonkeyPatch) -> None:
+    geom, table = setup_n8.geom, setup_n8.reference
+    modes = ModeSet.for_robot(8)
+    settings = SelectionSettings.from_config(setup_n8.scenario.controller)
+    q = table.sample(12.0).q_d + np.random.default_rng(3).normal(0, 0.05, geom.n + 2)
+    monkeypatch.setattr(mode_selection, "PARALLEL_MIN_MODES", 1)
+    results = [select_mode(geom, table, modes, 12.0, q[:3], q[3:], np.ones(7), 1,
+                           dataclasses.replace(settings, threads=threads)) for threads in (1, 2)]
+    for field in ("predicted_cost", "cog_before_after_ok", "cog_in_polygon_ok", "nonsingular_ok", "min_predicted_k"):
+        np.testing.assert_array_equal(getattr(results[0], field), getattr(results[1], field))
+    assert results[0].chosen == results[1].chosen
+
+
+def test_costs_of_stopped_modes_are_nan_and_written_as_null(setup_n6) -> None:
+    geom, table = setup_n6.geom, setup_n6.reference
+    modes = ModeSet.for_robot(6)
+    q = table.sample(4.0).q_d
+    result = select_mode(geom, table, modes, 4.0, q[:3], q[3:], np.ones(5), 1,
+                         SelectionSettings.from_config(setup_n6.scenario.controller))
+    stopped = ~result.admissible
+    assert stopped.any()
+    assert result.admissible.any()
+    assert np.isnan(result.predicted_cost[stopped]).all()
+    assert np.isfinite(result.predicted_cost[result.admissible]).all()
+    # as the events file writes them (snake_hil.loop): strict JSON, a stopped mode's cost null
+    costs = {int(m): round(float(c), 9) for m, c in zip(modes.numbers, result.predicted_cost, strict=True)}
+    decoded = json.loads(json.dumps(json_safe(costs), allow_nan=False))
+    assert all((decoded[str(m)] is None) == bool(s) for m, s in zip(modes.numbers, stopped, strict=True))

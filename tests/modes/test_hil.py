@@ -45,6 +45,16 @@ def test_realtime_hil_across_processes(tmp_path: Path) -> None:
     assert 45 <= summary["loop_hz"] <= 51
     assert summary["deadline_misses"] < 0.1 * summary["ticks"]
     assert summary["bus_read_failures"] == 0
+    # on the wall clock every decision is started 0.2 s ahead in a worker and applied at t_k
+    assert summary["decision_timing"] == "ahead"
+    decisions = [e for e in read_events(folder) if e["event"] in ("mode_switch", "mode_kept")]
+    assert [e["t"] for e in decisions] == pytest.approx([0.0, 2.0, 4.0, 6.0, 8.0, 10.0], abs=1e-9)
+    assert all(e["decided"] == "ahead" and len(e["predicted_cost"]) == summary["mode_count"] for e in decisions)
+    assert decisions[0]["started_t"] == 0.0  # made before the clock started, the robot at rest
+    for event in decisions[1:]:
+        assert event["started_t"] == pytest.approx(event["t"] - 0.2, abs=1e-9)
+        # the model predicted the measured state at t_k to within what 0.2 s of physics drift gives
+        assert event["prediction_error"]["head_m"] < 0.01
 
 
 def test_lockstep_runs_the_same_controller_faster(tmp_path: Path) -> None:

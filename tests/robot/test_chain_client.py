@@ -146,3 +146,26 @@ def test_a_mocap_host_that_does_not_answer_stops_before_torque(capsys, tmp_path,
         assert expected in capsys.readouterr().err
         assert all(bus.read_register(i, "Torque Enable") == 0 for i in range(1, 11))  # nothing moved
         assert not list(tmp_path.iterdir())  # and no run folder was started
+
+
+def test_a_signal_inside_an_exchange_does_not_leave_the_port_busy_for_the_safe_stop() -> None:
+    """Ctrl-C or SIGTERM raised while the SDK waits for a reply (it marks the port in use between
+    sending and receiving): the safe stop must still reach and confirm every servo."""
+    bus = EmulatedBus(default_wiring(6), timing=TimingModel(enabled=False))
+    chain = chain_on(bus, yaw_command="position")
+    chain.start()
+    chain.read()
+    receive = chain.port.readPort
+
+    def interrupted(length: int) -> bytes:
+        chain.port.readPort = receive  # once
+        raise KeyboardInterrupt
+
+    chain.port.readPort = interrupted
+    with pytest.raises(KeyboardInterrupt):
+        chain.read()
+    assert chain.port.is_using is False
+    report = chain.stop()
+    assert report.not_stopped == ()
+    assert sorted(report.stopped) == list(range(1, 11))
+    assert all(bus.read_register(i, "Torque Enable") == 0 for i in range(1, 11))

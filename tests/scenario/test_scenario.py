@@ -151,6 +151,10 @@ def test_robot_n_lower_bound_and_the_largest_robot(tmp_path: Path) -> None:
     assert "[robot] n = 3: must be 4..16" in rejected(tmp_path, BASE + "[robot]\nn = 3\n")
     scenario = load_text(tmp_path, BASE + "[robot]\nn = 16\n[controller]\ncase = 1\n")
     assert scenario.robot.n == MAX_LINKS == 16  # type: ignore[attr-defined]
+    # Case 2 over all 32,647 modes at the default prediction step: the pruned search makes it real-time
+    scenario = load_text(tmp_path, BASE + "[robot]\nn = 16\n")
+    assert scenario.controller.case == 2  # type: ignore[attr-defined]
+    assert not scenario.controller.lift_limit  # type: ignore[attr-defined]
 
 
 @pytest.mark.parametrize(
@@ -182,10 +186,10 @@ def test_robot_n_lower_bound_and_the_largest_robot(tmp_path: Path) -> None:
         ("[robot]\nn = 6\n[controller]\nprediction_dt = 1e-7\n",
          "[robot] n = 6 with [controller] case = 2, lift_limit = false, prediction_dt = 1e-07 and switch_period = 2.0: "
          "each mode decision would predict 16 modes at 40,000,001 samples (3,840,000,096 link-samples"),
-        ("[robot]\nn = 16\n",
-         "[robot] n = 16 with [controller] case = 2, lift_limit = false, prediction_dt = 0.4 and switch_period = 2.0: "
-         "each mode decision would predict 32,647 modes at 11 samples (5,745,872 link-samples, about 1,379 MB; "
-         "limit 2,000,000); set lift_limit = true"),
+        ("[robot]\nn = 16\n[controller]\nprediction_dt = 0.05\n",
+         "[robot] n = 16 with [controller] case = 2, lift_limit = false, prediction_dt = 0.05 and switch_period = 2.0: "
+         "each mode decision would predict 32,647 modes at 81 samples (42,310,512 link-samples, about 127 MB; "
+         "limit 20,000,000); set lift_limit = true"),
         ("[robot]\nn = 6\n[plant]\nsolver_iterations = 9223372036854775807\n",
          "[plant] solver_iterations = 9223372036854775807: must be <= 1,000"),
         ("[robot]\nn = 6\n[reference]\nperiod = 1e6\n", "[reference] period = 1000000.0: must be <= 100.0 1/m"),

@@ -76,3 +76,21 @@ def test_readings_are_quantised() -> None:
     assert abs(bank.present_position[0] - 0.12345) <= P.position_unit / 2
     with pytest.raises(KeyError, match="no servo named"):
         bank.index("c")
+
+
+def test_each_servo_handle_reads_exactly_what_the_bank_arrays_hold() -> None:
+    """The emulator reads servo by servo: the same values, bit for bit, as the bank's arrays."""
+    rng = np.random.default_rng(7)
+    names = [f"j{i}" for i in range(9)]
+    bank = ServoBank(names)
+    for i in range(0, 9, 2):
+        bank.set_torque(i, True)
+    for _ in range(20):
+        bank.observe(rng.uniform(-3, 3, 9), rng.uniform(-6, 6, 9) * rng.choice([0.0, 0.001, 1.0], 9),
+                     rng.uniform(-6, 6, 9))
+        handles = [bank.handle(name) for name in names]
+        for array, attribute in ((bank.present_position, "present_position"),
+                                 (bank.present_velocity, "present_velocity"),
+                                 (bank.present_current, "present_current"), (bank.moving, "moving")):
+            values = [getattr(handle, attribute) for handle in handles]
+            assert values == array.tolist(), attribute  # exact equality, not a tolerance

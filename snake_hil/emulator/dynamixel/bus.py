@@ -84,6 +84,7 @@ class EmulatedBus:
 
     def raise_hardware_error(self, servo_id: int, bits: int) -> None:
         self.device(servo_id).raise_hardware_error(bits)
+        self.chain.servos_changed()
 
     def set_reply_filter(self, reply_filter: ReplyFilter | None) -> None:
         """Fault hook on every status packet: return changed bytes, or None to drop it."""

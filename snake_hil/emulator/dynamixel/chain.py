@@ -19,8 +19,10 @@ Not modelled: bus arbitration glitches, FTDI latency timer, line noise (use the 
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 from snake_hil.emulator.dynamixel.device import Mx64Device
 from snake_hil.wire.dynamixel.protocol import BROADCAST_ID, BadPacket, Decoder, Instruction, Packet
@@ -51,9 +53,9 @@ class TimingModel:
         return nbytes * self.bits_per_byte / baud if self.enabled else 0.0
 
 
-@dataclass(frozen=True)
-class Reply:
-    """Bytes the chain sends and the time their last byte reaches the host."""
+class Reply(NamedTuple):
+    """Bytes the chain sends and the time their last byte reaches the host (immutable; a named
+    tuple because one is made for every status packet)."""
 
     time: float
     data: bytes
@@ -61,6 +63,12 @@ class Reply:
 
 
 ReplyFilter = Callable[[int, bytes], bytes | None]
+
+#: instructions that cannot arm a Bus Watchdog, turn torque on or clear an expired watchdog (the
+#: group writes are judged servo by servo, by the registers they write)
+_WATCHDOG_NEUTRAL = frozenset((Instruction.PING, Instruction.READ, Instruction.SYNC_READ, Instruction.BULK_READ,
+                               Instruction.FAST_SYNC_READ, Instruction.FAST_BULK_READ, Instruction.SYNC_WRITE,
+                               Instruction.BULK_WRITE))
 
 
 @dataclass
@@ -92,13 +100,35 @@ class ChainEmulator:
         self._last_tick: float | None = None
         #: when the bus was last busy: the end of the last bytes heard or of the last reply sent
         self._last_activity: float | None = None
+        #: no Bus Watchdog can run out before this time while the servos' state stays as it is (see
+        #: :meth:`tick`); -inf: check them at the next tick
+        self._watch_from = -math.inf
+        #: the backends that move by themselves (``advance(dt)``), looked up once per device list
+        self._advancing: tuple[list[Mx64Device], int, list[Callable[[float], None]]] | None = None
 
     # --- topology ----------------------------------------------------------------------------
     def by_id(self, servo_id: int) -> list[Mx64Device]:
         return [d for d in self.devices if d.id == servo_id]
 
+    def _ids(self) -> dict[int, list[Mx64Device]]:
+        """Every device by its current ID (in chain order): ``by_id`` for all IDs at once.
+
+        Valid until an ID changes (a write covering the ID register, a factory reset)."""
+        index: dict[int, list[Mx64Device]] = {}
+        for device in self.devices:
+            index.setdefault(device.id, []).append(device)
+        return index
+
     def _hears(self, device: Mx64Device) -> bool:
         return abs(device.baud - self.port_baud) <= 0.03 * self.port_baud
+
+    def _advancers(self) -> list[Callable[[float], None]]:
+        devices = self.devices
+        cached = self._advancing
+        if cached is None or cached[0] is not devices or cached[1] != len(devices):
+            advancers = [a for a in (getattr(d.backend, "advance", None) for d in devices) if a is not None]
+            cached = self._advancing = (devices, len(devices), advancers)
+        return cached[2]
 
     # --- time ----------------------------------------------------------------------------------
     def tick(self, now: float, min_interval: float = 0.0) -> None:
@@ -106,18 +136,33 @@ class ChainEmulator:
 
         ``min_interval``: do nothing if the last tick is more recent than this (the pty link
         ticks at most once a millisecond; the watchdog's resolution is 20 ms).
+
+        The watchdogs are checked servo by servo only from shortly before the earliest time one of
+        them could run out (:meth:`Mx64Device.watchdog_deadline`; the in-process port ticks on every
+        poll of the SDK). Only an instruction that may arm a watchdog or turn torque on moves that
+        time earlier (a contact only moves it later; a fault can only turn torque off):
+        :meth:`receive` then has every servo checked at the next tick. Code that changes a servo's
+        Torque Enable or Bus Watchdog otherwise must call :meth:`servos_changed`.
         """
-        if self._last_tick is not None and now - self._last_tick < min_interval:
-            return
-        if self._last_tick is not None:
-            dt = max(0.0, now - self._last_tick)
-            for device in self.devices:
-                advance = getattr(device.backend, "advance", None)
-                if advance is not None:
-                    advance(dt)
+        last = self._last_tick
+        if last is not None:
+            if now - last < min_interval:
+                return
+            dt = max(0.0, now - last)
+            for advance in self._advancers():
+                advance(dt)
         self._last_tick = now
-        for device in self.devices:
-            device.check_watchdog(now)
+        if now >= self._watch_from:
+            for device in self.devices:
+                device.check_watchdog(now)
+            earliest = min((device.watchdog_deadline() for device in self.devices), default=math.inf)
+            # a margin far above the rounding of ``now - last_contact``: from then on, checked exactly
+            self._watch_from = earliest - 1e-6 * max(1.0, abs(earliest)) if earliest < math.inf else math.inf
+
+    def servos_changed(self) -> None:
+        """Have every servo's Bus Watchdog checked at the next tick (its state changed outside
+        :meth:`receive`)."""
+        self._watch_from = -math.inf
 
     # --- traffic -----------------------------------------------------------------------------
     def expire_partial(self, now: float) -> bool:
@@ -162,6 +207,8 @@ class ChainEmulator:
             if item.error is not None:
                 continue  # a status packet on the bus (another master's echo): servos ignore it
             self.requests += 1
+            if item.instruction not in _WATCHDOG_NEUTRAL:  # it may arm a watchdog or turn torque on
+                self._watch_from = -math.inf
             try:
                 cursor = self._dispatch(item, cursor, replies)
             except Exception:  # a malformed request must never take the bus down
@@ -172,16 +219,18 @@ class ChainEmulator:
 
     def _send(self, device: Mx64Device, status: bytes, cursor: float, replies: list[Reply]) -> tuple[float, bool]:
         """Queue one servo's status after ``cursor``; returns (new cursor, sent)."""
-        start = cursor + (self.timing.processing_delay + device.return_delay if self.timing.enabled else 0.0)
+        timing = self.timing
+        servo_id = device.id
+        start = cursor + (timing.processing_delay + device.return_delay if timing.enabled else 0.0)
         if self.reply_delay is not None:
-            start += self.reply_delay(device.id)
+            start += self.reply_delay(servo_id)
         if self.reply_filter is not None:
-            filtered = self.reply_filter(device.id, status)
+            filtered = self.reply_filter(servo_id, status)
             if filtered is None:
                 return cursor, False
             status = filtered
-        end = start + self.timing.wire_time(len(status), self.port_baud)
-        replies.append(Reply(end, status, (device.id,)))
+        end = start + timing.wire_time(len(status), self.port_baud)
+        replies.append(Reply(end, status, (servo_id,)))
         return end, True
 
     def _bad_packet(self, item: BadPacket, cursor: float, replies: list[Reply]) -> float:
@@ -240,15 +289,17 @@ class ChainEmulator:
             address = params[0] | (params[1] << 8 if p2 else 0)
             length = (params[2] | params[3] << 8) if p2 else params[1]
             stride = 1 + length
+            index = self._ids()
             for i in range(head, len(params) - stride + 1, stride):
-                self._silent_write(params[i], address, params[i + 1 : i + stride], cursor)
+                index = self._silent_write(params[i], address, params[i + 1 : i + stride], cursor, index)
             return cursor
         if instruction == Instruction.BULK_WRITE and p2:
             i = 0
+            index = self._ids()
             while i + 5 <= len(params):
                 servo_id = params[i]
                 address, length = params[i + 1] | params[i + 2] << 8, params[i + 3] | params[i + 4] << 8
-                self._silent_write(servo_id, address, params[i + 5 : i + 5 + length], cursor)
+                index = self._silent_write(servo_id, address, params[i + 5 : i + 5 + length], cursor, index)
                 i += 5 + length
             return cursor
         if instruction in (Instruction.FAST_SYNC_READ, Instruction.FAST_BULK_READ) and p2:
@@ -304,24 +355,41 @@ class ChainEmulator:
         cursor, _ = self._send(devices[0], bytes(frame), cursor, replies)
         return cursor
 
-    def _silent_write(self, servo_id: int, address: int, data: bytes, cursor: float) -> None:
-        for device in self.by_id(servo_id):
-            if self._hears(device):
+    def _silent_write(self, servo_id: int, address: int, data: bytes, cursor: float,
+                      index: dict[int, list[Mx64Device]]) -> dict[int, list[Mx64Device]]:
+        """One servo's part of a SYNC_WRITE / BULK_WRITE; returns ``index`` (renewed if an ID changed)."""
+        targets = index.get(servo_id)
+        if not targets:
+            return index
+        changed = False
+        port_baud = self.port_baud
+        for device in targets:
+            if abs(device.baud - port_baud) <= 0.03 * port_baud:  # it hears the port (:meth:`_hears`)
+                if device.touches_watchdog(address, len(data)):
+                    self._watch_from = -math.inf
                 device.last_contact = cursor
                 device.write(address, data)
+                changed = changed or device.id != servo_id
+        return self._ids() if changed else index
 
     def _chained_read(self, ids: list[int], spans: list[tuple[int, int]], cursor: float,
                       replies: list[Reply]) -> float:
+        index = self._ids()  # a read changes no ID, nor any servo's baud
+        port_baud = self.port_baud
+        tolerance = 0.03 * port_baud
+        hearing = {}
         for servo_id in ids:  # every addressed servo heard the instruction (resets its Bus Watchdog)
-            for device in self.by_id(servo_id):
-                if self._hears(device):
-                    device.last_contact = cursor
+            targets = [d for d in index.get(servo_id, ()) if abs(d.baud - port_baud) <= tolerance]
+            for device in targets:
+                device.last_contact = cursor
+            hearing[servo_id] = targets
+        sync_read = Instruction.SYNC_READ
         for servo_id, (address, length) in zip(ids, spans, strict=True):
-            targets = [d for d in self.by_id(servo_id) if self._hears(d)]
-            answering = [d for d in targets if not d.silent and d.answers(Instruction.SYNC_READ)]
-            if not answering:
+            for device in hearing[servo_id]:
+                if not device.silent and device.answers(sync_read):
+                    break
+            else:
                 break  # the next servo waits for a status that never comes
-            device = answering[0]
             error, data = device.read(address, length)
             cursor, sent = self._send(device, device.status(error, data), cursor, replies)
             if not sent:

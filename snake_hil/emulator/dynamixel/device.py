@@ -25,6 +25,7 @@ handed to the backend as Profile Velocity.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -41,6 +42,7 @@ ALERT = 0x80
 P1_ANGLE_LIMIT, P1_RANGE, P1_CHECKSUM, P1_OVERLOAD, P1_INSTRUCTION = 0x02, 0x08, 0x10, 0x20, 0x40
 # Hardware Error Status bits (2.0)
 HW_VOLTAGE, HW_OVERHEAT, HW_ENCODER, HW_SHOCK, HW_OVERLOAD = 0x01, 0x04, 0x08, 0x10, 0x20
+_READS = frozenset((Instruction.READ, Instruction.SYNC_READ, Instruction.BULK_READ))
 CLEAR_MULTI_TURN = bytes([0x01, 0x44, 0x58, 0x4C, 0x22])
 
 
@@ -163,6 +165,37 @@ class Mx64Device:
         # raw units in SI, from the control table
         self._position_unit = spec.scale("Present Position")
         self._velocity_unit = spec.scale("Goal Velocity" if spec.protocol == 2 else "Moving Speed")
+        self._return_delay_unit = spec.scale("Return Delay Time")
+        self._p2 = spec.protocol == 2
+        # the one-byte registers read on every exchange and tick, read straight from the image
+        self._id_at = _byte_address(spec, "ID")
+        self._baud_at = _byte_address(spec, "Baud Rate")
+        self._rdt_at = _byte_address(spec, "Return Delay Time")
+        self._torque_at = _byte_address(spec, "Torque Enable")
+        self._level_at = _byte_address(spec, "Status Return Level")
+        if self._p2:
+            self._hw_error_at = _byte_address(spec, "Hardware Error Status")
+            self._watchdog_at = _byte_address(spec, "Bus Watchdog")
+            self._watchdog_unit = spec.scale("Bus Watchdog")
+            self._mode_at = _byte_address(spec, "Operating Mode")
+        self._present = _present_registers(spec)
+        self._bauds: dict[int, int] = {}
+        self._refresh_plans: dict[tuple[int, int], tuple[Callable[[], None], ...]] = {}
+        self._fillers: dict[str, Callable[[], None]] = {
+            "Present Position": self._fill_position, "Present Velocity": self._fill_velocity,
+            "Present Speed": self._fill_velocity, "Present Current": self._fill_torque,
+            "Present Load": self._fill_torque, "Moving": self._fill_moving}
+        #: writes of exactly one goal register (2.0), by (address, length): the control loop's traffic
+        self._goal_writes: dict[tuple[int, int], Callable[[bytes], int]] = {}
+        if self._p2:
+            for name, setter in (("Goal Position", self._write_goal_position),
+                                 ("Goal Velocity", self._write_goal_velocity)):
+                reg = spec.register(name)
+                if reg.writable and not reg.eeprom and reg.size == 4 and reg.signed:
+                    self._goal_writes[(reg.address, reg.size)] = setter
+            self._goal_position = spec.register("Goal Position")
+            self._goal_velocity = spec.register("Goal Velocity")
+        self._write_plans: dict[tuple[int, int], tuple[tuple[Register, int, int], ...] | int] = {}
         self.memory = Memory(self.spec)
         self.memory.set("ID", self.initial_id)
         from snake_hil.wire.dynamixel.control_table import register_value_for_baud
@@ -183,41 +216,44 @@ class Mx64Device:
 
     @property
     def id(self) -> int:
-        return self.memory.get("ID")
+        return self.memory.data[self._id_at]
 
     @property
     def baud(self) -> int:
-        return baud_of(self.spec, self.memory.get("Baud Rate"))
+        value = self.memory.data[self._baud_at]
+        baud = self._bauds.get(value)
+        if baud is None:
+            baud = self._bauds[value] = baud_of(self.spec, value)
+        return baud
 
     @property
     def return_delay(self) -> float:
-        return self.memory.get("Return Delay Time") * self.spec.scale("Return Delay Time")
+        return self.memory.data[self._rdt_at] * self._return_delay_unit
 
     @property
     def torque_on(self) -> bool:
-        return self.memory.get("Torque Enable") == 1
+        return self.memory.data[self._torque_at] == 1
 
     @property
     def hardware_error(self) -> int:
-        return self.memory.get("Hardware Error Status") if self.protocol == 2 else self._p1_hw_error
+        return self.memory.data[self._hw_error_at] if self._p2 else self._p1_hw_error
 
     _p1_hw_error: int = 0
 
     # --- status --------------------------------------------------------------------------------
     def status(self, error: int, params: bytes = b"", servo_id: int | None = None) -> bytes:
         """A status packet from this servo (``servo_id``: the ID the instruction was sent to)."""
-        sender = self.id if servo_id is None else servo_id
-        if self.protocol == 2:
-            return encode_status2(sender, error | (ALERT if self.hardware_error else 0), params)
+        sender = self.memory.data[self._id_at] if servo_id is None else servo_id
+        if self._p2:
+            return encode_status2(sender, error | (ALERT if self.memory.data[self._hw_error_at] else 0), params)
         return encode_status1(sender, error | (P1_OVERLOAD if self._p1_hw_error else 0), params)
 
     def answers(self, instruction: int) -> bool:
         """Status Return Level: 0 = PING only, 1 = PING and reads, 2 = everything."""
-        level = self.memory.get("Status Return Level")
+        level = self.memory.data[self._level_at]
         if instruction == Instruction.PING:
             return True
-        reads = (Instruction.READ, Instruction.SYNC_READ, Instruction.BULK_READ)
-        return level >= 2 or (level == 1 and instruction in reads)
+        return level >= 2 or (level == 1 and instruction in _READS)
 
     def _error(self, code: int) -> int:
         """An error number of 2.0 expressed for this protocol (1.0: a Data Limit is the Angle Limit bit)."""
@@ -226,51 +262,68 @@ class Mx64Device:
         return {INSTRUCTION_ERROR: P1_INSTRUCTION, DATA_LIMIT: P1_ANGLE_LIMIT}.get(code, P1_RANGE)
 
     # --- reading -----------------------------------------------------------------------------
-    def refresh(self) -> None:
-        """Copy the backend's present state into the control table (raw units)."""
-        m, cfg = self.memory, self.config
-        angle = self.backend.present_position
-        raw = cfg.zero_offset + cfg.direction * round(angle / self._position_unit)
-        velocity = cfg.direction * self.backend.present_velocity
-        torque = cfg.direction * self.backend.present_torque if self.torque_on else 0.0
-        moving = 1 if self.backend.moving else 0
-        if self.protocol == 2:
-            m.set("Present Position", raw - self._turn_offset)
-            m.set("Present Velocity", round(velocity / self._velocity_unit))
-            spec = self.spec
-            current = round(torque / spec.stall_torque * spec.stall_current / spec.scale("Present Current"))
-            m.set("Present Current", max(-32768, min(32767, current)))
-            m.set("Moving", moving)
+    def refresh(self, address: int = 0, length: int | None = None) -> None:
+        """Copy the backend's present state into the control table (raw units).
+
+        With ``address`` and ``length``: only the present-state registers that overlap those bytes
+        (what a read of them returns; the backend's other values are not even asked for).
+        """
+        span = (address, self.spec.size - address if length is None else length)
+        fillers = self._refresh_plans.get(span)
+        if fillers is None:
+            end = address + span[1]
+            wanted = {name for name, start, stop in self._present if start < end and address < stop}
+            # in the order of the full refresh (position, velocity, torque, moving)
+            fillers = tuple(self._fillers[name] for name, _, _ in self._present if name in wanted)
+            if len(self._refresh_plans) < 64:
+                self._refresh_plans[span] = fillers
+        for fill in fillers:
+            fill()
+
+    def _fill_position(self) -> None:
+        cfg = self.config
+        raw = cfg.zero_offset + cfg.direction * round(self.backend.present_position / self._position_unit)
+        if self._p2:
+            self.memory.set("Present Position", raw - self._turn_offset)
         else:
-            m.set("Present Position", max(0, min(4095, raw - self._turn_offset)))
-            m.set("Present Speed", _p1_signed(round(velocity / self._velocity_unit)))
-            m.set("Present Load", _p1_signed(round(torque / self.spec.stall_torque * 1023)))
-            m.set("Moving", moving)
+            self.memory.set("Present Position", max(0, min(4095, raw - self._turn_offset)))
+
+    def _fill_velocity(self) -> None:
+        velocity = self.config.direction * self.backend.present_velocity
+        raw_velocity = round(velocity / self._velocity_unit)
+        if self._p2:
+            self.memory.set("Present Velocity", raw_velocity)
+        else:
+            self.memory.set("Present Speed", _p1_signed(raw_velocity))
+
+    def _fill_torque(self) -> None:
+        torque = self.config.direction * self.backend.present_torque if self.torque_on else 0.0
+        spec = self.spec
+        if self._p2:
+            current = round(torque / spec.stall_torque * spec.stall_current / spec.scale("Present Current"))
+            self.memory.set("Present Current", max(-32768, min(32767, current)))
+        else:
+            self.memory.set("Present Load", _p1_signed(round(torque / spec.stall_torque * 1023)))
+
+    def _fill_moving(self) -> None:
+        self.memory.set("Moving", 1 if self.backend.moving else 0)
 
     def read(self, address: int, length: int) -> tuple[int, bytes]:
         """(error, data) of a READ; past the end of the table: Access Error and no data."""
         if length <= 0 or address < 0 or address + length > self.spec.size:
             return self._error(ACCESS_ERROR), b""
-        self.refresh()
+        self.refresh(address, length)
         return 0, bytes(self.memory.data[address : address + length])
 
     # --- writing -------------------------------------------------------------------------------
     def _registers_in(self, address: int, data: bytes) -> list[tuple[Register, int]]:
         """Whole registers covered by a write and their new values, or raise WriteError."""
-        end = address + len(data)
-        if not data or address < 0 or end > self.spec.size:
-            raise WriteError(ACCESS_ERROR)
-        covered: list[tuple[Register, int]] = []
-        position = address
-        while position < end:
-            reg = self.spec.at(position)
-            if reg is None or not reg.writable:
-                raise WriteError(ACCESS_ERROR)
-            if reg.address != position or reg.end > end:
-                raise WriteError(DATA_LENGTH)
-            value = int.from_bytes(data[position - address : reg.end - address], "little", signed=reg.signed)
-            covered.append((reg, value))
-            position = reg.end
+        plan = self._write_plans.get((address, len(data)))
+        if plan is None:
+            plan = self._write_plan(address, len(data))
+        if isinstance(plan, int):
+            raise WriteError(plan)
+        covered = [(reg, int.from_bytes(data[start:stop], "little", signed=reg.signed)) for reg, start, stop in plan]
         for reg, value in covered:
             if not reg.writable:
                 raise WriteError(ACCESS_ERROR)
@@ -281,12 +334,39 @@ class Mx64Device:
             self._check_limit(reg, value)
         return covered
 
+    def _write_plan(self, address: int, length: int) -> tuple[tuple[Register, int, int], ...] | int:
+        """Which whole registers a write of ``length`` bytes at ``address`` covers -- (register, first
+        and end offset in the data) -- or the error number if the span itself is refused. Depends on
+        the span alone, so it is worked out once per span."""
+        end = address + length
+        plan: tuple[tuple[Register, int, int], ...] | int
+        if not length or address < 0 or end > self.spec.size:
+            plan = ACCESS_ERROR
+        else:
+            covered: list[tuple[Register, int, int]] = []
+            position = address
+            while position < end:
+                reg = self.spec.at(position)
+                if reg is None or not reg.writable:
+                    covered, plan = [], ACCESS_ERROR
+                    break
+                if reg.address != position or reg.end > end:
+                    covered, plan = [], DATA_LENGTH
+                    break
+                covered.append((reg, position - address, reg.end - address))
+                position = reg.end
+            else:
+                plan = tuple(covered)
+        if len(self._write_plans) < 256:  # any span a host may send; the usual ones are few
+            self._write_plans[(address, length)] = plan
+        return plan
+
     def _check_limit(self, reg: Register, value: int) -> None:
         m = self.memory
         goals = ("Goal Velocity", "Goal Position", "Moving Speed")
         if self.watchdog_expired and reg.name in goals:
             raise WriteError(DATA_RANGE)
-        if self.protocol == 2:
+        if self._p2:
             if reg.name == "Goal Velocity" and abs(value) > m.get("Velocity Limit"):
                 raise WriteError(DATA_LIMIT)
             if reg.name == "Goal Position" and m.get("Operating Mode") == 3 and not (
@@ -302,16 +382,46 @@ class Mx64Device:
 
     def write(self, address: int, data: bytes) -> int:
         """Apply a WRITE; returns the error (0 on success)."""
+        goal = self._goal_writes.get((address, len(data)))
+        if goal is not None:
+            return goal(data)
         try:
             covered = self._registers_in(address, data)
         except WriteError as err:
             return self._error(err.code)
-        if self.protocol == 2 and any(r.name == "Bus Watchdog" for r, _ in covered):
-            self.watchdog_expired = False
+        memory = self.memory
         for reg, value in covered:
-            self.memory.set(reg.name, value)
+            if reg.name == "Bus Watchdog" and self._p2:
+                self.watchdog_expired = False
+            memory.set(reg.name, value)
         for reg, _ in covered:
             self._apply(reg.name)
+        return 0
+
+    def _write_goal_position(self, data: bytes) -> int:
+        """:meth:`write` of Goal Position alone (2.0): the same checks, in the same order."""
+        reg, m = self._goal_position, self.memory
+        value = int.from_bytes(data, "little", signed=True)
+        if not reg.minimum <= value <= reg.maximum or self.watchdog_expired:
+            return DATA_RANGE
+        if m.data[self._mode_at] == 3 and not m.get("Min Position Limit") <= value <= m.get("Max Position Limit"):
+            return DATA_LIMIT
+        m.data[reg.address : reg.address + 4] = data
+        cfg = self.config
+        raw = value + self._turn_offset
+        self.backend.set_goal_position(cfg.direction * (raw - cfg.zero_offset) * self._position_unit)
+        return 0
+
+    def _write_goal_velocity(self, data: bytes) -> int:
+        """:meth:`write` of Goal Velocity alone (2.0): the same checks, in the same order."""
+        reg, m = self._goal_velocity, self.memory
+        value = int.from_bytes(data, "little", signed=True)
+        if not reg.minimum <= value <= reg.maximum or self.watchdog_expired:
+            return DATA_RANGE
+        if abs(value) > m.get("Velocity Limit"):
+            return DATA_LIMIT
+        m.data[reg.address : reg.address + 4] = data
+        self.backend.set_goal_velocity(self.config.direction * value * self._velocity_unit)
         return 0
 
     def _apply(self, name: str) -> None:
@@ -388,12 +498,34 @@ class Mx64Device:
             self.memory.set("Torque Enable", 0)
             self.backend.set_torque(False)
 
+    def touches_watchdog(self, address: int, length: int) -> bool:
+        """Whether a write of these bytes covers what the Bus Watchdog depends on (its own register
+        or Torque Enable)."""
+        if not self._p2:
+            return False
+        end = address + length
+        return address <= self._torque_at < end or address <= self._watchdog_at < end
+
+    def watchdog_deadline(self) -> float:
+        """When :meth:`check_watchdog` could first stop this servo, as things stand (inf: it cannot,
+        until an instruction or a fault changes its Torque Enable, Bus Watchdog or last contact)."""
+        if not self._p2 or self.watchdog_expired:
+            return math.inf
+        data = self.memory.data
+        period = data[self._watchdog_at]
+        if data[self._torque_at] != 1 or not 0 < period <= 127:
+            return math.inf
+        return self.last_contact + period * self._watchdog_unit
+
     def check_watchdog(self, now: float) -> None:
         """Stop the servo when the host has been silent longer than Bus Watchdog (2.0)."""
-        if self.protocol != 2 or self.watchdog_expired or not self.torque_on:
+        if not self._p2 or self.watchdog_expired:
             return
-        period = self.memory.get("Bus Watchdog")
-        if 0 < period <= 127 and now - self.last_contact > period * self.spec.scale("Bus Watchdog"):
+        data = self.memory.data
+        if data[self._torque_at] != 1:  # torque off
+            return
+        period = data[self._watchdog_at]
+        if 0 < period <= 127 and now - self.last_contact > period * self._watchdog_unit:
             self.watchdog_expired = True
             self.memory.set("Bus Watchdog", 255)  # reads as -1
             self.memory.set("Goal Velocity", 0)
@@ -484,6 +616,25 @@ class Mx64Device:
         """A status composed before the instruction changed the ID (factory reset)."""
         status, self._pending_status = self._pending_status, None
         return status
+
+
+#: the registers :meth:`Mx64Device.refresh` fills from the backend, per protocol
+_PRESENT = {2: ("Present Position", "Present Velocity", "Present Current", "Moving"),
+            1: ("Present Position", "Present Speed", "Present Load", "Moving")}
+
+
+def _present_registers(spec: ModelSpec) -> tuple[tuple[str, int, int], ...]:
+    """(name, first byte, end) of every present-state register of the model."""
+    regs = [spec.register(name) for name in _PRESENT[spec.protocol]]
+    return tuple((reg.name, reg.address, reg.end) for reg in regs)
+
+
+def _byte_address(spec: ModelSpec, name: str) -> int:
+    """Address of a one-byte unsigned register, which the device reads straight from its image."""
+    reg = spec.register(name)
+    if reg.size != 1 or reg.signed:
+        raise ValueError(f"{spec.name}: the emulated device needs {name} as one unsigned byte")
+    return reg.address
 
 
 def _p1_signed(value: int) -> int:

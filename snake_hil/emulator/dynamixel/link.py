@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import operator
 import os
 import re
 import select
@@ -203,6 +204,9 @@ class PtyLink:
                 log.exception("pty link %s: error while serving", self.device_path)
 
 
+_reply_time = operator.attrgetter("time")
+
+
 def _port_handler_base() -> Any:
     from dynamixel_sdk import PortHandler
 
@@ -250,22 +254,36 @@ class InProcessPort(_port_handler_base()):  # type: ignore[misc]
         return self.clock.now() * 1000.0
 
     def _collect(self) -> None:
-        now = self.clock.now()
-        while self._pending and self._pending[0].time <= now + 1e-12:
-            self._arrived.extend(self._pending.pop(0).data)
+        pending = self._pending
+        if pending:
+            now = self.clock.now()
+            while pending and pending[0].time <= now + 1e-12:
+                self._arrived.extend(pending.pop(0).data)
 
     def readPort(self, length: int) -> bytes:  # noqa: N802
-        self._collect()
-        if not self._arrived:
+        # the SDK polls this in a loop: called about twice per status packet, so kept lean
+        arrived, pending, clock = self._arrived, self._pending, self.clock
+        if pending:
+            now = clock.now() + 1e-12
+            while pending and pending[0].time <= now:
+                arrived.extend(pending.pop(0).data)
+        if not arrived:
             # wait as a real port would: in small steps, so the SDK's timeout can expire first
-            step_to = self.clock.now() + self.idle_step
-            if self._pending:
-                step_to = min(step_to, self._pending[0].time)
-            self.clock.advance_to(step_to)
-            self.chain.tick(self.clock.now())
-            self._collect()
-        out = bytes(self._arrived[:length])
-        del self._arrived[:length]
+            step_to = clock.now() + self.idle_step
+            if pending and pending[0].time < step_to:
+                step_to = pending[0].time
+            clock.advance_to(step_to)
+            now = clock.now()
+            self.chain.tick(now)
+            now += 1e-12
+            while pending and pending[0].time <= now:  # as :meth:`_collect`
+                arrived.extend(pending.pop(0).data)
+        if len(arrived) <= length:
+            out = bytes(arrived)
+            arrived.clear()
+            return out
+        out = bytes(arrived[:length])
+        del arrived[:length]
         return out
 
     def writePort(self, packet: Any) -> int:  # noqa: N802
@@ -273,8 +291,9 @@ class InProcessPort(_port_handler_base()):  # type: ignore[misc]
         now = self.clock.now()
         self.chain.tick(now)
         replies = self.chain.receive(data, now)
-        self._pending.extend(replies)
-        self._pending.sort(key=lambda r: r.time)
+        if replies:
+            self._pending.extend(replies)
+            self._pending.sort(key=_reply_time)
         # the host's own transmission occupies the wire
         self.clock.advance(self.chain.timing.wire_time(len(data), self.baudrate))
         return len(data)

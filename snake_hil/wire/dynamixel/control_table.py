@@ -12,7 +12,8 @@ A new servo model is one more :class:`ModelSpec` in :data:`MODELS`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import struct
+from dataclasses import dataclass, field
 from enum import IntEnum
 
 _RPM = 2.0 * math.pi / 60.0
@@ -76,6 +77,17 @@ class Register:
         return self.address + self.size
 
 
+_STRUCTS = {(size, signed): struct.Struct("<" + (code.lower() if signed else code))
+            for size, code in ((1, "B"), (2, "H"), (4, "I"), (8, "Q")) for signed in (False, True)}
+
+#: how one register is read and written in a memory image: (address, size, signed, struct or None)
+RegisterLayout = tuple[int, int, bool, struct.Struct | None]
+
+
+def _layout(reg: Register) -> RegisterLayout:
+    return reg.address, reg.size, reg.signed, _STRUCTS.get((reg.size, reg.signed))
+
+
 def _r(name: str, address: int, size: int, access: str, default: int, minimum: int, maximum: int,
        unit: str = "", eeprom: bool = False, signed: bool = False) -> Register:
     return Register(name, address, size, access, eeprom, default, minimum, maximum, unit, signed)
@@ -96,6 +108,11 @@ class ModelSpec:
     stall_torque: float = 6.0
     no_load_speed: float = 63.0 * _RPM
     stall_current: float = 4.1
+    # lookup indexes, built once by __post_init__ (the spec is frozen data)
+    _by_name: dict[str, Register] = field(init=False, repr=False, compare=False)
+    _covering: tuple[Register | None, ...] = field(init=False, repr=False, compare=False)
+    _size: int = field(init=False, repr=False, compare=False)
+    _layout: dict[str, RegisterLayout] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         seen: set[int] = set()
@@ -104,28 +121,49 @@ class ModelSpec:
             if span & seen:
                 raise ValueError(f"{self.name}: register {reg.name} overlaps another")
             seen |= span
+        # by name (the first declaration of a name wins, as a scan would find it), by address (the
+        # register covering each byte), and how Memory reads and writes each register
+        by_name: dict[str, Register] = {}
+        for reg in self.registers:
+            by_name.setdefault(reg.name, reg)
+        size = max(r.end for r in self.registers)
+        covering: list[Register | None] = [None] * size
+        for reg in self.registers:
+            covering[reg.address : reg.end] = [reg] * reg.size
+        object.__setattr__(self, "_by_name", by_name)
+        object.__setattr__(self, "_covering", tuple(covering))
+        object.__setattr__(self, "_size", size)
+        object.__setattr__(self, "_layout", {name: _layout(reg) for name, reg in by_name.items()})
 
     @property
     def size(self) -> int:
-        return max(r.end for r in self.registers)
+        return self._size
 
     def register(self, name: str) -> Register:
-        for reg in self.registers:
-            if reg.name == name:
-                return reg
-        raise KeyError(f"{self.name} has no register {name!r}")
+        try:
+            return self._by_name[name]
+        except (KeyError, TypeError):
+            raise KeyError(f"{self.name} has no register {name!r}") from None
 
     def address(self, name: str) -> int:
         return self.register(name).address
+
+    def layout(self, name: str) -> RegisterLayout:
+        """(address, size, signed, struct or None) of a register: how a memory image holds it."""
+        try:
+            return self._layout[name]
+        except (KeyError, TypeError):
+            raise KeyError(f"{self.name} has no register {name!r}") from None
 
     def scale(self, name: str) -> float:
         """One raw unit of register ``name`` in SI."""
         return self.register(name).scale
 
     def at(self, address: int) -> Register | None:
-        for reg in self.registers:
-            if reg.address <= address < reg.end:
-                return reg
+        """The register whose bytes include ``address`` (None between registers and off the table)."""
+        covering = self._covering
+        if 0 <= address < len(covering):
+            return covering[address]
         return None
 
 
@@ -266,6 +304,7 @@ class Memory:
     def __init__(self, spec: ModelSpec) -> None:
         self.spec = spec
         self.data = bytearray(spec.size)
+        self._layouts = spec._layout
         self.reset(keep=())
 
     def reset(self, keep: tuple[str, ...] = ()) -> None:
@@ -278,10 +317,19 @@ class Memory:
             if not reg.eeprom:
                 self.set(reg.name, reg.default)
 
+    def _where(self, name: str) -> RegisterLayout:
+        try:
+            return self._layouts[name]
+        except (KeyError, TypeError):
+            raise KeyError(f"{self.spec.name} has no register {name!r}") from None
+
     def get(self, name: str) -> int:
-        reg = self.spec.register(name)
-        return int.from_bytes(self.data[reg.address : reg.end], "little", signed=reg.signed)
+        address, size, signed, packer = self._where(name)
+        if packer is not None:
+            return int(packer.unpack_from(self.data, address)[0])
+        return int.from_bytes(self.data[address : address + size], "little", signed=signed)
 
     def set(self, name: str, value: int) -> None:
-        reg = self.spec.register(name)
-        self.data[reg.address : reg.end] = int(value).to_bytes(reg.size, "little", signed=reg.signed)
+        address, size, signed, _ = self._where(name)
+        # int.to_bytes, not struct: a value out of the register's range raises OverflowError
+        self.data[address : address + size] = int(value).to_bytes(size, "little", signed=signed)

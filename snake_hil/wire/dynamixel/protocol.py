@@ -17,6 +17,8 @@ skipped, a partial packet waits for more bytes, a packet with a bad checksum is 
 
 from __future__ import annotations
 
+import struct
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -81,12 +83,46 @@ def _crc_table() -> list[int]:
 
 
 _CRC_TABLE = _crc_table()
+#: the register after two bytes, by (register XOR the two bytes as a big-endian word): a 16-bit CRC
+#: two bytes a step (built on first use)
+_CRC_TABLE2: list[int] = []
+#: big-endian 16-bit words of a buffer from offset 1, by word count
+_WORDS: dict[int, Callable[[bytes, int], tuple[int, ...]]] = {}
+
+
+def _crc_table2() -> list[int]:
+    table = _CRC_TABLE
+    out = [0] * 65536
+    for high in range(256):
+        first = table[high]
+        shifted, index = (first << 8) & 0xFF00, first >> 8
+        out[high << 8 : (high + 1) << 8] = [shifted ^ table[index ^ low] for low in range(256)]
+    return out
 
 
 def crc16(data: bytes, crc: int = 0) -> int:
     """CRC-16/BUYPASS of ``data`` (Dynamixel Protocol 2.0), continuing from ``crc``."""
-    for byte in data:
-        crc = ((crc << 8) ^ _CRC_TABLE[((crc >> 8) ^ byte) & 0xFF]) & 0xFFFF
+    if not isinstance(data, (bytes, bytearray)):
+        data = bytes(data)  # any sequence of byte values
+    count = len(data)
+    if not count:
+        return crc
+    table = _CRC_TABLE
+    crc = ((crc << 8) & 0xFF00) ^ table[((crc >> 8) & 0xFF) ^ data[0]]
+    pairs = (count - 1) >> 1
+    if pairs:
+        if not _CRC_TABLE2:
+            _CRC_TABLE2.extend(_crc_table2())
+        table2 = _CRC_TABLE2
+        words = _WORDS.get(pairs)
+        if words is None:
+            words = struct.Struct(f">{pairs}H").unpack_from
+            if len(_WORDS) < 1024:
+                _WORDS[pairs] = words
+        for word in words(data, 1):
+            crc = table2[crc ^ word]
+    if not count & 1:  # one byte left
+        crc = ((crc << 8) & 0xFF00) ^ table[(crc >> 8) ^ data[-1]]
     return crc
 
 
@@ -132,8 +168,22 @@ def encode_instruction2(packet_id: int, instruction: int, params: bytes = b"") -
     return _frame2(packet_id, bytes([instruction]) + params)
 
 
+#: (ID, error, parameter count) -> a status frame's first nine bytes (header to ERR) and their CRC
+_STATUS_HEADS: dict[tuple[int, int, int], tuple[bytes, int]] = {}
+
+
 def encode_status2(packet_id: int, error: int, params: bytes = b"") -> bytes:
-    return _frame2(packet_id, bytes([Instruction.STATUS, error]) + params)
+    key = (packet_id, error, len(params))
+    head = _STATUS_HEADS.get(key)
+    # byte stuffing applies only where FF FF FD occurs in ERR and the parameters
+    if head is None or b"\xff\xff\xfd" in params or (error == 0xFF and params[:2] == b"\xff\xfd"):
+        frame = _frame2(packet_id, bytes([Instruction.STATUS, error]) + params)
+        if head is None and len(frame) == len(params) + 11 and len(_STATUS_HEADS) < 4096:  # not stuffed
+            _STATUS_HEADS[key] = (frame[:9], crc16(frame[:9]))
+        return frame
+    prefix, prefix_crc = head
+    crc = crc16(params, prefix_crc)
+    return prefix + params + bytes((crc & 0xFF, crc >> 8))
 
 
 # --- Protocol 1.0 ----------------------------------------------------------------------------

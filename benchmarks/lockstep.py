@@ -1,0 +1,135 @@
+"""Lockstep against direct against bare PyBullet: what the packet path costs on top of the physics.
+
+For n = 6 and n = 8 (the paper's Case 2 scenarios, same duration and seed), in one process:
+
+- ``bare``: the scenario's PyBullet plant (same URDF, time step and drawn physics) stepped for the
+  same simulated time, one control period at a time, with the servos idle (torque off);
+- ``direct``: :func:`snake_hil.modes.direct.run_direct` (plant + servo model + controller, no packets);
+- ``lockstep``: :func:`snake_hil.modes.lockstep.run_lockstep` on the default wiring (the same plus the
+  emulated Dynamixel chain behind the in-process port, the SDK's packet code, and NatNet datagrams
+  through the client's decoders).
+
+The three are interleaved ``--repeats`` times (machine load hits all alike) and the best of each is
+kept. Real-time factors are simulated time over the process's CPU time from the first control tick
+to the last (through the run's progress callback: set-up and the run folder's end excluded), which
+other processes on the machine disturb far less than wall time; the run loop's own wall-clock
+factor (``summary.json``) is printed beside them. Bare's is its stepping loop. Printed: the factors,
+the time per control tick, and the ratios lockstep/direct and direct/bare. Target (issue 13):
+lockstep/direct >= 0.8, i.e. the packet code costs <= 25 % on top of direct.
+
+Usage: python benchmarks/lockstep.py [--duration 30] [--repeats 3] [--seed 0] [--n 6 8]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import tempfile
+import time
+from pathlib import Path
+
+from snake_hil.modes.direct import run_direct
+from snake_hil.modes.lockstep import run_lockstep
+from snake_hil.run_setup import RunSetup, prepare
+from snake_hil.scenario import Scenario, load_scenario
+from snake_hil.scenario.draw import draw
+from snake_hil.wire.wiring import default_wiring
+
+ROOT = Path(__file__).resolve().parents[1]
+TARGET = 0.8
+MODES = ("bare", "direct", "lockstep")
+
+
+def scenario_for(n: int, duration: float, seed: int) -> Scenario:
+    scenario = load_scenario(ROOT / "scenarios" / f"paper_n{n}_case2.toml").with_duration(duration)
+    return dataclasses.replace(scenario, run=dataclasses.replace(scenario.run, seed=seed))
+
+
+def bare_rtf(scenario: Scenario, setup: RunSetup) -> tuple[float, float]:
+    """The plant alone: the same world stepped for the run's simulated time, servos idle."""
+    from snake_hil.sim.world import plant_for
+
+    run = draw(scenario)
+    plant = plant_for(scenario, run)
+    try:
+        q0, psi0, _ = setup.start_posture()
+        plant.put_down(q0, psi0)
+        dt = scenario.run.control_period
+        ticks = scenario.run.ticks
+        cpu, wall = time.process_time(), time.perf_counter()
+        for _ in range(ticks):
+            plant.advance(dt)
+        cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
+    finally:
+        plant.close()
+    return ticks * dt / cpu, ticks * dt / wall
+
+
+class TickClock:
+    """Process CPU time at the first and the last control tick (the run's progress callback)."""
+
+    def __init__(self) -> None:
+        self.first: tuple[float, float] | None = None
+        self.last: tuple[float, float] = (0.0, 0.0)
+
+    def __call__(self, t: float, _out: object) -> None:
+        self.last = (t, time.process_time())
+        if self.first is None:
+            self.first = self.last
+
+    def rtf(self) -> float:
+        assert self.first is not None
+        return (self.last[0] - self.first[0]) / (self.last[1] - self.first[1])
+
+
+def run_rtf(mode: str, scenario: Scenario, setup: RunSetup, out: str) -> tuple[float, float]:
+    """(CPU real-time factor, the run loop's wall-clock real-time factor) of one run."""
+    if mode == "bare":
+        return bare_rtf(scenario, setup)
+    ticks = TickClock()
+    if mode == "direct":
+        summary = run_direct(scenario, out, ticks, setup=setup).summary
+    else:
+        summary = run_lockstep(scenario, out, default_wiring(scenario.robot.n), ticks, setup=setup).summary
+    if not summary["completed"]:
+        raise RuntimeError(f"{mode} n = {scenario.robot.n} did not complete: {summary['stop_detail']}")
+    return ticks.rtf(), float(summary["realtime_factor"])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=30.0, help="simulated seconds per run")
+    parser.add_argument("--repeats", type=int, default=3, help="interleaved rounds; the best of each is kept")
+    parser.add_argument("--seed", type=int, default=0, help="[run] seed of every run")
+    parser.add_argument("--n", type=int, nargs="+", default=[6, 8], choices=(6, 8))
+    args = parser.parse_args()
+    scenarios = {n: scenario_for(n, args.duration, args.seed) for n in args.n}
+    setups = {n: prepare(scenarios[n]) for n in args.n}
+    best: dict[tuple[int, str], tuple[float, float]] = {}
+    with tempfile.TemporaryDirectory(prefix="bench_lockstep_") as out:
+        for round_ in range(args.repeats):
+            for n in args.n:
+                for mode in MODES:
+                    cpu, wall = run_rtf(mode, scenarios[n], setups[n], out)
+                    kept = best.get((n, mode), (0.0, 0.0))
+                    best[(n, mode)] = (max(kept[0], cpu), max(kept[1], wall))
+                    print(f"  round {round_ + 1}: n = {n} {mode:<8} real-time factor {cpu:6.2f} (wall {wall:6.2f})",
+                          flush=True)
+    print(f"\n{args.duration:g} s simulated, seed {args.seed}, best of {args.repeats} interleaved rounds; real-time "
+          "factor = simulated time / CPU time of the control ticks (wall clock in brackets); ms = CPU time per "
+          "control tick")
+    for n in args.n:
+        dt = scenarios[n].run.control_period
+        cpu_of = {mode: best[(n, mode)][0] for mode in MODES}
+        wall_of = {mode: best[(n, mode)][1] for mode in MODES}
+        per_tick = {mode: 1e3 * dt / cpu_of[mode] for mode in MODES}
+        ratio = cpu_of["lockstep"] / cpu_of["direct"]
+        print(f"n = {n}: " + ", ".join(f"{m} {cpu_of[m]:.2f} [{wall_of[m]:.2f}] ({per_tick[m]:.2f} ms)" for m in MODES))
+        print(f"    lockstep/direct {ratio:.2f} (target >= {TARGET}: {'met' if ratio >= TARGET else 'MISSED'}; "
+              f"wall {wall_of['lockstep'] / wall_of['direct']:.2f}); "
+              f"direct/bare {cpu_of['direct'] / cpu_of['bare']:.2f}; "
+              f"packet path {per_tick['lockstep'] - per_tick['direct']:.2f} ms a tick = "
+              f"{100 * (per_tick['lockstep'] / per_tick['direct'] - 1):.0f} % on top of direct")
+
+if __name__ == "__main__":
+    main()
