@@ -17,6 +17,11 @@ factor (``summary.json``) is printed beside them. Bare's is its stepping loop. P
 the time per control tick, and the ratios lockstep/direct and direct/bare. Target (issue 13):
 lockstep/direct >= 0.8, i.e. the packet code costs <= 25 % on top of direct.
 
+Then the floor: what the packet path costs with no emulator at all -- the unmodified SDK and the
+controller's client code (ChainClient, the hardware poll, MocapSource and the natnet decoder) on
+replayed bytes: each request answered at once with the bytes the emulated chain sent for it. No
+emulator can make lockstep cheaper than direct plus that, so it bounds the reachable ratio.
+
 Usage: python benchmarks/lockstep.py [--duration 30] [--repeats 3] [--seed 0] [--n 6 8]
 """
 
@@ -27,6 +32,9 @@ import dataclasses
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 from snake_hil.modes.direct import run_direct
 from snake_hil.modes.lockstep import run_lockstep
@@ -96,6 +104,91 @@ def run_rtf(mode: str, scenario: Scenario, setup: RunSetup, out: str) -> tuple[f
     return ticks.rtf(), float(summary["realtime_factor"])
 
 
+def replaying_port(chain: Any, clock: Any, baud: int) -> tuple[Any, Any]:
+    """(recording port, replaying port) on an emulated chain: the first answers through the
+    emulator and remembers its reply bytes by request; the second answers from that memory."""
+    from snake_hil.emulator.dynamixel.link import InProcessPort
+
+    replies: dict[bytes, bytearray] = {}
+
+    class Recording(InProcessPort):  # type: ignore[misc]
+        request = b""
+
+        def writePort(self, packet: Any) -> int:  # noqa: N802 - SDK API
+            self.request = bytes(packet)
+            replies.setdefault(self.request, bytearray())
+            return int(super().writePort(packet))
+
+        def readPort(self, length: int) -> bytes:  # noqa: N802
+            data: bytes = super().readPort(length)
+            replies[self.request] += data
+            return data
+
+    class Replaying(InProcessPort):  # type: ignore[misc]
+        def writePort(self, packet: Any) -> int:  # noqa: N802
+            self._arrived += replies.get(bytes(packet), b"")
+            return len(packet)
+
+        def readPort(self, length: int) -> bytes:  # noqa: N802
+            out = bytes(self._arrived[:length])
+            del self._arrived[:length]
+            return out
+
+    ports = Recording(chain, clock, baudrate=baud), Replaying(chain, clock, baudrate=baud)
+    for port in ports:
+        port.openPort()
+        port.setBaudRate(baud)
+    return ports
+
+
+def floor_ms(n: int, scenario: Scenario, ticks: int = 3000) -> float:
+    """CPU ms a control tick of the SDK and the client code alone (replayed bytes, see the docstring)."""
+    from snake_hil.clock import VirtualClock
+    from snake_hil.emulator.dynamixel.bus import EmulatedBus
+    from snake_hil.emulator.natnet.feed import InProcessFrameFeed
+    from snake_hil.emulator.natnet.server import MocapConfig
+    from snake_hil.robot.dynamixel import ChainClient
+    from snake_hil.robot.mocap import IN_PROCESS, MocapClientConfig, MocapSource
+
+    wiring = default_wiring(n)
+    clock = VirtualClock()
+    bus = EmulatedBus(wiring)
+    chain = ChainClient(wiring, "unused", n, scenario.run.yaw_command, dt=scenario.run.control_period)
+    recording, replaying = replaying_port(bus.chain, clock, wiring.baud)
+    poll_every = round(scenario.safety.hardware_poll / scenario.run.control_period)
+    u, pitch = np.full(n - 1, 0.1), np.zeros(n - 1)
+
+    def cycle(tick: int) -> None:  # what RobotIO does on the bus in one tick
+        chain.read()
+        if tick % poll_every == 0:
+            chain.hardware_errors()
+        elif tick % poll_every == poll_every // 2:
+            chain.expired_watchdogs()
+        chain.write(u, pitch, scenario.run.control_period)
+
+    chain.port, chain._opened = recording, True
+    chain.start()
+    for tick in range(poll_every):  # every kind of request once, recorded
+        cycle(tick)
+    chain.port, chain._reader, chain._byte_readers = replaying, None, {}
+    config = MocapConfig()
+    source = MocapSource(MocapClientConfig(up_axis=config.up_axis, offset=config.offset), clock)
+    datagrams: list[bytes] = []
+    feed = InProcessFrameFeed(lambda: ((0.1, 0.2, 0.05), (0.0, 0.0, 0.0, 1.0)), config, clock,
+                              source.attach_in_process())
+    for _ in range(ticks):  # the frames of the run, made beforehand: only their decoding is timed
+        datagrams.append(feed.maker.make((0.1, 0.2, 0.05), (0.0, 0.0, 0.0, 1.0), clock.now())[0])
+        clock.advance(scenario.run.control_period)
+    start = time.process_time()
+    for tick in range(ticks):
+        cycle(tick)
+        source.feed(datagrams[tick], IN_PROCESS)
+    elapsed = time.process_time() - start
+    if chain.read_failures or source.latest().w is None:
+        raise RuntimeError("the replayed exchanges failed: the floor would be meaningless")
+    return 1e3 * elapsed / ticks
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=30.0, help="simulated seconds per run")
@@ -130,6 +223,10 @@ def main() -> None:
               f"direct/bare {cpu_of['direct'] / cpu_of['bare']:.2f}; "
               f"packet path {per_tick['lockstep'] - per_tick['direct']:.2f} ms a tick = "
               f"{100 * (per_tick['lockstep'] / per_tick['direct'] - 1):.0f} % on top of direct")
+        floor = floor_ms(n, scenarios[n])
+        print(f"    floor: the SDK + client code on replayed bytes (no emulator) {floor:.2f} ms a tick; with an "
+              f"emulator that cost nothing lockstep/direct would be {per_tick['direct'] / (per_tick['direct'] + floor):.2f}; "
+              f"the emulator's own share today {per_tick['lockstep'] - per_tick['direct'] - floor:.2f} ms a tick")
 
 if __name__ == "__main__":
     main()
