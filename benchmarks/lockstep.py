@@ -111,7 +111,7 @@ def replaying_port(chain: Any, clock: Any, baud: int) -> tuple[Any, Any]:
 
     replies: dict[bytes, bytearray] = {}
 
-    class Recording(InProcessPort):  # type: ignore[misc]
+    class Recording(InProcessPort):
         request = b""
 
         def writePort(self, packet: Any) -> int:  # noqa: N802 - SDK API
@@ -124,7 +124,7 @@ def replaying_port(chain: Any, clock: Any, baud: int) -> tuple[Any, Any]:
             replies[self.request] += data
             return data
 
-    class Replaying(InProcessPort):  # type: ignore[misc]
+    class Replaying(InProcessPort):
         def writePort(self, packet: Any) -> int:  # noqa: N802
             self._arrived += replies.get(bytes(packet), b"")
             return len(packet)
@@ -174,10 +174,10 @@ def floor_ms(n: int, scenario: Scenario, ticks: int = 3000) -> float:
     config = MocapConfig()
     source = MocapSource(MocapClientConfig(up_axis=config.up_axis, offset=config.offset), clock)
     datagrams: list[bytes] = []
-    feed = InProcessFrameFeed(lambda: ((0.1, 0.2, 0.05), (0.0, 0.0, 0.0, 1.0)), config, clock,
-                              source.attach_in_process())
+    tip, quaternion = np.array([0.1, 0.2, 0.05]), np.array([0.0, 0.0, 0.0, 1.0])
+    feed = InProcessFrameFeed(lambda: (tip, quaternion), config, clock, source.attach_in_process())
     for _ in range(ticks):  # the frames of the run, made beforehand: only their decoding is timed
-        datagrams.append(feed.maker.make((0.1, 0.2, 0.05), (0.0, 0.0, 0.0, 1.0), clock.now())[0])
+        datagrams.append(feed.maker.make(tip, quaternion, clock.now())[0])
         clock.advance(scenario.run.control_period)
     start = time.process_time()
     for tick in range(ticks):
@@ -224,8 +224,9 @@ def main() -> None:
               f"packet path {per_tick['lockstep'] - per_tick['direct']:.2f} ms a tick = "
               f"{100 * (per_tick['lockstep'] / per_tick['direct'] - 1):.0f} % on top of direct")
         floor = floor_ms(n, scenarios[n])
+        reachable = per_tick["direct"] / (per_tick["direct"] + floor)
         print(f"    floor: the SDK + client code on replayed bytes (no emulator) {floor:.2f} ms a tick; with an "
-              f"emulator that cost nothing lockstep/direct would be {per_tick['direct'] / (per_tick['direct'] + floor):.2f}; "
+              f"emulator that cost nothing lockstep/direct would be {reachable:.2f}; "
               f"the emulator's own share today {per_tick['lockstep'] - per_tick['direct'] - floor:.2f} ms a tick")
 
 if __name__ == "__main__":

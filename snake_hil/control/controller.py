@@ -27,6 +27,7 @@ import dataclasses
 import logging
 import math
 import os
+import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -118,6 +119,18 @@ class _Pending:
     phi_predicted: FloatArray
 
 
+#: the decision worker's nice increment: the loop, and a plant process on the same machine, go first
+DECISION_NICENESS = 10
+
+
+def _yield_to_the_loop() -> None:
+    """Lower the calling thread's CPU priority (Linux: threads have their own nice value)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), DECISION_NICENESS)
+    except (AttributeError, OSError):  # another OS, or not allowed: the worker runs at the loop's priority
+        log.debug("could not lower the decision worker's priority")
+
+
 class PathTrackingController:
     """Joint input and mode switching for one run against a fixed reference table."""
 
@@ -140,6 +153,9 @@ class PathTrackingController:
         self._selection = SelectionSettings.from_config(config)
         self._next_switch = 0.0
         self._lead_ticks = 0  # 0: decisions at the switching time
+        #: decisions handed out so far (ahead of time); with :attr:`deciding` it says which ticks
+        #: a decision overlapped
+        self.decisions_submitted = 0
         self._dt = 0.0
         self._worker: ThreadPoolExecutor | None = None
         self._pending: _Pending | None = None
@@ -170,7 +186,8 @@ class PathTrackingController:
         self._prepare = prepare
         self._lead_ticks = max(1, math.ceil(self.config.decision_lead / control_period - 1e-9))
         if in_worker:
-            self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mode-decision")
+            self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mode-decision",
+                                              initializer=_yield_to_the_loop)
             # one core stays with the loop and its I/O (and a plant process on the same machine):
             # a search on every core delayed the sync reads while it ran
             self._selection = dataclasses.replace(self._selection, threads=max(1, (os.cpu_count() or 1) - 1))
@@ -205,6 +222,7 @@ class PathTrackingController:
     def _submit(self, t_k: float, started_t: float, w: FloatArray, phi: FloatArray, w_predicted: FloatArray,
                 phi_predicted: FloatArray, inline: bool = False) -> None:
         w_predicted, phi_predicted = w_predicted.copy(), phi_predicted.copy()
+        self.decisions_submitted += 1
         if inline or self._worker is None:
             future: Future[tuple[SelectionResult, float, Any]] = Future()
             future.set_result(self._decide(t_k, w_predicted, phi_predicted, self._mask, self.sigma))

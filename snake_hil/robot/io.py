@@ -88,7 +88,7 @@ class InstantPacer:
 class LoopCounters:
     ticks: int = 0
     deadline_misses: int = 0
-    #: deadline misses on ticks while a mode decision was computing in the worker
+    #: deadline misses on ticks a mode decision overlapped (computing in the worker at any time)
     deadline_misses_while_deciding: int = 0
     stale_mocap_ticks: int = 0
     #: the latest a tick ended past its deadline [s]
@@ -180,6 +180,8 @@ class RobotIO:
         self.stop_report: StopReport | None = None
         self._closed = False
         self._phases = TickPhases()
+        self._deciding_at_start = False
+        self._submitted_at_start = 0
 
     @property
     def wall_clock(self) -> bool:
@@ -240,6 +242,8 @@ class RobotIO:
         phases = self._phases
         phases.started = time.perf_counter()
         phases.poll = 0.0
+        self._deciding_at_start = bool(getattr(self._controller, "deciding", False))
+        self._submitted_at_start = int(getattr(self._controller, "decisions_submitted", 0))
         sample = self.mocap.latest()
         stale = sample.stale or sample.w is None
         if stale:
@@ -310,7 +314,11 @@ class RobotIO:
         self._t = t + dt
         if self._advance is not None:
             self._advance(t + dt)
-        deciding = bool(getattr(self._controller, "deciding", False))
+        # a decision that ran during any part of the tick: computing when it began or ends, or
+        # handed out (and maybe finished) in between
+        controller = self._controller
+        deciding = (self._deciding_at_start or bool(getattr(controller, "deciding", False))
+                    or int(getattr(controller, "decisions_submitted", 0)) != self._submitted_at_start)
         if self.pacer.wait_until(t + dt):
             self._deadline_missed(t, float(getattr(self.pacer, "lateness", 0.0)), deciding)
 

@@ -1,6 +1,7 @@
 """Mode decisions computed ahead of their switching time (``[controller] decision = "ahead"``)."""
 
 import dataclasses
+import os
 import threading
 import time
 from pathlib import Path
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 
 from snake_hil.config import ConfigError
-from snake_hil.control.controller import PathTrackingController
+from snake_hil.control.controller import DECISION_NICENESS, PathTrackingController
 from snake_hil.model.kernels import TickKernels
 from snake_hil.modes.kinematic import run_kinematic
 from snake_hil.run_setup import RunSetup
@@ -99,6 +100,24 @@ def test_begin_decides_t0_before_the_clock(setup_n6: RunSetup) -> None:
         reference = PathTrackingController(setup_n6.geom, setup_n6.scenario.controller, setup_n6.reference)
         assert out.sigma == reference.step(0.0, q[:3], q[3:]).sigma
         np.testing.assert_array_equal(out.u, reference.step(0.0, q[:3], q[3:]).u)
+    finally:
+        controller.close()
+
+
+@pytest.mark.skipif(not hasattr(os, "setpriority"), reason="per-thread nice values are a Linux feature")
+def test_the_worker_yields_the_cpu_to_the_loop_and_leaves_it_a_core(setup_n6: RunSetup) -> None:
+    controller = PathTrackingController(setup_n6.geom, setup_n6.scenario.controller, setup_n6.reference)
+    controller.decide_ahead(0.02, in_worker=True)
+    try:
+        assert controller._worker is not None
+        worker_nice = controller._worker.submit(lambda: os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
+        loop_nice = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+        assert worker_nice.result(5.0) == min(19, loop_nice + DECISION_NICENESS)
+        assert controller._selection.threads == max(1, (os.cpu_count() or 1) - 1)
+        assert controller.decisions_submitted == 0
+        q = setup_n6.reference.sample(0.0).q_d
+        controller.begin(q[:3], q[3:])
+        assert controller.decisions_submitted == 1
     finally:
         controller.close()
 
