@@ -57,6 +57,8 @@ from snake_hil.scenario import load_scenario
 ROOT = Path(__file__).resolve().parents[1]
 TARGETS_MS = {8: 20.0, 12: 40.0, 16: 400.0}
 RUN_TARGET_S = 0.5
+#: the lifted-wheel slip limit whose extra decision cost is reported [m/s]
+LIFTED_SLIP = 0.03
 #: costs of modes predicted to the end must agree with the full search to this [m]
 COST_AGREEMENT = 1e-9
 
@@ -171,6 +173,7 @@ def bench_selection(n: int, repeat: int, states: int) -> None:
                                    slow_repeat)
     one_s, one_chosen = _timed(search(threads=1), repeat)
     two_s, chosen = _timed(search(threads=2), repeat)
+    slip_s, _ = _timed(search(threads=2, max_lifted_slip=LIFTED_SLIP), repeat)
     full_mb = _peak_mb(search(exhaustive=True))
     fast_mb = _peak_mb(search(threads=2))
     assert full_chosen == numpy_chosen == one_chosen == chosen, (full_chosen, numpy_chosen, one_chosen, chosen)
@@ -179,6 +182,8 @@ def bench_selection(n: int, repeat: int, states: int) -> None:
     print(f"n={n:>2} modes={len(modes):>5}  full {full_s * 1e3:8.1f} ms  numpy pruned at t_k {numpy_s * 1e3:8.1f} ms  "
           f"pruned kernel {one_s * 1e3:7.2f} ms (1 thread) {two_s * 1e3:7.2f} ms (2 threads)  "
           f"{full_s / two_s:5.1f}x  peak {full_mb:7.1f} -> {fast_mb:5.1f} MB  chosen {chosen}{verdict}", flush=True)
+    print(f"      with the lifted-wheel slip condition (max_lifted_slip = {LIFTED_SLIP} m/s): {slip_s * 1e3:7.2f} ms "
+          f"(2 threads; {slip_s / two_s:.2f}x the paper's conditions)", flush=True)
     agreeing, checked, worst, none = exactness(setup, modes, states, seed=1000 + n)
     print(f"      exactness: {agreeing}/{checked} random states agree with the full search "
           f"(same mode, admissible set, costs; largest cost difference {worst:.1e} m; "

@@ -65,6 +65,9 @@ class SelectionSettings:
     #: optional extension of (8): every grounded wheel carries at least this share of the weight
     #: on equally stiff tyres; None keeps the paper's condition
     min_wheel_load: float | None = None
+    #: optional condition (issue 14): the wheels a mode lifts would slide sideways slower than this
+    #: [m/s] were they to touch, at every prediction node but the last; None keeps the paper's
+    max_lifted_slip: float | None = None
     #: True: the full search (every mode predicted to the end, every condition at every sample);
     #: False: the pruned search, same choice and admissible set (see the module docstring)
     exhaustive: bool = False
@@ -75,7 +78,7 @@ class SelectionSettings:
     def from_config(cls, config: ControllerConfig) -> SelectionSettings:
         """The settings of a scenario's ``[controller]`` section."""
         return cls(config.k, config.k_r, config.switch_period, config.prediction_dt, config.c_s,
-                   config.min_wheel_load)
+                   config.min_wheel_load, max_lifted_slip=config.max_lifted_slip)
 
 
 @dataclass(frozen=True)
@@ -95,10 +98,14 @@ class SelectionResult:
     nonsingular_ok: NDArray[np.bool_]
     #: least k over the samples checked (all but the last one, or up to where a mode was stopped)
     min_predicted_k: FloatArray
+    #: the lifted-wheel slip condition (``SelectionSettings.max_lifted_slip``); None when it is off
+    lifted_slip_ok: NDArray[np.bool_] | None = None
 
     @property
     def admissible(self) -> NDArray[np.bool_]:
         out: NDArray[np.bool_] = self.cog_before_after_ok & self.cog_in_polygon_ok & self.nonsingular_ok
+        if self.lifted_slip_ok is not None:
+            out = out & self.lifted_slip_ok
         return out
 
     def rejection_counts(self) -> dict[str, int]:
@@ -108,6 +115,7 @@ class SelectionResult:
             "cond7_cog_common_polygon": int((~self.cog_before_after_ok).sum()),
             "cond8_cog_predicted_polygon": int((~self.cog_in_polygon_ok).sum()),
             "cond9_singular": int((~self.nonsingular_ok).sum()),
+            **({} if self.lifted_slip_ok is None else {"lifted_wheel_slip": int((~self.lifted_slip_ok).sum())}),
         }
 
 
@@ -210,7 +218,32 @@ def _least_cost_mode(modes: ModeSet, cost: FloatArray, admissible: NDArray[np.bo
 #: the pruned search splits the modes between threads only from this many modes on
 PARALLEL_MIN_MODES = 256
 
-_Conditions = tuple[FloatArray, NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_], FloatArray]
+#: (cost, (7), (8), (9), min k, lifted-wheel slip or None) of every mode
+_Conditions = tuple[FloatArray, NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_], FloatArray,
+                    NDArray[np.bool_] | None]
+
+
+def lifted_wheel_slip(geom: ChainGeometry, reference: ReferenceTable, masks: FloatArray, t_k: float, w: FloatArray,
+                      q_hat: FloatArray, settings: SelectionSettings) -> FloatArray:
+    """max |a_r v - b_r u| over each mode's lifted rows r at the prediction nodes but the last, (N, M).
+
+    The sideways speed the wheels of link r + 2 would need if they touched the floor: the joint
+    input u of (3) only keeps the grounded rows' wheels from sliding. ``q_hat`` is
+    :func:`predict_modes`' prediction (nodes at its even samples)."""
+    _, _, ref, w_hat, v_all = _horizon(reference, t_k, w, settings)
+    nodes = np.arange(0, q_hat.shape[0] - 1, 2)
+    phi = q_hat[nodes, :, 3:]
+    theta = np.empty((*phi.shape[:-1], geom.n))
+    theta[..., 0] = w_hat[nodes, 2][:, None]
+    theta[..., 1:] = w_hat[nodes, 2][:, None, None] + phi.cumsum(axis=-1)
+    a_full, b_full = constraint_rows_from_headings(geom, theta)
+    phi_r_dot = redundancy_velocity(phi, ref.phi_d[nodes][:, None, :], ref.phi_d_dot[nodes][:, None, :], settings.k_r)
+    v = np.ascontiguousarray(np.broadcast_to(v_all[nodes][:, None, :], (*phi.shape[:-1], 3)))
+    mask = np.broadcast_to(masks, phi.shape)
+    u = joint_input_from_rows(a_full, b_full, mask, v, phi_r_dot)
+    residual = (a_full @ v[..., None])[..., 0] - (b_full @ u[..., None])[..., 0]
+    out: FloatArray = np.max(np.abs(residual) * (1.0 - mask), axis=-1)
+    return out
 
 
 def _full_search(
@@ -225,7 +258,7 @@ def _full_search(
 ) -> _Conditions:
     """(cost, (7), (8), (9), min k) of every mode, predicted to the end (the reference)."""
     masks = modes.masks
-    _, _, k_hat, inside_hat, cost = predict_modes(geom, reference, masks, t_k, w, phi, settings)
+    _, q_hat, k_hat, inside_hat, cost = predict_modes(geom, reference, masks, t_k, w, phi, settings)
     pose_now = ChainPose(geom, np.concatenate([w, phi]))
     common = masks * previous_mask[None, :]
     cond7 = inside_support_batch(
@@ -235,7 +268,11 @@ def _full_search(
     )
     cond8: NDArray[np.bool_] = np.all(inside_hat[:-1], axis=0)
     cond9: NDArray[np.bool_] = np.all(k_hat[:-1] > settings.c_s, axis=0)
-    return cost, cond7, cond8, cond9, k_hat[:-1].min(axis=0)
+    slip_ok = None
+    if settings.max_lifted_slip is not None:
+        slip = lifted_wheel_slip(geom, reference, masks, t_k, w, q_hat, settings)
+        slip_ok = np.all(slip < settings.max_lifted_slip, axis=0)
+    return cost, cond7, cond8, cond9, k_hat[:-1].min(axis=0), slip_ok
 
 
 def grounded_rows(masks: FloatArray) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -319,6 +356,8 @@ def _pruned_search(
     ok9 = np.empty(count, dtype=np.bool_)
     min_k = np.empty(count)
     min_load = settings.min_wheel_load
+    max_slip = settings.max_lifted_slip
+    ok_slip = np.empty(count, dtype=np.bool_)
 
     def fresh(values: FloatArray) -> FloatArray:
         # a writable C array: the kernel is compiled for those only (a read-only array, such as
@@ -335,14 +374,15 @@ def _pruned_search(
             todo, rows, counts, previous, w_now, phi_now, head, vel, phi_d, phi_d_dot, points_end, weights,
             float(geom.link_length), float(geom.l_f), float(geom.l_g), float(geom.l_w), float(settings.k_r),
             float(settings.c_s), h, min_load is not None, 0.0 if min_load is None else float(min_load),
-            cost, ok7, ok8, ok9, min_k,
+            max_slip is not None, 0.0 if max_slip is None else float(max_slip),
+            cost, ok7, ok8, ok9, min_k, ok_slip,
         )
 
     everything = np.arange(count, dtype=np.int64)
     threads = max(1, min(settings.threads, os.cpu_count() or 1, count // PARALLEL_MIN_MODES))
     # interleaved: neighbouring modes have similar sizes, so the halves get similar work
     _in_threads(work, [np.ascontiguousarray(everything[i::threads]) for i in range(threads)])
-    return cost, ok7, ok8, ok9, min_k
+    return cost, ok7, ok8, ok9, min_k, None if max_slip is None else ok_slip
 
 
 def select_mode(
@@ -358,8 +398,10 @@ def select_mode(
 ) -> SelectionResult:
     """One decision of eq. (11) over every mode of ``modes`` (pruned or full search, same choice)."""
     search = _full_search if settings.exhaustive else _pruned_search
-    cost, cond7, cond8, cond9, min_k = search(geom, reference, modes, t_k, w, phi, previous_mask, settings)
+    cost, cond7, cond8, cond9, min_k, slip_ok = search(geom, reference, modes, t_k, w, phi, previous_mask, settings)
     admissible = cond7 & cond8 & cond9
+    if slip_ok is not None:
+        admissible = admissible & slip_ok
     if admissible.any():
         chosen = _least_cost_mode(modes, cost, admissible, previous_mode)
         kept = False
@@ -376,4 +418,5 @@ def select_mode(
         cog_in_polygon_ok=cond8,
         nonsingular_ok=cond9,
         min_predicted_k=min_k,
+        lifted_slip_ok=slip_ok,
     )

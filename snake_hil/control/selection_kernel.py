@@ -287,12 +287,33 @@ def _min_load(gx: float, gy: float, cpx: FloatArray, cpy: FloatArray, rows: np.n
 
 
 @_jit
+def _lifted_slip(c: FloatArray, s: FloatArray, pc: FloatArray, ps: FloatArray, vel: FloatArray, u: FloatArray,
+                 length: float, l_f: float, grounded: np.ndarray) -> float:
+    """max |a_r v - b_r u| over the lifted rows r (``grounded[r]`` False): the sideways speed their
+    wheels would need on the floor (``(B u)_r = u_r . sum_{m<=r} g_m u_m``, as in :func:`_rate`)."""
+    q0 = q1 = q2 = 0.0
+    worst = 0.0
+    for r in range(u.shape[0]):
+        um = u[r]
+        q0 += um
+        q1 += pc[r] * um
+        q2 += ps[r] * um
+        if not grounded[r]:
+            ci, si = c[r + 1], s[r + 1]
+            alpha = length * (ci * pc[r] + si * ps[r]) + l_f
+            bu = alpha * q0 - length * ci * q1 - length * si * q2
+            av = -si * vel[0] + ci * vel[1] - alpha * vel[2]
+            worst = max(worst, abs(av - bu))
+    return worst
+
+
+@_jit
 def predict_and_check(
     todo: np.ndarray, grounded: np.ndarray, counts: np.ndarray, previous: np.ndarray, w_now: FloatArray,
     phi0: FloatArray, head: FloatArray, vel: FloatArray, phi_d: FloatArray, phi_d_dot: FloatArray,
     points_end: FloatArray, weights: FloatArray, length: float, l_f: float, l_g: float, l_w: float,
-    k_r: float, c_s: float, h: float, use_load: bool, min_load: float,
-    cost: FloatArray, ok7: np.ndarray, ok8: np.ndarray, ok9: np.ndarray, min_k: FloatArray,
+    k_r: float, c_s: float, h: float, use_load: bool, min_load: float, use_slip: bool, max_slip: float,
+    cost: FloatArray, ok7: np.ndarray, ok8: np.ndarray, ok9: np.ndarray, min_k: FloatArray, ok_slip: np.ndarray,
 ) -> None:
     """Predict and check the modes ``todo`` (row indices), writing their entries of the outputs.
 
@@ -309,6 +330,7 @@ def predict_and_check(
     joints = n - 1
     samples = head.shape[0]
     rows = np.empty(joints, dtype=np.int64)
+    is_grounded = np.zeros(joints, dtype=np.bool_)
     steps = (samples - 1) // 2
     c = np.empty(n)
     s = np.empty(n)
@@ -362,8 +384,10 @@ def predict_and_check(
     for index in range(todo.shape[0]):
         mode = todo[index]
         count = counts[mode]
+        is_grounded[:] = False
         for a in range(count):
             rows[a] = grounded[mode, a]
+            is_grounded[rows[a]] = True
         shared = 0
         for a in range(count):
             if previous[rows[a]]:
@@ -376,6 +400,7 @@ def predict_and_check(
         k_min = _k_of(first_arow, rows, count)
         cond9 = k_min > c_s
         ok7[mode] = cond7
+        ok_slip[mode] = True
         cost[mode] = math.nan
         if not (cond7 and cond8 and cond9):
             ok8[mode] = cond8
@@ -388,7 +413,11 @@ def predict_and_check(
         _rate(c0, s0, pc0, ps0, phi_node, phi_d[0], phi_d_dot[0], vel[0], k_r, length, l_f, rows, count,
               low, rhs, ua, hu, inv, k1)
         alive = True
-        for j in range(steps):
+        if use_slip and not _lifted_slip(c0, s0, pc0, ps0, vel[0], k1, length, l_f, is_grounded) < max_slip:
+            ok_slip[mode] = False
+            alive = False
+        steps_done = steps if alive else 0
+        for j in range(steps_done):
             mid, nxt = 2 * j + 1, 2 * j + 2
             for m in range(joints):
                 stage[m] = phi_node[m] + half_h * k1[m]
@@ -442,6 +471,11 @@ def predict_and_check(
                     break
             if not alive:
                 break
+            if use_slip and j + 1 < steps and not _lifted_slip(cn, sn, pcn, psn, vel[nxt], kn, length, l_f,
+                                                              is_grounded) < max_slip:
+                ok_slip[mode] = False
+                alive = False
+                break
             for m in range(joints):
                 phi_node[m] = phi_next[m]
                 k1[m] = kn[m]
@@ -479,5 +513,6 @@ def compile_kernels() -> None:
     predict_and_check(
         empty, np.zeros((0, n - 1), dtype=np.int64), empty, np.zeros(n - 1, dtype=np.bool_), np.zeros(3), vec,
         np.zeros((samples, 3)), np.zeros((samples, 3)), table, table, np.zeros((n, 2)), np.full(n, 1.0 / n),
-        0.176, 0.088, 0.088, 0.043, 1.0, 1e-3, 0.4, False, 0.0, np.zeros(0), flags, flags, flags, np.zeros(0),
+        0.176, 0.088, 0.088, 0.043, 1.0, 1e-3, 0.4, False, 0.0, False, 0.0, np.zeros(0), flags, flags, flags,
+        np.zeros(0), flags,
     )

@@ -159,6 +159,11 @@ class ControllerConfig:
     #: least this share of the weight on equally stiff tyres, so that no grounded link rests
     #: unloaded; unset keeps the paper's conditions
     min_wheel_load: float | None = None
+    #: extension (not in the paper, issue 14): a mode is admissible only if, at every prediction
+    #: node before the last, the wheels it lifts would slide sideways slower than this [m/s] were
+    #: they to touch the floor (|a_r v - b_r u| on its lifted rows r): a lifted link that fails to
+    #: lift then does not fight the grounded ones; unset keeps the paper's conditions
+    max_lifted_slip: float | None = None
     #: when the decision for a switching time t_k is computed: "at_switch" -- at t_k from the state
     #: measured then, the loop waiting for it (the paper); "ahead" -- started ``decision_lead``
     #: before t_k in a worker thread, from the state measured then and predicted to t_k by the
@@ -182,6 +187,8 @@ class ControllerConfig:
             raise ConfigError(
                 "prediction_dt", self.prediction_dt, f"must not exceed switch_period ({self.switch_period})"
             )
+        if self.max_lifted_slip is not None:
+            require_positive(self, "max_lifted_slip")
         if self.min_wheel_load is not None and not 0 <= self.min_wheel_load < 1:
             raise ConfigError("min_wheel_load", self.min_wheel_load, "must be a share of the weight in [0, 1)")
         for name in ("fixed_mode", "initial_mode"):

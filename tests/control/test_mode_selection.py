@@ -185,6 +185,11 @@ def check_pruned_equals_full(pruned: SelectionResult, full: SelectionResult, c_s
     assert np.all(pruned.min_predicted_k[~predicted] >= full.min_predicted_k[~predicted] * (1 - 1e-9) - 1e-15)
     stopped = ~predicted
     saw_failure = ~(pruned.cog_before_after_ok & pruned.cog_in_polygon_ok & pruned.nonsingular_ok)
+    assert (pruned.lifted_slip_ok is None) == (full.lifted_slip_ok is None)
+    if pruned.lifted_slip_ok is not None and full.lifted_slip_ok is not None:
+        saw_failure |= ~pruned.lifted_slip_ok
+        np.testing.assert_array_equal(pruned.lifted_slip_ok[predicted], full.lifted_slip_ok[predicted])
+        assert not full.lifted_slip_ok[~pruned.lifted_slip_ok].any()
     assert np.all(saw_failure[stopped])
     np.testing.assert_array_equal(pruned.cog_before_after_ok, full.cog_before_after_ok)  # (7) is always checked
     assert np.all((pruned.min_predicted_k > c_s) >= pruned.nonsingular_ok)
@@ -216,6 +221,8 @@ def test_pruned_search_equals_full_search_on_random_states(fixture_name: str, li
         settings = paper
         if state % 5 == 3:  # the wheel-load extension of (8)
             settings = dataclasses.replace(paper, min_wheel_load=float(rng.uniform(0.0, 0.06)))
+        elif state % 5 == 1:  # the lifted-wheel slip condition (issue 14)
+            settings = dataclasses.replace(paper, max_lifted_slip=float(rng.choice([0.01, 0.03, 0.1])))
         args = (geom, table, modes, t_k, q[:3], q[3:], grounded_mask(geom.n, previous.grounded), previous.number)
         full = select_mode(*args, dataclasses.replace(settings, exhaustive=True))
         check_pruned_equals_full(select_mode(*args, settings), full, settings.c_s)
@@ -264,3 +271,68 @@ def test_costs_of_stopped_modes_are_nan_and_written_as_null(setup_n6) -> None:
     costs = {int(m): round(float(c), 9) for m, c in zip(modes.numbers, result.predicted_cost, strict=True)}
     decoded = json.loads(json.dumps(json_safe(costs), allow_nan=False))
     assert all((decoded[str(m)] is None) == bool(s) for m, s in zip(modes.numbers, stopped, strict=True))
+
+
+def axle_sideways_speeds(geom: ChainGeometry, q: np.ndarray, q_dot: np.ndarray, step: float = 1e-7) -> np.ndarray:
+    """Sideways speed of every axle P_2..P_n for the motion q_dot, by central differences of the
+    axle positions (independent of the constraint rows)."""
+    ahead, behind = ChainPose(geom, q + step * q_dot), ChainPose(geom, q - step * q_dot)
+    velocity = (ahead.axles - behind.axles) / (2 * step)
+    return np.einsum("ij,ij->i", velocity, ChainPose(geom, q).normals)[1:]
+
+
+def test_lifted_wheel_slip_is_the_sideways_speed_of_the_lifted_axles(setup_n8) -> None:
+    from snake_hil.control.joint_input import joint_input
+    from snake_hil.control.mode_selection import lifted_wheel_slip, predict_modes
+
+    geom, table = setup_n8.geom, setup_n8.reference
+    settings = dataclasses.replace(SelectionSettings.from_config(setup_n8.scenario.controller), max_lifted_slip=0.03)
+    modes = ModeSet.for_robot(8)
+    rng = np.random.default_rng(11)
+    t_k = 9.0
+    ref = table.sample(t_k)
+    q = ref.q_d + np.concatenate([rng.normal(0, 0.003, 3), rng.normal(0, 0.1, 7)])
+    _, q_hat, _, _, _ = predict_modes(geom, table, modes.masks, t_k, q[:3], q[3:], settings)
+    slip = lifted_wheel_slip(geom, table, modes.masks, t_k, q[:3], q_hat, settings)
+    assert slip.shape == (round(settings.horizon / settings.prediction_dt), len(modes))
+    v = ref.w_d_dot - settings.k * (q[:3] - ref.w_d)
+    for row in (0, 30, 60, len(modes) - 1):
+        mask = modes.masks[row]
+        u = joint_input(geom, q, mask, ref.w_d, ref.w_d_dot, ref.phi_d, ref.phi_d_dot, settings.k, settings.k_r)
+        sideways = np.abs(axle_sideways_speeds(geom, q, np.concatenate([v, u])))
+        np.testing.assert_allclose(sideways[mask > 0], 0.0, atol=1e-7)  # the grounded wheels roll
+        expected = sideways[mask == 0].max(initial=0.0)
+        assert slip[0, row] == pytest.approx(expected, rel=1e-6, abs=1e-9)
+    assert slip[:, 0].max() == 0.0  # all wheels grounded: nothing lifted can slide
+
+
+def test_lifted_wheel_slip_rejects_a_mode_beyond_the_limit_and_keeps_one_within(setup_n8) -> None:
+    geom, table = setup_n8.geom, setup_n8.reference
+    paper = SelectionSettings.from_config(setup_n8.scenario.controller)
+    modes = ModeSet.for_robot(8)
+    q = table.sample(9.0).q_d
+    args = (geom, table, modes, 9.0, q[:3], q[3:], np.ones(7), 1)
+    measured = select_mode(*args, dataclasses.replace(paper, max_lifted_slip=1e9, exhaustive=True))
+    assert measured.lifted_slip_ok is not None
+    assert measured.lifted_slip_ok.all()
+    from snake_hil.control.mode_selection import lifted_wheel_slip, predict_modes
+
+    _, q_hat, _, _, _ = predict_modes(geom, table, modes.masks, 9.0, q[:3], q[3:], paper)
+    worst = lifted_wheel_slip(geom, table, modes.masks, 9.0, q[:3], q_hat, paper).max(axis=0)
+    candidates = np.flatnonzero(measured.admissible & (worst > 0))
+    fast_one, slow_one = candidates[np.argmax(worst[candidates])], candidates[np.argmin(worst[candidates])]
+    limit = 0.5 * (worst[fast_one] + worst[slow_one])
+    for exhaustive in (True, False):
+        result = select_mode(*args, dataclasses.replace(paper, max_lifted_slip=float(limit), exhaustive=exhaustive))
+        assert result.lifted_slip_ok is not None
+        assert not result.lifted_slip_ok[fast_one]  # its lifted wheels would slide faster than the limit
+        assert result.lifted_slip_ok[slow_one]
+        assert result.admissible[slow_one]
+        assert not result.admissible[fast_one]
+        beyond = int((worst >= limit).sum())
+        counted = result.rejection_counts()["lifted_wheel_slip"]
+        # the pruned search counts only what it checked: modes stopped by (7)-(9) first are not
+        assert counted == beyond if exhaustive else 1 <= counted <= beyond
+    plain = select_mode(*args, paper)
+    assert plain.lifted_slip_ok is None  # off: the paper's conditions, and no such count in the events
+    assert "lifted_wheel_slip" not in plain.rejection_counts()
