@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from collections.abc import Sequence
 
@@ -65,3 +66,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("snake-hil: interrupted", file=sys.stderr)
         return EXIT_CODES["interrupted"]
+    except BrokenPipeError:  # the reader of stdout went away (`snake-hil modes 16 | head`): stop quietly
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # nor complain when Python flushes stdout at exit
+        return 0

@@ -111,3 +111,20 @@ def test_scan_of_a_missing_port_is_one_clear_line(capsys: pytest.CaptureFixture[
     assert main(["scan", "--port", "/dev/does-not-exist"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("snake-hil: error: cannot open port /dev/does-not-exist: No such file or directory")
+
+
+def test_a_reader_that_stops_early_ends_the_listing_quietly() -> None:
+    """`snake-hil modes 16 | head -1`: the closed pipe stops the command without a traceback."""
+    import subprocess
+    import sys
+
+    listing = subprocess.Popen([sys.executable, "-m", "snake_hil.cli", "modes", "16"], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE)
+    assert listing.stdout is not None
+    first = listing.stdout.readline()  # then the reader goes away, as head does
+    listing.stdout.close()
+    _, err = listing.communicate(timeout=60)
+    assert first.startswith(b"n = 16: 32647 modes")
+    assert listing.returncode == 0
+    assert b"Traceback" not in err
+    assert b"BrokenPipe" not in err
