@@ -145,6 +145,19 @@ def _rate(
 
 
 @_jit
+def _rate_at(
+    theta_h: float, phi: FloatArray, c: FloatArray, s: FloatArray, pc: FloatArray, ps: FloatArray,
+    phi_d: FloatArray, phi_d_dot: FloatArray, vel: FloatArray, k_r: float, length: float, l_f: float,
+    rows: np.ndarray, count: int, low: FloatArray, rhs: FloatArray, ua: FloatArray, hu: FloatArray,
+    inv: FloatArray, out: FloatArray,
+) -> None:
+    """The headings' cos, sin and prefix sums at (theta_h, phi) into c, s, pc, ps, then :func:`_rate`."""
+    _trig(theta_h, phi, c, s)
+    _prefix(c, s, pc, ps)
+    _rate(c, s, pc, ps, phi, phi_d, phi_d_dot, vel, k_r, length, l_f, rows, count, low, rhs, ua, hu, inv, out)
+
+
+@_jit
 def _pose_points(
     x: float, y: float, c: FloatArray, s: FloatArray, weights: FloatArray, length: float, l_f: float,
     l_g: float, l_w: float, cpx: FloatArray, cpy: FloatArray,
@@ -421,28 +434,20 @@ def predict_and_check(
             mid, nxt = 2 * j + 1, 2 * j + 2
             for m in range(joints):
                 stage[m] = phi_node[m] + half_h * k1[m]
-            _trig(head[mid, 2], stage, c, s)
-            _prefix(c, s, pc, ps)
-            _rate(c, s, pc, ps, stage, phi_d[mid], phi_d_dot[mid], vel[mid], k_r, length, l_f, rows, count,
-                  low, rhs, ua, hu, inv, k2)
+            _rate_at(head[mid, 2], stage, c, s, pc, ps, phi_d[mid], phi_d_dot[mid], vel[mid], k_r, length, l_f,
+                     rows, count, low, rhs, ua, hu, inv, k2)
             for m in range(joints):
                 stage[m] = phi_node[m] + half_h * k2[m]
-            _trig(head[mid, 2], stage, c, s)
-            _prefix(c, s, pc, ps)
-            _rate(c, s, pc, ps, stage, phi_d[mid], phi_d_dot[mid], vel[mid], k_r, length, l_f, rows, count,
-                  low, rhs, ua, hu, inv, k3)
+            _rate_at(head[mid, 2], stage, c, s, pc, ps, phi_d[mid], phi_d_dot[mid], vel[mid], k_r, length, l_f,
+                     rows, count, low, rhs, ua, hu, inv, k3)
             for m in range(joints):
                 stage[m] = phi_node[m] + h * k3[m]
-            _trig(head[nxt, 2], stage, c, s)
-            _prefix(c, s, pc, ps)
-            _rate(c, s, pc, ps, stage, phi_d[nxt], phi_d_dot[nxt], vel[nxt], k_r, length, l_f, rows, count,
-                  low, rhs, ua, hu, inv, k4)
+            _rate_at(head[nxt, 2], stage, c, s, pc, ps, phi_d[nxt], phi_d_dot[nxt], vel[nxt], k_r, length, l_f,
+                     rows, count, low, rhs, ua, hu, inv, k4)
             for m in range(joints):
                 phi_next[m] = phi_node[m] + sixth_h * (k1[m] + 2 * k2[m] + 2 * k3[m] + k4[m])
-            _trig(head[nxt, 2], phi_next, cn, sn)
-            _prefix(cn, sn, pcn, psn)
-            _rate(cn, sn, pcn, psn, phi_next, phi_d[nxt], phi_d_dot[nxt], vel[nxt], k_r, length, l_f, rows,
-                  count, low, rhs, ua, hu, inv, kn)
+            _rate_at(head[nxt, 2], phi_next, cn, sn, pcn, psn, phi_d[nxt], phi_d_dot[nxt], vel[nxt], k_r, length,
+                     l_f, rows, count, low, rhs, ua, hu, inv, kn)
             # the half step from the cubic Hermite interpolant, then the next node (not the last one)
             for m in range(joints):
                 stage[m] = 0.5 * (phi_node[m] + phi_next[m]) + eighth_h * (k1[m] - kn[m])
