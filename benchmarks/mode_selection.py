@@ -20,6 +20,10 @@ takes about 35 minutes in all (``--states`` / ``--states-16`` to check fewer whi
 Then the 100 s n = 6 Case 2 kinematic run is timed (reference table, closed loop, log; figures
 excluded; ``benchmarks/kinematic.py`` compares it with the NumPy baseline).
 
+Beside each pruned search: its time with the lifted-wheel slip condition, and with the whole
+physical selection of issue 14 (load and friction over the prediction of every mode that passed
+(7)-(9), lift in cost order with the geometric pattern; ``control.physical_selection``).
+
 Targets (issue 13): n = 12 <= 40 ms, n = 16 <= 400 ms per decision on 2 cores, the 100 s run
 <= 0.5 s (issue 2: n = 8 <= 20 ms).
 Usage: python benchmarks/mode_selection.py [--repeat N] [--states N] [--states-16 N] [--sizes 6 8 ..]
@@ -53,6 +57,7 @@ from snake_hil.modes.kinematic import run_kinematic
 from snake_hil.reference.placement import ReferenceTable
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.scenario import load_scenario
+from snake_hil.scenario.sections import PitchConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGETS_MS = {8: 20.0, 12: 40.0, 16: 400.0}
@@ -174,6 +179,11 @@ def bench_selection(n: int, repeat: int, states: int) -> None:
     one_s, one_chosen = _timed(search(threads=1), repeat)
     two_s, chosen = _timed(search(threads=2), repeat)
     slip_s, _ = _timed(search(threads=2, max_lifted_slip=LIFTED_SLIP), repeat)
+    physical_settings = SelectionSettings.from_config(
+        dataclasses.replace(setup.scenario.controller, selection="physical"), PitchConfig(pattern="geometric"))
+    physical_s, _ = _timed(lambda: select_mode(geom, table, modes, t_k, w, phi, previous, 1, physical_settings).chosen,
+                           max(1, repeat // 2))
+    physical_mb = _peak_mb(lambda: select_mode(geom, table, modes, t_k, w, phi, previous, 1, physical_settings).chosen)
     full_mb = _peak_mb(search(exhaustive=True))
     fast_mb = _peak_mb(search(threads=2))
     assert full_chosen == numpy_chosen == one_chosen == chosen, (full_chosen, numpy_chosen, one_chosen, chosen)
@@ -184,6 +194,9 @@ def bench_selection(n: int, repeat: int, states: int) -> None:
           f"{full_s / two_s:5.1f}x  peak {full_mb:7.1f} -> {fast_mb:5.1f} MB  chosen {chosen}{verdict}", flush=True)
     print(f"      with the lifted-wheel slip condition (max_lifted_slip = {LIFTED_SLIP} m/s): {slip_s * 1e3:7.2f} ms "
           f"(2 threads; {slip_s / two_s:.2f}x the paper's conditions)", flush=True)
+    print(f"      with the physical selection (load, friction, lift with the geometric pattern, lifted slip): "
+          f"{physical_s * 1e3:7.2f} ms ({physical_s / two_s:.2f}x the paper's conditions; peak {physical_mb:.1f} MB)",
+          flush=True)
     agreeing, checked, worst, none = exactness(setup, modes, states, seed=1000 + n)
     print(f"      exactness: {agreeing}/{checked} random states agree with the full search "
           f"(same mode, admissible set, costs; largest cost difference {worst:.1e} m; "

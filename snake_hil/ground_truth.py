@@ -5,7 +5,7 @@ tick) and ``plant.csv`` (the plant's truth, :mod:`snake_hil.sim.ground_truth`), 
 adds to every ``plant.csv`` row what the mode commanded and whether the plant did it
 (``cmd_i``, ``match_i``), and adds to its ``summary.json``:
 
-- ``sideslip_mean``, ``sideslip_p95``: the sideways speed of the wheels of every link the mode
+- ``sideslip_mean``, ``sideslip_p95``: the sideways speed of the wheel contacts of every link the mode
   grounds and that touches the floor, as a fraction of that wheel's forward speed -- or of the
   reference head speed when the wheel barely rolls (a slip ratio, tan of the slip angle);
 - ``lift_mismatch_fraction``: the share of ticks on which a link the mode lifts touches the floor

@@ -49,6 +49,8 @@ def selection_fields(sel: SelectionResult, modes: ModeSet) -> dict[str, Any]:
         "admissible": [int(m) for m in modes.numbers[sel.admissible]],
         "predicted_cost": {int(m): round(float(c), 9) for m, c in zip(modes.numbers, sel.predicted_cost, strict=True)},
         "rejected": sel.rejection_counts(),
+        **({"rejected_by": {name: [int(m) for m in modes.numbers[~flags]] for name, flags in physical.items()}}
+           if (physical := sel.physical_flags()) else {}),
     }
 
 

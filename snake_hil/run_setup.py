@@ -37,7 +37,7 @@ class RunSetup:
     reference: ReferenceTable
 
     def controller(self) -> PathTrackingController:
-        return PathTrackingController(self.geom, self.scenario.controller, self.reference)
+        return PathTrackingController(self.geom, self.scenario.controller, self.reference, self.scenario.pitch)
 
     def start_posture(self) -> tuple[FloatArray, FloatArray, tuple[int, ...]]:
         """Where a simulated robot is placed at t = 0: q on the path, the pitch set-points of the

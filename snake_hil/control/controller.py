@@ -43,7 +43,7 @@ from snake_hil.model.geometry import ChainGeometry, FloatArray
 from snake_hil.model.kernels import TickKernels
 from snake_hil.model.modes import ModeSet, grounded_mask
 from snake_hil.reference.placement import ReferenceSample, ReferenceTable
-from snake_hil.scenario.sections import ControllerConfig
+from snake_hil.scenario.sections import ControllerConfig, PitchConfig
 
 log = logging.getLogger(__name__)
 
@@ -134,7 +134,10 @@ def _yield_to_the_loop() -> None:
 class PathTrackingController:
     """Joint input and mode switching for one run against a fixed reference table."""
 
-    def __init__(self, geom: ChainGeometry, config: ControllerConfig, reference: ReferenceTable) -> None:
+    def __init__(self, geom: ChainGeometry, config: ControllerConfig, reference: ReferenceTable,
+                 pitch: PitchConfig | None = None) -> None:
+        """``pitch``: the run's pitch settings, whose set-point pattern the physical selection's lift
+        condition checks (default: Table I)."""
         if reference.n_joints != geom.n - 1:
             raise ValueError(f"reference has {reference.n_joints} joints, robot has {geom.n - 1}")
         self.geom = geom
@@ -150,7 +153,7 @@ class PathTrackingController:
         self._all_modes = full
         self._kernels = TickKernels(geom)
         start = config.start_mode
-        self._selection = SelectionSettings.from_config(config)
+        self._selection = SelectionSettings.from_config(config, pitch)
         self._next_switch = 0.0
         self._lead_ticks = 0  # 0: decisions at the switching time
         #: decisions handed out so far (ahead of time); with :attr:`deciding` it says which ticks

@@ -45,12 +45,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from snake_hil.control.joint_input import head_command, joint_input_from_rows, redundancy_velocity
+from snake_hil.control.physical_selection import NodeMotion, PhysicalSettings, lift_ok, loads_and_friction
 from snake_hil.model.constraints import a_rows_from_headings, constraint_rows_from_headings, masked_k
 from snake_hil.model.geometry import ChainGeometry, ChainPose, FloatArray
 from snake_hil.model.modes import ModeSet
 from snake_hil.model.support import inside_support_batch, min_elastic_wheel_load
 from snake_hil.reference.placement import ReferenceSample, ReferenceTable
-from snake_hil.scenario.sections import ControllerConfig
+from snake_hil.scenario.sections import ControllerConfig, PitchConfig
 
 
 @dataclass(frozen=True)
@@ -73,12 +74,34 @@ class SelectionSettings:
     exhaustive: bool = False
     #: threads the pruned search splits the modes between (it releases the GIL)
     threads: int = 2
+    #: the physical conditions of ``selection = "physical"`` (load, friction, lift, cost term);
+    #: None: the paper's selection (see :mod:`snake_hil.control.physical_selection`)
+    physical: PhysicalSettings | None = None
 
     @classmethod
-    def from_config(cls, config: ControllerConfig) -> SelectionSettings:
-        """The settings of a scenario's ``[controller]`` section."""
+    def from_config(cls, config: ControllerConfig, pitch: PitchConfig | None = None) -> SelectionSettings:
+        """The settings of a scenario's ``[controller]`` section (``pitch``: the run's pitch pattern,
+        which the lift condition checks; default Table I)."""
+        physical = None
+        if config.selection == "physical":
+            on = set(config.physical_conditions)
+            pitch = pitch or PitchConfig()
+            physical = PhysicalSettings(
+                min_link_load=config.min_link_load if "load" in on else None,
+                max_friction_use=config.max_friction_use if "friction" in on else None,
+                rolling_resistance=config.rolling_resistance,
+                wheel_friction=config.wheel_friction,
+                lift="lift" in on,
+                pitch_pattern=pitch.pattern,
+                epsilon=pitch.epsilon,
+                pitch_tolerance=config.pitch_tolerance,
+                min_lift_height=config.min_lift_height,
+                max_lift_torque=config.max_lift_torque * config.pitch_stall_torque,
+                link_mass=config.link_mass,
+                constraint_force_weight=config.constraint_force_weight,
+            )
         return cls(config.k, config.k_r, config.switch_period, config.prediction_dt, config.c_s,
-                   config.min_wheel_load, max_lifted_slip=config.max_lifted_slip)
+                   config.min_wheel_load, max_lifted_slip=config.effective_max_lifted_slip, physical=physical)
 
 
 @dataclass(frozen=True)
@@ -100,12 +123,25 @@ class SelectionResult:
     min_predicted_k: FloatArray
     #: the lifted-wheel slip condition (``SelectionSettings.max_lifted_slip``); None when it is off
     lifted_slip_ok: NDArray[np.bool_] | None = None
+    #: the physical conditions (None when off): load and friction for every mode that passed the
+    #: others, lift for the modes tried in cost order (False: tried and failed)
+    load_ok: NDArray[np.bool_] | None = None
+    friction_ok: NDArray[np.bool_] | None = None
+    lift_ok: NDArray[np.bool_] | None = None
+    #: largest predicted friction use per mode (NaN where not evaluated); None when not computed
+    friction_use: FloatArray | None = None
+
+    def physical_flags(self) -> dict[str, NDArray[np.bool_]]:
+        """The conditions beyond the paper's that are on, by their event names."""
+        named = {"lifted_wheel_slip": self.lifted_slip_ok, "load": self.load_ok, "friction": self.friction_ok,
+                 "lift": self.lift_ok}
+        return {name: flags for name, flags in named.items() if flags is not None}
 
     @property
     def admissible(self) -> NDArray[np.bool_]:
         out: NDArray[np.bool_] = self.cog_before_after_ok & self.cog_in_polygon_ok & self.nonsingular_ok
-        if self.lifted_slip_ok is not None:
-            out = out & self.lifted_slip_ok
+        for flags in self.physical_flags().values():
+            out = out & flags
         return out
 
     def rejection_counts(self) -> dict[str, int]:
@@ -115,7 +151,7 @@ class SelectionResult:
             "cond7_cog_common_polygon": int((~self.cog_before_after_ok).sum()),
             "cond8_cog_predicted_polygon": int((~self.cog_in_polygon_ok).sum()),
             "cond9_singular": int((~self.nonsingular_ok).sum()),
-            **({} if self.lifted_slip_ok is None else {"lifted_wheel_slip": int((~self.lifted_slip_ok).sum())}),
+            **{name: int((~flags).sum()) for name, flags in self.physical_flags().items()},
         }
 
 
@@ -223,13 +259,11 @@ _Conditions = tuple[FloatArray, NDArray[np.bool_], NDArray[np.bool_], NDArray[np
                     NDArray[np.bool_] | None]
 
 
-def lifted_wheel_slip(geom: ChainGeometry, reference: ReferenceTable, masks: FloatArray, t_k: float, w: FloatArray,
-                      q_hat: FloatArray, settings: SelectionSettings) -> FloatArray:
-    """max |a_r v - b_r u| over each mode's lifted rows r at the prediction nodes but the last, (N, M).
-
-    The sideways speed the wheels of link r + 2 would need if they touched the floor: the joint
-    input u of (3) only keeps the grounded rows' wheels from sliding. ``q_hat`` is
-    :func:`predict_modes`' prediction (nodes at its even samples)."""
+def node_motion(geom: ChainGeometry, reference: ReferenceTable, masks: FloatArray, t_k: float, w: FloatArray,
+                q_hat: FloatArray, settings: SelectionSettings) -> tuple[NodeMotion, FloatArray]:
+    """The modes' predicted states, headings, rows and inputs at the prediction nodes but the last,
+    and the constraint rows b of (3) there; ``q_hat`` is :func:`predict_modes`' prediction (nodes
+    at its even samples)."""
     _, _, ref, w_hat, v_all = _horizon(reference, t_k, w, settings)
     nodes = np.arange(0, q_hat.shape[0] - 1, 2)
     phi = q_hat[nodes, :, 3:]
@@ -239,10 +273,20 @@ def lifted_wheel_slip(geom: ChainGeometry, reference: ReferenceTable, masks: Flo
     a_full, b_full = constraint_rows_from_headings(geom, theta)
     phi_r_dot = redundancy_velocity(phi, ref.phi_d[nodes][:, None, :], ref.phi_d_dot[nodes][:, None, :], settings.k_r)
     v = np.ascontiguousarray(np.broadcast_to(v_all[nodes][:, None, :], (*phi.shape[:-1], 3)))
-    mask = np.broadcast_to(masks, phi.shape)
+    mask = np.ascontiguousarray(np.broadcast_to(masks, phi.shape))
     u = joint_input_from_rows(a_full, b_full, mask, v, phi_r_dot)
-    residual = (a_full @ v[..., None])[..., 0] - (b_full @ u[..., None])[..., 0]
-    out: FloatArray = np.max(np.abs(residual) * (1.0 - mask), axis=-1)
+    return NodeMotion(q_hat[nodes], theta, a_full, v, u, mask), b_full
+
+
+def lifted_wheel_slip(geom: ChainGeometry, reference: ReferenceTable, masks: FloatArray, t_k: float, w: FloatArray,
+                      q_hat: FloatArray, settings: SelectionSettings) -> FloatArray:
+    """max |a_r v - b_r u| over each mode's lifted rows r at the prediction nodes but the last, (N, M).
+
+    The sideways speed the wheels of link r + 2 would need if they touched the floor: the joint
+    input u of (3) only keeps the grounded rows' wheels from sliding."""
+    motion, b_full = node_motion(geom, reference, masks, t_k, w, q_hat, settings)
+    residual = (motion.a_rows @ motion.v[..., None])[..., 0] - (b_full @ motion.u[..., None])[..., 0]
+    out: FloatArray = np.max(np.abs(residual) * (1.0 - motion.mask), axis=-1)
     return out
 
 
@@ -402,12 +446,30 @@ def select_mode(
     admissible = cond7 & cond8 & cond9
     if slip_ok is not None:
         admissible = admissible & slip_ok
-    if admissible.any():
-        chosen = _least_cost_mode(modes, cost, admissible, previous_mode)
-        kept = False
-    else:
-        chosen = previous_mode
-        kept = True
+    physical = settings.physical
+    load_ok = friction_ok = lifted_ok = use = None
+    ranking = cost
+    if physical is not None and physical.needs_forces:
+        load_ok, friction_ok, use, ranking = _forces_check(geom, reference, modes, t_k, w, phi, admissible, cost,
+                                                           settings, physical)
+        admissible = admissible & load_ok & friction_ok
+        load_ok = load_ok if physical.min_link_load is not None else None
+        friction_ok = friction_ok if physical.max_friction_use is not None else None
+    chosen, kept = previous_mode, True
+    if physical is not None and physical.lift:
+        lifted_ok = np.ones(len(modes), dtype=np.bool_)
+        q_now = np.concatenate([w, phi])
+        while admissible.any():  # the cheapest admissible mode first; the next when it cannot lift
+            candidate = _least_cost_mode(modes, ranking, admissible, previous_mode)
+            index = modes.index_of(candidate)
+            if lift_ok(geom, q_now, modes.by_number(candidate).grounded, physical):
+                chosen, kept = candidate, False
+                break
+            lifted_ok[index] = False
+            admissible = admissible.copy()
+            admissible[index] = False
+    elif admissible.any():
+        chosen, kept = _least_cost_mode(modes, ranking, admissible, previous_mode), False
     return SelectionResult(
         t=t_k,
         chosen=chosen,
@@ -419,4 +481,40 @@ def select_mode(
         nonsingular_ok=cond9,
         min_predicted_k=min_k,
         lifted_slip_ok=slip_ok,
+        load_ok=load_ok,
+        friction_ok=friction_ok,
+        lift_ok=lifted_ok,
+        friction_use=use,
     )
+
+
+def _forces_check(geom: ChainGeometry, reference: ReferenceTable, modes: ModeSet, t_k: float, w: FloatArray,
+                  phi: FloatArray, admissible: NDArray[np.bool_], cost: FloatArray, settings: SelectionSettings,
+                  physical: PhysicalSettings,
+                  ) -> tuple[NDArray[np.bool_], NDArray[np.bool_], FloatArray, FloatArray]:
+    """Load and friction of the modes that passed the other conditions, from their predictions:
+    (load ok, friction ok, friction use, the cost with the force term), each over every mode."""
+    count = len(modes)
+    load_ok = np.ones(count, dtype=np.bool_)
+    friction_ok = np.ones(count, dtype=np.bool_)
+    use = np.full(count, np.nan)
+    ranking = cost.copy()
+    admitted = np.flatnonzero(admissible)
+    for start in range(0, len(admitted), FORCE_CHECK_CHUNK):  # in chunks: memory O(chunk), not O(modes)
+        todo = admitted[start : start + FORCE_CHECK_CHUNK]
+        masks = modes.masks[todo]
+        _, q_hat, _, _, _ = predict_modes(geom, reference, masks, t_k, w, phi, settings)
+        motion, _ = node_motion(geom, reference, masks, t_k, w, q_hat, settings)
+        least_load, most_use = loads_and_friction(geom, motion, physical)
+        use[todo] = most_use
+        if physical.min_link_load is not None:
+            load_ok[todo] = least_load >= physical.min_link_load
+        if physical.max_friction_use is not None:
+            friction_ok[todo] = most_use <= physical.max_friction_use
+        if physical.constraint_force_weight > 0:
+            ranking[todo] = cost[todo] + physical.constraint_force_weight * np.minimum(most_use, 1e6)
+    return load_ok, friction_ok, use, ranking
+
+
+#: modes whose load and friction one batch evaluates
+FORCE_CHECK_CHUNK = 512

@@ -29,6 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from snake_hil.model.geometry import ChainGeometry, ChainPose, FloatArray
+from snake_hil.model.lift import hinge_heights
 from snake_hil.scenario.sections import PAPER_EPSILON, PitchConfig
 
 
@@ -63,11 +64,9 @@ def geometric_setpoints(
         return psi, 0.0
     pose = ChainPose(geom, q)
     wheels = pose.contacts.reshape(-1, 2)  # (2 (n - 1), 2): link 2 right, link 2 left, ...
-    wheel_link = np.repeat(np.arange(2, n + 1), 2)
+    per_hinge, wheel_link = hinge_heights(geom, pose)
     heights = np.zeros((len(wheels), len(hinges) + 3))  # wheel height above the plane = heights @ x
-    for col, k in enumerate(hinges):
-        behind = wheel_link > k
-        heights[behind, col] = -((wheels[behind] - pose.axles[k - 1]) @ pose.e[k - 1])
+    heights[:, : len(hinges)] = per_hinge
     heights[:, len(hinges):] = -np.column_stack([np.ones(len(wheels)), wheels])  # floor plane a + b x + c y
     lifted = ~np.isin(wheel_link, grounded)
     lift = geom.link_length * epsilon  # first order, as the heights

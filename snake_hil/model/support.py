@@ -123,12 +123,12 @@ def elastic_link_loads(geom: ChainGeometry, q: FloatArray, grounded: tuple[int, 
     return out
 
 
-def min_elastic_wheel_load(cog: FloatArray, contacts: FloatArray, mask: FloatArray) -> FloatArray:
-    """Batched: the smallest share of the weight any grounded wheel carries on equal tyres.
+def elastic_wheel_loads_batch(cog: FloatArray, contacts: FloatArray, mask: FloatArray) -> FloatArray:
+    """Batched affine wheel loads on equal tyres, (..., n - 1, 2) in shares of the weight.
 
     ``cog`` (..., 2), ``contacts`` (..., n - 1, 2, 2), ``mask`` (..., n - 1). One affine solve of
-    :func:`elastic_link_loads` without lifting wheels off: a negative value means some grounded
-    wheel would have to pull, i.e. the body cannot rest on all the wheels of the mode.
+    :func:`elastic_link_loads` without lifting wheels off: a negative value means that wheel would
+    have to pull, i.e. the body cannot rest on all the wheels of the mode; unmasked rows are 0.
     """
     points = contacts.reshape(*contacts.shape[:-3], -1, 2)
     weights = np.repeat(mask, 2, axis=-1)
@@ -137,6 +137,15 @@ def min_elastic_wheel_load(cog: FloatArray, contacts: FloatArray, mask: FloatArr
     gram = gram + np.eye(3) * 1e-12
     rhs = np.concatenate([np.ones((*cog.shape[:-1], 1)), cog], axis=-1)
     coefficients = np.linalg.solve(gram, rhs[..., None])[..., 0]
-    loads = (basis @ coefficients[..., None])[..., 0]
+    loads = (basis @ coefficients[..., None])[..., 0] * weights
+    out: FloatArray = loads.reshape(*contacts.shape[:-2], 2)
+    return out
+
+
+def min_elastic_wheel_load(cog: FloatArray, contacts: FloatArray, mask: FloatArray) -> FloatArray:
+    """Batched: the smallest share of the weight any grounded wheel carries on equal tyres
+    (:func:`elastic_wheel_loads_batch`; negative: some grounded wheel would have to pull)."""
+    loads = elastic_wheel_loads_batch(cog, contacts, mask).reshape(*mask.shape[:-1], -1)
+    weights = np.repeat(mask, 2, axis=-1)
     out: FloatArray = np.where(weights > 0, loads, np.inf).min(axis=-1)
     return out

@@ -11,7 +11,7 @@ robot, sizes of the run) are the loader's.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 from snake_hil.config import ConfigError, require_at_most, require_choice, require_positive, require_within
 from snake_hil.reference.paths import MIN_POINT_DISTANCE
@@ -133,6 +133,13 @@ class RunConfig:
 DECISION_TIMINGS = ("auto", "at_switch", "ahead")
 
 
+#: mode selections ([controller] selection) and the physical selection's conditions
+SELECTIONS = ("paper", "physical")
+PHYSICAL_CONDITION_NAMES = ("load", "friction", "lift", "lifted_slip")
+#: the lifted-wheel slip limit of the physical selection when max_lifted_slip is not set [m/s]
+DEFAULT_MAX_LIFTED_SLIP = 0.03
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     """Gains and switching settings (paper defaults: K = 2, K_r = 1, Delta T = 2 s)."""
@@ -164,6 +171,31 @@ class ControllerConfig:
     #: they to touch the floor (|a_r v - b_r u| on its lifted rows r): a lifted link that fails to
     #: lift then does not fight the grounded ones; unset keeps the paper's conditions
     max_lifted_slip: float | None = None
+    #: "paper": eq. (11) with conditions (7)-(9) only; "physical" (issue 14): also the physical
+    #: conditions named in ``physical_conditions`` (see ``snake_hil.control.physical_selection``)
+    selection: str = "paper"
+    #: which physical conditions are on (physical selection only): any of load, friction, lift,
+    #: lifted_slip
+    physical_conditions: tuple[str, ...] = PHYSICAL_CONDITION_NAMES
+    #: load: the least share of the weight every grounded link must carry on equal tyres
+    min_link_load: float = 0.02
+    #: friction: the largest quasi-static lateral force of a grounded link, as a share of mu N
+    max_friction_use: float = 0.5
+    #: friction: rolling resistance coefficient of the wheels and their friction coefficient mu
+    rolling_resistance: float = 0.02
+    wheel_friction: float = 1.0
+    #: lift: RMS of each pitch hinge's error from its set-point [rad], independent between hinges
+    #: (Goal Velocity's dead band under the PI law and the measured steady errors: ~0.3 epsilon)
+    pitch_tolerance: float = 0.005
+    #: lift: least height of a lifted wheel above the grounded wheels' plane at that tolerance [m]
+    min_lift_height: float = 0.0
+    #: lift: largest static holding torque of a pitch joint, as a share of its stall torque
+    max_lift_torque: float = 0.5
+    #: lift: the pitch servo's stall torque [N m] (MX-64 at 12 V) and the mass of a link [kg]
+    pitch_stall_torque: float = 6.0
+    link_mass: float = 0.35
+    #: cost term: V + this x (largest predicted friction use) [m]; 0 keeps the paper's cost
+    constraint_force_weight: float = 0.0
     #: when the decision for a switching time t_k is computed: "at_switch" -- at t_k from the state
     #: measured then, the loop waiting for it (the paper); "ahead" -- started ``decision_lead``
     #: before t_k in a worker thread, from the state measured then and predicted to t_k by the
@@ -189,12 +221,38 @@ class ControllerConfig:
             )
         if self.max_lifted_slip is not None:
             require_positive(self, "max_lifted_slip")
+        require_choice(self, "selection", SELECTIONS)
+        if self.selection == "paper":
+            for name in PHYSICAL_KEYS:
+                if getattr(self, name) != _PHYSICAL_DEFAULTS[name]:
+                    raise ConfigError(name, getattr(self, name),
+                                      'is a physical condition: it needs selection = "physical"')
+        else:
+            unknown = [c for c in self.physical_conditions if c not in PHYSICAL_CONDITION_NAMES]
+            if unknown or not isinstance(self.physical_conditions, tuple):
+                raise ConfigError("physical_conditions", list(self.physical_conditions),
+                                  f"must list some of {', '.join(PHYSICAL_CONDITION_NAMES)}")
+            require_positive(self, "max_friction_use", "wheel_friction", "pitch_tolerance", "max_lift_torque",
+                             "pitch_stall_torque", "link_mass")
+            for name in ("rolling_resistance", "constraint_force_weight", "min_lift_height"):
+                if getattr(self, name) < 0:
+                    raise ConfigError(name, getattr(self, name), "must be >= 0")
+            if not 0 <= self.min_link_load < 1:
+                raise ConfigError("min_link_load", self.min_link_load, "must be a share of the weight in [0, 1)")
         if self.min_wheel_load is not None and not 0 <= self.min_wheel_load < 1:
             raise ConfigError("min_wheel_load", self.min_wheel_load, "must be a share of the weight in [0, 1)")
         for name in ("fixed_mode", "initial_mode"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ConfigError(name, value, "must be a mode number >= 1")
+
+    @property
+    def effective_max_lifted_slip(self) -> float | None:
+        """The lifted-wheel slip limit in force: the key's value, or under the physical selection
+        with lifted_slip on and the key unset, ``DEFAULT_MAX_LIFTED_SLIP``."""
+        if self.selection == "physical" and "lifted_slip" in self.physical_conditions:
+            return DEFAULT_MAX_LIFTED_SLIP if self.max_lifted_slip is None else self.max_lifted_slip
+        return self.max_lifted_slip
 
     @property
     def start_mode(self) -> int:
@@ -335,3 +393,10 @@ class RandomizeConfig:
         _check_range(self, "floor_friction", 0.05, 5.0, "")
         _check_range(self, "link_mass", 0.5, 2.0, "(factor)")
         _check_range(self, "tyre_stiffness", 1e3, 1e6, "N/m")
+
+
+#: [controller] keys that only the physical selection reads, and their defaults
+PHYSICAL_KEYS = ("physical_conditions", "min_link_load", "max_friction_use", "rolling_resistance", "wheel_friction",
+                 "pitch_tolerance", "min_lift_height", "max_lift_torque", "pitch_stall_torque", "link_mass",
+                 "constraint_force_weight")
+_PHYSICAL_DEFAULTS = {f.name: f.default for f in fields(ControllerConfig) if f.name in PHYSICAL_KEYS}

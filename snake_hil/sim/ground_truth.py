@@ -3,7 +3,7 @@
 Per row (one per control tick, or per control period in the plant process): the time, the head
 tip's velocity on the floor, a 52-bit prefix of the plant's state hash (equal rows, equal state:
 the determinism check), how many body parts touch the floor, and per wheeled link i = 2..n the
-normal load on its two wheels [N], its larger sideways wheel speed [m/s] (what the no-sideslip
+normal load on its two wheels [N], its larger sideways speed at a wheel contact [m/s] (what the no-sideslip
 constraint forbids), its mean forward wheel speed [m/s], and whether it touches the floor (a
 wheel above the grounded-force threshold). Nothing here knows the controller: whether the truth
 matches the commanded mode is worked out afterwards from the run's log

@@ -342,18 +342,25 @@ class SnakePlant:
         return tuple(int(i) + 2 for i in np.flatnonzero(loaded))
 
     def wheel_velocities(self) -> tuple[FloatArray, FloatArray]:
-        """(sideways, forward) velocity of every wheel centre on the floor [m/s], each (n - 1, 2):
-        along the wheel's axle (the speed the no-sideslip constraint forbids) and across it."""
+        """(sideways, forward) velocity of every wheel on the floor [m/s], each (n - 1, 2).
+
+        Sideways: of the wheel's contact point (below its centre), along its axle -- the slip the
+        no-sideslip constraint forbids; the centre's own sideways speed would add the body's roll
+        rate times the wheel radius, which is rocking on the tyres, not slip. Forward: of the
+        wheel's centre across its axle (the rolling speed)."""
         pb, cid = self._pb, self.client
         states = pb.getLinkStates(self.body, self._wheels, computeLinkVelocity=1, physicsClientId=cid)
         quat = np.array([s[5] for s in states])  # (x, y, z, w) of each wheel frame
-        velocity = np.array([s[6] for s in states])[:, :2]
+        centre = np.array([s[6] for s in states])[:, :2]
+        angular = np.array([s[7] for s in states])
+        radius = self.robot.wheel_radius  # contact at -r z: omega x (0, 0, -r) = (-r w_y, r w_x, 0)
+        contact = centre + radius * np.stack([-angular[:, 1], angular[:, 0]], axis=1)
         x, y, z, w = quat.T
         axis = np.stack([2 * (x * y - w * z), 1 - 2 * (x * x + z * z)], axis=1)  # wheel y-axis, floor part
         axis /= np.linalg.norm(axis, axis=1, keepdims=True)
         rolling = np.stack([axis[:, 1], -axis[:, 0]], axis=1)
-        sideways: FloatArray = np.einsum("ij,ij->i", velocity, axis).reshape(-1, 2)
-        forward: FloatArray = np.einsum("ij,ij->i", velocity, rolling).reshape(-1, 2)
+        sideways: FloatArray = np.einsum("ij,ij->i", contact, axis).reshape(-1, 2)
+        forward: FloatArray = np.einsum("ij,ij->i", centre, rolling).reshape(-1, 2)
         return sideways, forward
 
     def wheel_sideways_velocity(self) -> FloatArray:

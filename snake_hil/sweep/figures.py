@@ -20,14 +20,39 @@ WORST_NAME, RATIO_NAME = "worst_max_f.png", "ratio.png"
 _DPI = 150
 
 
+#: characters per line of a group's tick label in the box plot and in the ratio plot
+_GROUP_WIDTH = 22
+_RATIO_WIDTH = 26
+
+
+def _tick_inches(characters: int) -> float:
+    """Room a tick label of ``characters`` per line takes at 8 pt (about 0.065 in a character), with a gap."""
+    return 0.065 * characters + 0.25
+
+
+def _pieces(word: str, width: int) -> list[str]:
+    """A word longer than ``width`` cut after its separators (``_ . = ,``), or hard where it has none."""
+    pieces = [""]
+    for char in word:
+        if len(pieces[-1]) >= width:
+            pieces.append("")
+        pieces[-1] += char
+        if char in "_.=," and len(pieces[-1]) >= width // 2:
+            pieces.append("")
+    return [piece for piece in pieces if piece]
+
+
 def _wrapped(label: str, width: int = 22) -> str:
-    """A group label over lines of at most ``width`` characters (words kept whole)."""
+    """A group label over lines of at most ``width`` characters (words kept whole when they fit,
+    long ones such as ``controller.physical_conditions=[...]`` cut after a separator)."""
     lines: list[str] = []
     for word in label.split():
-        if lines and len(lines[-1]) + 1 + len(word) <= width:
-            lines[-1] += " " + word
-        else:
-            lines.append(word)
+        for index, piece in enumerate(_pieces(word, width) if len(word) > width else [word]):
+            glue = " " if index == 0 else ""  # the pieces of one word join without a space
+            if lines and len(lines[-1]) + len(glue) + len(piece) <= width:
+                lines[-1] += glue + piece
+            else:
+                lines.append(piece)
     return "\n".join(lines)
 
 
@@ -39,7 +64,7 @@ def plot_worst_max_f(path: Path, found: Sequence[Group], title: str = "") -> Pat
     ensure_backend()
     import matplotlib.pyplot as plt
 
-    width = max(6.0, 1.1 * len(shown) + 2.0)
+    width = max(6.0, _tick_inches(_GROUP_WIDTH) * len(shown) + 1.5)
     fig, ax = plt.subplots(figsize=(width, 4.8))
     data = [np.asarray(g.values("worst_max_f")) * 1e3 for g in shown]
     positions = np.arange(1, len(shown) + 1)
@@ -55,7 +80,7 @@ def plot_worst_max_f(path: Path, found: Sequence[Group], title: str = "") -> Pat
         ax.plot([x + 0.32], [described.mean * 1e3], marker="D", color="tab:red", zorder=4)
         if described.ci is not None:
             ax.vlines(x + 0.32, described.ci[0] * 1e3, described.ci[1] * 1e3, color="tab:red", lw=2, zorder=4)
-    ax.set_xticks(positions, [_wrapped(g.variant.label) for g in shown], fontsize=8)
+    ax.set_xticks(positions, [_wrapped(g.variant.label, _GROUP_WIDTH) for g in shown], fontsize=8)
     ax.set_ylabel("worst max f_i [mm]")
     ax.set_title(title or "worst max f_i per run (dots: seeds; red: mean and 95 % bootstrap CI)", fontsize=10)
     ax.grid(axis="y", alpha=0.3)
@@ -73,7 +98,7 @@ def plot_ratios(path: Path, pairs: Sequence[RatioRow], title: str = "") -> Path 
     ensure_backend()
     import matplotlib.pyplot as plt
 
-    width = max(6.0, 1.0 * len(shown) + 2.5)
+    width = max(6.0, _tick_inches(_RATIO_WIDTH) * len(shown) + 1.5)
     fig, ax = plt.subplots(figsize=(width, 4.5))
     positions = np.arange(len(shown))
     values = np.array([r.ratio.value for r in shown], dtype=float)
@@ -82,7 +107,7 @@ def plot_ratios(path: Path, pairs: Sequence[RatioRow], title: str = "") -> Path 
     ax.errorbar(positions, values, yerr=[values - low, high - values], fmt="o", capsize=6, color="tab:blue",
                 label="ratio of means, 95 % bootstrap CI")
     ax.axhline(1.0, color="0.3", lw=1, ls="--", label="1 (no difference)")
-    labels = [_wrapped(f"{r.label} ({r.case2.variant.name} / {r.case1.variant.name})", 26) for r in shown]
+    labels = [_wrapped(f"{r.label} ({r.case2.variant.name} / {r.case1.variant.name})", _RATIO_WIDTH) for r in shown]
     ax.set_xticks(positions, labels, fontsize=8)
     ax.set_xlim(-0.6, len(shown) - 0.4)
     ax.set_ylabel("mean worst max f_i: Case 2 / Case 1")

@@ -107,3 +107,20 @@ def test_short_direct_run_keeps_sideslip_small(tmp_path) -> None:
     assert max(summary["max_f"]) < 0.03
     assert summary["ticks_with_body_on_floor"] == 0
     assert summary["completed"]
+
+
+def test_sideslip_is_measured_at_the_contact_points_not_the_wheel_centres(plant6) -> None:
+    # the whole robot rolling about a floor line along its (straight) chain: every contact point
+    # stays on that line, so nothing slips, while each wheel centre moves sideways at omega * r
+    plant6.reset(np.zeros(8))
+    pb, cid = plant6._pb, plant6.client
+    com, _ = pb.getBasePositionAndOrientation(plant6.body, physicsClientId=cid)
+    omega = 0.2
+    pb.resetBaseVelocity(plant6.body, linearVelocity=[0.0, -omega * com[2], 0.0], angularVelocity=[omega, 0.0, 0.0],
+                         physicsClientId=cid)
+    sideways, forward = plant6.wheel_velocities()
+    np.testing.assert_allclose(sideways, 0.0, atol=1e-9)
+    np.testing.assert_allclose(forward, 0.0, atol=1e-9)
+    states = pb.getLinkStates(plant6.body, plant6._wheels, computeLinkVelocity=1, physicsClientId=cid)
+    centre_sideways = np.array([s[6][1] for s in states])  # the axles point along y here
+    np.testing.assert_allclose(np.abs(centre_sideways), omega * plant6.robot.wheel_radius, rtol=1e-6)
