@@ -452,9 +452,9 @@ def select_mode(
     if physical is not None and physical.needs_forces:
         load_ok, friction_ok, use, ranking = _forces_check(geom, reference, modes, t_k, w, phi, admissible, cost,
                                                            settings, physical)
-        admissible = admissible & load_ok & friction_ok
-        load_ok = load_ok if physical.min_link_load is not None else None
-        friction_ok = friction_ok if physical.max_friction_use is not None else None
+        for flags in (load_ok, friction_ok):
+            if flags is not None:
+                admissible = admissible & flags
     chosen, kept = previous_mode, True
     if physical is not None and physical.lift:
         lifted_ok = np.ones(len(modes), dtype=np.bool_)
@@ -466,8 +466,7 @@ def select_mode(
                 chosen, kept = candidate, False
                 break
             lifted_ok[index] = False
-            admissible = admissible.copy()
-            admissible[index] = False
+            admissible[index] = False  # this function's own array (every step above made a new one)
     elif admissible.any():
         chosen, kept = _least_cost_mode(modes, ranking, admissible, previous_mode), False
     return SelectionResult(
@@ -491,9 +490,10 @@ def select_mode(
 def _forces_check(geom: ChainGeometry, reference: ReferenceTable, modes: ModeSet, t_k: float, w: FloatArray,
                   phi: FloatArray, admissible: NDArray[np.bool_], cost: FloatArray, settings: SelectionSettings,
                   physical: PhysicalSettings,
-                  ) -> tuple[NDArray[np.bool_], NDArray[np.bool_], FloatArray, FloatArray]:
+                  ) -> tuple[NDArray[np.bool_] | None, NDArray[np.bool_] | None, FloatArray, FloatArray]:
     """Load and friction of the modes that passed the other conditions, from their predictions:
-    (load ok, friction ok, friction use, the cost with the force term), each over every mode."""
+    (load ok, friction ok -- None for a condition that is off --, friction use, the cost with the
+    force term), each over every mode."""
     count = len(modes)
     load_ok = np.ones(count, dtype=np.bool_)
     friction_ok = np.ones(count, dtype=np.bool_)
@@ -513,7 +513,8 @@ def _forces_check(geom: ChainGeometry, reference: ReferenceTable, modes: ModeSet
             friction_ok[todo] = most_use <= physical.max_friction_use
         if physical.constraint_force_weight > 0:
             ranking[todo] = cost[todo] + physical.constraint_force_weight * np.minimum(most_use, 1e6)
-    return load_ok, friction_ok, use, ranking
+    return (load_ok if physical.min_link_load is not None else None,
+            friction_ok if physical.max_friction_use is not None else None, use, ranking)
 
 
 #: modes whose load and friction one batch evaluates

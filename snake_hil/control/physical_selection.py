@@ -32,13 +32,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from snake_hil.control.pitch import geometric_setpoints, table1_setpoints
 from snake_hil.model.geometry import ChainGeometry, ChainPose, FloatArray
 from snake_hil.model.lift import holding_torques, lift_clearance
 from snake_hil.model.support import elastic_wheel_loads_batch
 from snake_hil.model.wheel_forces import axle_velocities, forward_rows_from_headings, friction_use, lateral_forces
+from snake_hil.scenario.sections import PAPER_EPSILON
+from snake_hil.scenario.sections import PHYSICAL_CONDITION_NAMES as PHYSICAL_CONDITIONS
 
-#: conditions of ``selection = "physical"``, each switched on by its name in ``physical_conditions``
-PHYSICAL_CONDITIONS = ("load", "friction", "lift", "lifted_slip")
+__all__ = ["PHYSICAL_CONDITIONS", "NodeMotion", "PhysicalSettings", "lift_ok", "loads_and_friction"]
 
 
 @dataclass(frozen=True)
@@ -56,7 +58,7 @@ class PhysicalSettings:
     #: least clearance [m], the holding-torque limit [N m] and the link mass [kg] behind it
     lift: bool = False
     pitch_pattern: str = "table1"
-    epsilon: float = np.pi / 200
+    epsilon: float = PAPER_EPSILON
     pitch_tolerance: float = 0.005
     min_lift_height: float = 0.0
     max_lift_torque: float = 3.0
@@ -97,8 +99,6 @@ def loads_and_friction(geom: ChainGeometry, motion: NodeMotion,
 
 def lift_ok(geom: ChainGeometry, q: FloatArray, grounded: tuple[int, ...], settings: PhysicalSettings) -> bool:
     """The lift condition for one mode at posture ``q`` (see the module docstring)."""
-    from snake_hil.control.pitch import geometric_setpoints, table1_setpoints
-
     if settings.pitch_pattern == "geometric":
         psi = geometric_setpoints(geom, q, grounded, settings.epsilon)[0]
     else:
