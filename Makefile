@@ -21,6 +21,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/kinematic.py
 	$(BIN)/python benchmarks/mode_selection.py
+	$(BIN)/python benchmarks/reference.py
 	$(BIN)/python benchmarks/lockstep.py
 	$(BIN)/python benchmarks/bus.py
 	$(BIN)/python benchmarks/mocap.py

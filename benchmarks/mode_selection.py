@@ -54,7 +54,7 @@ from snake_hil.model.geometry import ChainGeometry, ChainPose, FloatArray
 from snake_hil.model.modes import ModeSet, grounded_mask
 from snake_hil.model.support import inside_support_batch
 from snake_hil.modes.kinematic import run_kinematic
-from snake_hil.reference.placement import ReferenceTable
+from snake_hil.reference.placement import Reference
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.scenario import load_scenario
 from snake_hil.scenario.sections import PitchConfig
@@ -96,7 +96,7 @@ def _setup(n: int) -> RunSetup:
     return prepare(dataclasses.replace(base, robot=ChainGeometry(n), name=f"bench_n{n}"))
 
 
-def numpy_pruned_at_tk(geom: ChainGeometry, table: ReferenceTable, modes: ModeSet, t_k: float, w: FloatArray,
+def numpy_pruned_at_tk(geom: ChainGeometry, table: Reference, modes: ModeSet, t_k: float, w: FloatArray,
                        phi: FloatArray, previous_mask: FloatArray, previous_mode: int,
                        settings: SelectionSettings) -> int:
     """The full search's numpy batch on the modes that pass (7), (8) and (9) at t_k; the chosen mode."""

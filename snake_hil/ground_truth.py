@@ -14,6 +14,17 @@ adds to every ``plant.csv`` row what the mode commanded and whether the plant di
   ``head_slip_speed`` (default: the reference head speed), with their start, end and peak speed
   in ``head_slip_spans``.
 
+A scenario with ``[[obstacles]]`` adds the robot's contacts with them (from the per-link contact
+columns, sampled once per control tick):
+
+- ``body_contacts``: contact onsets -- a link (any of its parts, wheels included) starts touching an
+  obstacle after being clear of every obstacle for at least ``CONTACT_GAP_S`` (so a link rubbing along
+  a wall is one contact, not one per tick);
+- ``contact_time_s`` (ticks on which any link touches, times the tick), ``max_penetration_m``,
+  ``contact_impulse_Ns`` (normal force summed over ticks times the tick);
+- the same four per link in ``contacts_by_link``, and the first ``LISTED_SPANS`` onsets with their
+  time, link and place in ``contact_onsets``.
+
 A run without ``plant.csv`` (kinematic, or the physical robot) gets no such keys.
 """
 
@@ -34,6 +45,8 @@ from snake_hil.runs import GROUND_TRUTH_NAME, SUMMARY_NAME, json_safe, read_log
 MIN_SLIDE_S = 0.1
 #: spans listed in the summary (the count covers all)
 LISTED_SPANS = 10
+#: a link clear of the obstacles for less than this between two touches touched once [s]
+CONTACT_GAP_S = 0.1
 
 
 def read_ground_truth(run_dir: str | Path) -> tuple[list[str], FloatArray]:
@@ -134,6 +147,44 @@ def ground_truth_summary(run_dir: str | Path, n: int, reference_speed: float,
     }
 
 
+def contact_summary(run_dir: str | Path, n: int) -> dict[str, Any]:
+    """The obstacle-contact keys above, from the run folder's plant.csv."""
+    columns, truth = read_ground_truth(run_dir)
+    if len(truth) == 0:
+        return {}
+    col = {name: i for i, name in enumerate(columns)}
+    t = truth[:, col["t"]]
+    tick = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    force = truth[:, [col[f"obst_force_{i}"] for i in range(1, n + 1)]]
+    depth = truth[:, [col[f"obst_pen_{i}"] for i in range(1, n + 1)]]
+    where = np.stack([truth[:, [col[f"obst_x_{i}"] for i in range(1, n + 1)]],
+                      truth[:, [col[f"obst_y_{i}"] for i in range(1, n + 1)]]], axis=-1)
+    touching = np.isfinite(where[..., 0])
+    gap_ticks = max(1, round(CONTACT_GAP_S / tick)) if tick > 0 else 1
+    onsets: list[dict[str, Any]] = []
+    by_link: dict[str, dict[str, Any]] = {}
+    for link in range(n):
+        ticks = np.flatnonzero(touching[:, link])
+        starts = ticks[np.concatenate([[True], np.diff(ticks) > gap_ticks])] if len(ticks) else ticks
+        onsets += [{"t": round(float(t[k]), 3), "link": link + 1, "x": round(float(where[k, link, 0]), 4),
+                    "y": round(float(where[k, link, 1]), 4)} for k in starts]
+        by_link[str(link + 1)] = {
+            "contacts": len(starts),
+            "contact_time_s": round(len(ticks) * tick, 6),
+            "max_penetration_m": float(depth[:, link].max()),
+            "contact_impulse_Ns": float(np.nan_to_num(force[:, link]).sum() * tick),
+        }
+    onsets.sort(key=lambda onset: (onset["t"], onset["link"]))
+    return {
+        "body_contacts": len(onsets),
+        "contact_time_s": round(float(touching.any(axis=1).sum() * tick), 6),
+        "max_penetration_m": float(depth.max()),
+        "contact_impulse_Ns": float(np.nan_to_num(force).sum() * tick),
+        "contacts_by_link": by_link,
+        "contact_onsets": onsets[:LISTED_SPANS],
+    }
+
+
 def add_ground_truth(result: Any, scenario: Any) -> dict[str, Any]:
     """Add the ground-truth keys to a finished run's summary (file and ``result.summary``)."""
     run_dir = Path(result.run_dir)
@@ -145,6 +196,8 @@ def add_ground_truth(result: Any, scenario: Any) -> dict[str, Any]:
         return modes.by_number(number).grounded
 
     keys = ground_truth_summary(run_dir, scenario.robot.n, scenario.reference.speed, grounded_of)
+    if scenario.obstacles:
+        keys.update(contact_summary(run_dir, scenario.robot.n))
     annotate(run_dir, scenario.robot.n, grounded_of)
     result.summary.update(keys)
     path = run_dir / SUMMARY_NAME

@@ -12,6 +12,7 @@ one of :data:`STOP_REASONS`.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import math
 import signal
@@ -23,11 +24,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
+import numpy as np
+
 from snake_hil.control.controller import ControlOutput, PathTrackingController
 from snake_hil.control.mode_selection import SelectionResult
-from snake_hil.control.safety import SafeStopError
+from snake_hil.control.safety import SafeStopError, SafetySupervisor
 from snake_hil.model.geometry import FloatArray
 from snake_hil.model.modes import ModeSet
+from snake_hil.robot.live import LiveFeed, open_feed
 from snake_hil.run_setup import RunSetup
 from snake_hil.runs import RunFolder, RunStats, encode_fields
 from snake_hil.scenario import Scenario, scenario_to_toml
@@ -102,6 +106,9 @@ class RunFolderError(OSError):
 DIVERGED_BODY_LENGTHS = 1000.0
 #: the GIL switch interval of a real-time run [s] (Python's default is 5 ms; see _short_gil_slices)
 REALTIME_SWITCH_INTERVAL = 0.0005
+
+#: rejected live-path targets logged one by one in events.jsonl (the summary counts them all)
+MAX_LIVE_REJECTION_EVENTS = 100
 
 #: how a run ended -> what the summary's ``stop_reason`` says
 STOP_REASONS = ("completed", "interrupted", "terminated", "safe_stop", "diverged", "error")
@@ -206,6 +213,9 @@ def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | 
     reason = "completed"
     detail: str | None = None
     t = 0.0
+    live = None
+    supervisor = None
+    holds_itself = False
     try:
         folder = RunFolder(out_root, scenario.name, geom.n, scenario_to_toml(scenario))
     except OSError as err:
@@ -223,13 +233,23 @@ def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | 
             open_records = getattr(plant, "open_records", None)
             if open_records is not None:  # a simulated robot's ground truth, beside the log
                 open_records(folder.path)
+            live = open_feed(setup, plant)  # before anything moves: a port in use fails the run here
+            # the faults of a live path go to the robot's safety supervisor (on the wire), else to one of the loop's
+            supervisor = getattr(plant, "supervisor", None)
+            holds_itself = supervisor is not None
+            if supervisor is None and live is not None:
+                supervisor = SafetySupervisor(scenario.safety, folder.event)
             start = getattr(plant, "start", None)
             if start is not None:
                 start()
             for tick in range(ticks):
                 t = tick * dt
                 w, phi, psi = plant.measure()
+                if live is not None:
+                    _feed_live(live, t, folder.event, supervisor, controller)
                 out = controller.step(t, w, phi)
+                if live is not None and not holds_itself and supervisor is not None and supervisor.holding:
+                    out = dataclasses.replace(out, u=np.zeros_like(out.u))  # hold, as the wire's policy does
                 # f and u follow from w and phi: a non-finite or runaway state shows in them (NaN fails <=)
                 worst = float(out.f.max())
                 if not worst <= diverged_beyond or not math.isfinite(float(out.u.sum())):
@@ -263,10 +283,31 @@ def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | 
             _close(plant)  # the safe stop first: a decision still computing must not delay it
             controller.close()
             summary = _summary(scenario, stats, plant, reason, wall_start, controller, detail)
+            if live is not None:
+                live.close()
+                summary.update(live.summary())
+                if not holds_itself and supervisor is not None:  # the loop's own: its faults are the live path's
+                    summary["faults_detected"] = [{"t": round(when, 6), "fault": name}
+                                                  for when, name in supervisor.detected]
             _quietly(folder.event, t, "run_end", reason=reason, rows=folder.rows,
                      servos_not_stopped=summary.get("servos_not_stopped", []))
             _quietly(folder.write_summary, summary)
     return RunResult(folder.path, summary)
+
+
+def _feed_live(live: LiveFeed, t: float, events: Callable[..., None], supervisor: Any, controller: Any) -> None:
+    """One tick of a live head path: its targets in, its rejections logged, its faults observed."""
+    report = live.poll(t)
+    for rejection in report.rejections:
+        live.events_logged += 1
+        if live.events_logged <= MAX_LIVE_REJECTION_EVENTS:
+            events(t, "live_input_rejected", reason=rejection.reason, detail=rejection.detail,
+                   **({"target": [round(v, 6) for v in rejection.target]} if rejection.reason != "garbage" else {}))
+    try:
+        for fault, present, data in report.observations:
+            supervisor.observe(t, fault, present, **data)
+    finally:
+        controller.hold_mode = supervisor.holding
 
 
 def _close(plant: ControlIO) -> None:

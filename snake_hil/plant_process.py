@@ -30,7 +30,7 @@ from snake_hil.clock import WallClock
 from snake_hil.emulator.dynamixel.bus import EmulatedBus
 from snake_hil.emulator.faults import FaultInjector
 from snake_hil.emulator.natnet.server import MocapConfig, NatNetServer
-from snake_hil.emulator.natnet.sources import PlantHeadSource
+from snake_hil.emulator.natnet.sources import PlantHeadSource, ScriptedPointer
 from snake_hil.run_setup import RunSetup
 from snake_hil.runs import GROUND_TRUTH_NAME
 from snake_hil.scenario import Scenario
@@ -163,7 +163,7 @@ def serve_plant(scenario: Scenario, setup: RunSetup, wiring: BusWiring, link: st
     ``ground_truth``: record the plant's truth there once per control period, stamped with the
     wall clock (``time.monotonic``, the clock the controller's run also reads)."""
     run = draw(scenario)
-    plant = plant_for(scenario, run)
+    plant = plant_for(scenario, run, setup.obstacle_solids())
     server: NatNetServer | None = None
     bus: EmulatedBus | None = None
     recorder: GroundTruthRecorder | None = None
@@ -176,7 +176,8 @@ def serve_plant(scenario: Scenario, setup: RunSetup, wiring: BusWiring, link: st
         source = PlantHeadSource(plant, lock)  # sampled under the same lock as the physics step
         server = NatNetServer(MocapConfig(command_port=mocap_port, data_port=0, seed=run.mocap_seed,
                                           position_noise=run.mocap_position_noise,
-                                          yaw_noise=run.mocap_yaw_noise), source)
+                                          yaw_noise=run.mocap_yaw_noise), source,
+                               pointer=ScriptedPointer.for_scenario(scenario))
 
         def injected(t: float, kind: str, **data: Any) -> None:
             log.warning("plant t=%.3f s: %s %s", t, kind, data)

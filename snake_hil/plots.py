@@ -7,6 +7,7 @@ Everything is drawn from ``log.csv`` (and the resolved scenario for the referenc
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -14,6 +15,7 @@ import numpy as np
 
 from snake_hil.model.geometry import ChainGeometry, FloatArray, tracked_points
 from snake_hil.runs import GROUND_TRUTH_NAME, read_events, read_log
+from snake_hil.scenario.obstacles import Solid
 
 FIGURE_NAMES = ("paths.png", "f.png", "joint_angles.png", "w_sigma.png", "error.png", "d_k.png")
 #: drawn too when the run has the plant's ground truth
@@ -55,13 +57,31 @@ def ensure_backend() -> None:
                                  "extra or pass --no-plots") from None
 
 
+def obstacle_contact_points(run_dir: Path, n: int) -> tuple[FloatArray, FloatArray] | None:
+    """Where and when each link touched an obstacle, from plant.csv: (t (T,), points (T, n, 2) with
+    NaN where a link touches nothing), or None when the run recorded no contact columns."""
+    from snake_hil.ground_truth import read_ground_truth
+
+    if not (run_dir / GROUND_TRUTH_NAME).exists():
+        return None
+    columns, truth = read_ground_truth(run_dir)
+    if f"obst_x_{n}" not in columns or len(truth) == 0:
+        return None
+    x = truth[:, [columns.index(f"obst_x_{i}") for i in range(1, n + 1)]]
+    y = truth[:, [columns.index(f"obst_y_{i}") for i in range(1, n + 1)]]
+    return truth[:, columns.index("t")], np.stack([x, y], axis=-1)
+
+
 def plot_run(
-    run_dir: str | Path, geom: ChainGeometry, reference_curve: FloatArray | None = None, title: str = ""
+    run_dir: str | Path, geom: ChainGeometry, reference_curve: FloatArray | None = None, title: str = "",
+    obstacles: Sequence[Solid] = (),
 ) -> list[Path]:
     """Write the run's PNG figures and return their paths.
 
     ``reference_curve`` (points, 2) is the desired path drawn under the joint paths; without it
     the desired head trajectory and the desired body at the start are drawn instead.
+    ``obstacles``: drawn on the path figure, with every contact a link made with them marked
+    (there and on the f_i figure) from the plant's ground truth.
     """
     ensure_backend()
     import matplotlib.pyplot as plt
@@ -110,7 +130,13 @@ def plot_run(
     width = 11.0
     fig, ax = plt.subplots(figsize=(width, float(np.clip(width * span[1] / span[0], 3.0, 9.0)) + 1.2))
     trace = reference_curve if reference_curve is not None else np.concatenate([points_d[0, ::-1], points_d[:, 0]])
+    if reference_curve is not None and np.min(np.linalg.norm(reference_curve - w_d[-1, :2], axis=1)) > 0.01:
+        trace = np.concatenate([reference_curve, w_d[:, :2]])  # a live path known here only in part: the log's
     ax.plot(trace[:, 0], trace[:, 1], "k--", lw=1.2, label="reference")
+    contacts = obstacle_contact_points(run_dir, n) if obstacles else None
+    for number, solid in enumerate(obstacles):
+        outline = solid.outline()
+        ax.fill(outline[:, 0], outline[:, 1], color="0.55", lw=0, label="obstacles" if number == 0 else None)
     for i in range(n):
         ax.plot(points[:, i, 0], points[:, i, 1], color=colours[i], lw=1.0,
                 label="head" if i == 0 else f"joint {i}")
@@ -118,10 +144,25 @@ def plot_run(
         body = points[row]
         ax.plot(body[:, 0], body[:, 1], style, color="tab:red", lw=2, marker="o", ms=3,
                 label="body at start" if row == 0 else "body at end")
-    ax.set_aspect("equal", adjustable="datalim")
+    touched = 0
+    if contacts is not None:
+        for i in range(n):
+            where = contacts[1][:, i]
+            where = where[np.isfinite(where[:, 0])]
+            touched += len(where)
+            if len(where):
+                ax.scatter(where[:, 0], where[:, 1], s=14, marker="x", color=colours[i], lw=1.0, zorder=5,
+                           label=f"contact, link {i + 1}")
+    if obstacles:  # the view stays on the robot: obstacles far away do not shrink it
+        ax.set_xlim(extent[:, 0].min() - 0.1, extent[:, 0].max() + 0.1)
+        ax.set_ylim(extent[:, 1].min() - 0.1, extent[:, 1].max() + 0.1)
+        ax.set_aspect("equal", adjustable="box")
+    else:
+        ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(f"Paths of the tracked points - {label}")
+    contact_note = f"; x: obstacle contacts ({touched} link-ticks)" if obstacles else ""
+    ax.set_title(f"Paths of the tracked points - {label}{contact_note}", fontsize=10)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -131,11 +172,18 @@ def plot_run(
     fig, ax = plt.subplots(figsize=(8, 4))
     for i in range(n):
         ax.plot(t, f[:, i], color=colours[i], lw=1.0, label=f"f_{i + 1}")
+    if contacts is not None:  # the ticks on which link i touched an obstacle, on its f_i curve
+        nearest = np.clip(np.searchsorted(t, contacts[0]), 0, len(t) - 1)
+        for i in range(n):
+            hit = np.isfinite(contacts[1][:, i, 0])
+            if hit.any():
+                ax.scatter(t[nearest[hit]], f[nearest[hit], i], s=8, marker="x", color=colours[i], lw=0.8, zorder=5)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("f_i [m]")
     mark_faults(ax)
     faults_note = f"; {len(spans)} faults shaded" if spans else ""
     faults_note += "; dashed: safe stop" if stop is not None else ""
+    faults_note += "; x: touching an obstacle" if obstacles else ""
     ax.set_title(f"Positional error of the tracked points - {label}{faults_note}", fontsize=10)
     ax.legend(fontsize=7, ncol=n)
     ax.grid(alpha=0.3)

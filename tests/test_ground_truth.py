@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +33,8 @@ def write_run(folder: Path, sigma: list[int], touch: list[tuple[int, int, int]],
     for k in range(ticks):
         loads = [5.0 if c else 0.0 for c in touch[k]]
         lines.append(",".join(str(v) for v in (t[k], *head_v[k], 123, 0, *loads, slip, slip, slip,
-                                                forward, forward, forward, *touch[k])))
+                                                forward, forward, forward, *touch[k],
+                                                *[0.0] * (2 * N), *[math.nan] * (2 * N))))
     (folder / "plant.csv").write_text("\n".join(lines) + "\n")
 
 
@@ -100,3 +102,36 @@ def test_the_commanded_state_and_the_match_are_added_to_every_row(tmp_path: Path
     assert columns[-6:] == ["cmd_2", "cmd_3", "cmd_4", "match_2", "match_3", "match_4"]
     np.testing.assert_array_equal(rows[:, columns.index("cmd_3")], [1, 1, 1, 0, 0, 0])
     np.testing.assert_array_equal(rows[:, columns.index("match_3")], [1, 0, 1, 0, 1, 1])
+
+
+def test_obstacle_contacts_count_onsets_after_a_clear_gap(tmp_path: Path) -> None:
+    """Link 2 touches for 5 ticks, is clear for 2 ticks (< 0.1 s: the same contact), touches again,
+    is clear for 10 ticks (0.2 s) and touches once more: 2 contacts; link 3 never touches."""
+    from snake_hil.ground_truth import contact_summary
+
+    n, ticks = N, 40
+    columns = ground_truth_columns(n)
+    touching = np.zeros(ticks, dtype=bool)
+    touching[[*range(5, 10), *range(12, 15), *range(25, 28)]] = True
+    rows = np.zeros((ticks, len(columns)))
+    rows[:, columns.index("t")] = 0.02 * np.arange(ticks)
+    for i in range(1, n + 1):
+        rows[:, columns.index(f"obst_x_{i}")] = np.nan
+        rows[:, columns.index(f"obst_y_{i}")] = np.nan
+    rows[touching, columns.index("obst_force_2")] = 3.0
+    rows[touching, columns.index("obst_pen_2")] = 0.001
+    rows[27, columns.index("obst_pen_2")] = 0.004
+    rows[touching, columns.index("obst_x_2")] = 0.5
+    rows[touching, columns.index("obst_y_2")] = -0.1
+    tmp_path.joinpath("plant.csv").write_text(
+        ",".join(columns) + "\n" + "\n".join(",".join(f"{v:.9g}" for v in row) for row in rows) + "\n")
+    summary = contact_summary(tmp_path, n)
+    assert summary["body_contacts"] == 2
+    assert summary["contact_time_s"] == pytest.approx(11 * 0.02)
+    assert summary["max_penetration_m"] == pytest.approx(0.004)
+    assert summary["contact_impulse_Ns"] == pytest.approx(11 * 3.0 * 0.02)
+    assert summary["contacts_by_link"]["2"]["contacts"] == 2
+    assert summary["contacts_by_link"]["3"] == {"contacts": 0, "contact_time_s": 0.0, "max_penetration_m": 0.0,
+                                                "contact_impulse_Ns": 0.0}
+    assert summary["contact_onsets"] == [{"t": 0.1, "link": 2, "x": 0.5, "y": -0.1},
+                                         {"t": 0.5, "link": 2, "x": 0.5, "y": -0.1}]

@@ -36,7 +36,7 @@ ALLOWED: dict[str, set[str]] = {
     "run_setup": {"config", "model", "reference", "scenario", "control"},
     "robot": {"config", "clock", "model", "reference", "wire", "ports", "scenario", "control", "run_setup"},
     "emulator": {"config", "clock", "model", "reference", "wire", "ports", "scenario"},
-    "loop": {"config", "model", "reference", "scenario", "control", "run_setup", "runs"},
+    "loop": {"config", "model", "reference", "scenario", "control", "run_setup", "runs", "robot"},
     "ground_truth": {"model", "runs"},
 }
 TOP = {"modes", "cli", "plant_process", "plots", "pytest_plugin", "sweep", "__init__"}

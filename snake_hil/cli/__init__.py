@@ -1,6 +1,7 @@
 """The ``snake-hil`` command: one module per command group, sharing :mod:`snake_hil.cli.common`.
 
 - :mod:`snake_hil.cli.run`: ``run`` (any run mode), ``hil`` (plant process + controller), ``compare``
+- :mod:`snake_hil.cli.drive`: ``drive`` (the head steered by the keyboard in the PyBullet GUI)
 - :mod:`snake_hil.cli.emulators`: ``bus serve``, ``mocap serve``, ``plant``
 - :mod:`snake_hil.cli.tools`: ``scan``, ``check``, ``modes``, ``urdf``, ``plot``
 
@@ -18,7 +19,7 @@ import sys
 from collections.abc import Sequence
 
 import snake_hil.emulator.dynamixel  # noqa: F401  (registers the emulated: and inproc: port schemes)
-from snake_hil.cli import emulators, run, sweep, tools
+from snake_hil.cli import drive, emulators, run, sweep, tools
 from snake_hil.cli.common import (
     EXIT_CODES,
     EXIT_EPILOG,
@@ -32,7 +33,7 @@ from snake_hil.loop import Terminated
 __all__ = ["EXIT_CODES", "EXIT_NOT_STOPPED", "EXIT_USAGE", "main"]
 
 #: the command groups, in the order of ``snake-hil --help``
-GROUPS = (run, sweep, emulators, tools)
+GROUPS = (run, drive, sweep, emulators, tools)
 
 
 def parser() -> argparse.ArgumentParser:

@@ -97,6 +97,31 @@ def with_duration(scenario: Scenario, duration: float | None) -> Scenario:
     return scenario.with_duration(duration)
 
 
+def check_live_source(scenario: Scenario, mode: str) -> None:
+    """A live head path's source must be there for the mode: the keyboard only in ``drive``, a mocap
+    pointer only where there is a mocap stream, a UDP port free -- refused before anything starts."""
+    ref = scenario.reference
+    if ref.path != "live":
+        return
+    where = f'{scenario.source}: [reference] live_source = "{ref.live_source}"'
+    if ref.live_source == "keyboard" and mode != "drive":
+        raise ScenarioError(f"{where}: the keyboard steers the head in snake-hil drive {scenario.source} (the "
+                            'PyBullet GUI); for other runs use live_source = "udp" or "natnet"')
+    if ref.live_source == "natnet" and mode in ("kinematic", "direct"):
+        raise ScenarioError(f"{where} reads a pointer from the mocap stream, which --mode {mode} does not have: "
+                            "use --mode lockstep, snake-hil hil, or the robot")
+    if ref.live_source == "udp":
+        import socket
+
+        host, _, port = ref.live_listen.rpartition(":")
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            try:
+                probe.bind((host, int(port)))
+            except OSError as err:
+                raise ScenarioError(f"{scenario.source}: [reference] live_listen = {ref.live_listen!r}: cannot listen "
+                                    f"there ({err.strerror or err})") from None
+
+
 def preflight(scenario: Scenario, physics_here: bool, plots: bool) -> None:
     """What must work before anything starts: the figures' back end, a display for a GUI plant."""
     if plots:
@@ -108,7 +133,9 @@ def preflight(scenario: Scenario, physics_here: bool, plots: bool) -> None:
 
         problem = display_problem()
         if problem is not None:
-            raise ScenarioError(f"{scenario.source}: [plant] gui = true: {problem}")
+            raise ScenarioError(
+                f"{scenario.source}: [plant] gui = true: {problem} (use gui = false on a headless machine)"
+            )
 
 
 # --- signals -------------------------------------------------------------------------------------
@@ -194,6 +221,14 @@ def report(result: Any, scenario: Scenario, setup: Any, no_plots: bool) -> int:
               f"p95 {100 * (summary['sideslip_p95'] or 0):.1f} % of their forward speed; commanded mode not met "
               f"on {100 * summary['lift_mismatch_fraction']:.1f} % of ticks; "
               f"{summary['head_slip_events']} head slide(s) against the reference")
+    if "live_targets_accepted" in summary:  # a live head path
+        refused = summary.get("live_targets_rejected") or {}
+        shown = ", ".join(f"{count} {reason}" for reason, count in refused.items()) or "none"
+        print(f"  live path: {summary['live_targets_accepted']} targets accepted, refused: {shown}; "
+              f"{summary['live_path_nodes']} nodes, grown {summary['live_path_length_m']:.3f} m past the start")
+    if "body_contacts" in summary:  # obstacles in the plant
+        print(f"  obstacles: {summary['body_contacts']} contact(s), {summary['contact_time_s']:.2f} s in contact, "
+              f"deepest {1e3 * summary['max_penetration_m']:.1f} mm")
     if "bus_read_failures" in summary:  # a robot on the wire (emulated or physical)
         loop = summary.get("loop_hz")
         print(f"  loop {loop:.1f} Hz, {summary['deadline_misses']} deadline misses, "
@@ -212,7 +247,7 @@ def report(result: Any, scenario: Scenario, setup: Any, no_plots: bool) -> int:
         from snake_hil.plots import plot_run
 
         figures = plot_run(result.run_dir, scenario.robot, setup.reference_curve(summary["duration_s"]),
-                           title=scenario.name)
+                           title=scenario.name, obstacles=setup.obstacle_solids())
         print(f"  figures: {result.run_dir}/{{{','.join(p.name for p in figures)}}}")
     if not_stopped:
         return EXIT_NOT_STOPPED

@@ -17,6 +17,7 @@ from snake_hil.cli.common import (
     Progress,
     add_run_flags,
     add_wire_flags,
+    check_live_source,
     preflight,
     report,
     stop_runs_on_sigterm,
@@ -70,6 +71,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         return 0
     if mode.on_the_wire and not args.port:
         raise CommandError(f"--mode {mode.name} needs --port (and --mocap)")
+    check_live_source(scenario, mode.name)
     preflight(scenario, mode.physics, not args.no_plots)
     stop_runs_on_sigterm()
     return execute(scenario, mode, args, wiring, args.port, args.mocap, args.mocap_interface)
@@ -98,6 +100,7 @@ def cmd_hil(args: argparse.Namespace) -> int:
 
     scenario = with_duration(load_scenario(args.scenario), args.duration)  # refused here, before any process
     wiring = wiring_for_run(scenario, args.bus)
+    check_live_source(scenario, args.mode)
     if args.mode != "realtime":
         mode = modes.get(args.mode)
         preflight(scenario, mode.physics, not args.no_plots)

@@ -152,14 +152,21 @@ def report(result: SweepResult) -> None:
     for group in result.groups:
         described = group.statistics["worst_max_f"]
         done = sum(o.completed for o in group.outcomes)
+        touched = group.statistics.get("body_contacts")
+        more = (f"  obstacle contacts {touched.mean:.1f} {_interval(touched.ci, 1.0, 1)}"
+                if touched is not None and touched.mean is not None else "")
         print(f"  {group.variant.label:<{width}}  {len(group.outcomes):>4}  {done:>4}  "
-              f"{_mm(described.mean)} {_interval(described.ci)}")
+              f"{_mm(described.mean)} {_interval(described.ci)}{more}")
     if result.ratios:
         print("  Case 2 / Case 1 of the mean worst max f_i [95 % CI]:")
         for pair in result.ratios:
             value = "n/a" if pair.ratio.value is None else f"{pair.ratio.value:.3f}"
             print(f"    {pair.label}: {value} {_interval(pair.ratio.ci, 1.0)}  "
                   f"({pair.case2.variant.name} / {pair.case1.variant.name})")
+            if pair.contacts is not None:
+                contacts = "n/a" if pair.contacts.value is None else f"{pair.contacts.value:.3f}"
+                print(f"      obstacle contacts, Case 2 / Case 1 of the mean: {contacts} "
+                      f"{_interval(pair.contacts.ci, 1.0)}")
     failures = [(spec, o) for spec, o in zip(result.plan.runs, result.outcomes, strict=True) if o.failed]
     for spec, outcome in failures[:10]:
         print(f"  run {spec.index} {spec.variant.label} seed {spec.seed}: {outcome.status}: {outcome.error}")

@@ -135,7 +135,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
         raise CommandError(f"{args.run_dir} is not a run folder (no scenario.toml)")
     scenario = load_scenario(scenario_file)
     setup = prepare(scenario)
-    figures = plot_run(args.run_dir, scenario.robot, setup.reference_curve(), title=scenario.name)
+    figures = plot_run(args.run_dir, scenario.robot, setup.reference_curve(), title=scenario.name,
+                       obstacles=setup.obstacle_solids())
     for path in figures:
         print(path)
     return 0

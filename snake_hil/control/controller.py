@@ -42,7 +42,7 @@ from snake_hil.control.mode_selection import SelectionResult, SelectionSettings,
 from snake_hil.model.geometry import ChainGeometry, FloatArray
 from snake_hil.model.kernels import TickKernels
 from snake_hil.model.modes import ModeSet, grounded_mask
-from snake_hil.reference.placement import ReferenceSample, ReferenceTable
+from snake_hil.reference.placement import Reference, ReferenceSample
 from snake_hil.scenario.sections import ControllerConfig, PitchConfig
 
 log = logging.getLogger(__name__)
@@ -134,7 +134,7 @@ def _yield_to_the_loop() -> None:
 class PathTrackingController:
     """Joint input and mode switching for one run against a fixed reference table."""
 
-    def __init__(self, geom: ChainGeometry, config: ControllerConfig, reference: ReferenceTable,
+    def __init__(self, geom: ChainGeometry, config: ControllerConfig, reference: Reference,
                  pitch: PitchConfig | None = None) -> None:
         """``pitch``: the run's pitch settings, whose set-point pattern the physical selection's lift
         condition checks (default: Table I)."""

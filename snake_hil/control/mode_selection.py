@@ -50,7 +50,7 @@ from snake_hil.model.constraints import a_rows_from_headings, constraint_rows_fr
 from snake_hil.model.geometry import ChainGeometry, ChainPose, FloatArray
 from snake_hil.model.modes import ModeSet
 from snake_hil.model.support import inside_support_batch, min_elastic_wheel_load
-from snake_hil.reference.placement import ReferenceSample, ReferenceTable
+from snake_hil.reference.placement import Reference, ReferenceSample
 from snake_hil.scenario.sections import ControllerConfig, PitchConfig
 
 
@@ -164,7 +164,7 @@ def prediction_times(t_k: float, settings: SelectionSettings, t_limit: float) ->
 
 
 def _horizon(
-    reference: ReferenceTable, t_k: float, w: FloatArray, settings: SelectionSettings
+    reference: Reference, t_k: float, w: FloatArray, settings: SelectionSettings
 ) -> tuple[FloatArray, float, ReferenceSample, FloatArray, FloatArray]:
     """Sample times (nodes at even, half steps at odd indices), step h, the reference there, the
     head pose on the solution of (5) and its commanded velocity."""
@@ -172,14 +172,14 @@ def _horizon(
     h = float(nodes[1] - nodes[0])
     times = np.linspace(nodes[0], nodes[-1], 2 * (len(nodes) - 1) + 1)
     ref = reference.sample(times)
-    w_hat = ref.w_d + (w - reference.sample(t_k).w_d) * np.exp(-settings.k * (times - t_k))[:, None]
+    w_hat = ref.w_d + (w - ref.w_d[0]) * np.exp(-settings.k * (times - t_k))[:, None]  # times[0] = t_k
     v_all = head_command(w_hat, ref.w_d, ref.w_d_dot, settings.k)
     return times, h, ref, w_hat, v_all
 
 
 def predict_modes(
     geom: ChainGeometry,
-    reference: ReferenceTable,
+    reference: Reference,
     masks: FloatArray,
     t_k: float,
     w: FloatArray,
@@ -259,7 +259,7 @@ _Conditions = tuple[FloatArray, NDArray[np.bool_], NDArray[np.bool_], NDArray[np
                     NDArray[np.bool_] | None]
 
 
-def node_motion(geom: ChainGeometry, reference: ReferenceTable, masks: FloatArray, t_k: float, w: FloatArray,
+def node_motion(geom: ChainGeometry, reference: Reference, masks: FloatArray, t_k: float, w: FloatArray,
                 q_hat: FloatArray, settings: SelectionSettings) -> tuple[NodeMotion, FloatArray]:
     """The modes' predicted states, headings, rows and inputs at the prediction nodes but the last,
     and the constraint rows b of (3) there; ``q_hat`` is :func:`predict_modes`' prediction (nodes
@@ -278,7 +278,7 @@ def node_motion(geom: ChainGeometry, reference: ReferenceTable, masks: FloatArra
     return NodeMotion(q_hat[nodes], theta, a_full, v, u, mask), b_full
 
 
-def lifted_wheel_slip(geom: ChainGeometry, reference: ReferenceTable, masks: FloatArray, t_k: float, w: FloatArray,
+def lifted_wheel_slip(geom: ChainGeometry, reference: Reference, masks: FloatArray, t_k: float, w: FloatArray,
                       q_hat: FloatArray, settings: SelectionSettings) -> FloatArray:
     """max |a_r v - b_r u| over each mode's lifted rows r at the prediction nodes but the last, (N, M).
 
@@ -292,7 +292,7 @@ def lifted_wheel_slip(geom: ChainGeometry, reference: ReferenceTable, masks: Flo
 
 def _full_search(
     geom: ChainGeometry,
-    reference: ReferenceTable,
+    reference: Reference,
     modes: ModeSet,
     t_k: float,
     w: FloatArray,
@@ -379,7 +379,7 @@ def compile_selection_kernel() -> None:
 
 def _pruned_search(
     geom: ChainGeometry,
-    reference: ReferenceTable,
+    reference: Reference,
     modes: ModeSet,
     t_k: float,
     w: FloatArray,
@@ -431,7 +431,7 @@ def _pruned_search(
 
 def select_mode(
     geom: ChainGeometry,
-    reference: ReferenceTable,
+    reference: Reference,
     modes: ModeSet,
     t_k: float,
     w: FloatArray,
@@ -487,7 +487,7 @@ def select_mode(
     )
 
 
-def _forces_check(geom: ChainGeometry, reference: ReferenceTable, modes: ModeSet, t_k: float, w: FloatArray,
+def _forces_check(geom: ChainGeometry, reference: Reference, modes: ModeSet, t_k: float, w: FloatArray,
                   phi: FloatArray, admissible: NDArray[np.bool_], cost: FloatArray, settings: SelectionSettings,
                   physical: PhysicalSettings,
                   ) -> tuple[NDArray[np.bool_] | None, NDArray[np.bool_] | None, FloatArray, FloatArray]:

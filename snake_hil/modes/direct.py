@@ -39,7 +39,7 @@ class DirectIO:
         self.setup = setup
         self.n = setup.geom.n
         self.draw = draw(scenario)
-        self.plant = plant_for(scenario, self.draw)
+        self.plant = plant_for(scenario, self.draw, setup.obstacle_solids())
         self.pitch = PitchController(self.n, scenario.pitch)
         self.schedule = PitchSchedule(self.pitch, setup.geom)
         q0, psi0, grounded = setup.start_posture()

@@ -21,10 +21,11 @@ from snake_hil.emulator.dynamixel.ports import in_process_url
 from snake_hil.emulator.faults import FaultInjector
 from snake_hil.emulator.natnet.feed import InProcessFrameFeed
 from snake_hil.emulator.natnet.server import MocapConfig
+from snake_hil.emulator.natnet.sources import ScriptedPointer
 from snake_hil.ground_truth import add_ground_truth
 from snake_hil.loop import ProgressCallback, RunResult, run_loop
 from snake_hil.modes import RunMode, register
-from snake_hil.robot.io import InstantPacer, RobotIO, chain_for, check_wiring
+from snake_hil.robot.io import InstantPacer, Pacer, RobotIO, chain_for, check_wiring
 from snake_hil.robot.mocap import MocapClientConfig, MocapSource
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.runs import GROUND_TRUTH_NAME
@@ -52,13 +53,16 @@ class LockstepIO(RobotIO):
             self.recorder.close()
 
 
-def lockstep_io(scenario: Scenario, setup: RunSetup, wiring: BusWiring) -> LockstepIO:
-    """The emulated robot and the controller's RobotIO on it, sharing one virtual clock."""
+def lockstep_io(scenario: Scenario, setup: RunSetup, wiring: BusWiring, pacer: Pacer | None = None) -> LockstepIO:
+    """The emulated robot and the controller's RobotIO on it, sharing one virtual clock.
+
+    ``pacer``: as fast as it goes by default; a :class:`~snake_hil.robot.io.WallPacer` paces the
+    ticks to the wall clock (``snake-hil drive``: a person steers it)."""
     from snake_hil.sim.world import plant_for  # the simulator only where a mode simulates
 
     check_wiring(scenario, wiring)
     run = draw(scenario)
-    plant = plant_for(scenario, run)
+    plant = plant_for(scenario, run, setup.obstacle_solids())
     try:
         q0, psi0, _ = setup.start_posture()
         plant.put_down(q0 + np.asarray(run.start_offset), psi0)
@@ -69,7 +73,8 @@ def lockstep_io(scenario: Scenario, setup: RunSetup, wiring: BusWiring) -> Locks
         config = MocapConfig(position_noise=run.mocap_position_noise, yaw_noise=run.mocap_yaw_noise,
                              seed=run.mocap_seed)
         source = MocapSource(MocapClientConfig(up_axis=config.up_axis, offset=config.offset), clock)
-        feed = InProcessFrameFeed(plant.head_pose_3d, config, clock, source.attach_in_process())
+        feed = InProcessFrameFeed(plant.head_pose_3d, config, clock, source.attach_in_process(),
+                                  pointer=ScriptedPointer.for_scenario(scenario))
         feed.capture()
     except BaseException:
         plant.close()
@@ -85,7 +90,7 @@ def lockstep_io(scenario: Scenario, setup: RunSetup, wiring: BusWiring) -> Locks
         bus.chain.tick(t)
         feed.capture()
 
-    robot = LockstepIO("lockstep", scenario, setup, chain, source, InstantPacer(), advance=advance,
+    robot = LockstepIO("lockstep", scenario, setup, chain, source, pacer or InstantPacer(), advance=advance,
                        on_close=plant.close, extra_summary={"draw": run.as_dict()}, plant=plant)
     injector.events = lambda t, kind, **data: robot.event(kind, **data)
     return robot

@@ -58,8 +58,51 @@ def points_node_count(points: FloatArray, spacing: float = DEFAULT_NODE_SPACING)
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(6)
 
 
+def check_arc_range(s: FloatArray, s_min: float, s_max: float) -> None:
+    """ValueError naming the first arc length outside [s_min, s_max] (1 nm of slack)."""
+    if np.any(s < s_min - 1e-9) or np.any(s > s_max + 1e-9):
+        bad = s[(s < s_min - 1e-9) | (s > s_max + 1e-9)].ravel()[0]
+        raise ValueError(f"arc length {bad:.6f} m is outside the path [{s_min:.6f}, {s_max:.6f}] m")
+
+
+class HermiteEvaluation:
+    """Evaluation of a path stored as cubic Hermite intervals: ``_coefficients[k]`` (4, 2) holds
+    c0..c3 of c = c0 + c1 u + c2 u^2 + c3 u^3 in u = (s - s_k) / h_k; ``_locate`` finds (k, u, h)."""
+
+    _coefficients: FloatArray
+
+    def _locate(self, s: FloatArray) -> tuple[NDArray[np.intp], FloatArray, FloatArray]:
+        raise NotImplementedError
+
+    def position(self, s: FloatArray) -> FloatArray:
+        """c(s), shape (*s.shape, 2)."""
+        k, u, _ = self._locate(s)
+        c = self._coefficients[k]  # (..., 4, 2)
+        uu = u[..., None]
+        out: FloatArray = ((c[..., 3, :] * uu + c[..., 2, :]) * uu + c[..., 1, :]) * uu + c[..., 0, :]
+        return out
+
+    def position_and_derivative(self, s: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """c(s) and dc/ds of the interpolant (not normalised), each (*s.shape, 2), from one lookup."""
+        k, u, h = self._locate(s)
+        c = self._coefficients[k]
+        uu = u[..., None]
+        position: FloatArray = ((c[..., 3, :] * uu + c[..., 2, :]) * uu + c[..., 1, :]) * uu + c[..., 0, :]
+        derivative: FloatArray = ((3.0 * c[..., 3, :] * uu + 2.0 * c[..., 2, :]) * uu + c[..., 1, :]) / h[..., None]
+        return position, derivative
+
+    def tangent(self, s: FloatArray) -> FloatArray:
+        """Unit tangent dc/ds, shape (*s.shape, 2)."""
+        k, u, _ = self._locate(s)
+        c = self._coefficients[k]
+        uu = u[..., None]
+        d = (3.0 * c[..., 3, :] * uu + 2.0 * c[..., 2, :]) * uu + c[..., 1, :]
+        out: FloatArray = d / np.linalg.norm(d, axis=-1, keepdims=True)
+        return out
+
+
 @dataclass(frozen=True)
-class ArcLengthPath:
+class ArcLengthPath(HermiteEvaluation):
     """A planar curve c(s) tabulated at nodes s_k with unit tangents, evaluated by Hermite cubics."""
 
     s_nodes: FloatArray
@@ -94,11 +137,7 @@ class ArcLengthPath:
 
     def _locate(self, s: FloatArray) -> tuple[NDArray[np.intp], FloatArray, FloatArray]:
         s = np.asarray(s, dtype=float)
-        if np.any(s < self.s_min - 1e-9) or np.any(s > self.s_max + 1e-9):
-            bad = s[(s < self.s_min - 1e-9) | (s > self.s_max + 1e-9)].ravel()[0]
-            raise ValueError(
-                f"arc length {bad:.6f} m is outside the path [{self.s_min:.6f}, {self.s_max:.6f}] m"
-            )
+        check_arc_range(s, self.s_min, self.s_max)
         last = len(self.s_nodes) - 2
         if self._uniform_spacing is not None:
             k = np.clip(((s - self.s_min) / self._uniform_spacing).astype(np.intp), 0, last)
@@ -106,32 +145,6 @@ class ArcLengthPath:
             k = np.clip(np.searchsorted(self.s_nodes, s, side="right") - 1, 0, last)
         h = self.s_nodes[k + 1] - self.s_nodes[k]
         return k, (s - self.s_nodes[k]) / h, h
-
-    def position(self, s: FloatArray) -> FloatArray:
-        """c(s), shape (*s.shape, 2)."""
-        k, u, _ = self._locate(s)
-        c = self._coefficients[k]  # (..., 4, 2)
-        uu = u[..., None]
-        out: FloatArray = ((c[..., 3, :] * uu + c[..., 2, :]) * uu + c[..., 1, :]) * uu + c[..., 0, :]
-        return out
-
-    def position_and_derivative(self, s: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """c(s) and dc/ds of the interpolant (not normalised), each (*s.shape, 2), from one lookup."""
-        k, u, h = self._locate(s)
-        c = self._coefficients[k]
-        uu = u[..., None]
-        position: FloatArray = ((c[..., 3, :] * uu + c[..., 2, :]) * uu + c[..., 1, :]) * uu + c[..., 0, :]
-        derivative: FloatArray = ((3.0 * c[..., 3, :] * uu + 2.0 * c[..., 2, :]) * uu + c[..., 1, :]) / h[..., None]
-        return position, derivative
-
-    def tangent(self, s: FloatArray) -> FloatArray:
-        """Unit tangent dc/ds, shape (*s.shape, 2)."""
-        k, u, _ = self._locate(s)
-        c = self._coefficients[k]
-        uu = u[..., None]
-        d = (3.0 * c[..., 3, :] * uu + 2.0 * c[..., 2, :]) * uu + c[..., 1, :]
-        out: FloatArray = d / np.linalg.norm(d, axis=-1, keepdims=True)
-        return out
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ interpolates between samples (cubic Hermite with the exact derivatives).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -22,8 +23,9 @@ from snake_hil.model.geometry import FloatArray
 from snake_hil.reference.paths import ArcLengthPath, PlacementError
 
 __all__ = [
-    "DesiredPosture", "PlacementError", "ReferenceSample", "ReferenceTable", "desired_posture", "minimum_head_arc",
-    "place_on_path", "reference_table",
+    "DesiredPosture", "PlacementError", "Reference", "ReferenceSample", "ReferenceTable", "desired_posture",
+    "minimum_head_arc",
+    "next_point", "place_on_path", "posture_from_arcs", "reference_table",
 ]
 
 _BRACKET_FIRST_STEP = 1.0 / 64  # first outward bracket step, in units of L (doubles each time)
@@ -38,7 +40,7 @@ def place_on_path(path: ArcLengthPath, s_head: FloatArray, n: int, link_length: 
     out = np.empty((len(s_head), n + 1))
     out[:, 0] = s_head
     for i in range(n):
-        out[:, i + 1] = _next_point(path, out[:, i], link_length, i + 2)
+        out[:, i + 1] = next_point(path, out[:, i], link_length, i + 2)
     return out
 
 
@@ -46,7 +48,7 @@ def minimum_head_arc(path: ArcLengthPath, n: int, link_length: float) -> float:
     """The least head arc length at which the whole body (n links) fits on the path behind it."""
     s = np.array([path.s_min])
     for i in range(n):
-        s = _next_point(path, s, link_length, i + 2, direction=1.0)
+        s = next_point(path, s, link_length, i + 2, direction=1.0)
     return float(s[0]) + 1e-9
 
 
@@ -57,7 +59,7 @@ def _chord(
     return out
 
 
-def _next_point(
+def next_point(
     path: ArcLengthPath, s_from: FloatArray, length: float, point_number: int, direction: float = -1.0
 ) -> FloatArray:
     """Nearest arc length behind (direction -1) or ahead (+1) of ``s_from`` at chord ``length``."""
@@ -154,7 +156,14 @@ def desired_posture(
 ) -> DesiredPosture:
     """theta_hd, phi_d and their derivatives with every body point on the path (bisection)."""
     t = np.atleast_1d(np.asarray(t, dtype=float))
-    arc = place_on_path(path, s_head, n, link_length)
+    return posture_from_arcs(path, t, place_on_path(path, s_head, n, link_length), s_head_dot, n, link_length)
+
+
+def posture_from_arcs(
+    path: ArcLengthPath, t: FloatArray, arc: FloatArray, s_head_dot: FloatArray, n: int, link_length: float
+) -> DesiredPosture:
+    """The desired posture from the body points' arc lengths ``arc`` (T, n + 1) on ``path`` (headings
+    unwrapped along the T rows)."""
     pts = path.position(arc)  # (T, n+1, 2)
     tan = path.tangent(arc)
     arc_dot = np.empty_like(arc)
@@ -193,6 +202,22 @@ class ReferenceSample:
         return np.concatenate([self.w_d, self.phi_d], axis=-1)
 
 
+class Reference(Protocol):
+    """What the controller reads of a reference: :class:`ReferenceTable` (offline) or
+    :class:`~snake_hil.reference.online.OnlineReference`."""
+
+    #: the last time the reference covers (a mode prediction's horizon is cut there) [s]
+    t_end: float
+
+    @property
+    def n_joints(self) -> int: ...
+
+    @property
+    def start_arcs(self) -> FloatArray: ...
+
+    def sample(self, t: float | FloatArray) -> ReferenceSample: ...
+
+
 class ReferenceTable:
     """Look-up table of the desired posture at every sampling time, interpolated in between.
 
@@ -222,6 +247,12 @@ class ReferenceTable:
     @property
     def n_joints(self) -> int:
         return int(self.posture.phi_d.shape[-1])
+
+    @property
+    def start_arcs(self) -> FloatArray:
+        """Arc lengths of head, joints and tail tip at the first row (t = 0)."""
+        out: FloatArray = self.posture.arc[0]
+        return out
 
     def _split(self, value: FloatArray, rate: FloatArray) -> ReferenceSample:
         n = self._n

@@ -43,7 +43,7 @@ import numpy as np
 
 from snake_hil.clock import Clock, WallClock
 from snake_hil.config import ConfigError, require_choice, require_positive
-from snake_hil.model.frames import UP_AXES, planar_head_pose
+from snake_hil.model.frames import UP_AXES, from_stream, planar_head_pose
 from snake_hil.model.geometry import FloatArray
 from snake_hil.wire import natnet
 
@@ -171,6 +171,16 @@ class FrameSequence:
         return False
 
 
+@dataclass(frozen=True)
+class BodyPosition:
+    """Where another rigid body of the stream (a pointer) was: its pivot on the floor plane."""
+
+    x: float
+    y: float
+    frame: int
+    received: float
+
+
 class MocapSource:
     """Latest head pose from a NatNet stream (start with :meth:`connect`, end with :meth:`close`)."""
 
@@ -193,6 +203,8 @@ class MocapSource:
         self._invalid = 0
         self._repeated = 0
         self.rejected = 0
+        #: the other rigid bodies of the stream (a pointer): ID -> their latest tracked position
+        self._others: dict[int, BodyPosition] = {}
         self.server_info: Any = None
         self.descriptions: Any = None
         self.server_address: tuple[str, int] | None = None
@@ -380,6 +392,12 @@ class MocapSource:
 
         frame = DataFrame.read_from_buffer(buffer, self._version)
         now = self.clock.now()
+        for body in frame.rigid_bodies:  # the other bodies first: the head's branch returns
+            if body.id_num != self.config.rigid_body_id and body.tracking_valid:
+                number = int(frame.prefix.frame_number)
+                world, _ = from_stream(np.array(body.pos), np.array(body.rot), self.config.up_axis)
+                with self._lock:
+                    self._others[int(body.id_num)] = BodyPosition(float(world[0]), float(world[1]), number, now)
         for body in frame.rigid_bodies:
             if body.id_num != self.config.rigid_body_id:
                 continue
@@ -417,6 +435,11 @@ class MocapSource:
                 None if self._w is None else self._w.copy(), self._frame, self._timestamp, self._received, age,
                 self._w is None or age > self.config.stale_after, self._frames, self._invalid, self.rejected,
             )
+
+    def body(self, rigid_body_id: int) -> BodyPosition | None:
+        """The latest tracked floor position of another rigid body of the stream, None if never seen."""
+        with self._lock:
+            return self._others.get(rigid_body_id)
 
     @property
     def sequence(self) -> FrameSequence:

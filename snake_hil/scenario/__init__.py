@@ -5,8 +5,9 @@ A scenario names the robot, the reference path, the controller and the run lengt
     spec = 1
     name = "paper_n6_case2"
     [robot]       n, l_f, l_b, l_g, l_w, link_masses
-    [reference]   path = "serpenoid" | "points", speed, alpha, period, x0, y0, nu0, points,
-                  head_start, table_dt
+    [reference]   path = "serpenoid" | "points" | "live", speed, alpha, period, x0, y0, nu0, points,
+                  head_start, table_dt, online, live_source, live_listen, live_delay, live_timeout,
+                  live_max_speed, live_spacing, live_turn_curvature
     [controller]  case, K, K_r, switch_period, prediction_dt, c_s, lift_limit, fixed_mode,
                   initial_mode
     [run]         duration, control_rate, yaw_command = "velocity" | "position"
@@ -16,6 +17,9 @@ A scenario names the robot, the reference path, the controller and the run lengt
     [safety]      safe_stop_after, bus_watchdog, hardware_poll, mocap_jump, max_joint_speed,
                   yaw_limit, pitch_limit
     [[faults]]    kind, at, duration, servo, probability, value, seed   (see scenario.faults)
+    [[obstacles]] kind = "box" | "cylinder" | "corridor", at, size, yaw, radius, height, points,
+                  follow_reference, width, wall_height, wall_thickness, friction, label
+                  (see scenario.obstacles; the plant builds them, the controller never sees them)
 
 The sections are the dataclasses of :mod:`snake_hil.scenario.sections`: pure data, so loading a
 scenario loads no controller, emulator or physics code.
@@ -51,6 +55,7 @@ from snake_hil.reference.paths import (
     serpenoid_range,
 )
 from snake_hil.scenario.faults import FaultSpec
+from snake_hil.scenario.obstacles import ObstacleSpec
 from snake_hil.scenario.sections import (
     MAX_SOLVER_ITERATIONS,
     ControllerConfig,
@@ -109,6 +114,7 @@ class Scenario:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     randomize: RandomizeConfig = field(default_factory=RandomizeConfig)
     faults: tuple[FaultSpec, ...] = ()
+    obstacles: tuple[ObstacleSpec, ...] = ()
     description: str = ""
     spec: int = SPEC_VERSION
     source: str = ""
@@ -182,8 +188,11 @@ def run_sizes(scenario: Scenario) -> RunSizes:
     ticks = _ceil(run.duration * run.control_rate)
     t_end = run.duration + ctrl.switch_period
     table_dt = ref.table_dt or run.control_period
-    table_rows = _ceil(t_end / table_dt) + 1.0
-    if ref.path == "serpenoid":
+    table_rows = 0.0 if ref.online or ref.path == "live" else _ceil(t_end / table_dt) + 1.0
+    if ref.path == "live":  # at most one node per live_spacing of the fastest head the targets allow
+        path_length = ref.live_max_speed * run.duration
+        path_nodes = _ceil(path_length / ref.live_spacing) + 2.0
+    elif ref.path == "serpenoid":
         s_min, s_max = serpenoid_range(geom.n, geom.link_length, ref.speed * reference_end(scenario))
         path_nodes = serpenoid_node_count(s_min, s_max, DEFAULT_NODE_SPACING)
         path_length = s_max - s_min
@@ -240,6 +249,12 @@ def _check_sizes(scenario: Scenario, file: str, duration_term: str | None = None
                 f"the head's travel and one link ahead), {_count(sizes.path_nodes)} nodes at {spacing}; "
                 "lower the speed or shorten the run"
             )
+        if ref.path == "live":
+            raise ScenarioError(
+                f"{file}: [reference] live_spacing = {ref.live_spacing!r} with live_max_speed = {ref.live_max_speed!r} "
+                f"and {duration}: the live path could grow to {_count(sizes.path_nodes)} nodes (limit "
+                f"{MAX_PATH_NODES:,}); raise live_spacing or shorten the run"
+            )
         raise ScenarioError(
             f"{file}: [reference] points: the path would have {_count(sizes.path_nodes)} nodes "
             f"({sizes.path_length:,.1f} m of polyline at {spacing}); give a shorter path"
@@ -272,7 +287,7 @@ SECTIONS: dict[str, type] = {
     "safety": SafetyConfig,
     "randomize": RandomizeConfig,
 }
-_TOP_LEVEL = {"spec", "name", "description", "faults", *SECTIONS}
+_TOP_LEVEL = {"spec", "name", "description", "faults", "obstacles", *SECTIONS}
 
 
 def _key_of(f: dataclasses.Field[Any]) -> str:
@@ -411,7 +426,13 @@ def scenario_from_dict(data: dict[str, Any], file: str = "<scenario>") -> Scenar
     if not isinstance(faults_data, list):
         raise ScenarioError(f"{file}: faults = {_shown(faults_data)}: must be an array of tables ([[faults]])")
     faults = tuple(build_section(FaultSpec, entry, file, f"faults #{i + 1}") for i, entry in enumerate(faults_data))
-    scenario = Scenario(name=name, description=description, source=file, faults=faults, **sections)
+    obstacles_data = data.get("obstacles", [])
+    if not isinstance(obstacles_data, list):
+        raise ScenarioError(f"{file}: obstacles = {_shown(obstacles_data)}: must be an array of tables ([[obstacles]])")
+    obstacles = tuple(build_section(ObstacleSpec, entry, file, f"obstacles #{i + 1}")
+                      for i, entry in enumerate(obstacles_data))
+    scenario = Scenario(name=name, description=description, source=file, faults=faults, obstacles=obstacles,
+                        **sections)
     _check_across_sections(scenario, file)
     return scenario
 
@@ -432,6 +453,13 @@ def _check_across_sections(scenario: Scenario, file: str) -> None:
             f"{file}: [reference] table_dt = {scenario.reference.table_dt}: must not exceed "
             f"[controller] switch_period = {ctrl.switch_period}"
         )
+    if scenario.reference.path == "live":
+        for number, obstacle in enumerate(scenario.obstacles, start=1):
+            if obstacle.follow_reference:
+                raise ScenarioError(
+                    f"{file}: [[obstacles]] #{number} follow_reference = true: with [reference] path = \"live\" the "
+                    "path is not known before the run; give the corridor's points"
+                )
     if run.control_period > ctrl.switch_period:
         raise ScenarioError(
             f"{file}: [run] control_rate = {run.control_rate!r}: the control period ({run.control_period!r} s) must "
@@ -471,11 +499,12 @@ def scenario_to_toml(scenario: Scenario) -> str:
         f"name = {_toml_value(scenario.name)}",
         f"description = {_toml_value(scenario.description)}",
     ]
-    for fault in scenario.faults:
-        lines += ["", "[[faults]]"]
-        for f in dataclasses.fields(fault):
-            value = getattr(fault, f.name)
-            lines.append(f"# {f.name} = (unset)" if value is None else f"{f.name} = {_toml_value(value)}")
+    for table, entries in (("faults", scenario.faults), ("obstacles", scenario.obstacles)):
+        for entry in entries:
+            lines += ["", f"[[{table}]]"]
+            for f in dataclasses.fields(entry):
+                value = getattr(entry, f.name)
+                lines.append(f"# {f.name} = (unset)" if value is None else f"{f.name} = {_toml_value(value)}")
     for section in SECTIONS:
         obj = getattr(scenario, section)
         lines += ["", f"[{section}]"]

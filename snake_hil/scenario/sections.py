@@ -38,7 +38,9 @@ class ReferenceConfig:
     coordinate (x0, y0, points) within +/- 1000 m.
     """
 
-    #: "serpenoid" (paper eqs. (12)-(15)) or "points" (any planar path through ``points``)
+    #: "serpenoid" (paper eqs. (12)-(15)), "points" (any planar path through ``points``) or "live"
+    #: (targets arrive while running from ``live_source``; the body starts on the serpenoid of
+    #: alpha, period, x0, y0, nu0 behind its start point, as in every run)
     path: str = "serpenoid"
     #: head speed along the path [m/s], in (0, 1] (paper: s = 0.0075 t)
     speed: float = 0.0075
@@ -58,9 +60,59 @@ class ReferenceConfig:
     head_start: float | None = None
     #: look-up table step [s]; unset means one row per control period
     table_dt: float | None = None
+    #: compute the reference each tick from the path (no look-up table); a serpenoid or points path
+    #: is then announced in full at t = 0 and gives the table's run. path = "live" is always online
+    online: bool = False
+    #: path = "live": "udp" (JSON lines on live_listen), "natnet" (a second rigid body of the mocap
+    #: stream: a pointer) or "keyboard" (snake-hil drive, or scripted keys)
+    live_source: str = "udp"
+    #: path = "live", udp: where to listen, "host:port" (loopback by default; port 0: any free port)
+    live_listen: str = "127.0.0.1:1520"
+    #: path = "live": an unstamped target is where the head should be this long after it arrives [s]
+    live_delay: float = 1.0
+    #: path = "live": silence this long once the head has reached the last target is a fault [s]
+    live_timeout: float = 1.0
+    #: path = "live": targets further apart than this speed allows are jumps, refused [m/s]
+    live_max_speed: float = 0.5
+    #: path = "live": least distance between path nodes [m]
+    live_spacing: float = 0.01
+    #: path = "live", natnet: the pointer's rigid-body ID in the mocap stream (the head's is 1)
+    live_rigid_body: int = 2
+    #: path = "live", natnet: the mocap emulator moves the pointer along these points [[x, y], ...] [m]
+    #: (ignored on the wire, where the operator moves a real one)
+    live_pointer_points: tuple[tuple[float, ...], ...] | None = None
+    #: path = "live", natnet: the emulated pointer's speed along them [m/s]
+    live_pointer_speed: float = 0.0075
+    #: path = "live", keyboard: the curvature of the target's path while left / right is held [1/m]
+    #: (its heading turns at this times its speed; the serpenoid's mean |curvature| is 6 1/m)
+    live_turn_curvature: float = 4.0
 
     def __post_init__(self) -> None:
-        require_choice(self, "path", ("serpenoid", "points"))
+        require_choice(self, "path", ("serpenoid", "points", "live"))
+        require_choice(self, "live_source", LIVE_SOURCES)
+        require_positive(self, "live_delay", "live_timeout", "live_max_speed", "live_spacing", "live_turn_curvature",
+                         "live_pointer_speed")
+        require_at_most(self, MAX_SPEED, "m/s", "live_pointer_speed", "live_max_speed")
+        if not 2 <= self.live_rigid_body <= 2**31 - 1:
+            raise ConfigError("live_rigid_body", self.live_rigid_body,
+                              "must be a rigid-body ID >= 2 (1 is the head's)")
+        pointer = self.live_pointer_points
+        if pointer is not None:
+            if self.live_source != "natnet":
+                raise ConfigError("live_pointer_points", pointer, 'only used with live_source = "natnet"')
+            if len(pointer) < 3:
+                raise ConfigError("live_pointer_points", pointer, "the pointer's path needs at least 3 points")
+            _check_points(pointer, "live_pointer_points")
+        if self.path == "live":
+            _check_listen(self.live_listen)
+            if self.online:
+                raise ConfigError("online", self.online, 'path = "live" is always online; leave online out')
+            if self.table_dt is not None:
+                raise ConfigError("table_dt", self.table_dt, 'not used with path = "live" (no table)')
+        else:
+            for name in LIVE_KEYS:
+                if getattr(self, name) != _REFERENCE_DEFAULTS[name]:
+                    raise ConfigError(name, getattr(self, name), 'only used with path = "live"')
         require_positive(self, "speed", "period")
         require_at_most(self, MAX_SPEED, "m/s", "speed")
         require_at_most(self, MAX_PERIOD, "1/m", "period")
@@ -81,16 +133,29 @@ class ReferenceConfig:
             raise ConfigError(key, getattr(self, key), 'only used with path = "points"')
 
 
-def _check_points(points: tuple[tuple[float, float], ...]) -> None:
+#: where a live head path may come from
+LIVE_SOURCES = ("udp", "natnet", "keyboard")
+#: the keys only path = "live" uses
+LIVE_KEYS = ("live_source", "live_listen", "live_delay", "live_timeout", "live_max_speed", "live_spacing",
+             "live_rigid_body", "live_pointer_points", "live_pointer_speed", "live_turn_curvature")
+
+
+def _check_listen(listen: str) -> None:
+    host, _, port = listen.rpartition(":")
+    if not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ConfigError("live_listen", listen, 'must be "host:port" with a port 0..65535 (e.g. "127.0.0.1:1520")')
+
+
+def _check_points(points: tuple[tuple[float, ...], ...], key: str = "points") -> None:
     """Every point is [x, y] within the coordinate bound, and no point repeats the one before."""
     for i, point in enumerate(points):
         if len(point) != 2:
-            raise ConfigError(f"points[{i}]", list(point), "every point must be [x, y]")
+            raise ConfigError(f"{key}[{i}]", list(point), "every point must be [x, y]")
         if not all(-MAX_COORDINATE <= c <= MAX_COORDINATE for c in point):
-            raise ConfigError(f"points[{i}]", list(point),
+            raise ConfigError(f"{key}[{i}]", list(point),
                               f"coordinates must be in [-{MAX_COORDINATE:g}, {MAX_COORDINATE:g}] m")
         if i and math.dist(point, points[i - 1]) <= MIN_POINT_DISTANCE:
-            raise ConfigError(f"points[{i}]", list(point), f"repeats points[{i - 1}]; consecutive points must differ")
+            raise ConfigError(f"{key}[{i}]", list(point), f"repeats {key}[{i - 1}]; consecutive points must differ")
 
 
 @dataclass(frozen=True)
@@ -400,3 +465,6 @@ PHYSICAL_KEYS = ("physical_conditions", "min_link_load", "max_friction_use", "ro
                  "pitch_tolerance", "min_lift_height", "max_lift_torque", "pitch_stall_torque", "link_mass",
                  "constraint_force_weight")
 _PHYSICAL_DEFAULTS = {f.name: f.default for f in fields(ControllerConfig) if f.name in PHYSICAL_KEYS}
+
+
+_REFERENCE_DEFAULTS = {f.name: f.default for f in fields(ReferenceConfig)}

@@ -5,7 +5,9 @@ tip's velocity on the floor, a 52-bit prefix of the plant's state hash (equal ro
 the determinism check), how many body parts touch the floor, and per wheeled link i = 2..n the
 normal load on its two wheels [N], its larger sideways speed at a wheel contact [m/s] (what the no-sideslip
 constraint forbids), its mean forward wheel speed [m/s], and whether it touches the floor (a
-wheel above the grounded-force threshold). Nothing here knows the controller: whether the truth
+wheel above the grounded-force threshold); and per link i = 1..n its contact with the obstacles:
+normal force [N], deepest penetration [m] and the force-weighted contact point (x, y) [m] (nan
+when it touches none). Nothing here knows the controller: whether the truth
 matches the commanded mode is worked out afterwards from the run's log
 (:mod:`snake_hil.ground_truth`).
 """
@@ -19,13 +21,17 @@ import numpy as np
 
 from snake_hil.runs import GROUND_TRUTH_NAME
 
-__all__ = ["GROUND_TRUTH_NAME", "GroundTruthRecorder", "ground_truth_columns"]
+__all__ = ["GROUND_TRUTH_NAME", "OBSTACLE_COLUMNS", "GroundTruthRecorder", "ground_truth_columns"]
+
+#: per link, its contact with the obstacles: normal force, penetration, contact point x and y
+OBSTACLE_COLUMNS = ("obst_force", "obst_pen", "obst_x", "obst_y")
 
 
 def ground_truth_columns(n: int) -> list[str]:
     links = range(2, n + 1)
     return (["t", "head_vx", "head_vy", "state_hash", "body_contacts"] + [f"load_{i}" for i in links]
-            + [f"slip_{i}" for i in links] + [f"fwd_{i}" for i in links] + [f"touch_{i}" for i in links])
+            + [f"slip_{i}" for i in links] + [f"fwd_{i}" for i in links] + [f"touch_{i}" for i in links]
+            + [f"{what}_{i}" for what in OBSTACLE_COLUMNS for i in range(1, n + 1)])
 
 
 class GroundTruthRecorder:
@@ -54,7 +60,10 @@ class GroundTruthRecorder:
         digest = int(plant.state_hash()[:13], 16)
         values = ",".join(f"{v:.6g}" for v in (*load, *slip, *fwd))
         flags = ",".join("1" if v else "0" for v in touch)
-        self._file.write(f"{t:.9g},{head[0]:.6g},{head[1]:.6g},{digest},{body_contacts},{values},{flags}\n")
+        obstacles = ",".join("nan" if not np.isfinite(v) else "0" if v == 0 else f"{v:.6g}"
+                             for v in plant.obstacle_contacts().T.ravel())
+        self._file.write(f"{t:.9g},{head[0]:.6g},{head[1]:.6g},{digest},{body_contacts},{values},{flags},"
+                         f"{obstacles}\n")
         self.rows += 1
         if t - self._last_flush >= self._flush_every:
             self._file.flush()

@@ -35,6 +35,7 @@ from snake_hil.config import ConfigError
 from snake_hil.model.geometry import FloatArray
 from snake_hil.scenario import Scenario, ScenarioError
 from snake_hil.scenario.draw import RunDraw
+from snake_hil.scenario.obstacles import Solid
 from snake_hil.scenario.sections import PhysicsConfig
 from snake_hil.sim.servo import Mx64Params, ServoBank
 from snake_hil.sim.urdf import SnakeUrdfParams, generate_urdf
@@ -73,7 +74,7 @@ def display_problem() -> str | None:
 
     display = os.environ.get("DISPLAY", "")
     if not display:
-        return "no display: DISPLAY is not set (use gui = false on a headless machine)"
+        return "no display: DISPLAY is not set"
     host, _, rest = display.rpartition(":")
     number = rest.split(".")[0]
     if not number.isdigit():
@@ -107,15 +108,19 @@ class SnakePlant:
 
     def __init__(self, robot: SnakeUrdfParams, physics: PhysicsConfig | None = None,
                  servo: Mx64Params | None = None, urdf_path: str | Path | None = None,
-                 link_mass_scale: tuple[float, ...] | None = None) -> None:
-        """``link_mass_scale``: every link's mass (and inertia) as a factor of the URDF's, (n,)."""
+                 link_mass_scale: tuple[float, ...] | None = None, obstacles: list[Solid] | None = None) -> None:
+        """``link_mass_scale``: every link's mass (and inertia) as a factor of the URDF's, (n,).
+        ``obstacles``: fixed solids standing on the floor (rebuilt with the world on every reset)."""
         self.robot = robot
+        self.obstacles = list(obstacles or [])
+        self.obstacle_bodies: list[int] = []
+        self._obstacle_set: set[int] = set()
         self.physics = physics or PhysicsConfig()
         if link_mass_scale is not None and len(link_mass_scale) != robot.n:
             raise ValueError(f"link_mass_scale needs {robot.n} factors, got {len(link_mass_scale)}")
         self.link_mass_scale = link_mass_scale
         if self.physics.gui and (problem := display_problem()) is not None:
-            raise DisplayError(f"[plant] gui = true: {problem}")
+            raise DisplayError(f"[plant] gui = true: {problem} (use gui = false on a headless machine)")
         self._pb = _import_pybullet()
         pb = self._pb
         self._urdf_dir: tempfile.TemporaryDirectory[str] | None = None
@@ -171,6 +176,8 @@ class SnakePlant:
         self.floor = pb.createMultiBody(0, plane, physicsClientId=cid)
         pb.changeDynamics(self.floor, -1, lateralFriction=cfg.floor_friction, rollingFriction=0.0,
                           spinningFriction=0.0, restitution=0.0, physicsClientId=cid)
+        self.obstacle_bodies = [self._build_solid(solid) for solid in self.obstacles]
+        self._obstacle_set = set(self.obstacle_bodies)
         origin = [float(q[0]), float(q[1]), self.robot.wheel_radius]
         orientation = pb.getQuaternionFromEuler([0.0, 0.0, float(q[2])])
         flags = pb.URDF_USE_INERTIA_FROM_FILE | pb.URDF_MAINTAIN_LINK_ORDER
@@ -197,6 +204,28 @@ class SnakePlant:
         bank.observe(np.concatenate([q[3:], psi]), np.zeros(len(bank.names)), np.zeros(len(bank.names)))
         bank.goal_position[:] = bank.position
         bank.goal_velocity[:] = 0.0
+
+    def _build_solid(self, solid: Solid) -> int:
+        """One fixed (mass 0) body for an obstacle solid, standing on the floor; a visual shape only
+        when there is a GUI to see it."""
+        pb, cid = self._pb, self.client
+        length, width, height = solid.size
+        if solid.shape == "box":
+            shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[length / 2, width / 2, height / 2],
+                                            physicsClientId=cid)
+            visual = (pb.createVisualShape(pb.GEOM_BOX, halfExtents=[length / 2, width / 2, height / 2],
+                                           rgbaColor=[0.55, 0.55, 0.6, 1.0], physicsClientId=cid)
+                      if self.physics.gui else -1)
+        else:
+            shape = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=length / 2, height=height, physicsClientId=cid)
+            visual = (pb.createVisualShape(pb.GEOM_CYLINDER, radius=length / 2, length=height,
+                                           rgbaColor=[0.55, 0.55, 0.6, 1.0], physicsClientId=cid)
+                      if self.physics.gui else -1)
+        body = int(pb.createMultiBody(0.0, shape, visual, [solid.x, solid.y, height / 2],
+                                      pb.getQuaternionFromEuler([0.0, 0.0, solid.yaw]), physicsClientId=cid))
+        pb.changeDynamics(body, -1, lateralFriction=solid.friction, rollingFriction=0.0, spinningFriction=0.0,
+                          restitution=0.0, physicsClientId=cid)
+        return body
 
     def _scale_masses(self, scale: tuple[float, ...]) -> None:
         """Every body part of link i (its frame parts and wheels) weighs scale[i-1] times the URDF's."""
@@ -228,6 +257,12 @@ class SnakePlant:
         # J_i is the frame origin of link i+1's front part, the child of yaw joint i
         self._joint_frames = list(self._yaw)
         self._links = list(range(pb.getNumJoints(self.body, physicsClientId=cid)))
+        # the robot link (1..n) every body part belongs to: the head is the base (-1); parts are named link<i>_...
+        self._link_of_part = np.zeros(len(self._links) + 1, dtype=np.intp)  # index part + 1
+        self._link_of_part[0] = 1
+        for j in self._links:
+            name = pb.getJointInfo(self.body, j, physicsClientId=cid)[12].decode()
+            self._link_of_part[j + 1] = int("".join(ch for ch in name.split("_")[0] if ch.isdigit()) or 1)
         self._masses = np.array([pb.getDynamicsInfo(self.body, link, physicsClientId=cid)[0]
                                  for link in [-1, *self._links]])
         self._base_inertial = np.array(pb.getDynamicsInfo(self.body, -1, physicsClientId=cid)[3])
@@ -322,6 +357,36 @@ class SnakePlant:
                 body += 1
         return forces.reshape(-1, 2), body
 
+    def obstacle_contacts(self) -> FloatArray:
+        """Contact with the obstacles, per robot link 1..n, shape (n, 4): total normal force [N],
+        deepest penetration [m] (0 when only touching), and the force-weighted contact point (x, y)
+        on the floor plane (NaN where the link touches nothing). Wheels count with their link."""
+        n = self.robot.n
+        out = np.zeros((n, 4))
+        out[:, 2:] = np.nan
+        if not self.obstacle_bodies:
+            return out
+        pb, cid = self._pb, self.client
+        weighted = np.zeros((n, 2))
+        touched = np.zeros(n, dtype=bool)
+        first_point = np.full((n, 2), np.nan)
+        for contact in pb.getContactPoints(bodyA=self.body, physicsClientId=cid):
+            force = float(contact[9])
+            # the manifold keeps points a little apart (within the breaking threshold): not contacts
+            if contact[2] not in self._obstacle_set or (force <= 0.0 and contact[8] > 0.0):
+                continue
+            link = int(self._link_of_part[contact[3] + 1]) - 1
+            touched[link] = True
+            out[link, 0] += force
+            out[link, 1] = max(out[link, 1], -float(contact[8]))
+            weighted[link] += force * np.asarray(contact[5][:2])
+            if not np.isfinite(first_point[link, 0]):
+                first_point[link] = contact[5][:2]
+        loaded = out[:, 0] > 0
+        out[loaded, 2:] = weighted[loaded] / out[loaded, :1]
+        out[touched & ~loaded, 2:] = first_point[touched & ~loaded]
+        return out
+
     def wheel_normal_forces(self) -> FloatArray:
         """Normal force on every wheel, shape (n - 1, 2): rows links 2..n, columns (right, left)."""
         return self.floor_contacts()[0]
@@ -396,6 +461,21 @@ class SnakePlant:
         frames = pb.getLinkStates(self.body, self._joint_frames, physicsClientId=cid)
         return np.array([origin[:2]] + [s[4][:2] for s in frames])
 
+    def keyboard_events(self) -> dict[int, int]:
+        """The GUI's keyboard: {key code: state bits} of the keys pressed, held or released since the
+        last call (pybullet.getKeyboardEvents; empty without a GUI)."""
+        if not self.physics.gui:
+            return {}
+        return dict(self._pb.getKeyboardEvents(physicsClientId=self.client))
+
+    def follow_camera(self, distance: float = 1.2, pitch_deg: float = -55.0) -> None:
+        """Point the GUI's camera at the head, from behind it (no-op without a GUI)."""
+        if not self.physics.gui:
+            return
+        x, y, theta = self.head_pose()
+        self._pb.resetDebugVisualizerCamera(distance, math.degrees(theta) - 90.0, pitch_deg, [x, y, 0.0],
+                                            physicsClientId=self.client)
+
     def state_hash(self) -> str:
         """Hash of the full multibody state (for determinism checks)."""
         pb, cid = self._pb, self.client
@@ -406,11 +486,12 @@ class SnakePlant:
         return hashlib.sha256(data.tobytes()).hexdigest()
 
 
-def plant_for(scenario: Scenario, run: RunDraw | None = None) -> SnakePlant:
+def plant_for(scenario: Scenario, run: RunDraw | None = None, obstacles: list[Solid] | None = None) -> SnakePlant:
     """A PyBullet plant for the scenario's robot and ``[plant]`` settings -- with this run's drawn
     friction, tyre stiffness, link masses and encoder noise when ``run`` is given (ScenarioError
-    naming the key if the scenario asks for what this plant cannot be). The physics step is
-    shortened so that a whole number of steps fits one control period."""
+    naming the key if the scenario asks for what this plant cannot be) and the obstacles' solids
+    (:meth:`snake_hil.run_setup.RunSetup.obstacle_solids`). The physics step is shortened so that
+    a whole number of steps fits one control period."""
     robot = scenario.robot
     if robot.link_masses is not None:
         raise ScenarioError(f"{scenario.source}: [robot] link_masses: the PyBullet robot has equal link masses; "
@@ -423,7 +504,7 @@ def plant_for(scenario: Scenario, run: RunDraw | None = None) -> SnakePlant:
     except ConfigError as err:
         raise ScenarioError(f"{scenario.source}: [robot] {err}") from None
     try:
-        plant = SnakePlant(params, physics, link_mass_scale=run.link_mass_scale if run else None)
+        plant = SnakePlant(params, physics, link_mass_scale=run.link_mass_scale if run else None, obstacles=obstacles)
     except DisplayError as err:
         raise ScenarioError(f"{scenario.source}: {err}") from None
     if run is not None:

@@ -26,11 +26,13 @@ from snake_hil.sweep import stats
 from snake_hil.sweep.plan import RunSpec, SweepPlan, Variant, format_value
 
 #: the per-run figures that get group statistics: worst max f_i (max over the links of the
-#: summary's max_f), and the plant's sideslip and lift-mismatch figures when a mode reports them
-METRICS = ("worst_max_f", "sideslip_mean", "lift_mismatch_fraction")
+#: summary's max_f), the plant's sideslip and lift-mismatch figures when a mode reports them, and
+#: the obstacle contacts (onsets, time in contact) when the scenario has obstacles
+METRICS = ("worst_max_f", "sideslip_mean", "lift_mismatch_fraction", "body_contacts", "contact_time_s")
 CSV_NAME, JSON_NAME = "sweep.csv", "sweep.json"
 CSV_COLUMNS = ("run", "scenario", "seed", "case", "n", "mode", "group", "status", "completed", "error",
-               "worst_max_f", "mean_f", "sideslip_mean", "lift_mismatch_fraction", "duration_s", "wall_s", "host",
+               "worst_max_f", "mean_f", "sideslip_mean", "lift_mismatch_fraction", "body_contacts", "contact_time_s",
+               "max_penetration_m", "contact_impulse_Ns", "duration_s", "wall_s", "host",
                "run_dir")
 
 
@@ -61,6 +63,10 @@ class Outcome:
     mean_f: float | None = None
     sideslip_mean: float | None = None
     lift_mismatch_fraction: float | None = None
+    body_contacts: float | None = None
+    contact_time_s: float | None = None
+    max_penetration_m: float | None = None
+    contact_impulse: float | None = None
     duration_s: float | None = None
     wall_s: float | None = None
     host: str = ""
@@ -86,6 +92,10 @@ def outcome_from_summary(summary: Mapping[str, Any], run_dir: str | Path, wall_s
         mean_f=_reduce(summary.get("mean_f"), "mean"),
         sideslip_mean=_number(summary.get("sideslip_mean")),
         lift_mismatch_fraction=_number(summary.get("lift_mismatch_fraction")),
+        body_contacts=_number(summary.get("body_contacts")),
+        contact_time_s=_number(summary.get("contact_time_s")),
+        max_penetration_m=_number(summary.get("max_penetration_m")),
+        contact_impulse=_number(summary.get("contact_impulse_Ns")),
         duration_s=_number(summary.get("duration_s")),
         wall_s=wall_s, host=host, run_dir=str(run_dir),
     )
@@ -129,6 +139,8 @@ def csv_row(spec: RunSpec, outcome: Outcome, mode: str) -> dict[str, Any]:
         "mode": mode, "group": variant.index, "status": outcome.status, "completed": outcome.completed,
         "error": outcome.error, "worst_max_f": outcome.worst_max_f, "mean_f": outcome.mean_f,
         "sideslip_mean": outcome.sideslip_mean, "lift_mismatch_fraction": outcome.lift_mismatch_fraction,
+        "body_contacts": outcome.body_contacts, "contact_time_s": outcome.contact_time_s,
+        "max_penetration_m": outcome.max_penetration_m, "contact_impulse_Ns": outcome.contact_impulse,
         "duration_s": outcome.duration_s, "wall_s": outcome.wall_s, "host": outcome.host, "run_dir": outcome.run_dir,
     }
     row.update({name: format_value(value) for name, value in variant.settings})
@@ -193,11 +205,13 @@ def groups(plan: SweepPlan, outcomes: Sequence[Outcome]) -> list[Group]:
 
 @dataclass(frozen=True)
 class RatioRow:
-    """Case 2 / Case 1 of the mean worst max f_i between two groups of the same n and settings."""
+    """Case 2 / Case 1 of the mean worst max f_i between two groups of the same n and settings, and
+    of the mean obstacle contact onsets when both groups report them."""
 
     case1: Group
     case2: Group
     ratio: stats.Ratio
+    contacts: stats.Ratio | None = None
 
     @property
     def label(self) -> str:
@@ -211,6 +225,9 @@ class RatioRow:
             "case2_group": c2.index, "case1_group": c1.index,
             "count_case2": len(self.case2.values("worst_max_f")), "count_case1": len(self.case1.values("worst_max_f")),
             "ratio": self.ratio.value, "ci95": list(self.ratio.ci) if self.ratio.ci is not None else None,
+            **({"body_contacts_ratio": self.contacts.value,
+                "body_contacts_ci95": list(self.contacts.ci) if self.contacts.ci is not None else None}
+               if self.contacts is not None else {}),
         }
 
 
@@ -227,7 +244,10 @@ def ratios(found: Sequence[Group]) -> list[RatioRow]:
             if case1.variant.n != case2.variant.n or _comparable(case1.variant) != _comparable(case2.variant):
                 continue
             ratio = stats.ratio_of_means(case2.values("worst_max_f"), case1.values("worst_max_f"))
-            rows.append(RatioRow(case1, case2, ratio))
+            contacts = None
+            if case2.values("body_contacts") and case1.values("body_contacts"):
+                contacts = stats.ratio_of_means(case2.values("body_contacts"), case1.values("body_contacts"))
+            rows.append(RatioRow(case1, case2, ratio, contacts))
     return rows
 
 

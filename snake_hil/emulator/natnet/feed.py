@@ -13,6 +13,7 @@ from typing import Any
 
 from snake_hil.clock import VirtualClock
 from snake_hil.emulator.natnet.server import CLOCK_FREQUENCY, FrameMaker, MocapConfig
+from snake_hil.emulator.natnet.sources import ScriptedPointer
 from snake_hil.wire import natnet
 
 IN_PROCESS = natnet.IN_PROCESS_SENDER
@@ -21,9 +22,12 @@ IN_PROCESS = natnet.IN_PROCESS_SENDER
 class InProcessFrameFeed:
     """Frames of a pose source (the plant's head) for a client that receives in process."""
 
-    def __init__(self, pose: Any, config: MocapConfig, clock: VirtualClock, client: Any) -> None:
-        """``pose()`` -> (tip position, quaternion); ``client`` has ``feed(data, sender)``."""
+    def __init__(self, pose: Any, config: MocapConfig, clock: VirtualClock, client: Any,
+                 pointer: ScriptedPointer | None = None) -> None:
+        """``pose()`` -> (tip position, quaternion); ``client`` has ``feed(data, sender)``;
+        ``pointer``: a second rigid body in every frame (its time counts from the clock's zero)."""
         self.pose = pose
+        self.pointer = pointer
         self.clock = clock
         self.maker = FrameMaker(config, clock)
         self.client = client
@@ -34,7 +38,8 @@ class InProcessFrameFeed:
         """Make this instant's frame and deliver every frame whose latency has passed."""
         tip, quaternion = self.pose()
         now = self.clock.now()
-        packet, _ = self.maker.make(tip, quaternion, now)
+        others = self.pointer.bodies(now) if self.pointer is not None else ()
+        packet, _ = self.maker.make(tip, quaternion, now, others)
         self._queue.append((now + self.maker.extra_latency, packet))
         arrived = [p for t, p in self._queue if t <= now + 1e-12]
         self._queue = [(t, p) for t, p in self._queue if t > now + 1e-12]

@@ -24,7 +24,9 @@ consistent high-resolution stamps); Gaussian position and yaw noise; random drop
 ones (tracking-valid cleared, last pose held); Y-up or Z-up; a rigid-body pivot offset from the
 head tip. Requests: FrameRate, UnitsToMillimeters, CurrentMode; others -> UNRECOGNIZED.
 Keepalives are ignored, echo requests answered; malformed datagrams are counted and dropped.
-Not modelled: markers, skeletons, several rigid bodies, Motive's discovery broadcast.
+A second rigid body can be streamed beside the head: a pointer the operator moves, scripted along a
+path (:class:`~snake_hil.emulator.natnet.sources.ScriptedPointer`; ``[reference] live_source =
+"natnet"``). Not modelled: markers, skeletons, more rigid bodies, Motive's discovery broadcast.
 """
 
 from __future__ import annotations
@@ -45,6 +47,7 @@ import numpy as np
 
 from snake_hil.clock import Clock, WallClock
 from snake_hil.config import ConfigError, require_choice, require_positive
+from snake_hil.emulator.natnet.sources import ScriptedPointer
 from snake_hil.model.frames import UP_AXES, pivot_from_tip, quat_multiply, to_stream, yaw_quaternion
 from snake_hil.model.geometry import FloatArray
 from snake_hil.wire import natnet
@@ -163,9 +166,13 @@ class ServerStats:
 class NatNetServer:
     """Streams the head pose from ``pose_source`` until stopped; thread-safe handle methods."""
 
-    def __init__(self, config: MocapConfig, pose_source: PoseSource, clock: Clock | None = None) -> None:
+    def __init__(self, config: MocapConfig, pose_source: PoseSource, clock: Clock | None = None,
+                 pointer: ScriptedPointer | None = None) -> None:
+        """``pointer``: a second rigid body streamed in every frame (a pointer the operator moves,
+        scripted: :class:`~snake_hil.emulator.natnet.sources.ScriptedPointer`)."""
         self.config = config
         self.pose_source = pose_source
+        self.pointer = pointer
         self.clock = clock or WallClock()
         self.version = config.protocol_version
         self.stats = ServerStats()
@@ -365,8 +372,10 @@ class NatNetServer:
         elif message == natnet.Message.DISCONNECT:
             self._forget(address, "disconnected")
         elif message == natnet.Message.REQUEST_MODELDEF:
-            body = natnet.RigidBodyDefinition(self.config.rigid_body_id, self.config.rigid_body_name)
-            self._reply(natnet.model_definitions(self.version, (body,)), address)
+            bodies = [natnet.RigidBodyDefinition(self.config.rigid_body_id, self.config.rigid_body_name)]
+            if self.pointer is not None:
+                bodies.append(natnet.RigidBodyDefinition(self.pointer.rigid_body_id, self.pointer.name))
+            self._reply(natnet.model_definitions(self.version, tuple(bodies)), address)
         elif message == natnet.Message.REQUEST:
             self._reply(self._answer(natnet.command_string(payload)), address)
         elif message == natnet.Message.ECHOREQUEST:
@@ -386,7 +395,8 @@ class NatNetServer:
 
     def _capture(self, capture_time: float) -> None:
         tip, quaternion = self.pose_source(capture_time - self._start)
-        packet, number = self.maker.make(tip, quaternion, capture_time)
+        others = self.pointer.bodies(capture_time - self._start) if self.pointer is not None else ()
+        packet, number = self.maker.make(tip, quaternion, capture_time, others)
         self.capture_times.setdefault(number, capture_time)
         self.capture_times.pop(number - 100_000, None)
         self._pending.append(_Pending(capture_time + self.config.total_latency + self.maker.extra_latency, packet))
@@ -437,8 +447,11 @@ class FrameMaker:
         with self._lock:
             self.config = _replace(self.config, position_noise=position, yaw_noise=yaw)
 
-    def make(self, tip: FloatArray, quaternion: FloatArray, capture_time: float) -> tuple[bytes, int]:
-        """The datagram for a pose sampled at ``capture_time`` and its frame number."""
+    def make(self, tip: FloatArray, quaternion: FloatArray, capture_time: float,
+             others: tuple[tuple[int, FloatArray, FloatArray], ...] = ()) -> tuple[bytes, int]:
+        """The datagram for a pose sampled at ``capture_time`` and its frame number. ``others``: more
+        rigid bodies in the same frame, (ID, position, quaternion) in the world (a pointer; they get
+        the same position noise, no dropouts)."""
         if self.frozen and self._last_packet is not None:
             return self._last_packet
         with self._lock:
@@ -462,6 +475,14 @@ class FrameMaker:
         stream_position, stream_quaternion = to_stream(position, q, cfg.up_axis)
         body = natnet.RigidBodySample(cfg.rigid_body_id, tuple(float(v) for v in stream_position),  # type: ignore[arg-type]
                                       tuple(float(v) for v in stream_quaternion), tracking_valid=valid)  # type: ignore[arg-type]
+        bodies = [body]
+        for number_id, other_position, other_quaternion in others:
+            noisy = np.asarray(other_position, dtype=float)
+            if cfg.position_noise:
+                noisy = noisy + self._rng.normal(0.0, cfg.position_noise, 3)
+            p_stream, q_stream = to_stream(noisy, np.asarray(other_quaternion, dtype=float), cfg.up_axis)
+            bodies.append(natnet.RigidBodySample(number_id, tuple(float(v) for v in p_stream),  # type: ignore[arg-type]
+                                                 tuple(float(v) for v in q_stream)))  # type: ignore[arg-type]
         stamps = natnet.FrameStamps(
             timestamp=self.frame / cfg.rate,
             mid_exposure=_ticks(capture_time),
@@ -470,7 +491,7 @@ class FrameMaker:
         )
         number = self.frame
         self.frame += 1
-        self._last_packet = (natnet.frame_of_data(self.version, number, (body,), stamps), number)
+        self._last_packet = (natnet.frame_of_data(self.version, number, tuple(bodies), stamps), number)
         return self._last_packet
 
 

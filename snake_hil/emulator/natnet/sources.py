@@ -10,7 +10,7 @@ import numpy as np
 
 from snake_hil.model.frames import yaw_quaternion
 from snake_hil.model.geometry import FloatArray
-from snake_hil.reference.paths import SerpenoidParams, serpenoid_path
+from snake_hil.reference.paths import SerpenoidParams, path_from_points, serpenoid_path
 
 #: height of the head tip above the floor when scripted [m] (the robot's axle height)
 SCRIPTED_HEIGHT = 0.025
@@ -64,3 +64,38 @@ class PlantHeadSource:
         with self._lock:
             position, quaternion = self.plant.head_pose_3d()
         return np.asarray(position, dtype=float), np.asarray(quaternion, dtype=float)
+
+
+#: height of a scripted pointer above the floor [m] (held at about knee height)
+POINTER_HEIGHT = 0.5
+
+
+class ScriptedPointer:
+    """A pointer (a second rigid body) moved along a path through ``points`` at ``speed`` from t = 0,
+    then held at the last point; upright, its heading along the path."""
+
+    def __init__(self, points: FloatArray, speed: float, rigid_body_id: int = 2, name: str = "pointer") -> None:
+        self.path = path_from_points(np.asarray(points, dtype=float))
+        self.speed = speed
+        self.rigid_body_id = rigid_body_id
+        self.name = name
+
+    @classmethod
+    def for_scenario(cls, scenario: Any) -> ScriptedPointer | None:
+        """The pointer a scenario scripts for the mocap emulator (``live_source = "natnet"`` with
+        ``live_pointer_points``), else None."""
+        ref = scenario.reference
+        if ref.path != "live" or ref.live_source != "natnet" or ref.live_pointer_points is None:
+            return None
+        return cls(np.asarray(ref.live_pointer_points, dtype=float), ref.live_pointer_speed, ref.live_rigid_body)
+
+    def planar(self, t: float) -> FloatArray:
+        s = min(max(self.speed * t, 0.0), self.path.s_max)
+        position = self.path.position(np.array(s))
+        tangent = self.path.tangent(np.array(s))
+        return np.array([position[0], position[1], math.atan2(tangent[1], tangent[0])])
+
+    def bodies(self, t: float) -> tuple[tuple[int, FloatArray, FloatArray], ...]:
+        """(ID, position, quaternion) of the pointer at ``t``, for the frame maker."""
+        w = self.planar(t)
+        return ((self.rigid_body_id, np.array([w[0], w[1], POINTER_HEIGHT]), yaw_quaternion(float(w[2]))),)

@@ -4,7 +4,7 @@ from collections.abc import Callable, Iterator
 import pytest
 
 from snake_hil.emulator.natnet.server import MocapConfig, NatNetServer
-from snake_hil.emulator.natnet.sources import ScriptedPose
+from snake_hil.emulator.natnet.sources import ScriptedPointer, ScriptedPose
 from snake_hil.robot.mocap import MocapClientConfig, MocapSource
 
 
@@ -20,11 +20,12 @@ def mocap_pair() -> Iterator[Callable[..., tuple[NatNetServer, MocapSource, Scri
     started: list[object] = []
 
     def start(pose: ScriptedPose | None = None, client_up: str | None = None,
-              client_offset: tuple[float, float, float] | None = None, **config: object):
+              client_offset: tuple[float, float, float] | None = None, pointer: ScriptedPointer | None = None,
+              **config: object):
         pose = pose or ScriptedPose("static")
         multicast = bool(config.get("multicast", False))
         cfg = MocapConfig(command_port=0, data_port=free_udp_port() if multicast else 0, **config)  # type: ignore[arg-type]
-        server = NatNetServer(cfg, pose).start()
+        server = NatNetServer(cfg, pose, pointer=pointer).start()
         started.append(server)
         client = MocapSource(MocapClientConfig(
             command_port=server.command_port, data_port=server.data_port, multicast=multicast,

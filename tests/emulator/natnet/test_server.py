@@ -210,3 +210,31 @@ def test_the_unmodified_natnet_client_decodes_the_stream(version: str, multicast
     assert yaw_of(w[1]) == pytest.approx(0.75, abs=1e-6)
     numbers = [f.prefix.frame_number for f in frames]
     assert numbers == sorted(numbers)
+
+
+@pytest.mark.parametrize("up", ["z", "y"])
+def test_a_scripted_pointer_streams_as_a_second_rigid_body(mocap_pair, up: str) -> None:
+    """The pointer is in every frame and in the model definitions; the controller's client decodes
+    it beside the head, and the live path's natnet source turns its new frames into targets."""
+    from snake_hil.emulator.natnet.sources import ScriptedPointer
+    from snake_hil.robot.live import NatNetPointerSource
+
+    pointer = ScriptedPointer(np.array([[0.4, 0.1], [0.5, 0.1], [0.6, 0.15]]), speed=1e-6, rigid_body_id=7)
+    pose = ScriptedPose("static")
+    pose.set_pose([0.3, -0.2, 0.4])
+    _server, client, _ = mocap_pair(pose, pointer=pointer, up_axis=up, rate=100.0, position_noise=0.0, yaw_noise=0.0)
+    assert wait_for(lambda: client.descriptions is not None)
+    assert [b.name for b in client.descriptions.rigid_bodies] == ["snake_head", "pointer"]
+    assert wait_for(lambda: client.body(7) is not None)
+    seen = client.body(7)
+    assert seen is not None
+    assert (seen.x, seen.y) == pytest.approx((0.4, 0.1), abs=1e-5)
+    np.testing.assert_allclose(client.latest().w, [0.3, -0.2, 0.4], atol=1e-6)  # the head, as before
+    assert client.body(2) is None
+    source = NatNetPointerSource(client, 7)
+    first = source.read(0.0)[0]
+    assert len(first) == 1
+    assert first[0].t is None
+    assert (first[0].x, first[0].y) == pytest.approx((0.4, 0.1), abs=1e-5)
+    assert source.read(0.0) == ([], [])  # nothing new until the next frame
+    assert wait_for(lambda: source.read(0.0)[0] != [])

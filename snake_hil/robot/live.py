@@ -1,0 +1,315 @@
+"""Live head-path sources (controller side): where target head positions come from while running.
+
+``[reference] path = "live"`` takes its targets from one source (``live_source``):
+
+- ``udp``: JSON lines in UDP datagrams on ``live_listen`` (loopback by default), one target per line:
+  ``{"t": 12.5, "x": 0.31, "y": -0.02}`` -- ``t`` (run time [s] at which the head should be there) may
+  be left out, then the head is there ``live_delay`` after the line arrived. Several lines may share
+  a datagram.
+- ``natnet``: a second rigid body of the mocap stream (``live_rigid_body``): a pointer the operator
+  moves, read from the run's own NatNet client; each new frame's position is a target, unstamped.
+  The mocap emulator moves it along ``live_pointer_points`` at ``live_pointer_speed``.
+- ``keyboard``: arrow keys steer a target ahead of the head (left/right turn it, on a path of
+  curvature ``live_turn_curvature``, while held;
+  up/down change its speed by a step per press, space stops it); the keys come from the PyBullet
+  GUI (``snake-hil drive``) or from a script (:class:`ScriptedKeys`, for headless tests).
+
+:class:`LiveFeed` polls the source once per tick, hands the targets to the pure
+:class:`~snake_hil.reference.online.LivePath` and says what the safety policy should see:
+``live_path_rejected`` on a tick whose input was all refused (garbage, out of order, late, a jump
+beyond ``live_max_speed``), and ``live_path_silent`` when the head has waited at the end of what was
+announced for ``live_timeout`` with nothing valid arriving. The run loop treats both like a mocap
+fault: hold, keep the mode, safe stop after ``[safety] safe_stop_after``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import socket
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from snake_hil.reference.online import LivePath, Rejection
+from snake_hil.run_setup import RunSetup
+
+log = logging.getLogger(__name__)
+
+#: the largest datagram read (a UDP datagram cannot be longer)
+MAX_DATAGRAM = 65_535
+#: datagrams read per tick at most (a flood cannot stall the loop)
+MAX_DATAGRAMS_PER_TICK = 256
+#: rejections logged as events one by one; the summary counts every one
+MAX_REJECTION_EVENTS = 100
+
+#: PyBullet's key codes and key states (pybullet.B3G_*_ARROW, KEY_IS_DOWN, KEY_WAS_TRIGGERED)
+KEY_LEFT, KEY_RIGHT, KEY_UP, KEY_DOWN, KEY_SPACE = 65295, 65296, 65297, 65298, ord(" ")
+KEY_IS_DOWN, KEY_WAS_TRIGGERED = 1, 2
+KEY_NAMES = {"left": KEY_LEFT, "right": KEY_RIGHT, "up": KEY_UP, "down": KEY_DOWN, "space": KEY_SPACE}
+
+#: what reads the keyboard: run time -> {key code: state bits}, as pybullet.getKeyboardEvents()
+KeyReader = Callable[[float], Mapping[int, int]]
+
+
+@dataclass(frozen=True)
+class Target:
+    """One target head position as a source delivered it (``t`` None: unstamped)."""
+
+    t: float | None
+    x: float
+    y: float
+
+
+def parse_targets(datagram: bytes) -> tuple[list[Target], list[str]]:
+    """The targets in one datagram of JSON lines, and a description of every line that is not one."""
+    targets: list[Target] = []
+    problems: list[str] = []
+    try:
+        text = datagram.decode("utf-8")
+    except UnicodeDecodeError as err:
+        return [], [f"not UTF-8 text ({err.reason} at byte {err.start})"]
+    for number, line in enumerate(text.splitlines(), start=1):
+        line = line.strip()
+        if not line:
+            continue
+        shown = line if len(line) <= 80 else line[:77] + "..."
+        try:
+            value = json.loads(line)
+        except json.JSONDecodeError as err:
+            problems.append(f"line {number} is not JSON ({err.msg}): {shown!r}")
+            continue
+        if not isinstance(value, dict):
+            problems.append(f"line {number} is not a JSON object: {shown!r}")
+            continue
+        missing = [key for key in ("x", "y") if key not in value]
+        if missing:
+            problems.append(f"line {number} has no {' or '.join(missing)}: {shown!r}")
+            continue
+        numbers = {key: value[key] for key in ("t", "x", "y") if key in value}
+        bad = [key for key, v in numbers.items() if isinstance(v, bool) or not isinstance(v, (int, float))]
+        if bad:
+            problems.append(f"line {number}: {', '.join(bad)} must be numbers: {shown!r}")
+            continue
+        t = float(numbers["t"]) if "t" in numbers else None
+        targets.append(Target(t, float(numbers["x"]), float(numbers["y"])))
+    return targets, problems
+
+
+class UdpTargetSource:
+    """Targets from JSON lines in UDP datagrams, read without blocking."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 0) -> None:
+        self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self._socket.bind((host, port))
+        except OSError as err:
+            self._socket.close()
+            raise OSError(err.errno, f"live path: cannot listen on udp {host}:{port}: {err.strerror}") from None
+        self._socket.setblocking(False)
+        self.address: tuple[str, int] = self._socket.getsockname()
+
+    def read(self, now: float) -> tuple[list[Target], list[str]]:
+        targets: list[Target] = []
+        problems: list[str] = []
+        for _ in range(MAX_DATAGRAMS_PER_TICK):
+            try:
+                datagram = self._socket.recv(MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as err:  # e.g. ICMP errors surfacing on a UDP socket: not data
+                log.debug("live path socket: %s", err)
+                break
+            found, bad = parse_targets(datagram)
+            targets += found
+            problems += bad
+        return targets, problems
+
+    def close(self) -> None:
+        self._socket.close()
+
+
+@dataclass
+class ScriptedKeys:
+    """Key presses at given run times, for headless tests: ``[(t, "left" | ..., "down" | "up"), ...]``.
+    Reads like :func:`pybullet.getKeyboardEvents`: held keys are down, a press is also triggered."""
+
+    script: Sequence[tuple[float, str, str]]
+    _held: set[int] = field(default_factory=set)
+    _next: int = 0
+
+    def __post_init__(self) -> None:
+        for t, key, action in self.script:
+            if key not in KEY_NAMES or action not in ("down", "up"):
+                raise ValueError(f"scripted key ({t}, {key!r}, {action!r}): keys {sorted(KEY_NAMES)}, "
+                                 "actions 'down' / 'up'")
+
+    def __call__(self, now: float) -> Mapping[int, int]:
+        triggered: set[int] = set()
+        script = sorted(self.script, key=lambda item: item[0])
+        while self._next < len(script) and script[self._next][0] <= now + 1e-9:
+            _, key, action = script[self._next]
+            code = KEY_NAMES[key]
+            if action == "down":
+                self._held.add(code)
+                triggered.add(code)
+            else:
+                self._held.discard(code)
+            self._next += 1
+        return {code: KEY_IS_DOWN | (KEY_WAS_TRIGGERED if code in triggered else 0)
+                for code in self._held | triggered}
+
+
+class KeyboardSteering:
+    """A target point driven by the arrow keys, one unstamped target per tick.
+
+    It starts at the head's start pose and moves at ``speed`` along its heading; left/right turn it
+    on a path of curvature ``turn_curvature`` while held (heading rate = curvature x speed),
+    up/down multiply the speed by ``speed_step`` per press (up to ``max_speed``), space stops it
+    (up sets it going again)."""
+
+    def __init__(self, keys: KeyReader, x0: float, y0: float, heading: float, speed: float, turn_curvature: float,
+                 max_speed: float, speed_step: float = 1.25) -> None:
+        self.keys = keys
+        self.x, self.y, self.heading = x0, y0, heading
+        self.speed = speed
+        self._cruise = speed
+        self.turn_curvature = turn_curvature
+        self.max_speed = max_speed
+        self.speed_step = speed_step
+        self._time: float | None = None
+
+    def read(self, now: float) -> tuple[list[Target], list[str]]:
+        keys = self.keys(now)
+        dt = 0.0 if self._time is None else now - self._time
+        self._time = now
+        turn = (1 if keys.get(KEY_LEFT, 0) & KEY_IS_DOWN else 0) - (1 if keys.get(KEY_RIGHT, 0) & KEY_IS_DOWN else 0)
+        self.heading += turn * self.turn_curvature * self.speed * dt
+        if keys.get(KEY_UP, 0) & KEY_WAS_TRIGGERED:  # faster, or going again after a stop
+            if self.speed > 0:
+                self._cruise = min(self.max_speed, self._cruise * self.speed_step)
+            self.speed = self._cruise
+        if keys.get(KEY_DOWN, 0) & KEY_WAS_TRIGGERED:
+            self._cruise /= self.speed_step
+            if self.speed > 0:
+                self.speed = self._cruise
+        if keys.get(KEY_SPACE, 0) & KEY_WAS_TRIGGERED:
+            self.speed = 0.0
+        self.x += self.speed * dt * math.cos(self.heading)
+        self.y += self.speed * dt * math.sin(self.heading)
+        return [Target(None, self.x, self.y)], []
+
+    def close(self) -> None:
+        pass
+
+
+class NatNetPointerSource:
+    """Targets from a second rigid body of the mocap stream (a pointer the operator moves): its floor
+    position in every new frame, unstamped (the head is there ``live_delay`` later)."""
+
+    def __init__(self, mocap: Any, rigid_body_id: int) -> None:
+        """``mocap``: the run's :class:`~snake_hil.robot.mocap.MocapSource` (it decodes every body)."""
+        self.mocap = mocap
+        self.rigid_body_id = rigid_body_id
+        self._frame: int | None = None
+
+    def read(self, now: float) -> tuple[list[Target], list[str]]:
+        seen = self.mocap.body(self.rigid_body_id)
+        if seen is None or seen.frame == self._frame:
+            return [], []
+        self._frame = seen.frame
+        return [Target(None, seen.x, seen.y)], []
+
+    def close(self) -> None:
+        pass  # the mocap source is the run's: its robot I/O closes it
+
+
+@dataclass(frozen=True)
+class FeedReport:
+    """One tick of the live feed: the faults to observe and the rejections to log."""
+
+    observations: tuple[tuple[str, bool, dict[str, Any]], ...]
+    rejections: tuple[Rejection, ...]
+
+
+class LiveFeed:
+    """Polls a live source each tick into a :class:`LivePath` and reports what the policy should see."""
+
+    def __init__(self, live: LivePath, source: Any, timeout: float) -> None:
+        self.live = live
+        self.source = source
+        self.timeout = timeout
+        self._last_valid = 0.0
+        self.rejections_by_reason: dict[str, int] = {}
+        self.events_logged = 0
+
+    def poll(self, now: float) -> FeedReport:
+        targets, problems = self.source.read(now)
+        rejections = [Rejection(now, "garbage", (math.nan, math.nan, math.nan), text) for text in problems]
+        accepted = 0
+        for target in targets:
+            refused = self.live.add(now, target.t, target.x, target.y)
+            if refused is None:
+                accepted += 1
+            else:
+                rejections.append(refused)
+        if problems:
+            self.live.rejected += len(problems)
+        for rejection in rejections:
+            self.rejections_by_reason[rejection.reason] = self.rejections_by_reason.get(rejection.reason, 0) + 1
+        if accepted:
+            self._last_valid = now
+        # silent: the head has been waiting at the end of what was announced, with nothing valid
+        # arriving, for longer than the timeout
+        reached = self.live.schedule.times[-1]
+        silent = now >= reached and now - max(self._last_valid, reached) > self.timeout
+        observations = (
+            ("live_path_rejected", bool(rejections) and not accepted,
+             {"reasons": sorted({r.reason for r in rejections})} if rejections else {}),
+            ("live_path_silent", silent, {"since": round(self._last_valid, 6)} if silent else {}),
+        )
+        return FeedReport(observations, tuple(rejections))
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "live_targets_accepted": self.live.accepted,
+            "live_targets_rejected": dict(sorted(self.rejections_by_reason.items())),
+            "live_path_nodes": len(self.live.path),
+            "live_path_length_m": round(self.live.path.s_max, 6),
+        }
+
+    def close(self) -> None:
+        self.source.close()
+
+
+def open_feed(setup: RunSetup, robot: Any = None) -> LiveFeed | None:
+    """The run's live source, opened (a UDP socket is bound here); None unless path = "live".
+    ``robot``: the run's robot I/O, whose mocap source a ``natnet`` pointer is read from.
+
+    Raises OSError when the UDP port cannot be had, ValueError for a keyboard path without a
+    keyboard or a natnet one without a mocap stream."""
+    if setup.live is None:
+        return None
+    ref = setup.scenario.reference
+    source: UdpTargetSource | KeyboardSteering | NatNetPointerSource
+    if ref.live_source == "udp":
+        host, _, port = ref.live_listen.rpartition(":")
+        source = UdpTargetSource(host, int(port))
+    elif ref.live_source == "natnet":
+        mocap = getattr(robot, "mocap", None)
+        if mocap is None:
+            raise ValueError(
+                f'{setup.scenario.source}: [reference] live_source = "natnet" reads a pointer from the mocap stream: '
+                "run it where there is one (--mode lockstep, hil, or on the robot), or use live_source = \"udp\""
+            )
+        source = NatNetPointerSource(mocap, ref.live_rigid_body)
+    else:
+        if setup.key_reader is None:
+            raise ValueError(
+                f'{setup.scenario.source}: [reference] live_source = "keyboard" needs a keyboard: run it with '
+                '"snake-hil drive" (the PyBullet GUI), or use live_source = "udp"'
+            )
+        source = KeyboardSteering(setup.key_reader, ref.x0, ref.y0, setup.live.start_heading, ref.speed,
+                                  ref.live_turn_curvature, ref.live_max_speed)
+    return LiveFeed(setup.live, source, ref.live_timeout)
