@@ -234,6 +234,8 @@ def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | 
             if open_records is not None:  # a simulated robot's ground truth, beside the log
                 open_records(folder.path)
             live = open_feed(setup, plant)  # before anything moves: a port in use fails the run here
+            if live is not None:
+                folder.event(0.0, "live_path", **live.describe())
             # the faults of a live path go to the robot's safety supervisor (on the wire), else to one of the loop's
             supervisor = getattr(plant, "supervisor", None)
             holds_itself = supervisor is not None
@@ -281,10 +283,11 @@ def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | 
             if reason != "completed":
                 _quietly(folder.event, t, "run_stopped", reason=detail)
             _close(plant)  # the safe stop first: a decision still computing must not delay it
+            if live is not None:
+                _close_live(live)
             controller.close()
             summary = _summary(scenario, stats, plant, reason, wall_start, controller, detail)
             if live is not None:
-                live.close()
                 summary.update(live.summary())
                 if not holds_itself and supervisor is not None:  # the loop's own: its faults are the live path's
                     summary["faults_detected"] = [{"t": round(when, 6), "fault": name}
@@ -308,6 +311,13 @@ def _feed_live(live: LiveFeed, t: float, events: Callable[..., None], supervisor
             supervisor.observe(t, fault, present, **data)
     finally:
         controller.hold_mode = supervisor.holding
+
+
+def _close_live(live: LiveFeed) -> None:
+    try:
+        live.close()
+    except Exception:  # closing must never keep the summary from being written
+        log.exception("live path source: error while closing")
 
 
 def _close(plant: ControlIO) -> None:

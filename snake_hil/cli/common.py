@@ -110,6 +110,9 @@ def check_live_source(scenario: Scenario, mode: str) -> None:
     if ref.live_source == "natnet" and mode in ("kinematic", "direct"):
         raise ScenarioError(f"{where} reads a pointer from the mocap stream, which --mode {mode} does not have: "
                             "use --mode lockstep, snake-hil hil, or the robot")
+    if ref.live_source == "natnet" and mode in ("lockstep", "hil") and ref.live_pointer_points is None:
+        raise ScenarioError(f"{where}: the mocap emulator has no pointer to stream; give [reference] "
+                            "live_pointer_points (on the robot, Motive streams the real one)")
     if ref.live_source == "udp":
         import socket
 

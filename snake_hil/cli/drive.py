@@ -84,8 +84,9 @@ def cmd_drive(args: argparse.Namespace) -> int:
     from snake_hil.sim.world import display_problem
 
     scenario = with_duration(load_scenario(args.scenario), args.duration)
-    if args.speed is not None and not 0 < args.speed <= 1.0:
-        raise CommandError(f"--speed {args.speed}: must be in (0, 1] m/s")
+    limit = 0.9 * scenario.reference.live_max_speed
+    if args.speed is not None and not 0 < args.speed <= limit:
+        raise CommandError(f"--speed {args.speed}: must be in (0, {limit:g}] m/s (0.9 [reference] live_max_speed)")
     problem = display_problem()
     if problem is not None:
         raise CommandError(

@@ -100,7 +100,7 @@ def cmd_hil(args: argparse.Namespace) -> int:
 
     scenario = with_duration(load_scenario(args.scenario), args.duration)  # refused here, before any process
     wiring = wiring_for_run(scenario, args.bus)
-    check_live_source(scenario, args.mode)
+    check_live_source(scenario, "hil" if args.mode == "realtime" else args.mode)
     if args.mode != "realtime":
         mode = modes.get(args.mode)
         preflight(scenario, mode.physics, not args.no_plots)

@@ -86,12 +86,16 @@ class TimedPoints:
     def __init__(self, t0: float, s0: float) -> None:
         self.times = [t0]
         self.arcs = [s0]
+        #: held while a knot is added and while :meth:`predicted` copies the knots (it runs in the
+        #: mode decision's worker thread while the loop thread adds knots)
+        self.lock = threading.Lock()
 
     def add(self, t: float, s: float) -> None:
-        if t <= self.times[-1] or s < self.arcs[-1]:
-            raise ValueError(f"knots must increase: ({t}, {s}) after ({self.times[-1]}, {self.arcs[-1]})")
-        self.times.append(t)
-        self.arcs.append(s)
+        with self.lock:
+            if t <= self.times[-1] or s < self.arcs[-1]:
+                raise ValueError(f"knots must increase: ({t}, {s}) after ({self.times[-1]}, {self.arcs[-1]})")
+            self.times.append(t)
+            self.arcs.append(s)
 
     @property
     def last_speed(self) -> float:
@@ -111,17 +115,21 @@ class TimedPoints:
 
     def predicted(self, t: FloatArray) -> tuple[FloatArray, FloatArray]:
         t = np.asarray(t, dtype=float)
-        times, arcs = np.asarray(self.times), np.asarray(self.arcs)
+        with self.lock:  # one consistent copy of the knots
+            times, arcs = np.array(self.times), np.array(self.arcs)
         s = np.interp(t, times, arcs)
         if len(times) > 1:
             rates = np.diff(arcs) / np.diff(times)
             k = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(rates) - 1)
-            rate = np.where((t < times[0]) | (t >= times[-1]), 0.0, rates[k])
+            rate = np.where(t < times[0], 0.0, rates[k])
+            last = float(rates[-1])
         else:
-            rate = np.zeros_like(t)
-        beyond = t > times[-1]
-        # the head goes on at its last speed -- unless it is already waiting at the last knot
-        last = self.last_speed if t.size and float(np.min(t)) < times[-1] else 0.0
+            rate, last = np.zeros_like(t), 0.0
+        # from the last knot on, the head goes on at its last speed -- unless it is already
+        # waiting there when the prediction starts
+        if not (t.size and float(np.min(t)) < times[-1]):
+            last = 0.0
+        beyond = t >= times[-1]
         s = np.where(beyond, arcs[-1] + last * (t - times[-1]), s)
         rate = np.where(beyond, last, rate)
         return s, rate
@@ -146,7 +154,7 @@ class GrowingPath(HermiteEvaluation):
         self._scalar: list[tuple[float, ...]] = []
         self._s_list: list[float] = []
         #: held while the path grows and while :meth:`extended` copies it (a mode decision computed
-        #: in a worker thread copies the path the loop thread extends)
+        #: in a worker thread copies the path the loop thread extends; the schedule has its own)
         self.lock = threading.Lock()
         for node in range(len(s)):
             self.append(float(s[node]), points[node], tangents[node])
@@ -379,10 +387,11 @@ class OnlineReference:
         #: how far beyond the known end the straight continuation reaches for predictions [m]
         self.horizon_extension = horizon_extension
         self._placement = IncrementalPlacement(n, link_length)
-        self._last: tuple[float, ReferenceSample] | None = None
+        #: the last scalar sample: (t, the path's node count then, the sample)
+        self._last: tuple[float, int, ReferenceSample] | None = None
         self.start_posture = self._posture_at(0.0)
         self._start = self._sample_of(self.start_posture)
-        self._last = (0.0, self._start)
+        self._last = (0.0, len(path), self._start)
 
     @property
     def n_joints(self) -> int:
@@ -410,10 +419,11 @@ class OnlineReference:
             key = float(t_arr)
             if key == 0.0:  # the start posture, whenever it is asked for
                 return self._start
-            if self._last is not None and self._last[0] == key:
-                return self._last[1]
+            nodes = len(self.path)  # a path that grew since: the cached sample is stale
+            if self._last is not None and self._last[0] == key and self._last[1] == nodes:
+                return self._last[2]
             sample = self._sample_of(self._posture_at(key))
-            self._last = (key, sample)
+            self._last = (key, nodes, sample)
             return sample
         return self._sample_ahead(t_arr)
 
@@ -427,7 +437,7 @@ class OnlineReference:
         last sample (the offline table unwraps it along the run the same way)."""
         if self._last is None:
             return theta
-        previous = float(self._last[1].w_d[2])
+        previous = float(self._last[2].w_d[2])
         return theta + 2 * math.pi * round((previous - theta) / (2 * math.pi))
 
     def _sample_ahead(self, times: FloatArray) -> ReferenceSample:
@@ -458,6 +468,14 @@ class LiveLimits:
     max_speed: float = 0.5
     #: an unstamped target is where the head should be this long after it arrived [s]
     delay: float = 1.0
+    #: a stamp further ahead of now than this is refused [s]
+    max_lead: float = 600.0
+
+
+#: a live target's coordinates are within this of the origin [m] (the scenario's coordinate bound)
+MAX_TARGET_COORDINATE = 1000.0
+#: the most a live path may turn at a new node from its direction at the last one [rad]
+MAX_TURN = math.pi / 2
 
 
 @dataclass(frozen=True)
@@ -465,7 +483,9 @@ class Rejection:
     """A target the live path refused, and why (for the event log)."""
 
     t: float
-    reason: str  # "out_of_order" | "late" | "jump" | "not_finite"
+    #: "garbage" (the source could not read it), "not_finite", "out_of_range", "late",
+    #: "too_far_ahead", "out_of_order", "jump" or "too_sharp"
+    reason: str
     target: tuple[float, float, float]
     detail: str
 
@@ -475,11 +495,15 @@ class LivePath:
 
     Starts with a given path behind the head's start (the body is put down on it). A target
     ``(t, x, y)`` says where the head should be at run time ``t``; an unstamped one (``t`` None) at
-    its arrival time plus ``delay``. Each accepted target far enough from the last node becomes a
-    node (chord-length arc parameter, tangents from the neighbouring nodes; the previous last node's
-    tangent is revised then) and a knot of the head's :class:`TimedPoints` schedule. Refused, with a
-    :class:`Rejection`: targets not after the last one in time, stamped before now, non-finite, or
-    further from the last than ``max_speed`` allows.
+    its arrival time plus ``delay``. Each accepted target at least ``spacing`` from the last node
+    becomes a node (chord-length arc parameter, tangents from the neighbouring nodes; the previous
+    last node's tangent is revised then) and a knot of the head's :class:`TimedPoints` schedule;
+    closer ones are accepted and change nothing. Refused, with a :class:`Rejection`: non-finite
+    values, coordinates beyond ``MAX_TARGET_COORDINATE``, stamps not after now or more than
+    ``max_lead`` ahead, stamps not after the last target that made a node, targets further from it
+    than ``max_speed`` allows in the time the head has to get there (from that target's time, or
+    from now if the head is already waiting), and turns of more than ``MAX_TURN`` from the path's
+    direction at its end (a hairpin within one node spacing, which no body can follow).
     """
 
     def __init__(self, initial: GrowingPath, limits: LiveLimits | None = None) -> None:
@@ -494,6 +518,8 @@ class LivePath:
         #: targets accepted (as nodes or merged into the last node), and refused
         self.accepted = 0
         self.rejected = 0
+        #: nodes added so far (what a cached reference sample was computed from)
+        self.version = 0
 
     @property
     def start_heading(self) -> float:
@@ -507,38 +533,53 @@ class LivePath:
 
     def add(self, now: float, t: float | None, x: float, y: float) -> Rejection | None:
         """One target received at run time ``now``; None if accepted, else why not."""
-        when = now + self.limits.delay if t is None else t
+        limits = self.limits
+        when = now + limits.delay if t is None else t
         target = (when, x, y)
         if not all(math.isfinite(v) for v in target):
             return self._refuse(now, "not_finite", target, "t, x and y must be finite numbers")
+        if abs(x) > MAX_TARGET_COORDINATE or abs(y) > MAX_TARGET_COORDINATE:
+            return self._refuse(now, "out_of_range", target,
+                                f"x and y must be within +/- {MAX_TARGET_COORDINATE:g} m")
         last_t, last_x, last_y = self._last_target
+        if when <= now:
+            return self._refuse(now, "late", target, f"t = {when:.3f} s is not after now ({now:.3f} s)")
+        if when > now + limits.max_lead:
+            return self._refuse(now, "too_far_ahead", target,
+                                f"t = {when:.3f} s is more than {limits.max_lead:g} s ahead of now ({now:.3f} s)")
         if when <= last_t:
             return self._refuse(now, "out_of_order", target,
                                 f"t = {when:.3f} s is not after the last target's t = {last_t:.3f} s")
-        if when < now:
-            return self._refuse(now, "late", target, f"t = {when:.3f} s is before now ({now:.3f} s)")
         distance = math.hypot(x - last_x, y - last_y)
-        if distance > self.limits.max_speed * (when - last_t):
+        setting_off = max(last_t, now)  # a waiting head sets off now, not when it arrived
+        if distance > limits.max_speed * (when - setting_off) * (1.0 + 1e-9) + 1e-12:
             return self._refuse(now, "jump", target,
-                                f"{distance:.3f} m from the last target in {when - last_t:.3f} s is faster than "
-                                f"live_max_speed = {self.limits.max_speed:g} m/s")
-        self.accepted += 1
+                                f"{distance:.3f} m from the last target in {when - setting_off:.3f} s is faster "
+                                f"than live_max_speed = {limits.max_speed:g} m/s")
         path = self.path
         end = path.points[-1]
         chord = math.hypot(x - end[0], y - end[1])
-        if chord < self.limits.spacing:
+        if chord < limits.spacing:
+            self.accepted += 1
             return None  # too close to the last node to make one: the stream is alive, the path unchanged
+        direction = np.array([x - end[0], y - end[1]]) / chord
+        if float(direction @ path.tangents[-1]) < math.cos(MAX_TURN):
+            return self._refuse(now, "too_sharp", target,
+                                f"turns {math.degrees(math.acos(max(-1.0, float(direction @ path.tangents[-1])))):.0f} "
+                                f"deg from the path's direction within {chord:.3f} m (at most "
+                                f"{math.degrees(MAX_TURN):.0f} deg)")
+        self.accepted += 1
         self._last_target = target
         if now > self.schedule.times[-1]:  # the head waits at the last knot: it sets off from there now
             self.schedule.add(now, self.schedule.arcs[-1])
         s = path.s_max + chord
-        direction = np.array([x - end[0], y - end[1]]) / chord
         if len(path) >= 2:  # the last node's tangent from its two neighbours (a Catmull-Rom tangent)
-            before = path.points[-2]
-            across = np.array([x - before[0], y - before[1]])
-            path.set_last_tangent(across / np.linalg.norm(across))
+            across = np.array([x, y]) - path.points[-2]
+            norm = float(np.linalg.norm(across))
+            path.set_last_tangent(across / norm if norm > 1e-12 else direction)
         path.append(s, np.array([x, y]), direction)
         self.schedule.add(when, s)
+        self.version += 1
         return None
 
     def _refuse(self, now: float, reason: str, target: tuple[float, float, float], detail: str) -> Rejection:

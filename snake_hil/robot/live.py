@@ -41,8 +41,10 @@ log = logging.getLogger(__name__)
 MAX_DATAGRAM = 65_535
 #: datagrams read per tick at most (a flood cannot stall the loop)
 MAX_DATAGRAMS_PER_TICK = 256
-#: rejections logged as events one by one; the summary counts every one
-MAX_REJECTION_EVENTS = 100
+#: the keyboard's target goes at most this fraction of live_max_speed (its own targets are never jumps)
+KEYBOARD_SPEED_MARGIN = 0.9
+#: longest JSON line read (a target is ~50 characters)
+MAX_LINE = 1000
 
 #: PyBullet's key codes and key states (pybullet.B3G_*_ARROW, KEY_IS_DOWN, KEY_WAS_TRIGGERED)
 KEY_LEFT, KEY_RIGHT, KEY_UP, KEY_DOWN, KEY_SPACE = 65295, 65296, 65297, 65298, ord(" ")
@@ -63,7 +65,8 @@ class Target:
 
 
 def parse_targets(datagram: bytes) -> tuple[list[Target], list[str]]:
-    """The targets in one datagram of JSON lines, and a description of every line that is not one."""
+    """The targets in one datagram of JSON lines, and a description of every line that is not one.
+    Never raises: whatever a datagram holds is either targets or descriptions."""
     targets: list[Target] = []
     problems: list[str] = []
     try:
@@ -75,10 +78,13 @@ def parse_targets(datagram: bytes) -> tuple[list[Target], list[str]]:
         if not line:
             continue
         shown = line if len(line) <= 80 else line[:77] + "..."
+        if len(line) > MAX_LINE:
+            problems.append(f"line {number} is longer than {MAX_LINE} characters: {shown!r}")
+            continue
         try:
             value = json.loads(line)
-        except json.JSONDecodeError as err:
-            problems.append(f"line {number} is not JSON ({err.msg}): {shown!r}")
+        except (ValueError, RecursionError) as err:  # JSONDecodeError, too many digits, too deep
+            problems.append(f"line {number} is not JSON ({getattr(err, 'msg', None) or err}): {shown!r}")
             continue
         if not isinstance(value, dict):
             problems.append(f"line {number} is not a JSON object: {shown!r}")
@@ -92,8 +98,11 @@ def parse_targets(datagram: bytes) -> tuple[list[Target], list[str]]:
         if bad:
             problems.append(f"line {number}: {', '.join(bad)} must be numbers: {shown!r}")
             continue
-        t = float(numbers["t"]) if "t" in numbers else None
-        targets.append(Target(t, float(numbers["x"]), float(numbers["y"])))
+        try:
+            t = float(numbers["t"]) if "t" in numbers else None
+            targets.append(Target(t, float(numbers["x"]), float(numbers["y"])))
+        except OverflowError:  # an integer too large for a float
+            problems.append(f"line {number}: a number is too large: {shown!r}")
     return targets, problems
 
 
@@ -109,6 +118,7 @@ class UdpTargetSource:
             raise OSError(err.errno, f"live path: cannot listen on udp {host}:{port}: {err.strerror}") from None
         self._socket.setblocking(False)
         self.address: tuple[str, int] = self._socket.getsockname()
+        log.info("live path: listening for targets on udp %s:%d", *self.address)
 
     def read(self, now: float) -> tuple[list[Target], list[str]]:
         targets: list[Target] = []
@@ -166,15 +176,15 @@ class KeyboardSteering:
 
     It starts at the head's start pose and moves at ``speed`` along its heading; left/right turn it
     on a path of curvature ``turn_curvature`` while held (heading rate = curvature x speed),
-    up/down multiply the speed by ``speed_step`` per press (up to ``max_speed``), space stops it
+    up/down multiply the speed by ``speed_step`` per press (up to 0.9 ``max_speed``), space stops it
     (up sets it going again)."""
 
     def __init__(self, keys: KeyReader, x0: float, y0: float, heading: float, speed: float, turn_curvature: float,
                  max_speed: float, speed_step: float = 1.25) -> None:
         self.keys = keys
         self.x, self.y, self.heading = x0, y0, heading
-        self.speed = speed
-        self._cruise = speed
+        self.speed = min(speed, KEYBOARD_SPEED_MARGIN * max_speed)
+        self._cruise = self.speed
         self.turn_curvature = turn_curvature
         self.max_speed = max_speed
         self.speed_step = speed_step
@@ -188,7 +198,7 @@ class KeyboardSteering:
         self.heading += turn * self.turn_curvature * self.speed * dt
         if keys.get(KEY_UP, 0) & KEY_WAS_TRIGGERED:  # faster, or going again after a stop
             if self.speed > 0:
-                self._cruise = min(self.max_speed, self._cruise * self.speed_step)
+                self._cruise = min(KEYBOARD_SPEED_MARGIN * self.max_speed, self._cruise * self.speed_step)
             self.speed = self._cruise
         if keys.get(KEY_DOWN, 0) & KEY_WAS_TRIGGERED:
             self._cruise /= self.speed_step
@@ -244,8 +254,18 @@ class LiveFeed:
         self.rejections_by_reason: dict[str, int] = {}
         self.events_logged = 0
 
+    def describe(self) -> dict[str, Any]:
+        """What the run's events say about the source: its kind and where it listens."""
+        address = getattr(self.source, "address", None)
+        return {"source": type(self.source).__name__, "timeout_s": self.timeout,
+                **({"listen": f"{address[0]}:{address[1]}"} if address is not None else {})}
+
     def poll(self, now: float) -> FeedReport:
-        targets, problems = self.source.read(now)
+        try:
+            targets, problems = self.source.read(now)
+        except Exception as err:  # a source's own failure is bad input this tick, never the run's end
+            log.warning("live path source failed: %s", err)
+            targets, problems = [], [f"the source failed: {type(err).__name__}: {err}"]
         rejections = [Rejection(now, "garbage", (math.nan, math.nan, math.nan), text) for text in problems]
         accepted = 0
         for target in targets:

@@ -41,7 +41,7 @@ from scipy.spatial import cKDTree
 
 from snake_hil.config import ConfigError, require_choice, require_positive
 from snake_hil.model.geometry import FloatArray
-from snake_hil.reference.paths import ArcLengthPath, path_from_points
+from snake_hil.reference.paths import ArcLengthPath, PlacementError, path_from_points
 
 OBSTACLE_KINDS = ("box", "cylinder", "corridor")
 #: plausibility bounds: obstacle sizes [m] and coordinates [m]
@@ -99,7 +99,8 @@ class ObstacleSpec:
         used = {"box": {"at", "size", "yaw"}, "cylinder": {"at", "radius", "height"},
                 "corridor": {"points", "follow_reference", "width", "wall_height", "wall_thickness"}}[self.kind]
         for name, default in (("at", None), ("size", None), ("yaw", 0.0), ("radius", None), ("points", None),
-                              ("follow_reference", False), ("width", None)):
+                              ("follow_reference", False), ("width", None), ("height", 0.1), ("wall_height", 0.1),
+                              ("wall_thickness", 0.02)):
             if name not in used and getattr(self, name) != default:
                 raise ConfigError(name, getattr(self, name), f'not used by kind = "{self.kind}"')
         if self.kind in ("box", "cylinder"):
@@ -126,6 +127,16 @@ class ObstacleSpec:
                     if len(point) != 2:
                         raise ConfigError(f"points[{i}]", list(point), "every point must be [x, y]")
                     _check_coordinates(f"points[{i}]", point)
+                try:  # the centre line must make a path (distinct points, no cusp), and not too long a one
+                    centre = path_from_points(np.asarray(self.points, dtype=float))
+                except PlacementError as err:
+                    raise ConfigError("points", self.points, str(err)) from None
+                pieces = (centre.s_max - centre.s_min) / WALL_PIECE_LENGTH
+                if pieces > MAX_WALL_PIECES:
+                    length = centre.s_max - centre.s_min
+                    raise ConfigError("points", self.points,
+                                      f"the centre line is {length:.1f} m long: {pieces:,.0f} wall pieces per side "
+                                      f"(limit {MAX_WALL_PIECES:,}); give a shorter corridor")
 
     def name(self, number: int) -> str:
         return self.label or f"{self.kind} {number}"

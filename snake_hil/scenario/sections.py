@@ -105,6 +105,13 @@ class ReferenceConfig:
             _check_points(pointer, "live_pointer_points")
         if self.path == "live":
             _check_listen(self.live_listen)
+            if self.live_source == "keyboard" and self.speed > 0.9 * self.live_max_speed:
+                raise ConfigError("speed", self.speed, f"the keyboard's target starts at speed; it must be <= 0.9 "
+                                  f"live_max_speed = {0.9 * self.live_max_speed:g} m/s (faster targets are jumps)")
+            if self.live_source == "natnet" and self.live_pointer_speed > 0.9 * self.live_max_speed:
+                raise ConfigError("live_pointer_speed", self.live_pointer_speed,
+                                  f"must be <= 0.9 live_max_speed = {0.9 * self.live_max_speed:g} m/s (faster targets "
+                                  "are jumps)")
             if self.online:
                 raise ConfigError("online", self.online, 'path = "live" is always online; leave online out')
             if self.table_dt is not None:

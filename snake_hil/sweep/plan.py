@@ -246,6 +246,9 @@ def plan_sweep(scenarios: Sequence[str | Path], seeds: int, mode: str, duration:
     bases: list[tuple[Path, dict[str, Any], Scenario]] = []
     for path in map(Path, scenarios):
         data, scenario = _load(path)
+        if scenario.reference.path == "live":
+            raise SweepError(f"{path}: [reference] path = \"live\": a sweep compares runs on a path known before "
+                             "they start; live targets are one operator's run (use snake-hil run, hil or drive)")
         for other_path, _, other in bases:
             if other.name == scenario.name:
                 raise SweepError(f"{path}: scenario name {scenario.name!r} is also the name of {other_path} "

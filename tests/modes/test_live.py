@@ -181,7 +181,9 @@ def test_keyboard_drive_headless_with_scripted_keys(tmp_path, capsys) -> None:
     assert theta_d[t >= 15.9][0] - theta_d[t <= 2.5][-1] > 0.15
     f = log[:, [columns.index(f"f_{i}") for i in range(1, 7)]]
     assert f[:, -1].max() < 0.08  # the tail follows
-    assert (run_dir / "plant.csv").exists()  # the corridor's physics ran: contacts were recorded
+    events = read_events(run_dir)
+    assert next(e for e in events if e["event"] == "live_path")["source"] == "KeyboardSteering"
+    assert not [e for e in events if e["event"] == "live_input_rejected"]  # its own targets are never refused
 
 
 def test_drive_without_a_display_says_it_needs_one(monkeypatch, capsys) -> None:
@@ -239,4 +241,12 @@ def test_a_live_source_the_mode_cannot_have_is_refused_before_the_run(tmp_path, 
         status = main(["run", str(path), "--out", str(tmp_path)])
     assert status == 2
     assert f"live_listen = '127.0.0.1:{port}': cannot listen there" in capsys.readouterr().err
+    no_pointer = tmp_path / "no_pointer.toml"
+    text = (SCENARIOS / "live_pointer_n6_case2.toml").read_text()
+    start = text.index("live_pointer_points = [")
+    no_pointer.write_text(text[:start] + text[text.index("\n]\n", start) + 3 :])
+    assert main(["run", str(no_pointer), "--mode", "lockstep", "--out", str(tmp_path)]) == 2
+    assert "the mocap emulator has no pointer to stream" in capsys.readouterr().err
+    assert main(["sweep", str(SCENARIOS / "live_udp_n6_case2.toml"), "--seeds", "2", "--out", str(tmp_path)]) == 2
+    assert "a sweep compares runs on a path known before they start" in capsys.readouterr().err
     assert not any(p.is_dir() for p in tmp_path.iterdir())  # no run folder: nothing started

@@ -164,3 +164,79 @@ def test_heading_stays_continuous_round_a_full_circle() -> None:
     theta = np.array([online.sample(float(t)).w_d[2] for t in np.arange(1, 1500) * 0.02])
     assert np.abs(np.diff(theta)).max() < 0.05
     assert theta[-1] - theta[0] > 2 * math.pi * 0.8  # it went (most of the way) round
+
+
+def unit(heading: float) -> np.ndarray:
+    return np.array([math.cos(heading), math.sin(heading)])
+
+
+def test_live_path_refuses_late_far_ahead_out_of_range_and_hairpin_targets() -> None:
+    live = LivePath(start_path(), LiveLimits(spacing=0.01, max_speed=0.1, delay=1.0, max_lead=60.0))
+    end, step = live.path.points[-1].copy(), unit(live.start_heading)
+    assert live.add(5.0, 5.0, *(end + 0.02 * step)).reason == "late"  # type: ignore[union-attr]  # t == now
+    assert live.add(0.0, 61.0, *(end + 0.02 * step)).reason == "too_far_ahead"  # type: ignore[union-attr]
+    assert live.add(0.0, 1.0, 2000.0, 0.0).reason == "out_of_range"  # type: ignore[union-attr]
+    a = end + 0.02 * step
+    assert live.add(0.0, 1.0, *a) is None
+    b = a + 0.02 * step
+    assert live.add(0.0, 2.0, *b) is None
+    back = live.add(0.0, 3.0, *a)  # straight back onto the node before: a hairpin
+    assert back is not None
+    assert back.reason == "too_sharp"
+    assert np.all(np.isfinite(live.path.tangents))
+    OnlineReference(live.path, live.schedule, 6, L, 10.0).sample(1.5)  # still a path the body can be placed on
+
+
+def test_a_waiting_head_cannot_be_sent_off_faster_than_the_limit() -> None:
+    live = LivePath(start_path(), LiveLimits(spacing=0.01, max_speed=0.1, delay=1.0))
+    end, step = live.path.points[-1].copy(), unit(live.start_heading)
+    assert live.add(0.0, 1.0, *(end + 0.02 * step)) is None  # the head waits there from 1 s
+    far = live.add(100.0, 100.1, *(end + 10.0 * step))  # 10 m in the 0.1 s it has from now
+    assert far is not None
+    assert far.reason == "jump"
+    assert live.add(100.0, 101.0, *(end + 0.1 * step)) is None  # 0.08 m in 1 s: fine
+
+
+def test_a_sample_is_recomputed_when_the_path_grows_at_the_same_time() -> None:
+    live = LivePath(start_path(), LiveLimits(spacing=0.01, max_speed=0.5, delay=1.0))
+    online = OnlineReference(live.path, live.schedule, 6, L, 10.0)
+    end, step = live.path.points[-1].copy(), unit(live.start_heading)
+    waiting = online.sample(0.5)
+    assert waiting.w_d_dot[:2] == pytest.approx([0.0, 0.0])
+    live.add(0.5, 1.5, *(end + 0.05 * step))
+    moving = online.sample(0.5)  # the same time, a grown path: the head sets off now
+    assert np.hypot(*moving.w_d_dot[:2]) == pytest.approx(0.05, rel=1e-6)
+
+
+def test_prediction_at_the_last_knot_already_moves_at_the_last_speed() -> None:
+    schedule = TimedPoints(0.0, 0.0)
+    schedule.add(1.0, 0.01)
+    schedule.add(2.0, 0.03)
+    _, rate = schedule.predicted(np.array([1.5, 2.0, 2.5]))
+    assert np.allclose(rate, 0.02)
+
+
+def test_predictions_in_another_thread_never_see_half_added_knots() -> None:
+    import threading
+
+    schedule = TimedPoints(0.0, 0.0)
+    errors: list[BaseException] = []
+    stop = threading.Event()
+
+    def predict() -> None:
+        while not stop.is_set():
+            try:
+                schedule.predicted(np.linspace(0.0, 50.0, 81))
+            except BaseException as err:  # any error is the race
+                errors.append(err)
+                return
+
+    worker = threading.Thread(target=predict)
+    worker.start()
+    try:
+        for k in range(1, 20_000):
+            schedule.add(0.001 * k, 0.0001 * k)
+    finally:
+        stop.set()
+        worker.join()
+    assert errors == []

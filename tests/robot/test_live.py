@@ -105,12 +105,14 @@ def test_feed_reports_rejected_ticks_and_silence_once_the_head_waits(udp_source)
     lines = "\n".join(json.dumps({"t": t, "x": p[0], "y": p[1]}) for t, p in zip((1.0, 2.0), ahead, strict=True))
 
     def poll(t: float, *datagrams: bytes) -> dict:
+        """Send, then poll until what was sent has been read (loopback delivery is not synchronous)."""
+        before = live.accepted + live.rejected
         send(udp_source.address, *datagrams)
-        report = None
-        for _ in range(50):
-            report = feed.poll(t)
-            if report.rejections or live.accepted or not datagrams:
+        report = feed.poll(t)
+        for _ in range(200):
+            if not datagrams or live.accepted + live.rejected > before:
                 break
+            report = feed.poll(t)
         assert report is not None
         return {fault: present for fault, present, _ in report.observations} | {"report": report}
 
@@ -125,3 +127,30 @@ def test_feed_reports_rejected_ticks_and_silence_once_the_head_waits(udp_source)
     assert not poll(2.4)["live_path_silent"]
     assert poll(2.6)["live_path_silent"]  # waiting for 0.6 s with nothing valid arriving: silent
     assert feed.summary()["live_targets_rejected"] == {"garbage": 1}
+
+
+def test_parse_targets_survives_what_json_and_float_cannot_take() -> None:
+    huge = b'{"x": 1' + b"0" * 400 + b', "y": 0}'  # an integer no float holds
+    many_digits = b'{"x": ' + b"9" * 5000 + b', "y": 0}'  # beyond Python's int-from-text limit
+    deep = b"[" * 60_000  # deeper than the JSON decoder recurses
+    for datagram in (huge, many_digits, deep):
+        targets, problems = parse_targets(datagram)
+        assert targets == []
+        assert len(problems) == 1
+    assert "too large" in parse_targets(huge)[1][0] or "longer than" in parse_targets(huge)[1][0]
+    assert "longer than 1000 characters" in parse_targets(deep)[1][0]
+
+
+def test_the_keyboards_own_targets_are_never_refused_even_at_full_speed() -> None:
+    presses = [(0.1 * k, "up", "down") for k in range(1, 40)] + [(0.1 * k + 0.05, "up", "up") for k in range(1, 40)]
+    live = live_path(LiveLimits(spacing=0.01, max_speed=0.1, delay=1.0))
+    steer = KeyboardSteering(ScriptedKeys(presses), 0.0, 0.0, 1.0, speed=0.01, turn_curvature=4.0, max_speed=0.1)
+    end = live.path.points[-1]
+    steer.x, steer.y = float(end[0]), float(end[1])
+    steer.heading = live.start_heading
+    refused = []
+    for k in range(500):
+        for target in steer.read(0.02 * k)[0]:
+            refused.append(live.add(0.02 * k, target.t, target.x, target.y))
+    assert steer.speed == pytest.approx(0.09)  # capped at 0.9 live_max_speed
+    assert [r for r in refused if r is not None] == []

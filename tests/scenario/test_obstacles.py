@@ -32,6 +32,10 @@ def with_obstacles(*obstacles: dict, reference: dict | None = None) -> dict:
     ({"kind": "corridor", "follow_reference": True}, "width"),
     ({"kind": "corridor", "width": 0.3, "points": [[0, 0], [1, 0]]}, "at least 3 points"),
     ({"kind": "box", "at": [0.0, 0.0], "size": [0.1, 0.1, 0.1], "colour": "red"}, "unknown key 'colour'"),
+    ({"kind": "box", "at": [0.0, 0.0], "size": [0.1, 0.1, 0.1], "height": 0.3},
+     'height = 0.3: not used by kind = "box"'),
+    ({"kind": "corridor", "width": 0.3, "points": [[0, 0], [1, 0], [1, 0], [2, 0]]}, "repeats point 1"),
+    ({"kind": "corridor", "width": 0.3, "points": [[0, 0], [100, 0], [200, 0]]}, "wall pieces per side"),
 ])
 def test_bad_obstacles_are_refused_naming_the_entry_and_key(entry: dict, message: str) -> None:
     with pytest.raises(ScenarioError, match="obstacles #1") as err:
