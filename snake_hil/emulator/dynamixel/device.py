@@ -167,6 +167,8 @@ class Mx64Device:
         self._velocity_unit = spec.scale("Goal Velocity" if spec.protocol == 2 else "Moving Speed")
         self._return_delay_unit = spec.scale("Return Delay Time")
         self._p2 = spec.protocol == 2
+        self._current_sensing = spec.has("Present Current")
+        self._position_max = spec.register("Present Position").maximum
         # the one-byte registers read on every exchange and tick, read straight from the image
         self._id_at = _byte_address(spec, "ID")
         self._baud_at = _byte_address(spec, "Baud Rate")
@@ -196,6 +198,7 @@ class Mx64Device:
             self._goal_position = spec.register("Goal Position")
             self._goal_velocity = spec.register("Goal Velocity")
         self._write_plans: dict[tuple[int, int], tuple[tuple[Register, int, int], ...] | int] = {}
+        self._indirect_spans: dict[tuple[int, int], bool] = {}
         self.memory = Memory(self.spec)
         self.memory.set("ID", self.initial_id)
         from snake_hil.wire.dynamixel.control_table import register_value_for_baud
@@ -286,7 +289,7 @@ class Mx64Device:
         if self._p2:
             self.memory.set("Present Position", raw - self._turn_offset)
         else:
-            self.memory.set("Present Position", max(0, min(4095, raw - self._turn_offset)))
+            self.memory.set("Present Position", max(0, min(self._position_max, raw - self._turn_offset)))
 
     def _fill_velocity(self) -> None:
         velocity = self.config.direction * self.backend.present_velocity
@@ -299,9 +302,14 @@ class Mx64Device:
     def _fill_torque(self) -> None:
         torque = self.config.direction * self.backend.present_torque if self.torque_on else 0.0
         spec = self.spec
-        if self._p2:
-            current = round(torque / spec.stall_torque * spec.stall_current / spec.scale("Present Current"))
-            self.memory.set("Present Current", max(-32768, min(32767, current)))
+        if self._p2 and self._current_sensing:  # the current that torque takes (linear to stall)
+            reg = spec.register("Present Current")
+            current = round(torque / spec.stall_torque * spec.stall_current / reg.scale)
+            self.memory.set("Present Current", max(reg.minimum, min(reg.maximum, current)))
+        elif self._p2:  # Present Load: 0.1 % of the stall torque, signed
+            reg = spec.register("Present Load")
+            load = round(torque / spec.stall_torque * 1000)
+            self.memory.set("Present Load", max(reg.minimum, min(reg.maximum, load)))
         else:
             self.memory.set("Present Load", _p1_signed(round(torque / spec.stall_torque * 1023)))
 
@@ -309,11 +317,35 @@ class Mx64Device:
         self.memory.set("Moving", 1 if self.backend.moving else 0)
 
     def read(self, address: int, length: int) -> tuple[int, bytes]:
-        """(error, data) of a READ; past the end of the table: Access Error and no data."""
+        """(error, data) of a READ; past the end of the table: Access Error and no data. An
+        Indirect Data byte reads as the byte its Indirect Address points at."""
         if length <= 0 or address < 0 or address + length > self.spec.size:
             return self._error(ACCESS_ERROR), b""
         self.refresh(address, length)
-        return 0, bytes(self.memory.data[address : address + length])
+        if not self._touches_indirect(address, length):
+            return 0, bytes(self.memory.data[address : address + length])
+        data = bytearray(self.memory.data[address : address + length])
+        for offset, target in self._indirect_targets(address, length):
+            self.refresh(target, 1)
+            data[offset] = self.memory.data[target]
+        return 0, bytes(data)
+
+    def _touches_indirect(self, address: int, length: int) -> bool:
+        """Whether a span includes Indirect Data bytes (worked out once per span: the control loop's
+        reads and writes are a few spans, asked every tick)."""
+        known = self._indirect_spans.get((address, length))
+        if known is None:
+            known = self.spec.indirect_span(address, length)
+            if len(self._indirect_spans) < 256:
+                self._indirect_spans[(address, length)] = known
+        return known
+
+    def _indirect_targets(self, address: int, length: int) -> list[tuple[int, int]]:
+        """(offset in the span, target address) of every Indirect Data byte in [address, address + length)."""
+        pointers = self.spec.indirect_data
+        memory = self.memory.data
+        return [(offset, int.from_bytes(memory[pointers[address + offset] : pointers[address + offset] + 2], "little"))
+                for offset in range(length) if address + offset in pointers]
 
     # --- writing -------------------------------------------------------------------------------
     def _registers_in(self, address: int, data: bytes) -> list[tuple[Register, int]]:
@@ -385,6 +417,8 @@ class Mx64Device:
         goal = self._goal_writes.get((address, len(data)))
         if goal is not None:
             return goal(data)
+        if self._touches_indirect(address, len(data)):
+            return self._write_indirect(address, data)
         try:
             covered = self._registers_in(address, data)
         except WriteError as err:
@@ -393,6 +427,49 @@ class Mx64Device:
         for reg, value in covered:
             if reg.name == "Bus Watchdog" and self._p2:
                 self.watchdog_expired = False
+            memory.set(reg.name, value)
+        for reg, _ in covered:
+            self._apply(reg.name)
+        return 0
+
+    def _write_indirect(self, address: int, data: bytes) -> int:
+        """A WRITE that includes Indirect Data bytes: each goes to the byte its Indirect Address points
+        at, and the bytes so written must make whole registers there, which obey their own rules
+        (access, EEPROM lock, range, limits) -- as the e-Manual says, the Indirect Data "inherits" the
+        target's properties. Bytes of the write that are not Indirect Data must be whole registers
+        too. All is checked before anything is written."""
+        targets = dict(self._indirect_targets(address, len(data)))
+        writes: dict[int, int] = {}  # target address -> byte
+        direct: list[tuple[int, int]] = []  # (address, byte) of the write's own, non-indirect bytes
+        for offset, value in enumerate(data):
+            if offset in targets:
+                target = targets[offset]
+                if self.spec.indirect_span(target, 1) or target in writes:
+                    return self._error(ACCESS_ERROR)  # an Indirect Address pointing at Indirect Data, or twice
+                writes[target] = value
+            else:
+                direct.append((address + offset, value))
+        runs: list[tuple[int, bytes]] = []
+        for pairs in (sorted(writes.items()), direct):  # consecutive addresses make one run
+            start: int | None = None
+            chunk = bytearray()
+            for where, value in pairs:
+                if start is not None and where == start + len(chunk):
+                    chunk.append(value)
+                    continue
+                if start is not None:
+                    runs.append((start, bytes(chunk)))
+                start, chunk = where, bytearray([value])
+            if start is not None:
+                runs.append((start, bytes(chunk)))
+        covered: list[tuple[Register, int]] = []
+        try:
+            for run_start, run in runs:
+                covered += self._registers_in(run_start, run)
+        except WriteError as err:
+            return self._error(err.code)
+        memory = self.memory
+        for reg, value in covered:
             memory.set(reg.name, value)
         for reg, _ in covered:
             self._apply(reg.name)
@@ -619,13 +696,18 @@ class Mx64Device:
 
 
 #: the registers :meth:`Mx64Device.refresh` fills from the backend, per protocol
-_PRESENT = {2: ("Present Position", "Present Velocity", "Present Current", "Moving"),
-            1: ("Present Position", "Present Speed", "Present Load", "Moving")}
+_PRESENT = {2: ("Present Position", "Present Velocity", ("Present Current", "Present Load"), "Moving"),
+            1: ("Present Position", "Present Speed", ("Present Load",), "Moving")}
 
 
 def _present_registers(spec: ModelSpec) -> tuple[tuple[str, int, int], ...]:
-    """(name, first byte, end) of every present-state register of the model."""
-    regs = [spec.register(name) for name in _PRESENT[spec.protocol]]
+    """(name, first byte, end) of every present-state register of the model (of the torque ones,
+    the first the model has: a model without current sensing reports Present Load)."""
+    regs = []
+    for name in _PRESENT[spec.protocol]:
+        if isinstance(name, tuple):
+            name = next(choice for choice in name if spec.has(choice))
+        regs.append(spec.register(name))
     return tuple((reg.name, reg.address, reg.end) for reg in regs)
 
 

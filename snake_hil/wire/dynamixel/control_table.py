@@ -3,10 +3,12 @@ modes, and a memory image with access rules. The single place where an address, 
 or a servo model is declared: the controller's chain client, the emulated servos and the
 simulated motor all read it.
 
-Sources: ROBOTIS e-Manual, MX-64(2.0) (model 311) and MX-64 Protocol 1.0 (model 310). Signed
-registers hold two's complement values. Not declared (reads of them return Access Error):
-indirect addresses, the 2.0 Goal PWM / current-based modes' finer behaviour, 1.0's Punch.
-A new servo model is one more :class:`ModelSpec` in :data:`MODELS`.
+Every model is one TOML file in ``snake_hil/wire/dynamixel/models/`` (package data): its number,
+name, protocol and firmware, the motor at its rated voltage, and its control table -- one entry
+per register (address, size, access, initial value, range, unit, EEPROM area, signed), plus the
+banks of Indirect Address / Indirect Data pairs, generated. Each file cites the ROBOTIS e-Manual
+page its facts come from. Adding a model is adding a file. Signed registers hold two's
+complement values.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import math
 import struct
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import Any
 
 _RPM = 2.0 * math.pi / 60.0
 
@@ -27,6 +30,16 @@ UNITS: dict[str, float] = {
     "8.583 deg/s^2": math.radians(8.583),
     "3.36 mA": 3.36e-3,
     "4.5 mA": 4.5e-3,
+    "2.69 mA": 2.69e-3,
+    "1 mA": 1e-3,
+    "0.111 rpm": 0.111 * _RPM,
+    #: AX-12A positions: 300 degrees over 1024 values (the e-Manual rounds it to 0.29 deg)
+    "0.29 deg": math.radians(300.0 / 1024.0),
+    #: fractions (of the maximum torque, of full PWM duty)
+    "0.1 %": 1e-3,
+    "0.113 %": 1.13e-3,
+    #: XL330 PWM Slope: volts per second
+    "1.977 mV/ms": 1.977,
     "0.1 V": 0.1,
     "20 ms": 0.020,
     "2 us": 2e-6,
@@ -94,6 +107,17 @@ def _r(name: str, address: int, size: int, access: str, default: int, minimum: i
 
 
 @dataclass(frozen=True)
+class IndirectBank:
+    """Indirect Address ``first`` .. ``first + count - 1`` at ``address`` (2 bytes each) and their
+    Indirect Data bytes at ``data`` (1 byte each)."""
+
+    first: int
+    count: int
+    address: int
+    data: int
+
+
+@dataclass(frozen=True)
 class ModelSpec:
     """A servo model: number, firmware, protocol, registers, and model-specific rules."""
 
@@ -108,11 +132,16 @@ class ModelSpec:
     stall_torque: float = 6.0
     no_load_speed: float = 63.0 * _RPM
     stall_current: float = 4.1
+    #: the Indirect Address / Indirect Data banks (Protocol 2.0 firmware)
+    indirect: tuple[IndirectBank, ...] = ()
+    #: where its facts come from (the e-Manual page)
+    source: str = ""
     # lookup indexes, built once by __post_init__ (the spec is frozen data)
     _by_name: dict[str, Register] = field(init=False, repr=False, compare=False)
     _covering: tuple[Register | None, ...] = field(init=False, repr=False, compare=False)
     _size: int = field(init=False, repr=False, compare=False)
     _layout: dict[str, RegisterLayout] = field(init=False, repr=False, compare=False)
+    _indirect_data: dict[int, int] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         seen: set[int] = set()
@@ -134,10 +163,16 @@ class ModelSpec:
         object.__setattr__(self, "_covering", tuple(covering))
         object.__setattr__(self, "_size", size)
         object.__setattr__(self, "_layout", {name: _layout(reg) for name, reg in by_name.items()})
+        # every Indirect Data byte's address -> its Indirect Address register's address
+        mapping = {bank.data + k: bank.address + 2 * k for bank in self.indirect for k in range(bank.count)}
+        object.__setattr__(self, "_indirect_data", mapping)
 
     @property
     def size(self) -> int:
         return self._size
+
+    def has(self, name: str) -> bool:
+        return name in self._by_name
 
     def register(self, name: str) -> Register:
         try:
@@ -159,6 +194,15 @@ class ModelSpec:
         """One raw unit of register ``name`` in SI."""
         return self.register(name).scale
 
+    @property
+    def indirect_data(self) -> dict[int, int]:
+        """Indirect Data byte address -> the address of the Indirect Address register that points it."""
+        return self._indirect_data
+
+    def indirect_span(self, address: int, length: int) -> bool:
+        """Whether the bytes [address, address + length) include an Indirect Data byte."""
+        return any(bank.data < address + length and address < bank.data + bank.count for bank in self.indirect)
+
     def at(self, address: int) -> Register | None:
         """The register whose bytes include ``address`` (None between registers and off the table)."""
         covering = self._covering
@@ -167,113 +211,8 @@ class ModelSpec:
         return None
 
 
-E = True  # EEPROM marker for readability
-POS_LIMIT = 1048575  # extended position range (+/- 256 turns)
-
-MX64_P2 = ModelSpec(
-    model_number=311, name="MX-64(2.0)", protocol=2, firmware=45, eeprom_locked_by_torque=True,
-    registers=(
-        _r("Model Number", 0, 2, "R", 311, 0, 65535, eeprom=E),
-        _r("Model Information", 2, 4, "R", 0, 0, 2**32 - 1, eeprom=E),
-        _r("Firmware Version", 6, 1, "R", 45, 0, 255, eeprom=E),
-        _r("ID", 7, 1, "RW", 1, 0, 252, eeprom=E),
-        _r("Baud Rate", 8, 1, "RW", 1, 0, 7, eeprom=E),
-        _r("Return Delay Time", 9, 1, "RW", 250, 0, 254, "2 us", eeprom=E),
-        _r("Drive Mode", 10, 1, "RW", 0, 0, 5, eeprom=E),
-        _r("Operating Mode", 11, 1, "RW", 3, 0, 16, eeprom=E),
-        _r("Secondary ID", 12, 1, "RW", 255, 0, 255, eeprom=E),
-        _r("Protocol Type", 13, 1, "RW", 2, 1, 2, eeprom=E),
-        _r("Homing Offset", 20, 4, "RW", 0, -POS_LIMIT, POS_LIMIT, "pulse", eeprom=E, signed=True),
-        _r("Moving Threshold", 24, 4, "RW", 10, 0, 1023, "0.229 rpm", eeprom=E),
-        _r("Temperature Limit", 31, 1, "RW", 80, 0, 100, "C", eeprom=E),
-        _r("Max Voltage Limit", 32, 2, "RW", 160, 95, 160, "0.1 V", eeprom=E),
-        _r("Min Voltage Limit", 34, 2, "RW", 95, 95, 160, "0.1 V", eeprom=E),
-        _r("PWM Limit", 36, 2, "RW", 885, 0, 885, eeprom=E),
-        _r("Current Limit", 38, 2, "RW", 1941, 0, 1941, "3.36 mA", eeprom=E),
-        _r("Acceleration Limit", 40, 4, "RW", 32767, 0, 32767, eeprom=E),
-        _r("Velocity Limit", 44, 4, "RW", 435, 0, 1023, "0.229 rpm", eeprom=E),
-        _r("Max Position Limit", 48, 4, "RW", 4095, 0, 4095, "pulse", eeprom=E),
-        _r("Min Position Limit", 52, 4, "RW", 0, 0, 4095, "pulse", eeprom=E),
-        _r("Shutdown", 63, 1, "RW", 52, 0, 255, eeprom=E),
-        _r("Torque Enable", 64, 1, "RW", 0, 0, 1),
-        _r("LED", 65, 1, "RW", 0, 0, 1),
-        _r("Status Return Level", 68, 1, "RW", 2, 0, 2),
-        _r("Registered Instruction", 69, 1, "R", 0, 0, 1),
-        _r("Hardware Error Status", 70, 1, "R", 0, 0, 255),
-        _r("Velocity I Gain", 76, 2, "RW", 1920, 0, 16383),
-        _r("Velocity P Gain", 78, 2, "RW", 100, 0, 16383),
-        _r("Position D Gain", 80, 2, "RW", 0, 0, 16383),
-        _r("Position I Gain", 82, 2, "RW", 0, 0, 16383),
-        _r("Position P Gain", 84, 2, "RW", 850, 0, 16383),
-        _r("Feedforward 2nd Gain", 88, 2, "RW", 0, 0, 16383),
-        _r("Feedforward 1st Gain", 90, 2, "RW", 0, 0, 16383),
-        _r("Bus Watchdog", 98, 1, "RW", 0, 0, 127, "20 ms"),
-        _r("Goal PWM", 100, 2, "RW", 885, -885, 885, signed=True),
-        _r("Goal Current", 102, 2, "RW", 1941, -1941, 1941, "3.36 mA", signed=True),
-        _r("Goal Velocity", 104, 4, "RW", 0, -1023, 1023, "0.229 rpm", signed=True),
-        _r("Profile Acceleration", 108, 4, "RW", 0, 0, 32767, "214.577 rev/min^2"),
-        _r("Profile Velocity", 112, 4, "RW", 0, 0, 32767, "0.229 rpm"),
-        _r("Goal Position", 116, 4, "RW", 0, -POS_LIMIT, POS_LIMIT, "pulse", signed=True),
-        _r("Realtime Tick", 120, 2, "R", 0, 0, 32767, "ms"),
-        _r("Moving", 122, 1, "R", 0, 0, 1),
-        _r("Moving Status", 123, 1, "R", 0, 0, 255),
-        _r("Present PWM", 124, 2, "R", 0, -885, 885, signed=True),
-        _r("Present Current", 126, 2, "R", 0, -32768, 32767, "3.36 mA", signed=True),
-        _r("Present Velocity", 128, 4, "R", 0, -2**31, 2**31 - 1, "0.229 rpm", signed=True),
-        _r("Present Position", 132, 4, "R", 0, -2**31, 2**31 - 1, "pulse", signed=True),
-        _r("Velocity Trajectory", 136, 4, "R", 0, -2**31, 2**31 - 1, "0.229 rpm", signed=True),
-        _r("Position Trajectory", 140, 4, "R", 0, -2**31, 2**31 - 1, "pulse", signed=True),
-        _r("Present Input Voltage", 144, 2, "R", 120, 0, 255, "0.1 V"),
-        _r("Present Temperature", 146, 1, "R", 30, 0, 255, "C"),
-    ),
-)
-
-MX64_P1 = ModelSpec(
-    model_number=310, name="MX-64(1.0)", protocol=1, firmware=39, eeprom_locked_by_torque=False,
-    registers=(
-        _r("Model Number", 0, 2, "R", 310, 0, 65535, eeprom=E),
-        _r("Firmware Version", 2, 1, "R", 39, 0, 255, eeprom=E),
-        _r("ID", 3, 1, "RW", 1, 0, 253, eeprom=E),
-        _r("Baud Rate", 4, 1, "RW", 34, 0, 254, eeprom=E),
-        _r("Return Delay Time", 5, 1, "RW", 250, 0, 254, "2 us", eeprom=E),
-        _r("CW Angle Limit", 6, 2, "RW", 0, 0, 4095, "pulse", eeprom=E),
-        _r("CCW Angle Limit", 8, 2, "RW", 4095, 0, 4095, "pulse", eeprom=E),
-        _r("Temperature Limit", 11, 1, "RW", 80, 0, 99, "C", eeprom=E),
-        _r("Min Voltage Limit", 12, 1, "RW", 60, 50, 160, "0.1 V", eeprom=E),
-        _r("Max Voltage Limit", 13, 1, "RW", 160, 50, 160, "0.1 V", eeprom=E),
-        _r("Max Torque", 14, 2, "RW", 1023, 0, 1023, eeprom=E),
-        _r("Status Return Level", 16, 1, "RW", 2, 0, 2, eeprom=E),
-        _r("Alarm LED", 17, 1, "RW", 36, 0, 127, eeprom=E),
-        _r("Shutdown", 18, 1, "RW", 36, 0, 127, eeprom=E),
-        _r("Multi Turn Offset", 20, 2, "RW", 0, -24576, 24576, "pulse", eeprom=E, signed=True),
-        _r("Resolution Divider", 22, 1, "RW", 1, 1, 4, eeprom=E),
-        _r("Torque Enable", 24, 1, "RW", 0, 0, 1),
-        _r("LED", 25, 1, "RW", 0, 0, 1),
-        _r("D Gain", 26, 1, "RW", 0, 0, 254),
-        _r("I Gain", 27, 1, "RW", 0, 0, 254),
-        _r("P Gain", 28, 1, "RW", 32, 0, 254),
-        _r("Goal Position", 30, 2, "RW", 0, 0, 4095, "pulse"),
-        _r("Moving Speed", 32, 2, "RW", 0, 0, 2047, "0.114 rpm"),
-        _r("Torque Limit", 34, 2, "RW", 1023, 0, 1023),
-        _r("Present Position", 36, 2, "R", 0, 0, 4095, "pulse"),
-        _r("Present Speed", 38, 2, "R", 0, 0, 2047, "0.114 rpm"),
-        _r("Present Load", 40, 2, "R", 0, 0, 2047),
-        _r("Present Voltage", 42, 1, "R", 120, 0, 255, "0.1 V"),
-        _r("Present Temperature", 43, 1, "R", 30, 0, 255, "C"),
-        _r("Registered", 44, 1, "R", 0, 0, 1),
-        _r("Moving", 46, 1, "R", 0, 0, 1),
-        _r("Lock", 47, 1, "RW", 0, 0, 1),
-        _r("Punch", 48, 2, "RW", 0, 0, 1023),
-        _r("Current", 68, 2, "R", 2048, 0, 4095, "4.5 mA"),
-        _r("Torque Control Mode Enable", 70, 1, "RW", 0, 0, 1),
-        _r("Goal Torque", 71, 2, "RW", 0, 0, 2047),
-        _r("Goal Acceleration", 73, 1, "RW", 0, 0, 254, "8.583 deg/s^2"),
-    ),
-)
-
-#: every servo model a wiring may name, by model number
-MODELS = {spec.model_number: spec for spec in (MX64_P2, MX64_P1)}
-
+#: every servo model a wiring may name, by model number: one data file per model (see load_models)
+MODELS: dict[int, ModelSpec] = {}
 #: Protocol 2.0 Baud Rate register -> bits per second
 BAUD_P2 = {0: 9600, 1: 57600, 2: 115200, 3: 1_000_000, 4: 2_000_000, 5: 3_000_000, 6: 4_000_000, 7: 4_500_000}
 
@@ -333,3 +272,119 @@ class Memory:
         address, size, signed, _ = self._where(name)
         # int.to_bytes, not struct: a value out of the register's range raises OverflowError
         self.data[address : address + size] = int(value).to_bytes(size, "little", signed=signed)
+
+
+# --- models as data files ---------------------------------------------------------------------
+
+#: units a register may name that have no SI scale (shown, never converted)
+LABEL_UNITS = frozenset({"C"})
+#: where the model files are: one TOML file per model, package data
+MODELS_PACKAGE = "snake_hil.wire.dynamixel.models"
+
+
+class ModelFileError(ValueError):
+    """A model file cannot be used; the message names the file, the key and the value."""
+
+
+def _indirect_registers(bank: IndirectBank, targets: tuple[int, int]) -> list[Register]:
+    out = []
+    for k in range(bank.count):
+        number = bank.first + k
+        out.append(Register(f"Indirect Address {number}", bank.address + 2 * k, 2, "RW", True, bank.data + k,
+                            targets[0], targets[1]))
+    for k in range(bank.count):
+        out.append(Register(f"Indirect Data {bank.first + k}", bank.data + k, 1, "RW", False, 0, 0, 255))
+    return out
+
+
+def _field(table: dict[str, Any], key: str, kind: type | tuple[type, ...], where: str) -> Any:
+    if key not in table:
+        raise ModelFileError(f"{where}: missing key {key!r}")
+    value = table[key]
+    if isinstance(value, bool) and kind is not bool:
+        raise ModelFileError(f"{where}: {key} = {value!r}: must be {getattr(kind, '__name__', kind)}")
+    if not isinstance(value, kind):
+        raise ModelFileError(f"{where}: {key} = {value!r}: must be {getattr(kind, '__name__', kind)}")
+    return value
+
+
+def model_from_toml(data: dict[str, Any], file: str) -> ModelSpec:
+    """A :class:`ModelSpec` from a parsed model file (raises :class:`ModelFileError`)."""
+    for section in ("model", "motor", "control_table"):
+        if not isinstance(data.get(section), dict):
+            raise ModelFileError(f"{file}: missing table [{section}]")
+    model, motor, table = data["model"], data["motor"], data["control_table"]
+    number = _field(model, "number", int, f"{file}: [model]")
+    registers = []
+    entries = _field(table, "registers", list, f"{file}: [control_table]")
+    for i, entry in enumerate(entries):
+        where = f"{file}: [control_table] registers[{i}]"
+        if not isinstance(entry, dict):
+            raise ModelFileError(f"{where}: must be a table {{name = ..., address = ...}}")
+        unknown = set(entry) - {"name", "address", "size", "access", "initial", "range", "unit", "eeprom", "signed"}
+        if unknown:
+            raise ModelFileError(f"{where}: unknown key {sorted(unknown)[0]!r}")
+        name = _field(entry, "name", str, where)
+        where = f"{where} ({name})"
+        size = _field(entry, "size", int, where)
+        access = _field(entry, "access", str, where)
+        low, high = _field(entry, "range", list, where)
+        unit = entry.get("unit", "")
+        known_unit = not unit or unit in UNITS or unit in LABEL_UNITS
+        if size not in (1, 2, 4) or access not in ("R", "RW") or not known_unit:
+            bad = "size" if size not in (1, 2, 4) else "access" if access not in ("R", "RW") else "unit"
+            raise ModelFileError(f"{where}: {bad} = {entry.get(bad)!r} is not one this code knows "
+                                 f"(size 1, 2, 4; access R, RW; units {sorted(UNITS) + sorted(LABEL_UNITS)})")
+        initial = _field(entry, "initial", int, where)
+        if not low <= initial <= high:
+            raise ModelFileError(f"{where}: initial = {initial} is outside its range [{low}, {high}]")
+        registers.append(Register(name, _field(entry, "address", int, where), size, access,
+                                  bool(entry.get("eeprom", False)), initial, low, high, unit,
+                                  bool(entry.get("signed", False))))
+    banks = []
+    for i, bank in enumerate(table.get("indirect", [])):
+        where = f"{file}: [[control_table.indirect]] #{i + 1}"
+        banks.append(IndirectBank(*(_field(bank, key, int, where) for key in ("first", "count", "address", "data"))))
+    targets = tuple(table.get("indirect_targets", (0, 0)))
+    if banks and len(targets) != 2:
+        raise ModelFileError(f"{file}: [control_table] indirect_targets = {targets!r}: must be [first, last]")
+    for bank in banks:
+        registers += _indirect_registers(bank, (int(targets[0]), int(targets[1])))
+    rpm = _field(motor, "no_load_speed", (int, float), f"{file}: [motor]")
+    try:
+        return ModelSpec(
+            model_number=number, name=_field(model, "name", str, f"{file}: [model]"),
+            protocol=_field(model, "protocol", int, f"{file}: [model]"),
+            firmware=_field(model, "firmware", int, f"{file}: [model]"),
+            registers=tuple(registers),
+            eeprom_locked_by_torque=_field(model, "eeprom_locked_by_torque", bool, f"{file}: [model]"),
+            stall_torque=float(_field(motor, "stall_torque", (int, float), f"{file}: [motor]")),
+            no_load_speed=float(rpm) * _RPM,
+            stall_current=float(_field(motor, "stall_current", (int, float), f"{file}: [motor]")),
+            indirect=tuple(banks), source=str(model.get("source", "")),
+        )
+    except ValueError as err:  # overlapping registers
+        raise ModelFileError(f"{file}: {err}") from None
+
+
+def load_models() -> dict[int, ModelSpec]:
+    """Every model file of the package, by model number."""
+    import tomllib
+    from importlib import resources
+
+    models: dict[int, ModelSpec] = {}
+    for entry in sorted(resources.files(MODELS_PACKAGE).iterdir(), key=lambda e: e.name):
+        if not entry.name.endswith(".toml"):
+            continue
+        spec = model_from_toml(tomllib.loads(entry.read_text(encoding="utf-8")), f"models/{entry.name}")
+        if spec.model_number in models:
+            raise ModelFileError(f"models/{entry.name}: model number {spec.model_number} is also "
+                                 f"{models[spec.model_number].name}'s")
+        models[spec.model_number] = spec
+    return models
+
+
+MODELS.update(load_models())
+#: the robot's servo (2.0 firmware) and its original firmware
+MX64_P2 = MODELS[311]
+MX64_P1 = MODELS[310]

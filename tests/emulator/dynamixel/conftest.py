@@ -1,9 +1,22 @@
 from collections.abc import Iterator
+from contextlib import contextmanager
 
 import pytest
 from dynamixel_sdk import PacketHandler, PortHandler
 
 from snake_hil.emulator.dynamixel.bus import EmulatedBus
+
+
+@contextmanager
+def sdk_on(bus: EmulatedBus) -> Iterator[tuple[PortHandler, PacketHandler]]:
+    """The unmodified dynamixel-sdk opened on a running emulated chain, closed afterwards."""
+    port = PortHandler(bus.port)
+    assert port.openPort()
+    assert port.setBaudRate(bus.wiring.baud)
+    try:
+        yield port, PacketHandler(float(bus.wiring.protocol))
+    finally:
+        port.closePort()
 
 
 @pytest.fixture

@@ -1,4 +1,4 @@
-"""Fuzzing: at least 100 000 random and mutated packets never break the decoder or the chain."""
+"""Fuzzing: at least 100 000 random and mutated packets never break the decoder or a chain of mixed models."""
 
 import random
 
@@ -8,7 +8,8 @@ from hypothesis import strategies as st
 from snake_hil.emulator.dynamixel.bus import EmulatedBus
 from snake_hil.emulator.dynamixel.chain import TimingModel
 from snake_hil.wire.dynamixel.protocol import Decoder, Instruction, Packet, encode_instruction1, encode_instruction2
-from snake_hil.wire.wiring import default_wiring
+from snake_hil.wire.wiring import load_wiring
+from tests.paths import ROOT
 
 PACKETS_PER_EXAMPLE = 250
 EXAMPLES = 400  # 100 000 packets per protocol
@@ -24,7 +25,8 @@ def mutated_packets(rng: random.Random, protocol: int, count: int) -> bytes:
             out += bytes(rng.randrange(256) for _ in range(rng.randrange(1, 40)))
             continue
         params = bytes(rng.randrange(256) for _ in range(rng.randrange(0, 24)))
-        packet = bytearray(encode(rng.choice([1, 2, 3, 0xFE, rng.randrange(256)]), rng.choice(instructions), params))
+        servo = rng.choice([1, 2, 3, 0xFE, rng.randrange(1, 13), rng.randrange(256)])  # the mixed chain: IDs 1..12
+        packet = bytearray(encode(servo, rng.choice(instructions), params))
         if kind < 0.45:
             packet[rng.randrange(len(packet))] ^= 1 << rng.randrange(8)  # bit flip
         elif kind < 0.6:
@@ -60,7 +62,9 @@ def test_chain_survives_random_and_mutated_packets(seed: int, protocol: int) -> 
         assert any(device.id in r.ids for r in replies), f"servo {device.id} no longer answers"
 
 
-_buses = {p: EmulatedBus(default_wiring(4, protocol=p), timing=TimingModel(enabled=False)) for p in (1, 2)}
+#: a chain of every model of each protocol (bus/mixed_models*.toml): MX, X and AX control tables, with indirect data
+_buses = {p: EmulatedBus(load_wiring(ROOT / "bus" / name), timing=TimingModel(enabled=False))
+          for p, name in ((1, "mixed_models_p1.toml"), (2, "mixed_models.toml"))}
 _fed = {1: 0, 2: 0}
 
 

@@ -65,7 +65,7 @@ def test_error_statuses(sdk) -> None:
     assert h.write1ByteTxRx(port, 1, TORQUE, 1) == (COMM_SUCCESS, 0)
     assert h.write1ByteTxRx(port, 1, OPERATING_MODE, 1)[1] == 7  # EEPROM locked while torque on
     assert h.write4ByteTxRx(port, 1, GOAL_POSITION, 5000)[1] == 6  # beyond Max Position Limit
-    _, result, error = h.readTxRx(port, 1, 140, 20)  # past the end of the table: no parameters
+    _, result, error = h.readTxRx(port, 1, 650, 20)  # past the end of the table (661): no parameters
     assert (result, error) == (COMM_SUCCESS, 7)
 
 
