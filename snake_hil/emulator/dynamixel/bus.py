@@ -86,6 +86,12 @@ class EmulatedBus:
         self.device(servo_id).raise_hardware_error(bits)
         self.chain.servos_changed()
 
+    def set_supply(self, servo_id: int, voltage: float | None = None, temperature: float | None = None) -> None:
+        """The supply voltage [V] or internal temperature [C] of one servo (a brown-out, an overheating
+        joint): Present Input Voltage / Temperature read it, and beyond the limits a hardware error."""
+        self.device(servo_id).set_supply(voltage, temperature)
+        self.chain.servos_changed()
+
     def set_reply_filter(self, reply_filter: ReplyFilter | None) -> None:
         """Fault hook on every status packet: return changed bytes, or None to drop it."""
         self.chain.reply_filter = reply_filter

@@ -1,4 +1,5 @@
-"""One emulated MX-64: control table, instruction semantics, and the bridge to a servo in SI units.
+"""One emulated Dynamixel (any model of :data:`~snake_hil.wire.dynamixel.control_table.MODELS`; the
+MX-64 the robot has): control table, instruction semantics, and the bridge to a servo in SI units.
 
 The device answers single-servo instructions (the chain in :mod:`snake_hil.emulator.dynamixel.chain`
 coordinates broadcast and sync/bulk reads). It converts raw register values to SI for its
@@ -6,9 +7,14 @@ backend -- the plant's :class:`snake_hil.sim.servo.ServoHandle` or an :class:`Id
 the wiring's direction sign and zero offset, so Present Position reads like the real servo on the
 same joint. Modelled: access, EEPROM-lock, range, limit and length errors; Status Return Level;
 REG_WRITE/ACTION; factory reset options; reboot; clear multi-turn; operating modes (1.0 wheel
-mode from zero angle limits); Moving; Present Current/Load from the backend torque; Hardware Error
-Status with Shutdown and Alert (only REBOOT recovers); Bus Watchdog. Not modelled: indirect
-addresses, current/PWM control modes (accepted, driven as position mode), temperature, voltage.
+mode from zero angle limits); Moving; Present Current/Load from the backend torque (Present Load,
+0.1 % of stall, for models without current sensing); Hardware Error Status with Shutdown and
+Alert (only REBOOT recovers); Bus Watchdog; Indirect Address / Indirect Data (reads and writes
+through them, with the target's rules); the supply voltage and internal temperature (settable,
+with the Input Voltage and Overheating errors beyond the limits); Realtime Tick from the bus
+clock. Not modelled: current/PWM control modes (accepted, driven as position mode), Moving
+Status, heating; every model drives its backend as the MX-64 does (the motor's envelope is the
+backend's).
 
 Protocol 1.0 angle limits (modelling choice): in joint mode (not wheel mode, where both CW and
 CCW Angle Limit are 0, nor multi-turn mode, where both are 4095) a Goal Position outside
@@ -142,6 +148,9 @@ class DeviceConfig:
     fast_read: bool = False
     #: a status is sent for an instruction with a bad CRC addressed to this ID (real MX: unknown)
     reply_to_bad_crc: bool = False
+    #: the supply at the servo [V] (None: the model's rated voltage) and its internal temperature [C]
+    input_voltage: float | None = None
+    temperature: float = 30.0
 
 
 class WriteError(Exception):
@@ -186,7 +195,9 @@ class Mx64Device:
         self._fillers: dict[str, Callable[[], None]] = {
             "Present Position": self._fill_position, "Present Velocity": self._fill_velocity,
             "Present Speed": self._fill_velocity, "Present Current": self._fill_torque,
-            "Present Load": self._fill_torque, "Moving": self._fill_moving}
+            "Present Load": self._fill_torque, "Moving": self._fill_moving,
+            "Present Input Voltage": self._fill_voltage, "Present Voltage": self._fill_voltage,
+            "Present Temperature": self._fill_temperature, "Realtime Tick": self._fill_tick}
         #: writes of exactly one goal register (2.0), by (address, length): the control loop's traffic
         self._goal_writes: dict[tuple[int, int], Callable[[bytes], int]] = {}
         if self._p2:
@@ -208,6 +219,9 @@ class Mx64Device:
         self._registered: tuple[int, bytes] | None = None
         self._turn_offset = 0
         self.silent = False  # fault hook: the servo does not answer at all
+        rated = self.config.input_voltage
+        self._input_voltage = float(rated) if rated is not None else _rated_voltage(spec)
+        self._temperature = float(self.config.temperature)
         self.last_contact = 0.0
         self.watchdog_expired = False
         self._apply_mode()
@@ -315,6 +329,45 @@ class Mx64Device:
 
     def _fill_moving(self) -> None:
         self.memory.set("Moving", 1 if self.backend.moving else 0)
+
+    def _fill_voltage(self) -> None:
+        name = "Present Input Voltage" if self._p2 else "Present Voltage"
+        reg = self.spec.register(name)
+        self.memory.set(name, max(reg.minimum, min(reg.maximum, round(self.input_voltage / reg.scale))))
+
+    def _fill_temperature(self) -> None:
+        reg = self.spec.register("Present Temperature")
+        self.memory.set("Present Temperature", max(reg.minimum, min(reg.maximum, round(self.temperature))))
+
+    def _fill_tick(self) -> None:
+        """Realtime Tick: milliseconds of the bus clock at the last instruction, modulo 32768."""
+        self.memory.set("Realtime Tick", int(self.last_contact * 1000.0) % 32768)
+
+    @property
+    def input_voltage(self) -> float:
+        return self._input_voltage
+
+    @property
+    def temperature(self) -> float:
+        return self._temperature
+
+    def set_supply(self, voltage: float | None = None, temperature: float | None = None) -> None:
+        """Change the supply voltage [V] or the internal temperature [C]. Outside the Min/Max Voltage
+        Limit sets the Input Voltage error, above the Temperature Limit the Overheating error (what
+        Shutdown lists among them turns the torque off until REBOOT, as for any hardware error)."""
+        if voltage is not None:
+            self._input_voltage = float(voltage)
+        if temperature is not None:
+            self._temperature = float(temperature)
+        m = self.memory
+        low, high = ("Min Voltage Limit", "Max Voltage Limit") if self._p2 or self.spec.has("Min Voltage Limit") \
+            else (None, None)
+        if low is not None and high is not None:
+            scale = self.spec.scale(low)
+            if not m.get(low) * scale - 1e-9 <= self._input_voltage <= m.get(high) * scale + 1e-9:
+                self.raise_hardware_error(HW_VOLTAGE)
+        if self._temperature > m.get("Temperature Limit"):
+            self.raise_hardware_error(HW_OVERHEAT)
 
     def read(self, address: int, length: int) -> tuple[int, bytes]:
         """(error, data) of a READ; past the end of the table: Access Error and no data. An
@@ -677,6 +730,7 @@ class Mx64Device:
             self._registered = None
             self.backend.set_torque(False)
             self._single_turn()
+            self.set_supply()  # a supply still out of its limits is an error again at boot
             return 0, b""
         if p2 and instruction == Instruction.CLEAR:
             if params != CLEAR_MULTI_TURN:
@@ -696,19 +750,29 @@ class Mx64Device:
 
 
 #: the registers :meth:`Mx64Device.refresh` fills from the backend, per protocol
-_PRESENT = {2: ("Present Position", "Present Velocity", ("Present Current", "Present Load"), "Moving"),
-            1: ("Present Position", "Present Speed", ("Present Load",), "Moving")}
+_PRESENT = {2: ("Present Position", "Present Velocity", ("Present Current", "Present Load"), "Moving",
+                ("Present Input Voltage",), ("Present Temperature",), ("Realtime Tick", None)),
+            1: ("Present Position", "Present Speed", ("Present Load",), "Moving", ("Present Voltage",),
+                ("Present Temperature",), ("Realtime Tick", None))}
 
 
 def _present_registers(spec: ModelSpec) -> tuple[tuple[str, int, int], ...]:
     """(name, first byte, end) of every present-state register of the model (of the torque ones,
     the first the model has: a model without current sensing reports Present Load)."""
     regs = []
-    for name in _PRESENT[spec.protocol]:
-        if isinstance(name, tuple):
-            name = next(choice for choice in name if spec.has(choice))
-        regs.append(spec.register(name))
+    for entry in _PRESENT[spec.protocol]:
+        choices: tuple[str | None, ...] = entry if isinstance(entry, tuple) else (entry,)
+        name = next(choice for choice in choices if choice is None or spec.has(choice))  # None: it may have none
+        if name is not None:
+            regs.append(spec.register(name))
     return tuple((reg.name, reg.address, reg.end) for reg in regs)
+
+
+def _rated_voltage(spec: ModelSpec) -> float:
+    """The model's supply as its Present (Input) Voltage initial value says (the rated voltage)."""
+    name = "Present Input Voltage" if spec.has("Present Input Voltage") else "Present Voltage"
+    reg = spec.register(name)
+    return reg.default * reg.scale
 
 
 def _byte_address(spec: ModelSpec, name: str) -> int:

@@ -118,3 +118,18 @@ def test_scan_prints_each_models_name_and_firmware(capsys) -> None:
     assert "12 servo(s)" in printed
     for name in ("MX-28(2.0)", "XM430-W350", "XL330-M288", "XH540-W270"):
         assert name in printed
+
+
+def test_the_robot_runs_on_x_series_servos(tmp_path: Path) -> None:
+    """bus/xm430_n6.toml: the n = 6 robot on XM430-W350s; the chain client takes every address from
+    their table, and a lockstep run behind the real SDK packet code completes."""
+    from snake_hil.modes.lockstep import run_lockstep
+    from snake_hil.scenario import load_scenario
+
+    wiring = load_wiring(ROOT / "bus" / "xm430_n6.toml")
+    assert {MODELS[s.model].name for s in wiring.servos} == {"XM430-W350"}
+    scenario = load_scenario(ROOT / "scenarios" / "paper_n6_case1.toml").with_duration(4.0)
+    result = run_lockstep(scenario, tmp_path, wiring)
+    assert result.summary["completed"], result.summary["stop_detail"]
+    assert result.summary["bus_read_failures"] == 0
+    assert max(result.summary["max_f"]) < 0.02  # the paper's Case 1 in its first 4 s
