@@ -220,11 +220,12 @@ class Mx64Device:
         self._turn_offset = 0
         self.silent = False  # fault hook: the servo does not answer at all
         rated = self.config.input_voltage
-        self._input_voltage = float(rated) if rated is not None else _rated_voltage(spec)
+        self._input_voltage = float(rated) if rated is not None else spec.rated_voltage
         self._temperature = float(self.config.temperature)
         self.last_contact = 0.0
         self.watchdog_expired = False
         self._apply_mode()
+        self.set_supply()  # a supply configured out of its limits is an error from the start
 
     # --- identity ----------------------------------------------------------------------------
     @property
@@ -263,7 +264,7 @@ class Mx64Device:
         sender = self.memory.data[self._id_at] if servo_id is None else servo_id
         if self._p2:
             return encode_status2(sender, error | (ALERT if self.memory.data[self._hw_error_at] else 0), params)
-        return encode_status1(sender, error | (P1_OVERLOAD if self._p1_hw_error else 0), params)
+        return encode_status1(sender, error | self._p1_hw_error, params)  # 1.0: the error's own bit
 
     def answers(self, instruction: int) -> bool:
         """Status Return Level: 0 = PING only, 1 = PING and reads, 2 = everything."""
@@ -359,14 +360,18 @@ class Mx64Device:
             self._input_voltage = float(voltage)
         if temperature is not None:
             self._temperature = float(temperature)
-        m = self.memory
-        low, high = ("Min Voltage Limit", "Max Voltage Limit") if self._p2 or self.spec.has("Min Voltage Limit") \
-            else (None, None)
-        if low is not None and high is not None:
-            scale = self.spec.scale(low)
-            if not m.get(low) * scale - 1e-9 <= self._input_voltage <= m.get(high) * scale + 1e-9:
-                self.raise_hardware_error(HW_VOLTAGE)
-        if self._temperature > m.get("Temperature Limit"):
+        m, spec = self.memory, self.spec
+        bad_voltage = False
+        if spec.has("Min Voltage Limit") and spec.has("Max Voltage Limit"):
+            scale = spec.scale("Min Voltage Limit")
+            low, high = m.get("Min Voltage Limit") * scale, m.get("Max Voltage Limit") * scale
+            bad_voltage = not low - 1e-9 <= self._input_voltage <= high + 1e-9
+        too_hot = self._temperature > m.get("Temperature Limit")
+        if not self._p2:  # 1.0 has no REBOOT: its error bits follow the conditions
+            self._p1_hw_error &= ~(HW_VOLTAGE | HW_OVERHEAT)
+        if bad_voltage:
+            self.raise_hardware_error(HW_VOLTAGE)
+        if too_hot:
             self.raise_hardware_error(HW_OVERHEAT)
 
     def read(self, address: int, length: int) -> tuple[int, bytes]:
@@ -486,22 +491,51 @@ class Mx64Device:
         return 0
 
     def _write_indirect(self, address: int, data: bytes) -> int:
-        """A WRITE that includes Indirect Data bytes: each goes to the byte its Indirect Address points
-        at, and the bytes so written must make whole registers there, which obey their own rules
-        (access, EEPROM lock, range, limits) -- as the e-Manual says, the Indirect Data "inherits" the
-        target's properties. Bytes of the write that are not Indirect Data must be whole registers
-        too. All is checked before anything is written."""
+        """A WRITE that includes Indirect Data bytes (see :meth:`_indirect_plan`); 0 or the error."""
+        try:
+            covered, plain = self._indirect_plan(address, data)
+        except WriteError as err:
+            return self._error(err.code)
+        memory = self.memory
+        for where, value in plain:
+            memory.data[where] = value
+        for reg, value in covered:
+            memory.set(reg.name, value)
+        for reg, _ in covered:
+            self._apply(reg.name)
+        return 0
+
+    def _indirect_plan(self, address: int, data: bytes) -> tuple[list[tuple[Register, int]], list[tuple[int, int]]]:
+        """What a write that includes Indirect Data bytes does -- (registers and values, plain bytes) --
+        or raise WriteError; nothing is written. Each Indirect Data byte goes to the byte its Indirect
+        Address points at, and the bytes so written must make whole registers there, which obey
+        their own rules (access, EEPROM lock, range, limits): as the e-Manual says, the Indirect Data
+        "inherits" the target's properties. A target that is itself an Indirect Data byte (each
+        points at itself until mapped) is a plain byte, stored and read as it is. The write's other
+        bytes must be whole registers too; one that rewrites an Indirect Address, or a byte also
+        written through Indirect Data, in the same packet is refused (Access Error): which would
+        win is not documented."""
         targets = dict(self._indirect_targets(address, len(data)))
+        pointers = set(self.spec.indirect_data.values())
         writes: dict[int, int] = {}  # target address -> byte
+        plain: list[tuple[int, int]] = []  # Indirect Data bytes as targets: stored as they are
         direct: list[tuple[int, int]] = []  # (address, byte) of the write's own, non-indirect bytes
         for offset, value in enumerate(data):
             if offset in targets:
                 target = targets[offset]
-                if self.spec.indirect_span(target, 1) or target in writes:
-                    return self._error(ACCESS_ERROR)  # an Indirect Address pointing at Indirect Data, or twice
-                writes[target] = value
+                if target in writes or any(t == target for t, _ in plain):
+                    raise WriteError(ACCESS_ERROR)  # two Indirect Data bytes on one target
+                if self.spec.indirect_span(target, 1):
+                    plain.append((target, value))
+                else:
+                    writes[target] = value
             else:
-                direct.append((address + offset, value))
+                where = address + offset
+                if any(p <= where < p + 2 for p in pointers) or where in writes:
+                    raise WriteError(ACCESS_ERROR)
+                direct.append((where, value))
+        if any(where in writes for where, _ in direct):
+            raise WriteError(ACCESS_ERROR)
         runs: list[tuple[int, bytes]] = []
         for pairs in (sorted(writes.items()), direct):  # consecutive addresses make one run
             start: int | None = None
@@ -516,17 +550,9 @@ class Mx64Device:
             if start is not None:
                 runs.append((start, bytes(chunk)))
         covered: list[tuple[Register, int]] = []
-        try:
-            for run_start, run in runs:
-                covered += self._registers_in(run_start, run)
-        except WriteError as err:
-            return self._error(err.code)
-        memory = self.memory
-        for reg, value in covered:
-            memory.set(reg.name, value)
-        for reg, _ in covered:
-            self._apply(reg.name)
-        return 0
+        for run_start, run in runs:
+            covered += self._registers_in(run_start, run)
+        return covered, plain
 
     def _write_goal_position(self, data: bytes) -> int:
         """:meth:`write` of Goal Position alone (2.0): the same checks, in the same order."""
@@ -633,6 +659,8 @@ class Mx64Device:
         or Torque Enable)."""
         if not self._p2:
             return False
+        if self._touches_indirect(address, length):  # its targets may be (conservatively: yes)
+            return True
         end = address + length
         return address <= self._torque_at < end or address <= self._watchdog_at < end
 
@@ -695,8 +723,11 @@ class Mx64Device:
             data = params[head:]
             if instruction == Instruction.WRITE:
                 return self.write(address, data), b""
-            try:
-                self._registers_in(address, data)
+            try:  # checked at registration, through Indirect Data too (ACTION resolves the pointers again)
+                if self._touches_indirect(address, len(data)):
+                    self._indirect_plan(address, data)
+                else:
+                    self._registers_in(address, data)
             except WriteError as err:
                 return self._error(err.code), b""
             self._registered = (address, data)
@@ -766,13 +797,6 @@ def _present_registers(spec: ModelSpec) -> tuple[tuple[str, int, int], ...]:
         if name is not None:
             regs.append(spec.register(name))
     return tuple((reg.name, reg.address, reg.end) for reg in regs)
-
-
-def _rated_voltage(spec: ModelSpec) -> float:
-    """The model's supply as its Present (Input) Voltage initial value says (the rated voltage)."""
-    name = "Present Input Voltage" if spec.has("Present Input Voltage") else "Present Voltage"
-    reg = spec.register(name)
-    return reg.default * reg.scale
 
 
 def _byte_address(spec: ModelSpec, name: str) -> int:

@@ -132,6 +132,8 @@ class ModelSpec:
     stall_torque: float = 6.0
     no_load_speed: float = 63.0 * _RPM
     stall_current: float = 4.1
+    #: the supply the motor figures are given at [V]
+    rated_voltage: float = 12.0
     #: the Indirect Address / Indirect Data banks (Protocol 2.0 firmware)
     indirect: tuple[IndirectBank, ...] = ()
     #: where its facts come from (the e-Manual page)
@@ -308,62 +310,111 @@ def _field(table: dict[str, Any], key: str, kind: type | tuple[type, ...], where
     return value
 
 
+_MODEL_KEYS = {"number", "name", "protocol", "firmware", "eeprom_locked_by_torque", "source"}
+_MOTOR_KEYS = {"rated_voltage", "stall_torque", "stall_current", "no_load_speed", "resolution", "gear_ratio"}
+_REGISTER_KEYS = {"name", "address", "size", "access", "initial", "range", "unit", "eeprom", "signed"}
+_BANK_KEYS = ("first", "count", "address", "data")
+
+
+def _no_unknown(table: dict[str, Any], known: set[str] | tuple[str, ...], where: str) -> None:
+    unknown = sorted(set(table) - set(known))
+    if unknown:
+        raise ModelFileError(f"{where}: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
+
+
+def _register_entry(entry: Any, where: str) -> Register:
+    if not isinstance(entry, dict):
+        raise ModelFileError(f"{where}: must be a table {{name = ..., address = ...}}")
+    _no_unknown(entry, _REGISTER_KEYS, where)
+    name = _field(entry, "name", str, where)
+    where = f"{where} ({name})"
+    address = _field(entry, "address", int, where)
+    size = _field(entry, "size", int, where)
+    access = _field(entry, "access", str, where)
+    unit = entry.get("unit", "")
+    known_unit = isinstance(unit, str) and (not unit or unit in UNITS or unit in LABEL_UNITS)
+    if address < 0 or size not in (1, 2, 4) or access not in ("R", "RW") or not known_unit:
+        bad = ("address" if address < 0 else "size" if size not in (1, 2, 4)
+               else "access" if access not in ("R", "RW") else "unit")
+        raise ModelFileError(f"{where}: {bad} = {entry.get(bad)!r} is not one this code knows (address >= 0; "
+                             f"size 1, 2, 4; access R, RW; units {sorted(UNITS) + sorted(LABEL_UNITS)})")
+    flags = {key: entry.get(key, False) for key in ("eeprom", "signed")}
+    for key, value in flags.items():
+        if not isinstance(value, bool):
+            raise ModelFileError(f"{where}: {key} = {value!r}: must be true or false")
+    bounds = _field(entry, "range", list, where)
+    if len(bounds) != 2 or not all(isinstance(v, int) and not isinstance(v, bool) for v in bounds):
+        raise ModelFileError(f"{where}: range = {bounds!r}: must be [min, max], integers")
+    low, high = bounds
+    span = (-(1 << (8 * size - 1)), (1 << (8 * size - 1)) - 1) if flags["signed"] else (0, (1 << (8 * size)) - 1)
+    if not span[0] <= low <= high <= span[1]:
+        raise ModelFileError(f"{where}: range = {bounds!r}: must be min <= max within what {size} "
+                             f"{'signed' if flags['signed'] else 'unsigned'} byte(s) hold {list(span)}")
+    initial = _field(entry, "initial", int, where)
+    if not low <= initial <= high:
+        raise ModelFileError(f"{where}: initial = {initial} is outside its range [{low}, {high}]")
+    return Register(name, address, size, access, flags["eeprom"], initial, low, high, unit, flags["signed"])
+
+
 def model_from_toml(data: dict[str, Any], file: str) -> ModelSpec:
     """A :class:`ModelSpec` from a parsed model file (raises :class:`ModelFileError`)."""
     for section in ("model", "motor", "control_table"):
         if not isinstance(data.get(section), dict):
             raise ModelFileError(f"{file}: missing table [{section}]")
+    _no_unknown(data, {"model", "motor", "control_table"}, file)
     model, motor, table = data["model"], data["motor"], data["control_table"]
+    _no_unknown(model, _MODEL_KEYS, f"{file}: [model]")
+    _no_unknown(motor, _MOTOR_KEYS, f"{file}: [motor]")
+    _no_unknown(table, {"registers", "indirect", "indirect_targets"}, f"{file}: [control_table]")
     number = _field(model, "number", int, f"{file}: [model]")
-    registers = []
+    protocol = _field(model, "protocol", int, f"{file}: [model]")
+    firmware = _field(model, "firmware", int, f"{file}: [model]")
+    if protocol not in (1, 2):
+        raise ModelFileError(f"{file}: [model] protocol = {protocol}: must be 1 or 2")
     entries = _field(table, "registers", list, f"{file}: [control_table]")
-    for i, entry in enumerate(entries):
-        where = f"{file}: [control_table] registers[{i}]"
-        if not isinstance(entry, dict):
-            raise ModelFileError(f"{where}: must be a table {{name = ..., address = ...}}")
-        unknown = set(entry) - {"name", "address", "size", "access", "initial", "range", "unit", "eeprom", "signed"}
-        if unknown:
-            raise ModelFileError(f"{where}: unknown key {sorted(unknown)[0]!r}")
-        name = _field(entry, "name", str, where)
-        where = f"{where} ({name})"
-        size = _field(entry, "size", int, where)
-        access = _field(entry, "access", str, where)
-        low, high = _field(entry, "range", list, where)
-        unit = entry.get("unit", "")
-        known_unit = not unit or unit in UNITS or unit in LABEL_UNITS
-        if size not in (1, 2, 4) or access not in ("R", "RW") or not known_unit:
-            bad = "size" if size not in (1, 2, 4) else "access" if access not in ("R", "RW") else "unit"
-            raise ModelFileError(f"{where}: {bad} = {entry.get(bad)!r} is not one this code knows "
-                                 f"(size 1, 2, 4; access R, RW; units {sorted(UNITS) + sorted(LABEL_UNITS)})")
-        initial = _field(entry, "initial", int, where)
-        if not low <= initial <= high:
-            raise ModelFileError(f"{where}: initial = {initial} is outside its range [{low}, {high}]")
-        registers.append(Register(name, _field(entry, "address", int, where), size, access,
-                                  bool(entry.get("eeprom", False)), initial, low, high, unit,
-                                  bool(entry.get("signed", False))))
+    registers = [_register_entry(entry, f"{file}: [control_table] registers[{i}]") for i, entry in enumerate(entries)]
+    names = [reg.name for reg in registers]
+    doubled = sorted({name for name in names if names.count(name) > 1})
+    if doubled:
+        raise ModelFileError(f"{file}: [control_table] register {doubled[0]!r} is declared twice")
+    by_name = {reg.name: reg for reg in registers}
+    for key, value in (("Model Number", number), ("Firmware Version", firmware)):
+        if key in by_name and by_name[key].default != value:
+            raise ModelFileError(f"{file}: [control_table] {key} initial = {by_name[key].default} but [model] says "
+                                 f"{value}")
     banks = []
     for i, bank in enumerate(table.get("indirect", [])):
         where = f"{file}: [[control_table.indirect]] #{i + 1}"
-        banks.append(IndirectBank(*(_field(bank, key, int, where) for key in ("first", "count", "address", "data"))))
-    targets = tuple(table.get("indirect_targets", (0, 0)))
-    if banks and len(targets) != 2:
-        raise ModelFileError(f"{file}: [control_table] indirect_targets = {targets!r}: must be [first, last]")
-    for bank in banks:
-        registers += _indirect_registers(bank, (int(targets[0]), int(targets[1])))
+        if not isinstance(bank, dict):
+            raise ModelFileError(f"{where}: must be a table")
+        _no_unknown(bank, _BANK_KEYS, where)
+        banks.append(IndirectBank(*(_field(bank, key, int, where) for key in _BANK_KEYS)))
+        if banks[-1].count < 1 or banks[-1].first < 1:
+            raise ModelFileError(f"{where}: first and count must be >= 1")
+    if banks:
+        if protocol != 2:
+            raise ModelFileError(f"{file}: [[control_table.indirect]]: indirect addressing is Protocol 2.0 firmware's")
+        targets = table.get("indirect_targets")
+        end = max(reg.end for reg in registers + [r for b in banks for r in _indirect_registers(b, (0, 0))])
+        if (not isinstance(targets, list) or len(targets) != 2 or not all(isinstance(v, int) for v in targets)
+                or not 0 <= targets[0] <= targets[1] < end):
+            raise ModelFileError(f"{file}: [control_table] indirect_targets = {targets!r}: the banks need "
+                                 f"[first, last], the RAM addresses an Indirect Address may hold (within 0..{end - 1})")
+        for bank in banks:
+            registers += _indirect_registers(bank, (int(targets[0]), int(targets[1])))
     rpm = _field(motor, "no_load_speed", (int, float), f"{file}: [motor]")
     try:
         return ModelSpec(
             model_number=number, name=_field(model, "name", str, f"{file}: [model]"),
-            protocol=_field(model, "protocol", int, f"{file}: [model]"),
-            firmware=_field(model, "firmware", int, f"{file}: [model]"),
-            registers=tuple(registers),
+            protocol=protocol, firmware=firmware, registers=tuple(registers),
             eeprom_locked_by_torque=_field(model, "eeprom_locked_by_torque", bool, f"{file}: [model]"),
             stall_torque=float(_field(motor, "stall_torque", (int, float), f"{file}: [motor]")),
             no_load_speed=float(rpm) * _RPM,
             stall_current=float(_field(motor, "stall_current", (int, float), f"{file}: [motor]")),
+            rated_voltage=float(_field(motor, "rated_voltage", (int, float), f"{file}: [motor]")),
             indirect=tuple(banks), source=str(model.get("source", "")),
         )
-    except ValueError as err:  # overlapping registers
+    except (ValueError, OverflowError) as err:  # overlapping registers, a bank over a register
         raise ModelFileError(f"{file}: {err}") from None
 
 

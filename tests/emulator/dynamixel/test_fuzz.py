@@ -26,7 +26,12 @@ def mutated_packets(rng: random.Random, protocol: int, count: int) -> bytes:
             continue
         params = bytes(rng.randrange(256) for _ in range(rng.randrange(0, 24)))
         servo = rng.choice([1, 2, 3, 0xFE, rng.randrange(1, 13), rng.randrange(256)])  # the mixed chain: IDs 1..12
-        packet = bytearray(encode(servo, rng.choice(instructions), params))
+        instruction = rng.choice(instructions)
+        if protocol == 2 and kind > 0.9:  # clean reads and writes around the (mapped) indirect area
+            instruction = rng.choice([Instruction.READ, Instruction.WRITE, Instruction.REG_WRITE])
+            address = rng.randrange(160, 240)
+            params = bytes([address & 0xFF, address >> 8]) + params[: rng.randrange(1, 9)]
+        packet = bytearray(encode(servo, instruction, params))
         if kind < 0.45:
             packet[rng.randrange(len(packet))] ^= 1 << rng.randrange(8)  # bit flip
         elif kind < 0.6:
@@ -65,6 +70,9 @@ def test_chain_survives_random_and_mutated_packets(seed: int, protocol: int) -> 
 #: a chain of every model of each protocol (bus/mixed_models*.toml): MX, X and AX control tables, with indirect data
 _buses = {p: EmulatedBus(load_wiring(ROOT / "bus" / name), timing=TimingModel(enabled=False))
           for p, name in ((1, "mixed_models_p1.toml"), (2, "mixed_models.toml"))}
+for _device in _buses[2].devices:  # Indirect Data 1..4 -> Goal Position, 5 -> LED, 6..9 -> Present Position
+    for _k, _target in enumerate((116, 117, 118, 119, 65, 132, 133, 134, 135)):
+        assert _device.write(_device.spec.address(f"Indirect Address {_k + 1}"), _target.to_bytes(2, "little")) == 0
 _fed = {1: 0, 2: 0}
 
 

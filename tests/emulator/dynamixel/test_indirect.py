@@ -9,6 +9,8 @@ mapped. Indirect addresses are EEPROM: written only with the torque off.
 
 from __future__ import annotations
 
+import time
+
 import pytest
 from dynamixel_sdk import COMM_SUCCESS, GroupSyncRead, GroupSyncWrite
 
@@ -20,7 +22,7 @@ pytestmark = pytest.mark.snake_hil_bus(n=6, protocol=2, timing=False)
 TORQUE, LED, GOAL_POSITION, PRESENT_POSITION, MODEL = 64, 65, 116, 132, 0
 INDIRECT_ADDRESS_1, INDIRECT_DATA_1 = 168, 224
 INDIRECT_ADDRESS_29, INDIRECT_DATA_29 = 578, 634
-DATA_RANGE, DATA_LENGTH, ACCESS = 4, 5, 7  # Protocol 2.0 status error numbers
+DATA_RANGE, DATA_LENGTH, DATA_LIMIT, ACCESS = 4, 5, 6, 7  # Protocol 2.0 status error numbers
 
 
 def map_bytes(port, h, servo: int, first: int, target: int, size: int) -> None:
@@ -116,7 +118,7 @@ def test_indirect_data_inherits_the_targets_rules(sdk) -> None:
     assert h.read4ByteTxRx(port, 1, GOAL_POSITION)[2] == 0
     # the target's range: Goal Position out of the position limits (position mode) -> Data Limit
     map_bytes(port, h, 1, 12, GOAL_POSITION, 4)
-    assert h.write4ByteTxRx(port, 1, INDIRECT_DATA_1 + 11, 5000)[1] != 0
+    assert h.write4ByteTxRx(port, 1, INDIRECT_DATA_1 + 11, 5000) == (COMM_SUCCESS, DATA_LIMIT)
 
 
 def test_indirect_addresses_are_locked_while_the_torque_is_on(sdk) -> None:
@@ -128,3 +130,41 @@ def test_indirect_addresses_are_locked_while_the_torque_is_on(sdk) -> None:
     assert h.write2ByteTxRx(port, 4, INDIRECT_ADDRESS_1, LED) == (COMM_SUCCESS, 0)
     assert h.write1ByteTxRx(port, 4, INDIRECT_DATA_1, 1) == (COMM_SUCCESS, 0)
     assert h.read1ByteTxRx(port, 4, LED) == (1, COMM_SUCCESS, 0)
+
+
+def test_unmapped_indirect_data_is_a_plain_byte(sdk) -> None:
+    """Each Indirect Data byte points at itself until mapped: it stores what is written (RW 0..255)."""
+    port, h, _ = sdk
+    assert h.write1ByteTxRx(port, 5, INDIRECT_DATA_1, 7) == (COMM_SUCCESS, 0)
+    assert h.read1ByteTxRx(port, 5, INDIRECT_DATA_1) == (7, COMM_SUCCESS, 0)
+
+
+def test_reg_write_through_indirect_data_is_checked_at_registration(sdk) -> None:
+    port, h, bus = sdk
+    map_bytes(port, h, 1, 1, PRESENT_POSITION, 4)  # a read-only target
+    result, error = h.regWriteTxRx(port, 1, INDIRECT_DATA_1, 4, [1, 0, 0, 0])
+    assert (result, error) == (COMM_SUCCESS, ACCESS)  # refused now, as a direct REG_WRITE would be
+    map_bytes(port, h, 1, 5, LED, 1)
+    assert h.regWriteTxRx(port, 1, INDIRECT_DATA_1 + 4, 1, [1]) == (COMM_SUCCESS, 0)
+    assert bus.read_register(1, "LED") == 0  # registered, not applied
+    assert h.action(port, 1) == COMM_SUCCESS  # the SDK does not read ACTION's status: look inside
+    time.sleep(0.05)
+    assert bus.read_register(1, "LED") == 1
+
+
+def test_a_packet_that_remaps_and_writes_through_the_same_pointer_is_refused(sdk) -> None:
+    """Indirect Address 28 (222..223) and Indirect Data 1 (224) in one write: which applies first is not
+    documented, so the servo refuses it (Access Error) and changes nothing."""
+    port, h, _ = sdk
+    assert h.writeTxRx(port, 2, 222, 3, [LED, 0, 1]) == (COMM_SUCCESS, ACCESS)
+    assert h.read2ByteTxRx(port, 2, 222) == (251, COMM_SUCCESS, 0)
+    assert h.read1ByteTxRx(port, 2, LED)[0] == 0
+
+
+def test_indirect_writes_count_for_the_bus_watchdog(sdk) -> None:
+    """The chain re-arms a servo's watchdog on writes that may reach Bus Watchdog or Torque Enable:
+    through Indirect Data they may, whatever the pointers say."""
+    _, _, bus = sdk
+    device = bus.device(1)
+    assert device.touches_watchdog(INDIRECT_DATA_1, 4)
+    assert not device.touches_watchdog(GOAL_POSITION, 4)

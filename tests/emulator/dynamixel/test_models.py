@@ -60,6 +60,27 @@ def test_a_bad_model_file_is_refused_naming_the_file_and_the_register(tmp_path: 
     data["control_table"]["registers"][5]["unit"] = "3 furlongs"
     with pytest.raises(ModelFileError, match="unit = '3 furlongs'"):
         model_from_toml(data, "x.toml")
+    del data["control_table"]["registers"][5]["unit"]
+
+    def refused(change, message: str) -> None:
+        import copy
+
+        broken = copy.deepcopy(data)
+        change(broken)
+        with pytest.raises(ModelFileError, match=message):
+            model_from_toml(broken, "x.toml")
+
+    registers = "control_table", "registers"
+    refused(lambda d: d[registers[0]][registers[1]].append(dict(d[registers[0]][registers[1]][3], address=300)),
+            "register 'ID' is declared twice")
+    refused(lambda d: d[registers[0]][registers[1]][3].update(initial=300, range=[0, 300]),
+            r"range = \[0, 300\]: must be min <= max within what 1 unsigned byte")
+    refused(lambda d: d["model"].update(number=999), "Model Number initial = 311 but \\[model\\] says 999")
+    refused(lambda d: d["model"].update(protocol=1), "Protocol 2.0 firmware's")
+    refused(lambda d: d["control_table"].pop("indirect_targets"), "indirect_targets = None")
+    refused(lambda d: d["control_table"]["indirect"][0].update(count=0), "first and count must be >= 1")
+    refused(lambda d: d["motor"].update(torque=1.0), "unknown key 'torque'")
+    refused(lambda d: d[registers[0]][registers[1]][3].update(eeprom="no"), "eeprom = 'no': must be true or false")
 
 
 @pytest.fixture(params=[MIXED, MIXED_P1], ids=["protocol2", "protocol1"])
@@ -81,7 +102,7 @@ def test_a_mixed_chain_answers_with_each_models_number_firmware_and_table(mixed_
         assert read(port, servo.id, position.address) == (servo.zero_offset, COMM_SUCCESS, 0), spec.name
         voltage = spec.register("Present Input Voltage" if spec.protocol == 2 else "Present Voltage")
         read = h.read2ByteTxRx if voltage.size == 2 else h.read1ByteTxRx
-        assert read(port, servo.id, voltage.address)[0] == voltage.default  # plausible: its rated voltage
+        assert read(port, servo.id, voltage.address)[0] == round(spec.rated_voltage * 10)  # [motor] rated_voltage
     if bus.wiring.protocol == 2:
         found, result = h.broadcastPing(port)
         assert result == COMM_SUCCESS

@@ -65,3 +65,21 @@ def test_realtime_tick_counts_milliseconds(sdk) -> None:
     second = h.read2ByteTxRx(port, 1, REALTIME_TICK)[0]
     elapsed = (second - first) % 32768
     assert 150 <= elapsed <= 1000  # 200 ms of the bus clock (a loaded machine answers late, never early)
+
+
+def test_protocol_1_servos_report_their_own_error_bits_and_clear_them() -> None:
+    """Protocol 1.0 (AX-12A, no REBOOT): the status error byte carries Input Voltage (0x01) while the
+    supply is out of its limits, and loses it when the supply is back."""
+    from snake_hil.emulator.dynamixel.bus import EmulatedBus
+    from snake_hil.emulator.dynamixel.chain import TimingModel
+    from snake_hil.wire.wiring import load_wiring
+    from tests.emulator.dynamixel.conftest import sdk_on
+    from tests.paths import ROOT
+
+    with EmulatedBus(load_wiring(ROOT / "bus" / "mixed_models_p1.toml"), timing=TimingModel(enabled=False)) as bus, \
+            sdk_on(bus) as (port, h):
+        assert h.read1ByteTxRx(port, 1, 42) == (120, COMM_SUCCESS, 0)  # AX-12A Present Voltage, 12 V
+        bus.set_supply(1, voltage=4.0)  # below its Min Voltage Limit
+        assert h.read1ByteTxRx(port, 1, 42) == (40, COMM_SUCCESS, 0x01)
+        bus.set_supply(1, voltage=11.0)
+        assert h.read1ByteTxRx(port, 1, 42) == (110, COMM_SUCCESS, 0)
