@@ -12,9 +12,9 @@ mode from zero angle limits); Moving; Present Current/Load from the backend torq
 Alert (only REBOOT recovers); Bus Watchdog; Indirect Address / Indirect Data (reads and writes
 through them, with the target's rules); the supply voltage and internal temperature (settable,
 with the Input Voltage and Overheating errors beyond the limits); Realtime Tick from the bus
-clock. Not modelled: current/PWM control modes (accepted, driven as position mode), Moving
-Status, heating; every model drives its backend as the MX-64 does (the motor's envelope is the
-backend's).
+clock; Moving Status (profile type, Profile Ongoing, In-Position). Not modelled: current/PWM
+control modes (accepted, driven as position mode), Following Error, heating; every model drives
+its backend as the MX-64 does (the motor's envelope is the backend's).
 
 Protocol 1.0 angle limits (modelling choice): in joint mode (not wheel mode, where both CW and
 CCW Angle Limit are 0, nor multi-turn mode, where both are 4095) a Goal Position outside
@@ -48,6 +48,8 @@ ALERT = 0x80
 P1_ANGLE_LIMIT, P1_RANGE, P1_CHECKSUM, P1_OVERLOAD, P1_INSTRUCTION = 0x02, 0x08, 0x10, 0x20, 0x40
 # Hardware Error Status bits (2.0)
 HW_VOLTAGE, HW_OVERHEAT, HW_ENCODER, HW_SHOCK, HW_OVERLOAD = 0x01, 0x04, 0x08, 0x10, 0x20
+#: Moving Status's In-Position: within this many pulses of Goal Position, at rest (a modelling choice)
+IN_POSITION_PULSES = 2
 _READS = frozenset((Instruction.READ, Instruction.SYNC_READ, Instruction.BULK_READ))
 CLEAR_MULTI_TURN = bytes([0x01, 0x44, 0x58, 0x4C, 0x22])
 
@@ -197,7 +199,8 @@ class Mx64Device:
             "Present Speed": self._fill_velocity, "Present Current": self._fill_torque,
             "Present Load": self._fill_torque, "Moving": self._fill_moving,
             "Present Input Voltage": self._fill_voltage, "Present Voltage": self._fill_voltage,
-            "Present Temperature": self._fill_temperature, "Realtime Tick": self._fill_tick}
+            "Present Temperature": self._fill_temperature, "Realtime Tick": self._fill_tick,
+            "Moving Status": self._fill_moving_status}
         #: writes of exactly one goal register (2.0), by (address, length): the control loop's traffic
         self._goal_writes: dict[tuple[int, int], Callable[[bytes], int]] = {}
         if self._p2:
@@ -330,6 +333,31 @@ class Mx64Device:
 
     def _fill_moving(self) -> None:
         self.memory.set("Moving", 1 if self.backend.moving else 0)
+
+    def _fill_moving_status(self) -> None:
+        """Moving Status (2.0): the profile type (bits 4-5: none, rectangular, triangular or trapezoidal,
+        from Profile Velocity / Acceleration and the distance still to go), Profile Ongoing (bit 1:
+        the backend moving towards a Goal Position) and, in the position modes, In-Position (bit 0:
+        not moving and within ``IN_POSITION_PULSES`` of the goal; the e-Manual gives no threshold,
+        this is a modelling choice). Following Error (bit 3) is not modelled."""
+        m = self.memory
+        velocity, acceleration = m.get("Profile Velocity"), m.get("Profile Acceleration")
+        self._fill_position()
+        to_go = abs(m.get("Goal Position") - m.get("Present Position"))
+        position_mode = m.data[self._mode_at] in (3, 4, 5)
+        if velocity == 0:
+            profile = 0x00
+        elif acceleration == 0:
+            profile = 0x10
+        else:  # triangular when speeding up and slowing down would take more than the distance left
+            v = velocity * self.spec.scale("Profile Velocity")
+            a = acceleration * self.spec.scale("Profile Acceleration")
+            profile = 0x20 if v * v / a > to_go * self._position_unit else 0x30
+        moving = bool(self.backend.moving)
+        status = profile | (0x02 if moving and position_mode else 0)
+        if position_mode and not moving and to_go <= IN_POSITION_PULSES:
+            status |= 0x01
+        m.set("Moving Status", status)
 
     def _fill_voltage(self) -> None:
         name = "Present Input Voltage" if self._p2 else "Present Voltage"
@@ -782,7 +810,8 @@ class Mx64Device:
 
 #: the registers :meth:`Mx64Device.refresh` fills from the backend, per protocol
 _PRESENT = {2: ("Present Position", "Present Velocity", ("Present Current", "Present Load"), "Moving",
-                ("Present Input Voltage",), ("Present Temperature",), ("Realtime Tick", None)),
+                ("Present Input Voltage",), ("Present Temperature",), ("Realtime Tick", None),
+                ("Moving Status", None)),
             1: ("Present Position", "Present Speed", ("Present Load",), "Moving", ("Present Voltage",),
                 ("Present Temperature",), ("Realtime Tick", None))}
 

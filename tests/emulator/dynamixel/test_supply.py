@@ -83,3 +83,30 @@ def test_protocol_1_servos_report_their_own_error_bits_and_clear_them() -> None:
         assert h.read1ByteTxRx(port, 1, 42) == (40, COMM_SUCCESS, 0x01)
         bus.set_supply(1, voltage=11.0)
         assert h.read1ByteTxRx(port, 1, 42) == (110, COMM_SUCCESS, 0)
+
+
+MOVING_STATUS, PROFILE_ACCELERATION, PROFILE_VELOCITY, GOAL_POSITION = 123, 108, 112, 116
+
+
+def test_moving_status_reports_the_profile_and_the_arrival(sdk) -> None:
+    """Facts (e-Manual, Moving Status(123)): bits 4-5 the profile type (0x00 none, 0x10 rectangular,
+    0x20 triangular, 0x30 trapezoidal), bit 1 Profile Ongoing, bit 0 In-Position."""
+    port, h, _ = sdk
+    assert h.write1ByteTxRx(port, 6, TORQUE, 1) == (COMM_SUCCESS, 0)
+    assert h.write4ByteTxRx(port, 6, GOAL_POSITION, 2100) == (COMM_SUCCESS, 0)
+    assert h.read1ByteTxRx(port, 6, MOVING_STATUS) == (0x01, COMM_SUCCESS, 0)  # no profile: there at once
+    assert h.write4ByteTxRx(port, 6, PROFILE_VELOCITY, 20) == (COMM_SUCCESS, 0)  # 4.6 rpm, no acceleration
+    assert h.write4ByteTxRx(port, 6, GOAL_POSITION, 3100) == (COMM_SUCCESS, 0)  # 88 degrees away: ~3 s
+    seen = set()
+    deadline = time.monotonic() + 8.0
+    while time.monotonic() < deadline:
+        status = h.read1ByteTxRx(port, 6, MOVING_STATUS)[0]
+        seen.add(status)
+        if status & 0x01:
+            break
+        time.sleep(0.05)
+    assert 0x12 in seen  # rectangular, on its way
+    assert status == 0x11  # rectangular, arrived
+    assert h.write4ByteTxRx(port, 6, PROFILE_ACCELERATION, 10) == (COMM_SUCCESS, 0)
+    # with an acceleration and no distance left to go: a triangular profile
+    assert h.read1ByteTxRx(port, 6, MOVING_STATUS)[0] == 0x21
