@@ -47,6 +47,8 @@ from snake_hil.reference.placement import (
 
 #: Newton iterations of one incremental chord before the bracketing solver takes over
 _NEWTON_ITERATIONS = 12
+#: how much further than the head's predicted arc the straight continuation reaches [m]
+_EXTENSION_MARGIN = 1e-3
 #: last Newton correction at convergence [m] (the offline solver's tolerance)
 _NEWTON_TOLERANCE = 1e-13
 
@@ -378,14 +380,12 @@ class OnlineReference:
     """
 
     def __init__(self, path: GrowingPath, schedule: HeadSchedule, n: int, link_length: float,
-                 t_end: float, horizon_extension: float = 0.0) -> None:
+                 t_end: float) -> None:
         self.path = path
         self.schedule = schedule
         self.n = n
         self.link_length = link_length
         self.t_end = t_end
-        #: how far beyond the known end the straight continuation reaches for predictions [m]
-        self.horizon_extension = horizon_extension
         self._placement = IncrementalPlacement(n, link_length)
         #: the last scalar sample: (t, the path's node count then, the sample)
         self._last: tuple[float, int, ReferenceSample] | None = None
@@ -445,7 +445,7 @@ class OnlineReference:
         beyond = float(np.max(s_head)) - self.path.s_max
         tail = float(np.min(s_head)) - (self.n + 1) * 6.0 * self.link_length
         # a copy of the part the body can reach, continued straight where the head runs past the end
-        path = self.path.extended(tail, beyond + max(self.horizon_extension, 1e-3) if beyond > 0 else 0.0)
+        path = self.path.extended(tail, beyond + _EXTENSION_MARGIN if beyond > 0 else 0.0)
         flat = times.ravel()
         arcs = place_on_path(path, s_head.ravel(), self.n, self.link_length)
         posture = posture_from_arcs(path, flat, arcs, rate.ravel(), self.n, self.link_length)
@@ -526,10 +526,6 @@ class LivePath:
         """The path's heading where the head starts."""
         tangent = self.path.tangents[-1]
         return math.atan2(float(tangent[1]), float(tangent[0]))
-
-    @property
-    def last_target_time(self) -> float:
-        return self._last_target[0]
 
     def add(self, now: float, t: float | None, x: float, y: float) -> Rejection | None:
         """One target received at run time ``now``; None if accepted, else why not."""

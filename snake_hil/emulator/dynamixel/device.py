@@ -553,7 +553,7 @@ class Mx64Device:
                 target = targets[offset]
                 if target in writes or any(t == target for t, _ in plain):
                     raise WriteError(ACCESS_ERROR)  # two Indirect Data bytes on one target
-                if self.spec.indirect_span(target, 1):
+                if target in self.spec.indirect_data:
                     plain.append((target, value))
                 else:
                     writes[target] = value
