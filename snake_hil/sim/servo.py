@@ -1,19 +1,27 @@
-"""MX-64 servo model at 12 V for the PyBullet plant, in SI units, vectorised over all servos.
+"""Dynamixel servo model for the PyBullet plant, in SI units, vectorised over all servos.
 
 Per physics step :meth:`ServoBank.motor_commands` turns each servo's state (torque enable,
-operating mode, goals, profiles) into a velocity target and a torque limit for PyBullet's joint
-motor; :meth:`ServoBank.observe` stores what the servo's sensors read back.
+operating mode, goals, profiles, supply) into a velocity target and a torque limit for PyBullet's
+joint motor; :meth:`ServoBank.observe` stores what the servo's sensors read back.
 
-Modelled: velocity mode and (extended) position mode; stall torque 6.0 N m and no-load speed
-63 rpm with a linear torque-speed line while driving (full stall torque while braking); Goal
-Velocity quantised to 0.229 rpm and Goal Position to 4096 ticks per turn (the registers'
-resolution); Present Position quantised to 4096 ticks per turn (after the encoder noise, if any)
+The motor is a DC motor behind its gearbox, per servo (each model's envelope, set by the emulated
+device from its model file; the MX-64's at 12 V by default): at a duty d of the supply V the output
+torque is ``stall_torque * (d V / V_rated - w / no_load_speed)`` -- the linear torque-speed line,
+which also bounds every mode (|Goal PWM| is the duty limit, and a low supply lowers both the torque
+and the top speed).
+
+Modelled operating modes (Operating Mode values): current (0: the torque of Goal Current, within the
+line), velocity (1), position (3) and extended position (4), current-based position (5: the position
+loop with its torque capped at Goal Current), PWM (16: the duty of Goal PWM, the line itself).
+Goal Velocity is quantised to 0.229 rpm and Goal Position to 4096 ticks per turn (the MX and X
+registers' resolution); Present Position to 4096 ticks per turn (after the encoder noise, if any)
 and Present Velocity to 0.229 rpm; Profile Acceleration (velocity ramp) and Profile Velocity
-(position mode speed cap); torque disable (the gearbox then holds with ``holding_friction`` only); current from
-torque (4.1 A at stall). The position loop is a proportional velocity command with gain
-``position_gain`` = Position P Gain / 128 x ``position_gain_scale`` [1/s] -- ROBOTIS does not
-publish the real PID, so this is a documented approximation. Not modelled: backlash (20'),
-temperature, voltage sag, the inner current loop, PWM mode.
+(position mode speed cap); torque disable (the gearbox then holds with ``holding_friction`` only);
+current from torque (stall current at stall torque); the duty (Present PWM) from torque and speed.
+The position loop is a proportional velocity command with gain ``position_gain`` = Position P
+Gain / 128 x ``position_gain_scale`` [1/s] -- ROBOTIS does not publish the real PID, so this is a
+documented approximation; the inner current loop is taken as ideal (the torque follows at once).
+Not modelled: backlash, heating, the motor's inductance, the PID gains' registers.
 """
 
 from __future__ import annotations
@@ -38,6 +46,7 @@ class Mx64Params:
     stall_torque: float = MX64_P2.stall_torque  # N m
     no_load_speed: float = MX64_P2.no_load_speed  # rad/s
     stall_current: float = MX64_P2.stall_current  # A
+    rated_voltage: float = MX64_P2.rated_voltage  # V, where the three figures above hold
     velocity_unit: float = MX64_P2.scale("Goal Velocity")  # rad/s per Goal/Present Velocity unit
     ticks_per_turn: int = round(2.0 * math.pi / MX64_P2.scale("Present Position"))
     #: default Position P Gain register value (Protocol 2.0)
@@ -48,7 +57,7 @@ class Mx64Params:
     holding_friction: float = 1.0
 
     def __post_init__(self) -> None:
-        require_positive(self, "stall_torque", "no_load_speed", "stall_current", "velocity_unit",
+        require_positive(self, "stall_torque", "no_load_speed", "stall_current", "rated_voltage", "velocity_unit",
                          "ticks_per_turn", "position_gain_scale")
 
     @property
@@ -62,7 +71,16 @@ class ServoBank:
     def __init__(self, names: list[str], params: Mx64Params | None = None) -> None:
         self.names = list(names)
         self.params = params or Mx64Params()
+        p = self.params
         k = len(self.names)
+        # the motor of each servo (its model's envelope at the rated voltage) and its supply
+        self.stall_torque = np.full(k, p.stall_torque)  # [N m]
+        self.no_load_speed = np.full(k, p.no_load_speed)  # [rad/s]
+        self.stall_current = np.full(k, p.stall_current)  # [A]
+        self.rated_voltage = np.full(k, p.rated_voltage)  # [V]
+        self.supply_voltage = np.full(k, p.rated_voltage)  # [V]
+        self.goal_current = np.full(k, math.inf)  # [A], signed; inf: no current limit
+        self.goal_pwm = np.ones(k)  # duty in [-1, 1]: the command in PWM mode, its limit otherwise
         self.torque_enabled = np.zeros(k, dtype=bool)
         self.mode = np.full(k, int(OperatingMode.POSITION))
         self.goal_velocity = np.zeros(k)  # quantised [rad/s]
@@ -116,13 +134,43 @@ class ServoBank:
         if not enabled:
             self._setpoint_velocity[index] = 0.0
 
+    def set_goal_current(self, index: int | slice | FloatArray, current: FloatArray | float) -> None:
+        """Goal Current [A]: the current (torque) in current mode, the cap in current-based position."""
+        self.goal_current[index] = current
+
+    def set_goal_pwm(self, index: int | slice | FloatArray, duty: FloatArray | float) -> None:
+        """Goal PWM as a duty in [-1, 1]: the command in PWM mode, the duty limit in the others."""
+        self.goal_pwm[index] = np.clip(duty, -1.0, 1.0)
+
+    def set_supply(self, index: int | slice | FloatArray, voltage: FloatArray | float) -> None:
+        """The supply at the servo [V]: the torque-speed line scales with it."""
+        self.supply_voltage[index] = voltage
+
+    def set_motor(self, index: int | slice | FloatArray, stall_torque: float, no_load_speed: float,
+                  stall_current: float, rated_voltage: float) -> None:
+        """The motor envelope of the servo's model at its rated voltage (the supply starts there)."""
+        if min(stall_torque, no_load_speed, stall_current, rated_voltage) <= 0:
+            raise ValueError(f"motor envelope must be positive: stall torque {stall_torque} N m, no-load speed "
+                             f"{no_load_speed} rad/s, stall current {stall_current} A, rated {rated_voltage} V")
+        self.stall_torque[index] = stall_torque
+        self.no_load_speed[index] = no_load_speed
+        self.stall_current[index] = stall_current
+        self.rated_voltage[index] = rated_voltage
+        self.supply_voltage[index] = rated_voltage
+
     # --- physics interface ---------------------------------------------------------------
     def motor_commands(self, dt: float) -> tuple[FloatArray, FloatArray]:
         """Velocity targets and torque limits for the joint motors for the next step of ``dt``."""
         p = self.params
-        position_mode = self.mode != int(OperatingMode.VELOCITY)
+        stall, top = self.stall_torque, self.no_load_speed
+        mode = self.mode
+        # the voltage the duty limit leaves, as a fraction of the rated voltage
+        headroom = np.abs(self.goal_pwm) * self.supply_voltage / self.rated_voltage
+        fastest = headroom * top
+        position_mode = ((mode == int(OperatingMode.POSITION)) | (mode == int(OperatingMode.EXTENDED_POSITION))
+                         | (mode == int(OperatingMode.CURRENT_BASED_POSITION)))
         wanted = np.where(position_mode, self.position_gain * (self.goal_position - self.position), self.goal_velocity)
-        cap = np.where(position_mode & (self.profile_velocity > 0), self.profile_velocity, p.no_load_speed)
+        cap = np.where(position_mode & (self.profile_velocity > 0), self.profile_velocity, fastest)
         wanted = np.clip(wanted, -cap, cap)
         ramp = self.profile_acceleration > 0
         if ramp.any():
@@ -132,9 +180,26 @@ class ServoBank:
         self._setpoint_velocity = np.where(self.torque_enabled, wanted, 0.0)
         speed = np.abs(self.velocity)
         driving = (self._setpoint_velocity - self.velocity) * self.velocity >= 0  # pushing along the motion
-        line = p.stall_torque * np.maximum(0.0, 1.0 - speed / p.no_load_speed)
-        limit = np.where(driving, line, p.stall_torque)
-        target = np.where(self.torque_enabled, self._setpoint_velocity, 0.0)
+        line = stall * np.maximum(0.0, headroom - speed / top)
+        target = self._setpoint_velocity
+        limit = np.where(driving, line, stall)
+        per_amp = stall / self.stall_current
+        current_based = mode == int(OperatingMode.CURRENT_BASED_POSITION)
+        if current_based.any():
+            limit = np.where(current_based, np.minimum(limit, np.abs(self.goal_current) * per_amp), limit)
+        current = mode == int(OperatingMode.CURRENT)
+        if current.any():  # the torque of Goal Current, as far as the line allows, towards the top speed
+            torque = np.where(np.isfinite(self.goal_current), self.goal_current * per_amp, stall)
+            sign = np.sign(torque)
+            available = stall * np.maximum(0.0, headroom - sign * self.velocity / top)
+            target = np.where(current, sign * fastest, target)
+            limit = np.where(current, np.minimum(np.abs(torque), available), limit)
+        pwm = mode == int(OperatingMode.PWM)
+        if pwm.any():  # the line at the commanded duty: towards its no-load speed, with its torque
+            drive = self.goal_pwm * self.supply_voltage / self.rated_voltage
+            target = np.where(pwm, drive * top, target)
+            limit = np.where(pwm, stall * np.abs(drive - self.velocity / top), limit)
+        target = np.where(self.torque_enabled, target, 0.0)
         force = np.where(self.torque_enabled, limit, p.holding_friction)
         return target, force
 
@@ -165,8 +230,18 @@ class ServoBank:
 
     @property
     def present_current(self) -> FloatArray:
-        amps_per_nm = self.params.stall_current / self.params.stall_torque
+        amps_per_nm = self.stall_current / self.stall_torque
         out: FloatArray = np.where(self.torque_enabled, self.torque * amps_per_nm, 0.0)
+        return out
+
+    @property
+    def present_pwm(self) -> FloatArray:
+        """The duty the driver applies, in [-1, 1]: Goal PWM in PWM mode; otherwise the voltage the
+        torque and speed take on the motor's line, within the duty limit (0 with the torque off)."""
+        volts = (self.torque / self.stall_torque + self.velocity / self.no_load_speed) * self.rated_voltage
+        duty = np.clip(volts / self.supply_voltage, -np.abs(self.goal_pwm), np.abs(self.goal_pwm))
+        duty = np.where(self.mode == int(OperatingMode.PWM), self.goal_pwm, duty)
+        out: FloatArray = np.where(self.torque_enabled, duty, 0.0)
         return out
 
     @property
@@ -204,6 +279,18 @@ class ServoHandle:
         self.bank.profile_acceleration[self.index] = acceleration
         self.bank.profile_velocity[self.index] = velocity
 
+    def set_goal_current(self, current: float) -> None:
+        self.bank.set_goal_current(self.index, current)
+
+    def set_goal_pwm(self, duty: float) -> None:
+        self.bank.set_goal_pwm(self.index, duty)
+
+    def set_supply(self, voltage: float) -> None:
+        self.bank.set_supply(self.index, voltage)
+
+    def set_motor(self, stall_torque: float, no_load_speed: float, stall_current: float, rated_voltage: float) -> None:
+        self.bank.set_motor(self.index, stall_torque, no_load_speed, stall_current, rated_voltage)
+
     @property
     def torque_enabled(self) -> bool:
         return bool(self.bank.torque_enabled[self.index])
@@ -225,10 +312,21 @@ class ServoHandle:
 
     @property
     def present_current(self) -> float:
-        bank = self.bank
-        if not bank.torque_enabled[self.index]:
+        bank, j = self.bank, self.index
+        if not bank.torque_enabled[j]:
             return 0.0
-        return float(bank.torque[self.index] * (bank.params.stall_current / bank.params.stall_torque))
+        return float(bank.torque[j] * (bank.stall_current[j] / bank.stall_torque[j]))
+
+    @property
+    def present_pwm(self) -> float:
+        bank, j = self.bank, self.index
+        if not bank.torque_enabled[j]:
+            return 0.0
+        limit = abs(float(bank.goal_pwm[j]))
+        if bank.mode[j] == int(OperatingMode.PWM):
+            return float(bank.goal_pwm[j])
+        line = bank.torque[j] / bank.stall_torque[j] + bank.velocity[j] / bank.no_load_speed[j]
+        return float(min(limit, max(-limit, line * bank.rated_voltage[j] / bank.supply_voltage[j])))
 
     @property
     def moving(self) -> bool:

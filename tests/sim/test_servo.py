@@ -94,3 +94,58 @@ def test_each_servo_handle_reads_exactly_what_the_bank_arrays_hold() -> None:
                                  (bank.present_current, "present_current"), (bank.moving, "moving")):
             values = [getattr(handle, attribute) for handle in handles]
             assert values == array.tolist(), attribute  # exact equality, not a tolerance
+
+
+def test_each_servo_has_its_own_motor_and_supply() -> None:
+    bank = ServoBank(["a", "b"])
+    bank.set_motor(1, stall_torque=4.1, no_load_speed=4.8, stall_current=2.3, rated_voltage=12.0)
+    bank.set_mode(slice(None), OperatingMode.VELOCITY)
+    bank.set_torque(slice(None), True)
+    bank.set_goal_velocity(slice(None), 20.0)
+    target, force = bank.motor_commands(0.001)
+    assert target.tolist() == pytest.approx([P.no_load_speed, 4.8])  # each at its own top speed
+    assert force.tolist() == pytest.approx([P.stall_torque, 4.1])
+    bank.set_supply(1, 9.0)  # a low supply: a lower line
+    target, force = bank.motor_commands(0.001)
+    assert target[1] == pytest.approx(4.8 * 9.0 / 12.0)
+    with pytest.raises(ValueError, match="motor envelope must be positive"):
+        bank.set_motor(0, 0.0, 1.0, 1.0, 12.0)
+
+
+def test_current_mode_drives_the_goal_currents_torque_within_the_line() -> None:
+    bank = bank_with(0.0, 0.0, OperatingMode.CURRENT)
+    bank.set_goal_current(0, -0.41)  # a tenth of the stall current
+    target, force = bank.motor_commands(0.001)
+    assert target[0] == pytest.approx(-P.no_load_speed)  # towards the top speed of its direction
+    assert force[0] == pytest.approx(0.6)  # a tenth of the stall torque
+    bank.observe(np.array([0.0]), np.array([-0.95 * P.no_load_speed]), np.array([0.0]))
+    _, force = bank.motor_commands(0.001)
+    assert force[0] == pytest.approx(0.05 * P.stall_torque)  # the line leaves less near the top speed
+    bank.set_goal_current(0, 0.0)
+    assert bank.motor_commands(0.001)[1][0] == 0.0  # no current: no torque
+
+
+def test_current_based_position_caps_the_position_loops_torque_at_goal_current() -> None:
+    bank = bank_with(0.0, 1.0, OperatingMode.CURRENT_BASED_POSITION)
+    bank.set_goal_current(0, 1.025)  # a quarter of the stall current
+    target, force = bank.motor_commands(0.001)
+    assert target[0] > 0
+    assert force[0] == pytest.approx(P.stall_torque / 4)
+
+
+def test_pwm_mode_is_the_line_at_its_duty_and_present_pwm_reads_it() -> None:
+    bank = bank_with(0.0, 0.0, OperatingMode.PWM)
+    bank.set_goal_pwm(0, 0.5)
+    target, force = bank.motor_commands(0.001)
+    assert target[0] == pytest.approx(0.5 * P.no_load_speed)
+    assert force[0] == pytest.approx(0.5 * P.stall_torque)
+    bank.observe(np.array([0.0]), np.array([0.75 * P.no_load_speed]), np.array([0.0]))
+    _, force = bank.motor_commands(0.001)
+    assert force[0] == pytest.approx(0.25 * P.stall_torque)  # faster than its duty's speed: it brakes
+    assert bank.present_pwm[0] == pytest.approx(0.5)
+    velocity = bank_with(0.3 * P.no_load_speed, 10.0)  # velocity mode: the duty its torque and speed take
+    velocity.observe(np.array([0.0]), np.array([0.3 * P.no_load_speed]), np.array([0.2 * P.stall_torque]))
+    assert velocity.present_pwm[0] == pytest.approx(0.5)
+    velocity.set_goal_pwm(0, 0.4)  # Goal PWM limits the duty in every mode
+    assert velocity.present_pwm[0] == pytest.approx(0.4)
+    assert velocity.handle("j").present_pwm == pytest.approx(0.4)

@@ -12,9 +12,15 @@ mode from zero angle limits); Moving; Present Current/Load from the backend torq
 Alert (only REBOOT recovers); Bus Watchdog; Indirect Address / Indirect Data (reads and writes
 through them, with the target's rules); the supply voltage and internal temperature (settable,
 with the Input Voltage and Overheating errors beyond the limits); Realtime Tick from the bus
-clock; Moving Status (profile type, Profile Ongoing, In-Position). Not modelled: current/PWM
-control modes (accepted, driven as position mode), Following Error, heating; every model drives
-its backend as the MX-64 does (the motor's envelope is the backend's).
+clock; Moving Status (profile type, Profile Ongoing, In-Position); the operating modes the
+model's file lists (others are a Data Range Error): current, velocity, position, extended
+position, current-based position and PWM, with Goal Current within Current Limit and Goal PWM
+within PWM Limit (beyond: Data Limit Error), both reset to their limits on a write of Operating
+Mode, as the e-Manual says (the gains it also resets per mode are not: their per-mode values are
+not published); Present PWM from the backend's duty. The device hands its model's motor envelope
+(stall torque, no-load speed, stall current at the rated voltage) and its supply voltage to the
+backend, which simulates the modes. Not modelled: Following Error, heating, Drive Mode's
+reverse direction and time-based profile, Homing Offset.
 
 Protocol 1.0 angle limits (modelling choice): in joint mode (not wheel mode, where both CW and
 CCW Angle Limit are 0, nor multi-turn mode, where both are 4095) a Goal Position outside
@@ -40,6 +46,9 @@ from snake_hil.wire.dynamixel.protocol import BROADCAST_ID, Instruction, encode_
 
 #: an ideal servo counts as moving above ten Goal Velocity units
 _MOVING_THRESHOLD = 10 * MX64_P2.scale("Goal Velocity")
+_POSITION_MODES = (OperatingMode.POSITION, OperatingMode.EXTENDED_POSITION, OperatingMode.CURRENT_BASED_POSITION)
+#: Operating Mode register values -> what the backend simulates
+_MODE_OF = {int(mode): mode for mode in OperatingMode}
 
 # Protocol 2.0 status error numbers
 RESULT_FAIL, INSTRUCTION_ERROR, CRC_ERROR, DATA_RANGE, DATA_LENGTH, DATA_LIMIT, ACCESS_ERROR = 1, 2, 3, 4, 5, 6, 7
@@ -62,6 +71,11 @@ class ServoBackend(Protocol):
     def set_goal_velocity(self, velocity: float) -> None: ...
     def set_goal_position(self, position: float) -> None: ...
     def set_profile(self, acceleration: float, velocity: float) -> None: ...
+    def set_goal_current(self, current: float) -> None: ...
+    def set_goal_pwm(self, duty: float) -> None: ...
+    def set_supply(self, voltage: float) -> None: ...
+    def set_motor(self, stall_torque: float, no_load_speed: float, stall_current: float,
+                  rated_voltage: float) -> None: ...
 
     @property
     def present_position(self) -> float: ...
@@ -70,14 +84,17 @@ class ServoBackend(Protocol):
     @property
     def present_torque(self) -> float: ...
     @property
+    def present_pwm(self) -> float: ...
+    @property
     def moving(self) -> bool: ...
 
 
 class IdealServo:
     """A servo with no dynamics, for protocol work without physics.
 
-    Position mode reaches the goal at once (or at Profile Velocity); velocity mode integrates the
-    goal velocity over the time given to :meth:`advance`. Torque is always 0.
+    Position modes reach the goal at once (or at Profile Velocity); velocity mode integrates the
+    goal velocity over the time given to :meth:`advance`; PWM mode turns at the no-load speed of its
+    duty (no load); current mode holds still (no load, no dynamics to integrate). Torque is always 0.
     """
 
     def __init__(self) -> None:
@@ -86,8 +103,26 @@ class IdealServo:
         self.goal_velocity = 0.0
         self.goal_position = 0.0
         self.profile_velocity = 0.0
+        self.goal_current = 0.0
+        self.goal_pwm = 1.0
+        self.no_load_speed = MX64_P2.no_load_speed
+        self.rated_voltage = self.supply_voltage = MX64_P2.rated_voltage
         self._position = 0.0
         self._velocity = 0.0
+
+    def set_goal_current(self, current: float) -> None:
+        self.goal_current = current
+
+    def set_goal_pwm(self, duty: float) -> None:
+        self.goal_pwm = duty
+
+    def set_supply(self, voltage: float) -> None:
+        self.supply_voltage = voltage
+
+    def set_motor(self, stall_torque: float, no_load_speed: float, stall_current: float,
+                  rated_voltage: float) -> None:
+        self.no_load_speed = no_load_speed
+        self.rated_voltage = self.supply_voltage = rated_voltage
 
     def set_torque(self, enabled: bool) -> None:
         self.torque_enabled = enabled
@@ -100,7 +135,7 @@ class IdealServo:
 
     def set_goal_position(self, position: float) -> None:
         self.goal_position = position
-        if self.torque_enabled and self.mode != OperatingMode.VELOCITY and self.profile_velocity == 0:
+        if self.torque_enabled and self.mode in _POSITION_MODES and self.profile_velocity == 0:
             self._position = position
 
     def set_profile(self, acceleration: float, velocity: float) -> None:
@@ -110,9 +145,9 @@ class IdealServo:
         if not self.torque_enabled:
             self._velocity = 0.0
             return
-        if self.mode == OperatingMode.VELOCITY:
-            self._velocity = self.goal_velocity
-            self._position += self.goal_velocity * dt
+        if self.mode in (OperatingMode.VELOCITY, OperatingMode.PWM, OperatingMode.CURRENT):
+            self._velocity = self._free_speed()
+            self._position += self._velocity * dt
         elif self.profile_velocity > 0:
             step = math.copysign(min(abs(self.goal_position - self._position), self.profile_velocity * dt),
                                  self.goal_position - self._position)
@@ -130,9 +165,20 @@ class IdealServo:
     def present_velocity(self) -> float:
         return self._velocity
 
+    def _free_speed(self) -> float:
+        if self.mode == OperatingMode.VELOCITY:
+            return self.goal_velocity
+        if self.mode == OperatingMode.PWM:
+            return self.goal_pwm * self.supply_voltage / self.rated_voltage * self.no_load_speed
+        return 0.0
+
     @property
     def present_torque(self) -> float:
         return 0.0
+
+    @property
+    def present_pwm(self) -> float:
+        return self.goal_pwm if self.torque_enabled and self.mode == OperatingMode.PWM else 0.0
 
     @property
     def moving(self) -> bool:
@@ -200,7 +246,7 @@ class Mx64Device:
             "Present Load": self._fill_torque, "Moving": self._fill_moving,
             "Present Input Voltage": self._fill_voltage, "Present Voltage": self._fill_voltage,
             "Present Temperature": self._fill_temperature, "Realtime Tick": self._fill_tick,
-            "Moving Status": self._fill_moving_status}
+            "Moving Status": self._fill_moving_status, "Present PWM": self._fill_pwm}
         #: writes of exactly one goal register (2.0), by (address, length): the control loop's traffic
         self._goal_writes: dict[tuple[int, int], Callable[[bytes], int]] = {}
         if self._p2:
@@ -227,6 +273,8 @@ class Mx64Device:
         self._temperature = float(self.config.temperature)
         self.last_contact = 0.0
         self.watchdog_expired = False
+        self._full_duty = spec.register("PWM Limit").maximum if spec.has("PWM Limit") else 885
+        self.backend.set_motor(spec.stall_torque, spec.no_load_speed, spec.stall_current, spec.rated_voltage)
         self._apply_mode()
         self.set_supply()  # a supply configured out of its limits is an error from the start
 
@@ -359,6 +407,12 @@ class Mx64Device:
             status |= 0x01
         m.set("Moving Status", status)
 
+    def _fill_pwm(self) -> None:
+        """Present PWM: the backend's duty, full duty being PWM Limit's largest value (885 = 100 %)."""
+        reg = self.spec.register("Present PWM")
+        duty = self.config.direction * self.backend.present_pwm if self.torque_on else 0.0
+        self.memory.set("Present PWM", max(reg.minimum, min(reg.maximum, round(duty * self._full_duty))))
+
     def _fill_voltage(self) -> None:
         name = "Present Input Voltage" if self._p2 else "Present Voltage"
         reg = self.spec.register(name)
@@ -386,6 +440,7 @@ class Mx64Device:
         Shutdown lists among them turns the torque off until REBOOT, as for any hardware error)."""
         if voltage is not None:
             self._input_voltage = float(voltage)
+        self.backend.set_supply(self._input_voltage)
         if temperature is not None:
             self._temperature = float(temperature)
         m, spec = self.memory, self.spec
@@ -481,12 +536,18 @@ class Mx64Device:
 
     def _check_limit(self, reg: Register, value: int) -> None:
         m = self.memory
-        goals = ("Goal Velocity", "Goal Position", "Moving Speed")
+        goals = ("Goal Velocity", "Goal Position", "Moving Speed", "Goal Current", "Goal PWM")
         if self.watchdog_expired and reg.name in goals:
             raise WriteError(DATA_RANGE)
         if self._p2:
             if reg.name == "Goal Velocity" and abs(value) > m.get("Velocity Limit"):
                 raise WriteError(DATA_LIMIT)
+            if reg.name == "Goal Current" and abs(value) > m.get("Current Limit"):
+                raise WriteError(DATA_LIMIT)
+            if reg.name == "Goal PWM" and abs(value) > m.get("PWM Limit"):
+                raise WriteError(DATA_LIMIT)
+            if reg.name == "Operating Mode" and value not in self.spec.operating_modes:
+                raise WriteError(DATA_RANGE)
             if reg.name == "Goal Position" and m.get("Operating Mode") == 3 and not (
                 m.get("Min Position Limit") <= value <= m.get("Max Position Limit")
             ):
@@ -624,6 +685,10 @@ class Mx64Device:
         elif name == "Goal Position":
             raw = m.get("Goal Position") + self._turn_offset
             backend.set_goal_position(cfg.direction * (raw - cfg.zero_offset) * self._position_unit)
+        elif name in ("Goal Current", "Current Limit"):
+            self._apply_goal_current()
+        elif name in ("Goal PWM", "PWM Limit"):
+            self._apply_goal_pwm()
         elif name in ("Profile Acceleration", "Profile Velocity"):
             accel = m.get("Profile Acceleration") * self.spec.scale("Profile Acceleration")
             backend.set_profile(accel, m.get("Profile Velocity") * self.spec.scale("Profile Velocity"))
@@ -637,6 +702,7 @@ class Mx64Device:
                 backend.set_profile(0.0, (speed & 0x3FF) * self._velocity_unit)
         elif name == "Bus Watchdog":
             self.watchdog_expired = False
+            self.backend.set_mode(self._backend_mode())  # a stopped current or PWM mode resumes
 
     def _wheel_mode(self) -> bool:
         return self.protocol == 1 and self.memory.get("CW Angle Limit") == 0 and self.memory.get("CCW Angle Limit") == 0
@@ -649,16 +715,47 @@ class Mx64Device:
         return not (cw == ccw == 0 or cw == ccw == 4095)
 
     def _apply_mode(self) -> None:
+        """A write of Operating Mode (or the 1.0 angle limits): the backend's mode; on 2.0, Profile
+        Velocity / Acceleration to 0 and Goal PWM / Goal Current to PWM Limit / Current Limit."""
+        m = self.memory
+        kind = self._backend_mode()
         if self.protocol == 2:
-            mode = self.memory.get("Operating Mode")
-            kind = {1: OperatingMode.VELOCITY, 4: OperatingMode.EXTENDED_POSITION}.get(mode, OperatingMode.POSITION)
-            self.memory.set("Profile Acceleration", 0)
-            self.memory.set("Profile Velocity", 0)
+            mode = m.get("Operating Mode")
+            m.set("Profile Acceleration", 0)
+            m.set("Profile Velocity", 0)
+            self.backend.set_profile(0.0, 0.0)
+            for goal, limit in (("Goal PWM", "PWM Limit"), ("Goal Current", "Current Limit")):
+                if self.spec.has(goal) and self.spec.has(limit):
+                    m.set(goal, m.get(limit))
             if mode == 3:
                 self._single_turn()
-        else:
-            kind = OperatingMode.VELOCITY if self._wheel_mode() else OperatingMode.POSITION
         self.backend.set_mode(kind)
+        self._apply_goal_current()
+        self._apply_goal_pwm()
+
+    def _backend_mode(self) -> OperatingMode:
+        """What the backend simulates for the Operating Mode register (1.0: wheel or joint mode)."""
+        if self.protocol == 2:
+            return _MODE_OF.get(self.memory.get("Operating Mode"), OperatingMode.POSITION)
+        return OperatingMode.VELOCITY if self._wheel_mode() else OperatingMode.POSITION
+
+    def _apply_goal_current(self) -> None:
+        """Goal Current (within Current Limit) to the backend in A; without one, no current limit."""
+        m, spec = self.memory, self.spec
+        if not (spec.has("Goal Current") and spec.has("Current Limit")):
+            self.backend.set_goal_current(math.inf)
+            return
+        raw = max(-m.get("Current Limit"), min(m.get("Current Limit"), m.get("Goal Current")))
+        self.backend.set_goal_current(self.config.direction * raw * spec.scale("Goal Current"))
+
+    def _apply_goal_pwm(self) -> None:
+        """Goal PWM (within PWM Limit) to the backend as a duty; without one, full duty."""
+        m, spec = self.memory, self.spec
+        if not (spec.has("Goal PWM") and spec.has("PWM Limit")):
+            self.backend.set_goal_pwm(1.0)
+            return
+        raw = max(-m.get("PWM Limit"), min(m.get("PWM Limit"), m.get("Goal PWM")))
+        self.backend.set_goal_pwm(self.config.direction * raw / self._full_duty)
 
     def _single_turn(self) -> None:
         """Present Position back within one turn (position mode, torque on, reboot)."""
@@ -717,6 +814,10 @@ class Mx64Device:
             self.memory.set("Goal Velocity", 0)
             self.backend.set_goal_velocity(0.0)
             self.backend.set_goal_position(self.backend.present_position)
+            if data[self._mode_at] in (OperatingMode.CURRENT, OperatingMode.PWM):
+                # "the DYNAMIXEL will stop": without a position or velocity goal, braked to rest (a
+                # modelling choice; Goal Current / PWM keep their values, read-only until cleared)
+                self.backend.set_mode(OperatingMode.VELOCITY)
 
     # --- instructions ---------------------------------------------------------------------------
     def handle(self, instruction: int, params: bytes, broadcast: bool) -> bytes | None:
@@ -811,7 +912,7 @@ class Mx64Device:
 #: the registers :meth:`Mx64Device.refresh` fills from the backend, per protocol
 _PRESENT = {2: ("Present Position", "Present Velocity", ("Present Current", "Present Load"), "Moving",
                 ("Present Input Voltage",), ("Present Temperature",), ("Realtime Tick", None),
-                ("Moving Status", None)),
+                ("Moving Status", None), ("Present PWM", None)),
             1: ("Present Position", "Present Speed", ("Present Load",), "Moving", ("Present Voltage",),
                 ("Present Temperature",), ("Realtime Tick", None))}
 

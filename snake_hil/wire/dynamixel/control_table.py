@@ -138,6 +138,8 @@ class ModelSpec:
     indirect: tuple[IndirectBank, ...] = ()
     #: where its facts come from (the e-Manual page)
     source: str = ""
+    #: the Operating Mode values the firmware accepts (Protocol 2.0; others are a Data Range Error)
+    operating_modes: tuple[int, ...] = ()
     # lookup indexes, built once by __post_init__ (the spec is frozen data)
     _by_name: dict[str, Register] = field(init=False, repr=False, compare=False)
     _covering: tuple[Register | None, ...] = field(init=False, repr=False, compare=False)
@@ -310,7 +312,7 @@ def _field(table: dict[str, Any], key: str, kind: type | tuple[type, ...], where
     return value
 
 
-_MODEL_KEYS = {"number", "name", "protocol", "firmware", "eeprom_locked_by_torque", "source"}
+_MODEL_KEYS = {"number", "name", "protocol", "firmware", "eeprom_locked_by_torque", "source", "operating_modes"}
 _MOTOR_KEYS = {"rated_voltage", "stall_torque", "stall_current", "no_load_speed", "resolution", "gear_ratio"}
 _REGISTER_KEYS = {"name", "address", "size", "access", "initial", "range", "unit", "eeprom", "signed"}
 _BANK_KEYS = ("first", "count", "address", "data")
@@ -354,6 +356,31 @@ def _register_entry(entry: Any, where: str) -> Register:
     if not low <= initial <= high:
         raise ModelFileError(f"{where}: initial = {initial} is outside its range [{low}, {high}]")
     return Register(name, address, size, access, flags["eeprom"], initial, low, high, unit, flags["signed"])
+
+
+def _operating_modes(model: dict[str, Any], registers: dict[str, Register], where: str) -> tuple[int, ...]:
+    """The [model] operating_modes list: required where there is an Operating Mode register, each a
+    mode this code simulates, within the register's range; the current modes need current sensing."""
+    if "Operating Mode" not in registers:
+        if "operating_modes" in model:
+            raise ModelFileError(f"{where}: operating_modes: the model has no Operating Mode register")
+        return ()
+    modes = _field(model, "operating_modes", list, where)
+    reg = registers["Operating Mode"]
+    known = {int(mode) for mode in OperatingMode}
+    for mode in modes:
+        if isinstance(mode, bool) or not isinstance(mode, int) or mode not in known:
+            raise ModelFileError(f"{where}: operating_modes: {mode!r} is not an Operating Mode this code simulates "
+                                 f"({', '.join(f'{int(m)} {m.name.lower()}' for m in OperatingMode)})")
+        if not reg.minimum <= mode <= reg.maximum:
+            raise ModelFileError(f"{where}: operating_modes: {mode} is outside Operating Mode's range "
+                                 f"[{reg.minimum}, {reg.maximum}]")
+        if mode in (OperatingMode.CURRENT, OperatingMode.CURRENT_BASED_POSITION) and "Goal Current" not in registers:
+            raise ModelFileError(f"{where}: operating_modes: {mode} needs Goal Current, which the model has not")
+    if reg.default not in modes or len(set(modes)) != len(modes):
+        raise ModelFileError(f"{where}: operating_modes = {modes!r}: must list each mode once, the register's "
+                             f"initial value ({reg.default}) among them")
+    return tuple(sorted(modes))
 
 
 def model_from_toml(data: dict[str, Any], file: str) -> ModelSpec:
@@ -402,6 +429,7 @@ def model_from_toml(data: dict[str, Any], file: str) -> ModelSpec:
                                  f"[first, last], the RAM addresses an Indirect Address may hold (within 0..{end - 1})")
         for bank in banks:
             registers += _indirect_registers(bank, (int(targets[0]), int(targets[1])))
+    modes = _operating_modes(model, by_name, f"{file}: [model]")
     rpm = _field(motor, "no_load_speed", (int, float), f"{file}: [motor]")
     try:
         return ModelSpec(
@@ -412,7 +440,7 @@ def model_from_toml(data: dict[str, Any], file: str) -> ModelSpec:
             no_load_speed=float(rpm) * _RPM,
             stall_current=float(_field(motor, "stall_current", (int, float), f"{file}: [motor]")),
             rated_voltage=float(_field(motor, "rated_voltage", (int, float), f"{file}: [motor]")),
-            indirect=tuple(banks), source=str(model.get("source", "")),
+            indirect=tuple(banks), source=str(model.get("source", "")), operating_modes=modes,
         )
     except (ValueError, OverflowError) as err:  # overlapping registers, a bank over a register
         raise ModelFileError(f"{file}: {err}") from None

@@ -81,6 +81,11 @@ def test_a_bad_model_file_is_refused_naming_the_file_and_the_register(tmp_path: 
     refused(lambda d: d["control_table"]["indirect"][0].update(count=0), "first and count must be >= 1")
     refused(lambda d: d["motor"].update(torque=1.0), "unknown key 'torque'")
     refused(lambda d: d[registers[0]][registers[1]][3].update(eeprom="no"), "eeprom = 'no': must be true or false")
+    refused(lambda d: d["model"].pop("operating_modes"), r"\[model\]: missing key 'operating_modes'")
+    refused(lambda d: d["model"].update(operating_modes=[1, 3, 7]), "7 is not an Operating Mode this code simulates")
+    refused(lambda d: d["model"].update(operating_modes=[1, 4]), "the register's initial value \\(3\\) among them")
+    no_current = [r for r in data["control_table"]["registers"] if r["name"] != "Goal Current"]
+    refused(lambda d: d["control_table"].update(registers=no_current), "0 needs Goal Current")
 
 
 @pytest.fixture(params=[MIXED, MIXED_P1], ids=["protocol2", "protocol1"])
