@@ -37,7 +37,12 @@ def register(sub: Any) -> None:
     mserve.add_argument("--up", choices=("y", "z"), default="y", help="up axis of the stream (Motive default y)")
     mserve.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback)")
     mserve.add_argument("--command-port", type=int, default=1510)
-    mserve.add_argument("--data-port", type=int, default=1511)
+    mserve.add_argument("--data-port", type=int, default=1511,
+                        help="the data port SERVERINFO announces (the multicast port; the port data-port clients bind)")
+    mserve.add_argument("--unicast-to", choices=("command", "data", "both"), default="both",
+                        help="unicast frames to each client's NAT_CONNECT endpoint (natnet, the SDK samples, "
+                             "libNatNet), to its host's data port (clients that bind it, e.g. libmotioncapture), "
+                             "or both (default: either kind works, also on this host)")
     mserve.set_defaults(handler=cmd_mocap_serve)
 
     plant = sub.add_parser("plant", help="run PyBullet + the emulated chain on a pty + NatNet, in real time")
@@ -80,7 +85,8 @@ def cmd_mocap_serve(args: argparse.Namespace) -> int:
 
     try:
         config = MocapConfig(host=args.host, command_port=args.command_port, data_port=args.data_port,
-                             multicast=args.multicast, version=args.version, rate=args.rate, up_axis=args.up)
+                             multicast=args.multicast, version=args.version, rate=args.rate, up_axis=args.up,
+                             unicast_to=args.unicast_to)
     except ConfigError as err:
         raise CommandError(str(err)) from None
     try:
@@ -88,7 +94,13 @@ def cmd_mocap_serve(args: argparse.Namespace) -> int:
     except OSError as err:
         raise CommandError(f"cannot bind {args.host}:{args.command_port}/{args.data_port}: {err.strerror}") from None
     server.start()
-    mode = f"multicast {config.multicast_group}:{config.data_port}" if args.multicast else "unicast"
+    if args.multicast:
+        mode = f"multicast {config.multicast_group}:{config.data_port}"
+    else:
+        port = server.data_port
+        targets = {"command": "each client's NAT_CONNECT endpoint", "data": f"each client host's port {port}",
+                   "both": f"each client's NAT_CONNECT endpoint and its host's port {port}"}
+        mode = f"unicast to {targets[args.unicast_to]}, sent from port {server.data_source_port}"
     print(f"NatNet {args.version} server on {args.host} (command {server.command_port}, data {server.data_port}, "
           f"{mode}), {args.rate:g} Hz, {args.path} path, {args.up.upper()}-up")
     print("  rigid body 1 'snake_head'; Ctrl-C stops", flush=True)

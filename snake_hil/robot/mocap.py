@@ -14,7 +14,9 @@ So :class:`MocapSource`:
   unicast (Motive sends frames to the endpoint a client's NAT_CONNECT came from), plus the group
   socket in multicast;
 - accepts datagrams only from the server it connected to: its address and, in unicast, its
-  command port for replies and the data port announced in SERVERINFO for frames;
+  command port for replies and the data port announced in SERVERINFO for frames -- or, for a
+  server whose frames come from another port (an emulator that leaves the announced data port to
+  a client on its host), the one port its first decodable frame after the handshake came from;
 - treats frame numbers as a sequence (:class:`FrameSequence`): int32 wrap is a step of one, a
   repeated or older number is no news, and a restarted server is followed only when several
   frames in a row agree -- a single outlier never changes what counts as new;
@@ -210,6 +212,7 @@ class MocapSource:
         self.server_address: tuple[str, int] | None = None
         self.local_address: str | None = None
         self._frame_port: int | None = None  # unicast: SERVERINFO's data port
+        self._frame_source: int | None = None  # unicast: the port the first decoded frame came from
         self._version: Any = None
         self._command: socket.socket | None = None
         self._group: socket.socket | None = None
@@ -346,7 +349,7 @@ class MocapSource:
         if self.config.multicast:
             return True
         if message == NAT_FRAMEOFDATA:
-            return self._frame_port in (None, 0, sender[1])
+            return self._frame_port in (None, 0, sender[1]) or self._frame_source in (None, sender[1])
         return sender[1] == self.server_address[1]
 
     def feed(self, data: bytes, sender: tuple[str, int]) -> None:
@@ -370,6 +373,8 @@ class MocapSource:
                 return  # nothing is decodable before SERVERINFO
             elif message == NAT_FRAMEOFDATA:
                 self._on_frame(buffer)
+                if self._frame_source is None and sender != IN_PROCESS:
+                    self._frame_source = sender[1]  # decoded: from now on frames from there (or DataPort) only
             elif message == NAT_MODELDEF:
                 from natnet.data_descriptions import DataDescriptions
 
@@ -384,6 +389,7 @@ class MocapSource:
         info = ServerInfo.read_from_buffer(buffer, None)
         port_at = natnet.SERVERINFO_DATA_PORT_OFFSET
         self._frame_port = struct.unpack_from("<H", data, port_at)[0] if len(data) >= port_at + 2 else None
+        self._frame_source = None
         self._version = info.nat_net_protocol_version
         self.server_info = info
 

@@ -1,10 +1,23 @@
 """A NatNet server that streams the snake's head as one rigid body, like OptiTrack Motive.
 
-Sockets: command (default 1510) and data (default 1511), bound to 127.0.0.1 unless configured
-otherwise. Unicast: a client's NAT_CONNECT registers the datagram's source endpoint; SERVERINFO
-and command replies go there from the command socket, frames from the data socket (as libNatNet
-requires). Multicast: frames go to 239.255.42.99 on the loopback interface (TTL 1). No frame is
-sent before a handshake: in multicast, streaming starts with the first NAT_CONNECT.
+Sockets: command (default 1510) and data, bound to 127.0.0.1 unless configured otherwise; the
+data port (default 1511) is the one SERVERINFO announces. Unicast: a client's NAT_CONNECT
+registers the datagram's source endpoint; SERVERINFO and command replies go there from the
+command socket, and frames go, from the data socket, to (``unicast_to``):
+
+- ``command``: the NAT_CONNECT endpoint -- where natnet 0.3.0, OptiTrack's SDK 4.x Python sample
+  and PacketClient (frames on their command socket) and libNatNet 4.4 (one socket) read them. The
+  data socket is bound to the data port, as Motive's is: libNatNet takes a frame only from the
+  announced port. A client that binds the data port itself cannot then start on this host;
+- ``data``: the client's host at the data port -- where clients that bind the announced port
+  (libmotioncapture's unicast mode, jeguzzi/natnet_py, older Python samples) read them;
+- ``both`` (the default): each frame to both. The data socket then takes an ephemeral port, so
+  that a data-port client on the same host can bind the data port; frames come from that port,
+  not the announced one (our MocapSource accepts that; libNatNet would not: use ``command``).
+
+A data port of 0 announces the data socket's own ephemeral port and sends frames to the NAT_CONNECT
+endpoints only. Multicast: frames go to the group at the data port on the loopback interface (TTL
+1). No frame is sent before a handshake: in multicast, streaming starts with the first NAT_CONNECT.
 
 Client table (unicast): any datagram from a registered endpoint (keepalive, request, even a
 malformed one) refreshes it; a client not heard from for ``client_timeout`` seconds is forgotten
@@ -58,6 +71,10 @@ log = logging.getLogger(__name__)
 PoseSource = Callable[[float], tuple[FloatArray, FloatArray]]
 
 CLOCK_FREQUENCY = 10_000_000  # high-resolution ticks per second
+#: where unicast frames go: the NAT_CONNECT endpoint, the client host's data port, or both
+UNICAST_TARGETS = ("command", "data", "both")
+#: a data port that refused a frame (nobody bound there) is tried again after this long [s]
+DATA_PORT_RETRY = 1.0
 
 # Linux extended socket errors (ip(7)): IP_RECVERR queues ICMP errors with the destination of the
 # datagram that caused them; Python 3.11 names MSG_ERRQUEUE but not IP_RECVERR (11 on Linux)
@@ -92,6 +109,8 @@ class MocapConfig:
     data_port: int = natnet.DATA_PORT
     multicast: bool = False
     multicast_group: str = natnet.MULTICAST_GROUP
+    #: unicast frames go to each client's NAT_CONNECT endpoint, its host's data port, or both
+    unicast_to: str = "both"
     version: str = "4.0"
     #: frames per second
     rate: float = 120.0
@@ -118,6 +137,7 @@ class MocapConfig:
         if isinstance(self.max_clients, bool) or not isinstance(self.max_clients, int) or self.max_clients < 1:
             raise ConfigError("max_clients", self.max_clients, "must be an integer >= 1")
         require_choice(self, "up_axis", UP_AXES)
+        require_choice(self, "unicast_to", UNICAST_TARGETS)
         try:
             natnet.parse_version(self.version)
         except ValueError as err:
@@ -188,12 +208,28 @@ class NatNetServer:
         self.command = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.command.bind((config.host, config.command_port))
-        self.data.bind((config.host, config.data_port if not config.multicast else 0))
+        self.data.bind((config.host, config.data_port if self._data_socket_on_data_port else 0))
         if config.multicast:
             self.data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(config.host))
             self.data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
             self.data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 1)
         self._error_queue = all(_enable_error_queue(sock) for sock in (self.command, self.data))
+        #: client hosts whose data port refused a frame -> when (tried again after DATA_PORT_RETRY)
+        self._refused_data_ports: dict[str, float] = {}
+
+    @property
+    def _data_socket_on_data_port(self) -> bool:
+        """Unicast to the command endpoints only: the data socket sits on the data port, as Motive's."""
+        return not self.config.multicast and self.config.unicast_to == "command"
+
+    @property
+    def _to_data_ports(self) -> bool:
+        cfg = self.config
+        return not cfg.multicast and cfg.unicast_to != "command" and cfg.data_port != 0
+
+    @property
+    def _to_endpoints(self) -> bool:
+        return self.config.unicast_to != "data" or self.config.data_port == 0
 
     # --- lifecycle ---------------------------------------------------------------------------
     @property
@@ -202,8 +238,14 @@ class NatNetServer:
 
     @property
     def data_port(self) -> int:
-        """The port frames are addressed to (the multicast port, or our data socket's)."""
-        return self.config.data_port if self.config.multicast else int(self.data.getsockname()[1])
+        """The data port SERVERINFO announces: the configured one (the multicast port, the port a
+        data-port client binds), or the data socket's own when configured as 0."""
+        return self.config.data_port or int(self.data.getsockname()[1])
+
+    @property
+    def data_source_port(self) -> int:
+        """The port frames come from (the data socket's)."""
+        return int(self.data.getsockname()[1])
 
     def start(self) -> NatNetServer:
         self._start = self.clock.now()
@@ -314,6 +356,10 @@ class NatNetServer:
                 code = _SOCK_EXTENDED_ERR.unpack_from(payload)[0]
                 endpoint = (str(address[0]), int(address[1]))
                 failed.add(endpoint)
+                if self._to_data_ports and endpoint[1] == self.config.data_port and endpoint not in self._clients:
+                    if code == errno.ECONNREFUSED:  # nobody binds the data port there (yet)
+                        self._refused_data_ports[endpoint[0]] = self.clock.now()
+                    continue
                 if code != errno.ECONNREFUSED:  # host/network unreachable may pass: left to client_timeout
                     log.debug("natnet server: %s for a datagram to %s", errno.errorcode.get(code, code), endpoint)
                 elif not self.config.multicast and endpoint in self._clients:
@@ -406,10 +452,37 @@ class NatNetServer:
         if cfg.multicast:
             sent = int(self._send_to(self.data, packet, (cfg.multicast_group, cfg.data_port)))
         else:  # a client found dead while sending this frame is skipped
-            sent = sum(self._send_to(self.data, packet, target) for target in list(self._clients)
-                       if target in self._clients)
+            sent = 0
+            if self._to_endpoints:
+                sent += sum(self._send_to(self.data, packet, target) for target in list(self._clients)
+                            if target in self._clients)
+            if self._to_data_ports:
+                sent += self._send_to_data_ports(packet)
         self.stats.frame_targets = sent
         self.stats.frames_sent += 1
+
+
+    def _send_to_data_ports(self, packet: bytes) -> int:
+        """A frame to the data port of every client host (once per host), but to a host whose port
+        refused one within DATA_PORT_RETRY. A host whose data port takes frames keeps its clients
+        alive (data-port clients such as libmotioncapture send no keepalives); on loopback a closed
+        port refuses at once, elsewhere only if the host answers with ICMP."""
+        now = self.clock.now()
+        reached: list[str] = []
+        for host in sorted({address[0] for address in self._clients}):
+            refused = self._refused_data_ports.get(host)
+            if refused is not None and now - refused < DATA_PORT_RETRY:
+                continue
+            self._refused_data_ports.pop(host, None)
+            if self._send_to(self.data, packet, (host, self.config.data_port)):
+                reached.append(host)
+        if reached:
+            self._read_errors(self.data)  # a refusal of these datagrams is queued by now on loopback
+        alive = [host for host in reached if host not in self._refused_data_ports]
+        for address in self._clients:
+            if address[0] in alive:
+                self._clients[address] = now
+        return len(alive)
 
 
 class FrameMaker:

@@ -77,20 +77,25 @@ class PacketClient:
         """The data socket on the announced port: the group's in multicast, any address in unicast."""
         assert self.info is not None, "connect first"
         data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        if self.info.multicast:
-            data.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            data.bind((self.info.group, self.info.data_port))
-            membership = socket.inet_aton(self.info.group) + socket.inet_aton("127.0.0.1")
-            data.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, membership)
-        else:
-            data.bind(("", self.info.data_port))  # as a data-port client does: raises if the port is taken
+        try:
+            if self.info.multicast:
+                data.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                data.bind((self.info.group, self.info.data_port))
+                membership = socket.inet_aton(self.info.group) + socket.inet_aton("127.0.0.1")
+                data.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, membership)
+            else:
+                data.bind(("", self.info.data_port))  # as a data-port client does: raises if the port is taken
+        except OSError:
+            data.close()
+            raise
         data.settimeout(0.5)
         self.data = data
         return data
 
     def frames(self, count: int, timeout: float = 5.0) -> list[Frame]:
         """The next ``count`` frames that arrive on the data socket."""
-        assert self.data is not None and self.info is not None
+        assert self.data is not None
+        assert self.info is not None
         frames: list[Frame] = []
         deadline = time.monotonic() + timeout
         while len(frames) < count and time.monotonic() < deadline:
@@ -136,8 +141,10 @@ class PacketClient:
         number = i32()
         for _ in range(count()):  # marker sets
             at = body.index(b"\0", at) + 1
-            at += 12 * i32()
-        at += 12 * count()  # unlabeled markers
+            markers = i32()
+            at += 12 * markers
+        unlabeled = count()
+        at += 12 * unlabeled
         bodies = []
         for _ in range(count()):
             rb_id, x, y, z, qx, qy, qz, qw, _error, params = struct.unpack_from("<i7ffh", body, at)
