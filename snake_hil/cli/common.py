@@ -87,6 +87,10 @@ def add_wire_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mocap-interface", metavar="ADDRESS",
                         help="local address to receive the NatNet stream on (default: the interface that routes "
                              "to the mocap host)")
+    parser.add_argument("--mocap-frame-port", choices=("announced", "first"), default="announced",
+                        help="unicast frames only from the data port the server announces (default, as Motive "
+                             "sends them), or from the port the first frame came from (snake-hil mocap serve "
+                             "--unicast-to both / data)")
 
 
 def with_duration(scenario: Scenario, duration: float | None) -> Scenario:

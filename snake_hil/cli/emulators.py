@@ -40,9 +40,10 @@ def register(sub: Any) -> None:
     mserve.add_argument("--data-port", type=int, default=1511,
                         help="the data port SERVERINFO announces (the multicast port; the port data-port clients bind)")
     mserve.add_argument("--unicast-to", choices=("command", "data", "both"), default="both",
-                        help="unicast frames to each client's NAT_CONNECT endpoint (natnet, the SDK samples, "
-                             "libNatNet), to its host's data port (clients that bind it, e.g. libmotioncapture), "
-                             "or both (default: either kind works, also on this host)")
+                        help="unicast frames to each client's NAT_CONNECT endpoint, from the data port as Motive "
+                             "(natnet, the SDK samples, libNatNet), to its host's data port (clients that bind "
+                             "it, e.g. libmotioncapture), or both (default; from another port, which libNatNet "
+                             "refuses: use command for it; snake-hil's own client needs --mocap-frame-port first)")
     mserve.set_defaults(handler=cmd_mocap_serve)
 
     plant = sub.add_parser("plant", help="run PyBullet + the emulated chain on a pty + NatNet, in real time")

@@ -85,7 +85,8 @@ def execute(scenario: Any, mode: modes.RunMode, args: argparse.Namespace, wiring
     print(f"{scenario.name}: n={scenario.robot.n}, case {scenario.controller.case}, "
           f"{scenario.run.duration:g} s at {scenario.run.control_rate:g} Hz, mode {mode.name}", flush=True)
     progress = Progress(scenario.run.duration)
-    options = modes.RunOptions(args.out, wiring, port, mocap, interface, progress)
+    options = modes.RunOptions(args.out, wiring, port, mocap, interface, progress,
+                               getattr(args, "mocap_frame_port", "announced"))
     try:
         result = mode.run(scenario, setup, options)
     finally:

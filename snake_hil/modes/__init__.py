@@ -33,6 +33,8 @@ class RunOptions:
     mocap: str | None = None
     mocap_interface: str | None = None
     progress: ProgressCallback | None = None
+    #: unicast frames from the announced data port, or from the first frame's (MocapClientConfig.frame_port)
+    mocap_frame_port: str = "announced"
 
 
 @dataclass(frozen=True)

@@ -387,10 +387,12 @@ def parse_mocap_address(text: str) -> tuple[str, int]:
     return host or "127.0.0.1", int(port)
 
 
-def connect_mocap(address: str, interface: str | None = None, pose_timeout: float = 2.0) -> MocapSource:
-    """The mocap source on ``host[:port]``, connected and streaming a tracked pose (else TimeoutError)."""
+def connect_mocap(address: str, interface: str | None = None, pose_timeout: float = 2.0,
+                  frame_port: str = "announced") -> MocapSource:
+    """The mocap source on ``host[:port]``, connected and streaming a tracked pose (else TimeoutError).
+    ``frame_port``: see :attr:`MocapClientConfig.frame_port`."""
     host, command_port = parse_mocap_address(address)
-    config = MocapClientConfig(server=host, command_port=command_port, local=interface)
+    config = MocapClientConfig(server=host, command_port=command_port, local=interface, frame_port=frame_port)
     source = MocapSource(config).connect()
     deadline = time.monotonic() + pose_timeout
     while source.latest().w is None and time.monotonic() < deadline:
@@ -403,13 +405,13 @@ def connect_mocap(address: str, interface: str | None = None, pose_timeout: floa
 
 
 def on_the_wire(mode: str, scenario: Scenario, setup: RunSetup, wiring: BusWiring, port: str, mocap: str,
-                interface: str | None = None) -> RobotIO:
+                interface: str | None = None, frame_port: str = "announced") -> RobotIO:
     """RobotIO against any port URL and mocap host, on the wall clock; everything that can fail
     before torque is checked here (wiring, port and its lock, servo models, mocap pose)."""
     check_wiring(scenario, wiring)
     chain = chain_for(scenario, wiring, port)
     try:
-        source = connect_mocap(mocap, interface)
+        source = connect_mocap(mocap, interface, frame_port=frame_port)
     except BaseException:
         chain.close()
         raise

@@ -14,9 +14,11 @@ So :class:`MocapSource`:
   unicast (Motive sends frames to the endpoint a client's NAT_CONNECT came from), plus the group
   socket in multicast;
 - accepts datagrams only from the server it connected to: its address and, in unicast, its
-  command port for replies and the data port announced in SERVERINFO for frames -- or, for a
-  server whose frames come from another port (an emulator that leaves the announced data port to
-  a client on its host), the one port its first decodable frame after the handshake came from;
+  command port for replies and, for frames, the data port announced in SERVERINFO (as Motive sends
+  them) -- or, with ``frame_port = "first"``, the port the first decodable frame after the
+  handshake came from (for an emulator that leaves the announced port to a data-port client on
+  its host: ``snake-hil mocap serve --unicast-to both``); either way one port only, once a frame
+  has come from it;
 - treats frame numbers as a sequence (:class:`FrameSequence`): int32 wrap is a step of one, a
   repeated or older number is no news, and a restarted server is followed only when several
   frames in a row agree -- a single outlier never changes what counts as new;
@@ -76,6 +78,10 @@ class MocapSample:
     rejected: int = 0  # datagrams refused: foreign sender or malformed
 
 
+#: where unicast frames may come from: the announced data port, or the first frame's port
+FRAME_PORTS = ("announced", "first")
+
+
 @dataclass(frozen=True)
 class MocapClientConfig:
     """Where the Motive host is and how its stream is read."""
@@ -98,9 +104,13 @@ class MocapClientConfig:
     keepalive_period: float = 1.0
     #: unicast: NAT_CONNECT again when no datagram came from the server for this long [s]
     reconnect_after: float = 1.0
+    #: unicast: frames only from the data port SERVERINFO announces ("announced", as Motive sends
+    #: them), or from the port the first decoded frame came from ("first")
+    frame_port: str = "announced"
 
     def __post_init__(self) -> None:
         require_choice(self, "up_axis", UP_AXES)
+        require_choice(self, "frame_port", FRAME_PORTS)
         require_positive(self, "stale_after", "connect_timeout", "keepalive_period", "reconnect_after")
         for name in ("command_port", "data_port"):
             value = getattr(self, name)
@@ -213,6 +223,7 @@ class MocapSource:
         self.local_address: str | None = None
         self._frame_port: int | None = None  # unicast: SERVERINFO's data port
         self._frame_source: int | None = None  # unicast: the port the first decoded frame came from
+        self._warned_frame_port = False
         self._version: Any = None
         self._command: socket.socket | None = None
         self._group: socket.socket | None = None
@@ -349,7 +360,17 @@ class MocapSource:
         if self.config.multicast:
             return True
         if message == NAT_FRAMEOFDATA:
-            return self._frame_port in (None, 0, sender[1]) or self._frame_source in (None, sender[1])
+            if self._frame_source is not None:  # frames have come: from that one port only
+                return sender[1] == self._frame_source
+            if self.config.frame_port == "first" or self._frame_port in (None, 0) or sender[1] == self._frame_port:
+                return True  # the first one that decodes fixes the port
+            if not self._warned_frame_port:
+                self._warned_frame_port = True
+                log.warning("mocap: frames from %s:%d, not the data port %d that SERVERINFO announced: refused (a "
+                            "snake-hil emulator with --unicast-to both or data sends from another port: start it "
+                            "with --unicast-to command, or accept them with --mocap-frame-port first)",
+                            sender[0], sender[1], self._frame_port)
+            return False
         return sender[1] == self.server_address[1]
 
     def feed(self, data: bytes, sender: tuple[str, int]) -> None:
@@ -374,7 +395,7 @@ class MocapSource:
             elif message == NAT_FRAMEOFDATA:
                 self._on_frame(buffer)
                 if self._frame_source is None and sender != IN_PROCESS:
-                    self._frame_source = sender[1]  # decoded: from now on frames from there (or DataPort) only
+                    self._frame_source = sender[1]  # decoded: from now on frames from there only
             elif message == NAT_MODELDEF:
                 from natnet.data_descriptions import DataDescriptions
 

@@ -143,8 +143,11 @@ class ServoBank:
         self.goal_pwm[index] = np.clip(duty, -1.0, 1.0)
 
     def set_supply(self, index: int | slice | FloatArray, voltage: FloatArray | float) -> None:
-        """The supply at the servo [V]: the torque-speed line scales with it."""
-        self.supply_voltage[index] = voltage
+        """The supply at the servo [V]: the torque-speed line scales with it (0 V: no torque at all)."""
+        volts = np.asarray(voltage, dtype=float)
+        if not (np.all(np.isfinite(volts)) and np.all(volts >= 0)):
+            raise ValueError(f"supply voltage {voltage!r} V must be finite and >= 0")
+        self.supply_voltage[index] = volts
 
     def set_motor(self, index: int | slice | FloatArray, stall_torque: float, no_load_speed: float,
                   stall_current: float, rated_voltage: float) -> None:
@@ -239,7 +242,9 @@ class ServoBank:
         """The duty the driver applies, in [-1, 1]: Goal PWM in PWM mode; otherwise the voltage the
         torque and speed take on the motor's line, within the duty limit (0 with the torque off)."""
         volts = (self.torque / self.stall_torque + self.velocity / self.no_load_speed) * self.rated_voltage
-        duty = np.clip(volts / self.supply_voltage, -np.abs(self.goal_pwm), np.abs(self.goal_pwm))
+        supply = self.supply_voltage
+        ratio = np.divide(volts, supply, out=np.zeros_like(volts), where=supply > 0)  # no supply: no duty
+        duty = np.clip(ratio, -np.abs(self.goal_pwm), np.abs(self.goal_pwm))
         duty = np.where(self.mode == int(OperatingMode.PWM), self.goal_pwm, duty)
         out: FloatArray = np.where(self.torque_enabled, duty, 0.0)
         return out
@@ -325,8 +330,11 @@ class ServoHandle:
         limit = abs(float(bank.goal_pwm[j]))
         if bank.mode[j] == int(OperatingMode.PWM):
             return float(bank.goal_pwm[j])
+        supply = bank.supply_voltage[j]
+        if supply <= 0:
+            return 0.0
         line = bank.torque[j] / bank.stall_torque[j] + bank.velocity[j] / bank.no_load_speed[j]
-        return float(min(limit, max(-limit, line * bank.rated_voltage[j] / bank.supply_voltage[j])))
+        return float(min(limit, max(-limit, line * bank.rated_voltage[j] / supply)))
 
     @property
     def moving(self) -> bool:

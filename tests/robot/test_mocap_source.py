@@ -43,3 +43,47 @@ def test_head_pose_of_the_plant_reaches_the_controller() -> None:
                 assert sample.age < 0.1
         finally:
             server.stop()
+
+
+def _frame(x: float, number: int) -> bytes:
+    """A frame of rigid body 1 at (x, 0, 0), made by the emulator's frame maker (Z up, no noise)."""
+    from snake_hil.clock import WallClock
+    from snake_hil.emulator.natnet.server import FrameMaker, MocapConfig
+
+    maker = FrameMaker(MocapConfig(up_axis="z", position_noise=0.0, yaw_noise=0.0), WallClock())
+    maker.frame = number
+    return maker.make(np.array([x, 0.0, 0.0]), np.array([0.0, 0.0, 0.0, 1.0]), time.monotonic())[0]
+
+
+def _handshaken(frame_port: str, announced: int = 1511) -> MocapSource:
+    """A source that has its SERVERINFO (announcing ``announced``) from the server at 127.0.0.1:1510."""
+    from snake_hil.wire import natnet
+
+    source = MocapSource(MocapClientConfig(up_axis="z", frame_port=frame_port))
+    source.server_address = ("127.0.0.1", 1510)
+    source.feed(natnet.server_info((4, 0), 10_000_000, announced, False), ("127.0.0.1", 1510))
+    return source
+
+
+def test_frames_come_only_from_the_announced_data_port_by_default(caplog) -> None:
+    source = _handshaken("announced")
+    source.feed(_frame(5.0, 1), ("127.0.0.1", 40000))  # a forger before any real frame
+    assert source.latest().w is None
+    assert source.rejected == 1
+    assert "not the data port 1511 that SERVERINFO announced" in caplog.text
+    source.feed(_frame(0.5, 2), ("127.0.0.1", 1511))
+    np.testing.assert_allclose(source.latest().w[:2], [0.5, 0.0], atol=1e-9)
+    source.feed(_frame(5.0, 3), ("127.0.0.1", 40000))
+    assert source.rejected == 2
+
+
+def test_frame_port_first_pins_one_port_and_refuses_even_the_announced_one_after() -> None:
+    source = _handshaken("first")
+    source.feed(_frame(0.5, 1), ("127.0.0.1", 36000))  # the emulator's ephemeral data socket
+    np.testing.assert_allclose(source.latest().w[:2], [0.5, 0.0], atol=1e-9)
+    for forged_from in (1511, 40000):  # the announced port is free in --unicast-to both: anyone may bind it
+        source.feed(_frame(5.0, 10), ("127.0.0.1", forged_from))
+    assert source.rejected == 2
+    np.testing.assert_allclose(source.latest().w[:2], [0.5, 0.0], atol=1e-9)
+    source.feed(_frame(0.6, 2), ("127.0.0.1", 36000))
+    np.testing.assert_allclose(source.latest().w[:2], [0.6, 0.0], atol=1e-9)

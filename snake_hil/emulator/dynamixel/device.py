@@ -93,8 +93,9 @@ class IdealServo:
     """A servo with no dynamics, for protocol work without physics.
 
     Position modes reach the goal at once (or at Profile Velocity); velocity mode integrates the
-    goal velocity over the time given to :meth:`advance`; PWM mode turns at the no-load speed of its
-    duty (no load); current mode holds still (no load, no dynamics to integrate). Torque is always 0.
+    goal velocity over the time given to :meth:`advance`; with no load, PWM mode turns at the
+    no-load speed of its duty, and current mode (any current, no inertia) at the top speed the duty
+    limit leaves, in the current's direction. Torque is always 0.
     """
 
     def __init__(self) -> None:
@@ -168,9 +169,10 @@ class IdealServo:
     def _free_speed(self) -> float:
         if self.mode == OperatingMode.VELOCITY:
             return self.goal_velocity
+        top = self.supply_voltage / self.rated_voltage * self.no_load_speed
         if self.mode == OperatingMode.PWM:
-            return self.goal_pwm * self.supply_voltage / self.rated_voltage * self.no_load_speed
-        return 0.0
+            return self.goal_pwm * top
+        return math.copysign(abs(self.goal_pwm) * top, self.goal_current) if self.goal_current else 0.0
 
     @property
     def present_torque(self) -> float:
@@ -439,6 +441,8 @@ class Mx64Device:
         Limit sets the Input Voltage error, above the Temperature Limit the Overheating error (what
         Shutdown lists among them turns the torque off until REBOOT, as for any hardware error)."""
         if voltage is not None:
+            if not (math.isfinite(voltage) and voltage >= 0):
+                raise ValueError(f"servo {self.id}: supply voltage {voltage!r} V must be a finite number >= 0")
             self._input_voltage = float(voltage)
         self.backend.set_supply(self._input_voltage)
         if temperature is not None:
@@ -553,7 +557,7 @@ class Mx64Device:
             ):
                 raise WriteError(DATA_LIMIT)
             if reg.name == "Bus Watchdog" and value == 0:
-                self.watchdog_expired = False
+                self._clear_watchdog()
         elif reg.name == "Goal Position" and self._p1_joint_mode() and not (
             m.get("CW Angle Limit") <= value <= m.get("CCW Angle Limit")
         ):
@@ -573,7 +577,7 @@ class Mx64Device:
         memory = self.memory
         for reg, value in covered:
             if reg.name == "Bus Watchdog" and self._p2:
-                self.watchdog_expired = False
+                self._clear_watchdog()
             memory.set(reg.name, value)
         for reg, _ in covered:
             self._apply(reg.name)
@@ -701,8 +705,7 @@ class Mx64Device:
             else:
                 backend.set_profile(0.0, (speed & 0x3FF) * self._velocity_unit)
         elif name == "Bus Watchdog":
-            self.watchdog_expired = False
-            self.backend.set_mode(self._backend_mode())  # a stopped current or PWM mode resumes
+            self._clear_watchdog()
 
     def _wheel_mode(self) -> bool:
         return self.protocol == 1 and self.memory.get("CW Angle Limit") == 0 and self.memory.get("CCW Angle Limit") == 0
@@ -732,6 +735,15 @@ class Mx64Device:
         self.backend.set_mode(kind)
         self._apply_goal_current()
         self._apply_goal_pwm()
+
+    def _boot_goals(self) -> None:
+        """The RAM goals at boot (REBOOT, FACTORY_RESET), registers and backend alike: the mode from
+        its register, no profile, Goal PWM / Current at their limits, Goal Velocity 0, Goal Position
+        where the joint is (its register is not rewritten), Present Position within one turn."""
+        self._apply_mode()
+        self._single_turn()
+        self.backend.set_goal_velocity(0.0)
+        self.backend.set_goal_position(self.backend.present_position)
 
     def _backend_mode(self) -> OperatingMode:
         """What the backend simulates for the Operating Mode register (1.0: wheel or joint mode)."""
@@ -778,6 +790,13 @@ class Mx64Device:
         if self._shut_down():
             self.memory.set("Torque Enable", 0)
             self.backend.set_torque(False)
+
+    def _clear_watchdog(self) -> None:
+        """Bus Watchdog written: the error is cleared, and a current or PWM mode it stopped drives again."""
+        if self.watchdog_expired and self._p2 and self.memory.data[self._mode_at] in (OperatingMode.CURRENT,
+                                                                                     OperatingMode.PWM):
+            self.backend.set_mode(self._backend_mode())
+        self.watchdog_expired = False
 
     def touches_watchdog(self, address: int, length: int) -> bool:
         """Whether a write of these bytes covers what the Bus Watchdog depends on (its own register
@@ -880,8 +899,9 @@ class Mx64Device:
                 return self._error(DATA_RANGE), b""
             status = self.status(0)  # sent with the old ID, before the reset
             self.memory.reset(keep=keep)
+            self.watchdog_expired = False
             self.backend.set_torque(False)
-            self._apply_mode()
+            self._boot_goals()
             self._pending_status = status
             return 0, b""
         if p2 and instruction == Instruction.REBOOT:
@@ -889,7 +909,7 @@ class Mx64Device:
             self.watchdog_expired = False
             self._registered = None
             self.backend.set_torque(False)
-            self._single_turn()
+            self._boot_goals()
             self.set_supply()  # a supply still out of its limits is an error again at boot
             return 0, b""
         if p2 and instruction == Instruction.CLEAR:

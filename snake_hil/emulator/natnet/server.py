@@ -13,7 +13,11 @@ command socket, and frames go, from the data socket, to (``unicast_to``):
   (libmotioncapture's unicast mode, jeguzzi/natnet_py, older Python samples) read them;
 - ``both`` (the default): each frame to both. The data socket then takes an ephemeral port, so
   that a data-port client on the same host can bind the data port; frames come from that port,
-  not the announced one (our MocapSource accepts that; libNatNet would not: use ``command``).
+  not the announced one, which libNatNet refuses (use ``command`` for it) and MocapSource takes
+  only with ``frame_port = "first"``.
+
+A client host's data port that refuses frames is tried again after ``DATA_PORT_RETRY``; one that
+takes them keeps that host's clients that never sent a keepalive from expiring.
 
 A data port of 0 announces the data socket's own ephemeral port and sends frames to the NAT_CONNECT
 endpoints only. Multicast: frames go to the group at the data port on the loopback interface (TTL
@@ -207,8 +211,13 @@ class NatNetServer:
         self.capture_times: dict[int, float] = {}
         self.command = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.command.bind((config.host, config.command_port))
-        self.data.bind((config.host, config.data_port if self._data_socket_on_data_port else 0))
+        try:
+            self.command.bind((config.host, config.command_port))
+            self.data.bind((config.host, config.data_port if self._data_socket_on_data_port else 0))
+        except OSError:
+            self.command.close()
+            self.data.close()
+            raise
         if config.multicast:
             self.data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(config.host))
             self.data.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
@@ -216,6 +225,8 @@ class NatNetServer:
         self._error_queue = all(_enable_error_queue(sock) for sock in (self.command, self.data))
         #: client hosts whose data port refused a frame -> when (tried again after DATA_PORT_RETRY)
         self._refused_data_ports: dict[str, float] = {}
+        #: clients that sent keepalives: they prove they are alive themselves
+        self._keepalive_senders: set[tuple[str, int]] = set()
 
     @property
     def _data_socket_on_data_port(self) -> bool:
@@ -327,6 +338,7 @@ class NatNetServer:
         self._publish_clients()
 
     def _forget(self, address: tuple[str, int], why: str) -> None:
+        self._keepalive_senders.discard(address)
         if self._clients.pop(address, None) is not None:
             log.info("natnet server: forgot client %s (%s)", address, why)
             self._publish_clients()
@@ -357,8 +369,8 @@ class NatNetServer:
                 endpoint = (str(address[0]), int(address[1]))
                 failed.add(endpoint)
                 if self._to_data_ports and endpoint[1] == self.config.data_port and endpoint not in self._clients:
-                    if code == errno.ECONNREFUSED:  # nobody binds the data port there (yet)
-                        self._refused_data_ports[endpoint[0]] = self.clock.now()
+                    # nobody binds the data port there (yet), or the host cannot be reached
+                    self._refused_data_ports[endpoint[0]] = self.clock.now()
                     continue
                 if code != errno.ECONNREFUSED:  # host/network unreachable may pass: left to client_timeout
                     log.debug("natnet server: %s for a datagram to %s", errno.errorcode.get(code, code), endpoint)
@@ -409,6 +421,8 @@ class NatNetServer:
         message, payload = parsed
         if message == natnet.Message.KEEPALIVE:
             self.stats.keepalives += 1
+            if address in self._clients:
+                self._keepalive_senders.add(address)
             return
         self.stats.requests += 1
         if message == natnet.Message.CONNECT:
@@ -463,24 +477,26 @@ class NatNetServer:
 
 
     def _send_to_data_ports(self, packet: bytes) -> int:
-        """A frame to the data port of every client host (once per host), but to a host whose port
-        refused one within DATA_PORT_RETRY. A host whose data port takes frames keeps its clients
-        alive (data-port clients such as libmotioncapture send no keepalives); on loopback a closed
-        port refuses at once, elsewhere only if the host answers with ICMP."""
+        """A frame to the data port of every client host (once per host, not where that port is itself
+        a client's endpoint), but to a host whose port refused one within DATA_PORT_RETRY. A host
+        whose data port takes frames keeps its clients that never sent a keepalive alive: data-port
+        clients such as libmotioncapture send none (on loopback a closed port refuses at once,
+        elsewhere only if the host answers with ICMP)."""
         now = self.clock.now()
+        port = self.config.data_port
         reached: list[str] = []
         for host in sorted({address[0] for address in self._clients}):
             refused = self._refused_data_ports.get(host)
-            if refused is not None and now - refused < DATA_PORT_RETRY:
+            if (refused is not None and now - refused < DATA_PORT_RETRY) or (host, port) in self._clients:
                 continue
             self._refused_data_ports.pop(host, None)
-            if self._send_to(self.data, packet, (host, self.config.data_port)):
+            if self._send_to(self.data, packet, (host, port)):
                 reached.append(host)
         if reached:
             self._read_errors(self.data)  # a refusal of these datagrams is queued by now on loopback
-        alive = [host for host in reached if host not in self._refused_data_ports]
+        alive = {host for host in reached if host not in self._refused_data_ports}
         for address in self._clients:
-            if address[0] in alive:
+            if address[0] in alive and address not in self._keepalive_senders:
                 self._clients[address] = now
         return len(alive)
 

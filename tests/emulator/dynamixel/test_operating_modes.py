@@ -235,3 +235,74 @@ def test_the_bus_watchdog_stops_a_servo_in_pwm_and_in_current_mode(chain) -> Non
     bench.advance(0.2)
     assert signed(h.read4ByteTxRx(port, pwm_id, PRESENT_VELOCITY)[0], 32) * RPM_UNIT == pytest.approx(
         300 / 885 * MODEL_OF[pwm_id].no_load_speed, abs=RPM_UNIT)
+
+
+def test_reboot_brings_goals_and_the_motor_back_to_the_boot_state(chain) -> None:
+    bench, bus, port, h = chain
+    servo_id = XM430
+    index = bench.servos.index(JOINT_OF[servo_id])
+    spec = MODEL_OF[servo_id]
+    assert h.write2ByteTxRx(port, servo_id, PWM_LIMIT, 400) == (COMM_SUCCESS, 0)
+    assert h.write1ByteTxRx(port, servo_id, MODE, 16) == (COMM_SUCCESS, 0)
+    assert h.write1ByteTxRx(port, servo_id, TORQUE, 1) == (COMM_SUCCESS, 0)
+    assert h.write2ByteTxRx(port, servo_id, GOAL_PWM, 200) == (COMM_SUCCESS, 0)
+    assert h.write1ByteTxRx(port, servo_id, 98, 5) == (COMM_SUCCESS, 0)  # Bus Watchdog 100 ms
+    bus.device(servo_id).check_watchdog(bus.device(servo_id).last_contact + 0.2)  # stopped: braked to rest
+    assert h.reboot(port, servo_id)[0] == COMM_SUCCESS
+    assert h.read2ByteTxRx(port, servo_id, GOAL_PWM)[0] == 400  # Goal PWM at boot: PWM Limit
+    assert int(bench.servos.mode[index]) == 16  # the motor is in PWM mode again, not left braking
+    assert h.write1ByteTxRx(port, servo_id, TORQUE, 1) == (COMM_SUCCESS, 0)
+    bench.advance(1.0)
+    velocity = signed(h.read4ByteTxRx(port, servo_id, PRESENT_VELOCITY)[0], 32) * RPM_UNIT
+    assert velocity == pytest.approx(400 / 885 * spec.no_load_speed, abs=RPM_UNIT)  # the boot duty, not 200
+
+
+def test_a_reversed_joint_gets_the_sign_of_goal_pwm_and_current_in_its_own_frame() -> None:
+    import dataclasses
+
+    wiring = dataclasses.replace(WIRING, servos=tuple(dataclasses.replace(s, direction=-1) if s.id == XM430 else s
+                                                      for s in WIRING.servos))
+    joint = JOINT_OF[XM430]
+    with ServoBench([joint], inertia=INERTIA) as bench, \
+            EmulatedBus(wiring, backends={joint: bench.handle(joint)}, timing=TimingModel(enabled=False)) as bus, \
+            sdk_on(bus) as (port, h):
+        assert h.write1ByteTxRx(port, XM430, MODE, 16) == (COMM_SUCCESS, 0)
+        assert h.write1ByteTxRx(port, XM430, TORQUE, 1) == (COMM_SUCCESS, 0)
+        assert h.write2ByteTxRx(port, XM430, GOAL_PWM, 300) == (COMM_SUCCESS, 0)
+        bench.advance(0.5)
+        assert bench.velocity[0] < 0  # the joint turns the negative way
+        assert signed(h.read4ByteTxRx(port, XM430, PRESENT_VELOCITY)[0], 32) > 0  # the servo, its positive way
+        assert h.read2ByteTxRx(port, XM430, PRESENT_PWM)[0] == 300
+
+
+def test_a_supply_must_be_a_voltage_and_none_gives_no_torque(chain) -> None:
+    bench, bus, port, h = chain
+    with pytest.raises(ValueError, match=r"supply voltage -1\.0 V must be a finite number >= 0"):
+        bus.set_supply(XM430, voltage=-1.0)
+    with pytest.raises(ValueError, match="supply voltage nan V"):
+        bus.set_supply(XM430, voltage=float("nan"))
+    assert h.write1ByteTxRx(port, XM430, MODE, 16) == (COMM_SUCCESS, 0)
+    assert h.write1ByteTxRx(port, XM430, TORQUE, 1) == (COMM_SUCCESS, 0)
+    bus.set_supply(XM430, voltage=0.0)  # unplugged: below Min Voltage Limit, an Input Voltage error
+    assert h.write2ByteTxRx(port, XM430, GOAL_PWM, 300)[0] == COMM_SUCCESS
+    bench.advance(0.2)
+    assert h.read4ByteTxRx(port, XM430, PRESENT_VELOCITY)[0] == 0
+    assert h.read1ByteTxRx(port, XM430, 70)[0] & 0x01  # Hardware Error Status: Input Voltage
+
+
+def test_ideal_servos_without_physics_turn_in_pwm_and_current_mode() -> None:
+    with EmulatedBus(WIRING, timing=TimingModel(enabled=False)) as bus, sdk_on(bus) as (port, h):
+        spec = MODEL_OF[XM430]
+        assert h.write1ByteTxRx(port, XM430, MODE, 0) == (COMM_SUCCESS, 0)
+        assert h.write1ByteTxRx(port, XM430, TORQUE, 1) == (COMM_SUCCESS, 0)
+        assert h.write2ByteTxRx(port, XM430, GOAL_CURRENT, (-50) & 0xFFFF) == (COMM_SUCCESS, 0)
+        ideal = bus.ideal[XM430]
+        ideal.advance(0.1)
+        assert ideal.present_velocity == pytest.approx(-spec.no_load_speed)  # no load: the top speed, its way
+        assert h.write1ByteTxRx(port, XM430, TORQUE, 0) == (COMM_SUCCESS, 0)
+        assert h.write1ByteTxRx(port, XM430, MODE, 16) == (COMM_SUCCESS, 0)
+        assert h.write1ByteTxRx(port, XM430, TORQUE, 1) == (COMM_SUCCESS, 0)
+        assert h.write2ByteTxRx(port, XM430, GOAL_PWM, 443) == (COMM_SUCCESS, 0)
+        ideal.advance(0.1)
+        assert ideal.present_velocity == pytest.approx(443 / 885 * spec.no_load_speed)
+        assert h.read2ByteTxRx(port, XM430, PRESENT_PWM)[0] == 443

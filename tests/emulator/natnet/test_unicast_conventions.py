@@ -51,8 +51,9 @@ def serve() -> Iterator:
         opened.append(packet_client)
         return packet_client
 
-    def source(server: NatNetServer) -> MocapSource:
-        mocap = MocapSource(MocapClientConfig(command_port=server.command_port, data_port=server.data_port))
+    def source(server: NatNetServer, frame_port: str = "first") -> MocapSource:
+        mocap = MocapSource(MocapClientConfig(command_port=server.command_port, data_port=server.data_port,
+                                              frame_port=frame_port))
         opened.append(mocap)
         return mocap.connect()
 
@@ -128,8 +129,18 @@ def test_unicast_to_command_holds_the_data_port_as_motive_does(serve) -> None:
     assert raised.value.errno == errno.EADDRINUSE
     time.sleep(0.1)
     assert FRAMEOFDATA in independent.pending_on_command()  # frames come to the NAT_CONNECT endpoint
-    mocap = source(server)
+    mocap = source(server, frame_port="announced")  # as against Motive: frames from the announced port
     assert wait_for(lambda: mocap.latest().w is not None)
+
+
+def test_snake_hils_client_refuses_frames_from_an_unannounced_port_unless_told(serve) -> None:
+    start, _, source = serve
+    server = start()  # both: frames from an ephemeral port
+    strict = source(server, frame_port="announced")
+    assert wait_for(lambda: strict.rejected > 5)
+    assert strict.latest().w is None
+    lenient = source(server, frame_port="first")
+    assert wait_for(lambda: lenient.latest().w is not None)
 
 
 def test_unicast_to_data_sends_to_the_data_port_only_and_needs_no_keepalive(serve) -> None:
@@ -170,7 +181,10 @@ def test_mocap_source_refuses_a_forged_frame_when_frames_come_from_another_port(
     frame = server.maker.make(np.array([5.0, 0.0, 0.0]), np.array([0.0, 0.0, 0.0, 1.0]), time.monotonic())[0]
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as forger:  # same host, a third port
         forger.sendto(frame, mocap.endpoint)
-    assert wait_for(lambda: mocap.rejected > before)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as forger:  # the announced port, left free
+        forger.bind(("127.0.0.1", server.data_port))
+        forger.sendto(frame, mocap.endpoint)
+    assert wait_for(lambda: mocap.rejected >= before + 2)
     np.testing.assert_allclose(mocap.latest().w[:2], POSE[:2], atol=1e-6)
 
 
@@ -186,3 +200,23 @@ def test_the_independent_client_in_multicast(serve, version: str) -> None:
     frames = independent.frames(10)
     assert len(frames) == 10
     assert_head_pose(frames[-1])
+
+
+def test_a_silent_client_that_sent_keepalives_expires_although_its_host_takes_frames(serve) -> None:
+    import socket
+    import struct
+
+    start, client, _ = serve
+    server = start(client_timeout=0.5)
+    independent = client(server)  # holds the data port of this host: frames there are taken
+    independent.connect()
+    independent.bind_data()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:
+        silent.bind(("127.0.0.1", 0))
+        silent.sendto(struct.pack("<HH", 0, 0), ("127.0.0.1", server.command_port))  # NAT_CONNECT
+        silent.sendto(struct.pack("<HH", 10, 0), ("127.0.0.1", server.command_port))  # a keepalive, then nothing
+        endpoint = silent.getsockname()
+        assert wait_for(lambda: tuple(endpoint) in server.stats.clients)
+        assert wait_for(lambda: tuple(endpoint) not in server.stats.clients, timeout=3.0)
+    assert server.stats.clients_expired >= 1
+    assert len(independent.frames(5)) == 5  # the data-port client, which sends no keepalives, stays
