@@ -159,3 +159,63 @@ def test_the_robot_runs_on_x_series_servos(tmp_path: Path) -> None:
     assert result.summary["completed"], result.summary["stop_detail"]
     assert result.summary["bus_read_failures"] == 0
     assert max(result.summary["max_f"]) < 0.02  # the paper's Case 1 in its first 4 s
+
+
+def test_every_model_answers_the_instruction_set_through_the_sdk(mixed_chain) -> None:
+    """Each model of the chain, at its own table's addresses: WRITE and READ (LED), REG_WRITE and
+    ACTION (Goal Position), SYNC_WRITE, and on 2.0 SYNC_READ, BULK_READ, CLEAR (multi-turn), REBOOT
+    and FACTORY_RESET keeping ID and baud rate (1.0's resets the ID too, so it is left to
+    test_sdk_protocol1 on its MX-64)."""
+    from dynamixel_sdk import GroupBulkRead, GroupSyncWrite
+
+    port, h, bus = mixed_chain
+    servos = bus.wiring.servos
+    protocol = bus.wiring.protocol
+    for servo in servos:
+        spec = MODELS[servo.model]
+        led = spec.address("LED")
+        assert h.write1ByteTxRx(port, servo.id, led, 1) == (COMM_SUCCESS, 0), spec.name
+        assert h.read1ByteTxRx(port, servo.id, led) == (1, COMM_SUCCESS, 0), spec.name
+        goal = spec.register("Goal Position")
+        target = servo.zero_offset + 100
+        assert h.regWriteTxRx(port, servo.id, goal.address, goal.size, list(target.to_bytes(goal.size, "little"))) \
+            == (COMM_SUCCESS, 0), spec.name
+    # one broadcast ACTION, as REG_WRITE is used: the SDK never waits for the status a servo sends
+    # after a unicast ACTION, which can land after its next flush and pass for the next read's reply
+    assert h.action(port, 0xFE) == COMM_SUCCESS
+    for servo in servos:
+        goal = MODELS[servo.model].register("Goal Position")
+        read = h.read4ByteTxRx if goal.size == 4 else h.read2ByteTxRx
+        assert read(port, servo.id, goal.address) == (servo.zero_offset + 100, COMM_SUCCESS, 0), servo.model
+    goal = MODELS[servos[0].model].register("Goal Position")  # at one address on every model of a protocol
+    writer = GroupSyncWrite(port, h, goal.address, goal.size)
+    for servo in servos:
+        assert writer.addParam(servo.id, list((servo.zero_offset - 50).to_bytes(goal.size, "little")))
+    assert writer.txPacket() == COMM_SUCCESS
+    for servo in servos:
+        read = h.read4ByteTxRx if goal.size == 4 else h.read2ByteTxRx
+        assert read(port, servo.id, goal.address)[0] == servo.zero_offset - 50, MODELS[servo.model].name
+    if protocol == 1:
+        return
+    reader = GroupSyncRead(port, h, goal.address, goal.size)
+    bulk = GroupBulkRead(port, h)
+    for servo in servos:
+        spec = MODELS[servo.model]
+        assert reader.addParam(servo.id)
+        assert bulk.addParam(servo.id, spec.address("Present Temperature"), 1)
+    assert reader.txRxPacket() == COMM_SUCCESS
+    assert bulk.txRxPacket() == COMM_SUCCESS
+    for servo in servos:
+        spec = MODELS[servo.model]
+        assert reader.getData(servo.id, goal.address, goal.size) == servo.zero_offset - 50, spec.name
+        assert bulk.getData(servo.id, spec.address("Present Temperature"), 1) == 30, spec.name
+        assert h.clearMultiTurn(port, servo.id) == (COMM_SUCCESS, 0), spec.name
+        rdt = spec.register("Return Delay Time")
+        assert h.write1ByteTxRx(port, servo.id, rdt.address, 10) == (COMM_SUCCESS, 0), spec.name
+        assert h.factoryReset(port, servo.id, 0x02) == (COMM_SUCCESS, 0), spec.name
+        assert h.read1ByteTxRx(port, servo.id, rdt.address) == (rdt.default, COMM_SUCCESS, 0), spec.name
+        assert h.read1ByteTxRx(port, servo.id, spec.address("LED")) == (0, COMM_SUCCESS, 0), spec.name
+        assert h.write1ByteTxRx(port, servo.id, spec.address("LED"), 1) == (COMM_SUCCESS, 0)
+        assert h.reboot(port, servo.id) == (COMM_SUCCESS, 0), spec.name
+        assert h.read1ByteTxRx(port, servo.id, spec.address("LED")) == (0, COMM_SUCCESS, 0), spec.name  # RAM reset
+        assert h.ping(port, servo.id)[0] == servo.model

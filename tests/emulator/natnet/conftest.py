@@ -1,4 +1,5 @@
 import socket
+import time
 from collections.abc import Callable, Iterator
 
 import pytest
@@ -6,6 +7,16 @@ import pytest
 from snake_hil.emulator.natnet.server import MocapConfig, NatNetServer
 from snake_hil.emulator.natnet.sources import ScriptedPointer, ScriptedPose
 from snake_hil.robot.mocap import MocapClientConfig, MocapSource
+
+
+def wait_for(predicate: Callable[[], object], timeout: float = 3.0) -> bool:
+    """Poll ``predicate`` every 10 ms until it holds or ``timeout`` passes; whether it held."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return bool(predicate())
 
 
 def free_udp_port() -> int:

@@ -12,15 +12,7 @@ from snake_hil.emulator.natnet.server import MocapConfig
 from snake_hil.emulator.natnet.sources import ScriptedPose
 from snake_hil.model.frames import from_stream, yaw_of
 from snake_hil.wire import natnet
-
-
-def wait_for(predicate, timeout: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return False
+from tests.emulator.natnet.conftest import wait_for
 
 
 @pytest.mark.parametrize("version", ["3.1", "4.0", "4.1"])

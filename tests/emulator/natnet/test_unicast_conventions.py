@@ -17,19 +17,12 @@ from snake_hil.emulator.natnet.server import DATA_PORT_RETRY, MocapConfig, NatNe
 from snake_hil.emulator.natnet.sources import ScriptedPose
 from snake_hil.model.frames import from_stream, yaw_of
 from snake_hil.robot.mocap import MocapClientConfig, MocapSource
-from tests.emulator.natnet.conftest import free_udp_port
+from tests.emulator.natnet.conftest import free_udp_port, wait_for
 from tests.emulator.natnet.packet_client import FRAMEOFDATA, PacketClient
 
 POSE = [0.25, -0.5, 0.75]
 
 
-def wait_for(condition, timeout: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.01)
-    return bool(condition())
 
 
 @pytest.fixture
