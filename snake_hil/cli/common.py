@@ -22,7 +22,7 @@ from snake_hil.reference.placement import PlacementError
 from snake_hil.robot.dynamixel import ChainError
 from snake_hil.robot.mocap import MocapConnectError
 from snake_hil.scenario import MAX_LINKS, MIN_LINKS, Scenario, ScenarioError
-from snake_hil.wire.wiring import BusWiring, WiringError, default_wiring, load_wiring
+from snake_hil.wire.wiring import AnyWiring, WiringError, default_wiring, load_any_wiring
 
 EXIT_USAGE = 2
 #: every way a run can end has its own exit status
@@ -57,9 +57,10 @@ def project_file(relative: str) -> Path:
     return path
 
 
-def wiring_for_run(scenario: Scenario, bus: Path | None) -> BusWiring:
-    """The wiring file given, else the n-link chain by convention (the same as ``bus/sim{n}.toml``)."""
-    return load_wiring(bus) if bus else default_wiring(scenario.robot.n)
+def wiring_for_run(scenario: Scenario, bus: Path | None) -> AnyWiring:
+    """The wiring file given (Dynamixel or CANopen), else the n-link chain by convention (the same
+    as ``bus/sim{n}.toml``)."""
+    return load_any_wiring(bus) if bus else default_wiring(scenario.robot.n)
 
 
 def check_links(n: int) -> None:

@@ -29,6 +29,7 @@ from snake_hil.robot.io import dry_run
 from snake_hil.run_setup import prepare
 from snake_hil.runs import GROUND_TRUTH_NAME
 from snake_hil.scenario import load_scenario
+from snake_hil.wire.canopen.wiring import CanWiring
 
 
 def register(sub: Any) -> None:
@@ -62,6 +63,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     scenario = with_duration(load_scenario(args.scenario), args.duration)
     mode = modes.get(args.mode or ("realtime" if args.port else "kinematic"))
     wiring = wiring_for_run(scenario, args.bus)
+    if isinstance(wiring, CanWiring) and not args.port:
+        args.port = f"{wiring.interface}:{wiring.channel}"  # a CAN robot's bus is in its wiring
     if args.dry_run:
         if not args.port:
             raise CommandError("--dry-run needs --port")
@@ -107,6 +110,9 @@ def cmd_hil(args: argparse.Namespace) -> int:
         preflight(scenario, mode.physics, not args.no_plots)
         stop_runs_on_sigterm()
         return execute(scenario, mode, args, wiring)
+    if isinstance(wiring, CanWiring):
+        raise CommandError(f"{wiring.source}: real-time HIL on CANopen drives is not built yet; "
+                           "use --mode lockstep")
     preflight(scenario, True, not args.no_plots)
     stop_runs_on_sigterm()
     # the plant ignores SIGINT and stops when this process closes its stdin (or dies): Ctrl-C to the

@@ -20,7 +20,7 @@ from pathlib import Path
 from snake_hil.loop import ProgressCallback, RunResult
 from snake_hil.run_setup import RunSetup
 from snake_hil.scenario import Scenario
-from snake_hil.wire.wiring import BusWiring
+from snake_hil.wire.wiring import AnyWiring
 
 
 @dataclass(frozen=True)
@@ -28,7 +28,7 @@ class RunOptions:
     """What a run needs beyond its scenario: where to write, and the wire for modes that use one."""
 
     out: Path
-    wiring: BusWiring
+    wiring: AnyWiring
     port: str | None = None
     mocap: str | None = None
     mocap_interface: str | None = None

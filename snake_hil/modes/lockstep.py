@@ -29,9 +29,10 @@ from snake_hil.robot.io import InstantPacer, Pacer, RobotIO, chain_for, check_wi
 from snake_hil.robot.mocap import MocapClientConfig, MocapSource
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.runs import GROUND_TRUTH_NAME
-from snake_hil.scenario import Scenario
+from snake_hil.scenario import Scenario, ScenarioError
 from snake_hil.scenario.draw import draw
-from snake_hil.wire.wiring import BusWiring
+from snake_hil.wire.canopen.wiring import CanWiring
+from snake_hil.wire.wiring import AnyWiring
 
 
 class LockstepIO(RobotIO):
@@ -53,7 +54,7 @@ class LockstepIO(RobotIO):
             self.recorder.close()
 
 
-def lockstep_io(scenario: Scenario, setup: RunSetup, wiring: BusWiring, pacer: Pacer | None = None) -> LockstepIO:
+def lockstep_io(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, pacer: Pacer | None = None) -> LockstepIO:
     """The emulated robot and the controller's RobotIO on it, sharing one virtual clock.
 
     ``pacer``: as fast as it goes by default; a :class:`~snake_hil.robot.io.WallPacer` paces the
@@ -61,6 +62,8 @@ def lockstep_io(scenario: Scenario, setup: RunSetup, wiring: BusWiring, pacer: P
     from snake_hil.sim.world import plant_for  # the simulator only where a mode simulates
 
     check_wiring(scenario, wiring)
+    if isinstance(wiring, CanWiring):
+        return _canopen_lockstep_io(scenario, setup, wiring, pacer)
     run = draw(scenario)
     plant = plant_for(scenario, run, setup.obstacle_solids())
     try:
@@ -96,7 +99,78 @@ def lockstep_io(scenario: Scenario, setup: RunSetup, wiring: BusWiring, pacer: P
     return robot
 
 
-def run_lockstep(scenario: Scenario, out_root: str | Path, wiring: BusWiring, progress: ProgressCallback | None = None,
+def _canopen_lockstep_io(scenario: Scenario, setup: RunSetup, wiring: CanWiring, pacer: Pacer | None) -> LockstepIO:
+    """The lockstep robot on CiA 402 drives: the emulated drives and the controller's canopen client
+    on one python-can virtual bus of this run's own, the drives' thread on the virtual clock. Each
+    tick's RPDOs are handled before the physics steps (:meth:`CanDriveChain.settle`), so a run is
+    as repeatable as on the Dynamixel chain."""
+    import uuid
+
+    import can
+
+    from snake_hil.emulator.canopen.chain import CanDriveChain
+    from snake_hil.emulator.canopen.drive import DriveConfig
+    from snake_hil.sim.world import plant_for
+
+    if any(not fault.kind.startswith("mocap_") for fault in scenario.faults):
+        kinds = sorted({f.kind for f in scenario.faults if not f.kind.startswith("mocap_")})
+        raise ScenarioError(f"{scenario.source}: faults {kinds} act on a Dynamixel chain; faults on the CAN "
+                            "wire are not built yet")
+    run = draw(scenario)
+    plant = plant_for(scenario, run, setup.obstacle_solids())
+    channel = f"snake_hil-lockstep-{uuid.uuid4().hex[:12]}"
+    device_bus = controller_bus = None
+    drives: CanDriveChain | None = None
+    try:
+        q0, psi0, _ = setup.start_posture()
+        plant.put_down(q0 + np.asarray(run.start_offset), psi0)
+        clock = VirtualClock()
+        device_bus = can.Bus(interface="virtual", channel=channel)
+        controller_bus = can.Bus(interface="virtual", channel=channel)
+        configs = [DriveConfig(d.id, d.counts_per_rev, d.gear_ratio, d.direction, d.zero) for d in wiring.servos]
+        handles = {d.id: plant.servos.handle(d.joint) for d in wiring.servos}
+        drives = CanDriveChain(device_bus, configs, handles, clock).start()
+        chain = chain_for(scenario, wiring, "", can_bus=controller_bus)
+        config = MocapConfig(position_noise=run.mocap_position_noise, yaw_noise=run.mocap_yaw_noise,
+                             seed=run.mocap_seed)
+        source = MocapSource(MocapClientConfig(up_axis=config.up_axis, offset=config.offset), clock)
+        feed = InProcessFrameFeed(plant.head_pose_3d, config, clock, source.attach_in_process(),
+                                  pointer=ScriptedPointer.for_scenario(scenario))
+        feed.capture()
+    except BaseException:
+        _close_can(drives, device_bus, controller_bus)
+        plant.close()
+        raise
+    injector = FaultInjector(scenario.faults, None, feed.maker, seeds=run.fault_seeds)
+
+    def advance(t: float) -> None:
+        if robot.recorder is not None:
+            robot.recorder.record(plant.time)
+        drives.settle()  # this tick's RPDOs are in force before the physics steps
+        injector.tick(t)
+        plant.advance(t - plant.time)
+        clock.advance_to(t)
+        feed.capture()
+
+    def close() -> None:
+        _close_can(drives, device_bus, controller_bus)
+        plant.close()
+
+    robot = LockstepIO("lockstep", scenario, setup, chain, source, pacer or InstantPacer(), advance=advance,
+                       on_close=close, extra_summary={"draw": run.as_dict(), "bus": "canopen"}, plant=plant)
+    injector.events = lambda t, kind, **data: robot.event(kind, **data)
+    return robot
+
+
+def _close_can(drives: Any, *buses: Any) -> None:
+    if drives is not None:
+        drives.stop()
+    for bus in buses:
+        if bus is not None:
+            bus.shutdown()
+
+
+def run_lockstep(scenario: Scenario, out_root: str | Path, wiring: AnyWiring, progress: ProgressCallback | None = None,
                  setup: RunSetup | None = None) -> RunResult:
     setup = setup or prepare(scenario)
     result = run_loop(scenario, setup, lockstep_io(scenario, setup, wiring), out_root, progress)

@@ -12,10 +12,10 @@ from snake_hil.modes import RunMode, RunOptions, register
 from snake_hil.robot.io import on_the_wire
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.scenario import Scenario
-from snake_hil.wire.wiring import BusWiring
+from snake_hil.wire.wiring import AnyWiring
 
 
-def run_on_wire(scenario: Scenario, out_root: str | Path, port: str, mocap: str, wiring: BusWiring,
+def run_on_wire(scenario: Scenario, out_root: str | Path, port: str, mocap: str, wiring: AnyWiring,
                 mode: str = "realtime", progress: ProgressCallback | None = None, setup: RunSetup | None = None,
                 mocap_interface: str | None = None, mocap_frame_port: str = "announced") -> RunResult:
     """Everything that can fail before torque is checked first; then the run loop on the wall clock."""

@@ -37,7 +37,7 @@ from snake_hil.config import ConfigError, require_positive
 from snake_hil.model.geometry import FloatArray
 from snake_hil.ports import PORT_FAILURES, open_port
 from snake_hil.wire.dynamixel.control_table import MODELS, ModelSpec, OperatingMode
-from snake_hil.wire.wiring import BusWiring, ServoWiring
+from snake_hil.wire.wiring import AnyWiring, BusWiring, ServoWiring
 
 log = logging.getLogger(__name__)
 
@@ -540,7 +540,7 @@ def _le(value: int, size: int) -> list[int]:
     return list(int(value).to_bytes(size, "little", signed=True))
 
 
-def wiring_for(scenario_n: int, wiring: BusWiring) -> None:
+def wiring_for(scenario_n: int, wiring: AnyWiring) -> None:
     """Check that a wiring drives every joint of an n-link robot (raises ChainError)."""
     joints = {s.joint for s in wiring.servos}
     missing = [j for j in [f"yaw{i}" for i in range(1, scenario_n)] + [f"pitch{i}" for i in range(2, scenario_n + 1)]

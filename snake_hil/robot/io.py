@@ -27,12 +27,17 @@ from snake_hil.control.controller import ControlOutput
 from snake_hil.control.pitch import PitchController, PitchSchedule
 from snake_hil.control.safety import SafetySupervisor
 from snake_hil.model.geometry import FloatArray
+from snake_hil.robot.canopen_chain import CanopenChainClient
 from snake_hil.robot.dynamixel import ChainClient, ChainError, ChainLimits, StopReport, wiring_for
 from snake_hil.robot.mocap import MocapClientConfig, MocapSource
 from snake_hil.run_setup import RunSetup
 from snake_hil.scenario import Scenario, ScenarioError
 from snake_hil.scenario.faults import check_fault_servos
-from snake_hil.wire.wiring import BusWiring
+from snake_hil.wire.canopen.wiring import CanWiring
+from snake_hil.wire.wiring import AnyWiring
+
+#: a chain client of either bus (the run loop cannot tell them apart)
+Chain = ChainClient | CanopenChainClient
 
 log = logging.getLogger(__name__)
 
@@ -121,7 +126,7 @@ def chain_limits(scenario: Scenario) -> ChainLimits:
     return ChainLimits(safety.max_joint_speed, safety.yaw_limit, safety.pitch_limit)
 
 
-def check_wiring(scenario: Scenario, wiring: BusWiring) -> None:
+def check_wiring(scenario: Scenario, wiring: AnyWiring) -> None:
     """The wiring drives every joint, and every fault that names a servo names one of its IDs."""
     wiring_for(scenario.robot.n, wiring)
     try:
@@ -130,12 +135,18 @@ def check_wiring(scenario: Scenario, wiring: BusWiring) -> None:
         raise ScenarioError(f"{scenario.source}: [{err.field}] = {err.value!r}: {err.problem}") from None
 
 
-def chain_for(scenario: Scenario, wiring: BusWiring, url: str) -> ChainClient:
+def chain_for(scenario: Scenario, wiring: AnyWiring, url: str, can_bus: Any = None) -> Chain:
     """The scenario's chain client on ``url``, opened (locked) and checked -- torque still off.
 
-    The wiring must have passed :func:`check_wiring`."""
-    chain = ChainClient(wiring, url, scenario.robot.n, scenario.run.yaw_command, limits=chain_limits(scenario),
-                        dt=scenario.run.control_period)
+    A CANopen wiring names its own CAN interface and channel (``url`` is then unused), or runs on
+    ``can_bus``, an open python-can bus (lockstep). The wiring must have passed :func:`check_wiring`."""
+    chain: Chain
+    if isinstance(wiring, CanWiring):
+        chain = CanopenChainClient(wiring, scenario.robot.n, scenario.run.yaw_command, limits=chain_limits(scenario),
+                                   dt=scenario.run.control_period, bus=can_bus)
+    else:
+        chain = ChainClient(wiring, url, scenario.robot.n, scenario.run.yaw_command, limits=chain_limits(scenario),
+                            dt=scenario.run.control_period)
     chain.open()
     try:
         chain.check()
@@ -148,7 +159,7 @@ def chain_for(scenario: Scenario, wiring: BusWiring, url: str) -> ChainClient:
 class RobotIO:
     """The controller's I/O on the wire for the shared run loop (see :func:`snake_hil.loop.run_loop`)."""
 
-    def __init__(self, mode: str, scenario: Scenario, setup: RunSetup, chain: ChainClient, mocap: PoseInput,
+    def __init__(self, mode: str, scenario: Scenario, setup: RunSetup, chain: Chain, mocap: PoseInput,
                  pacer: Pacer, advance: Callable[[float], None] | None = None, wall: Clock | None = None,
                  on_close: Callable[[], None] | None = None, extra_summary: dict[str, Any] | None = None) -> None:
         self.mode = mode
@@ -404,7 +415,7 @@ def connect_mocap(address: str, interface: str | None = None, pose_timeout: floa
     return source
 
 
-def on_the_wire(mode: str, scenario: Scenario, setup: RunSetup, wiring: BusWiring, port: str, mocap: str,
+def on_the_wire(mode: str, scenario: Scenario, setup: RunSetup, wiring: AnyWiring, port: str, mocap: str,
                 interface: str | None = None, frame_port: str = "announced") -> RobotIO:
     """RobotIO against any port URL and mocap host, on the wall clock; everything that can fail
     before torque is checked here (wiring, port and its lock, servo models, mocap pose)."""
@@ -418,9 +429,11 @@ def on_the_wire(mode: str, scenario: Scenario, setup: RunSetup, wiring: BusWirin
     return RobotIO(mode, scenario, setup, chain, source, WallPacer())
 
 
-def dry_run(port: str, wiring: BusWiring, n: int) -> list[str]:
+def dry_run(port: str, wiring: AnyWiring, n: int) -> list[str]:
     """Connect, check every servo's model and read positions without enabling torque."""
     wiring_for(n, wiring)
+    if isinstance(wiring, CanWiring):
+        return _can_dry_run(wiring, n)
     chain = ChainClient(wiring, port, n)
     chain.open()
     try:
@@ -429,6 +442,22 @@ def dry_run(port: str, wiring: BusWiring, n: int) -> list[str]:
         lines = [f"{len(models)} servos answer with the models of {wiring.source}"]
         for servo, angle in zip(chain.yaw + chain.pitch, [*reading.phi, *reading.psi], strict=True):
             lines.append(f"  ID {servo.id:>3} {servo.joint:<7} model {models[servo.id]}  angle {angle:+.4f} rad")
+        return lines
+    finally:
+        chain.close()
+
+
+def _can_dry_run(wiring: CanWiring, n: int) -> list[str]:
+    """The CANopen dry run: every drive's device type and position by SDO, torque untouched."""
+    chain = CanopenChainClient(wiring, n)
+    chain.open()
+    try:
+        types = chain.check()
+        lines = [f"{len(types)} CiA 402 drives answer on {chain.url} ({wiring.source})"]
+        for drive in chain.servos:
+            counts = chain._sdo_read(drive, "Position actual value")
+            lines.append(f"  node {drive.id:>3} {drive.joint:<7} device type 0x{types[drive.id]:08X}  "
+                         f"angle {chain._angle(drive, counts):+.4f} rad")
         return lines
     finally:
         chain.close()

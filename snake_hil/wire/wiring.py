@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from snake_hil.config import read_toml_file
+from snake_hil.wire.canopen.wiring import CanWiring, can_wiring_from_dict
 from snake_hil.wire.dynamixel.control_table import MODELS
 
 SPEC_VERSION = 1
@@ -84,6 +85,10 @@ def _typed(file: str, where: str, key: str, value: Any, kind: type) -> Any:
 
 
 def wiring_from_dict(data: dict[str, Any], file: str = "<wiring>") -> BusWiring:
+    if data.get("bus", "dynamixel") != "dynamixel":
+        raise WiringError(f"{file}: bus = {data['bus']!r}: this needs a Dynamixel chain (a CANopen wiring runs "
+                          "with snake-hil run / hil --mode lockstep, or robot)")
+    data = {key: value for key, value in data.items() if key != "bus"}
     for key, value in data.items():
         if key not in _TOP:
             raise WiringError(f"{file}: unknown key {key!r} (= {_shown(value)}); known keys: {', '.join(_TOP)}")
@@ -139,8 +144,22 @@ def wiring_from_dict(data: dict[str, Any], file: str = "<wiring>") -> BusWiring:
 
 
 def load_wiring(path: str | Path) -> BusWiring:
-    """Read and validate a wiring TOML file (raises :class:`WiringError`, one line)."""
+    """Read and validate a Dynamixel wiring TOML file (raises :class:`WiringError`, one line)."""
     data = read_toml_file(path, "wiring file", MAX_FILE_BYTES, WiringError)
+    return wiring_from_dict(data, str(path))
+
+
+#: a wiring file of either bus
+AnyWiring = BusWiring | CanWiring
+
+
+def load_any_wiring(path: str | Path) -> AnyWiring:
+    """A wiring file of either bus: ``bus = "dynamixel"`` (the default) or ``"canopen"``."""
+    data = read_toml_file(path, "wiring file", MAX_FILE_BYTES, WiringError)
+    if data.get("bus", "dynamixel") == "canopen":
+        return can_wiring_from_dict(data, str(path), WiringError)
+    if data.get("bus", "dynamixel") != "dynamixel":
+        raise WiringError(f"{path}: bus = {data['bus']!r}: must be \"dynamixel\" or \"canopen\"")
     return wiring_from_dict(data, str(path))
 
 

@@ -1,0 +1,404 @@
+"""The controller's CANopen chain client on the ``canopen`` package (on python-can): CiA 402 drives
+from a CANopen wiring file, behind the same interface as the Dynamixel chain client, so the run loop
+cannot tell which bus it drives.
+
+Set-up per drive, by SDO (torque off throughout): NMT pre-operational; mode of operation (cyclic
+synchronous velocity; cyclic synchronous position for yaw joints commanded by position); TPDO1 =
+statusword + position actual value, sent on every SYNC; RPDO1 = controlword + target velocity and
+RPDO2 = target position, asynchronous (applied on receipt, as a Dynamixel goal write is); no
+producer heartbeat. Then NMT operational and the 402 sequence shutdown -> switch on -> enable
+operation, each confirmed by the statusword. Per control tick: one SYNC, the TPDOs of every drive
+(a missing one is a failed read), then the RPDOs and the controller's own heartbeat.
+
+The CANopen analogue of the Bus Watchdog: each drive's consumer heartbeat (0x1016) watches the
+controller's heartbeat (sent every tick on 0x700 + ``controller_node``); a drive that misses it for
+the armed period stops (fault 0x8130) by itself. A drive in fault is reported by
+:meth:`hardware_errors` with its error code; a heartbeat fault by :meth:`expired_watchdogs`, and
+:meth:`rearm_watchdog` resets and re-enables it. The safe stop: target velocity 0, then per drive
+quick stop and disable voltage by SDO, each confirmed by its statusword.
+
+Not done here: reading the drives' own heartbeats (node lost is a failed SDO / TPDO), SDO block
+transfer, the drive vendor's own EDS (the wiring's drives are taken to be the emulated drive's).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from importlib import resources
+from typing import Any
+
+import numpy as np
+
+from snake_hil.config import ConfigError
+from snake_hil.model.geometry import FloatArray
+from snake_hil.robot.dynamixel import ChainError, ChainLimits, JointReading, StopReport
+from snake_hil.wire.canopen import cia402
+from snake_hil.wire.canopen.cia402 import Mode, State
+from snake_hil.wire.canopen.wiring import CanWiring, DriveWiring
+
+log = logging.getLogger(__name__)
+
+__all__ = ["HEARTBEAT_FAULT", "CanopenChainClient"]
+
+#: the error code of a drive that lost the controller's heartbeat (CiA 301: life guard / heartbeat error)
+HEARTBEAT_FAULT = 0x8130
+#: the controller's heartbeat state byte (operational)
+_OPERATIONAL = 0x05
+
+
+def drive_eds() -> str:
+    return str(resources.files("snake_hil.wire.canopen").joinpath("drive.eds"))
+
+
+class CanopenChainClient:
+    """Yaw and pitch drives of one robot on one CAN bus (the wiring's python-can interface and channel)."""
+
+    def __init__(self, wiring: CanWiring, n: int, yaw_command: str = "velocity", limits: ChainLimits | None = None,
+                 dt: float = 0.02, tpdo_timeout: float = 0.05, bus: Any = None) -> None:
+        """``bus``: an open python-can bus to use instead of opening the wiring's (tests, lockstep)."""
+        if yaw_command not in ("velocity", "position"):
+            raise ConfigError("yaw_command", yaw_command, "must be 'velocity' or 'position'")
+        self.wiring = wiring
+        self.n = n
+        self.yaw_command = yaw_command
+        self.limits = limits or ChainLimits()
+        self.dt = dt
+        self.tpdo_timeout = tpdo_timeout
+        self._given_bus = bus
+        self.yaw = [wiring.by_joint(f"yaw{i}") for i in range(1, n)]
+        self.pitch = [wiring.by_joint(f"pitch{i}") for i in range(2, n + 1)]
+        self.servos = self.yaw + self.pitch
+        self.network: Any = None
+        self.nodes: dict[int, Any] = {}
+        self._received: dict[int, tuple[int, int]] = {}
+        self._cycle = threading.Condition()
+        self._yaw_goal = np.zeros(n - 1)
+        self._last = JointReading(np.zeros(n - 1), np.zeros(n - 1), False, 0)
+        self._statusword: dict[int, int] = {}
+        self._torque = False
+        self._configured = False  # PDOs set up by start()
+        self._heartbeat_ms = 0
+        self.read_failures = 0
+        self.write_failures = 0
+        self._send_errors = 0
+        self.last_port_error: str | None = None
+
+    PORT_LOST_AFTER = 3
+
+    @property
+    def port_lost(self) -> str | None:
+        return self.last_port_error if self._send_errors >= self.PORT_LOST_AFTER else None
+
+    @property
+    def torque_enabled(self) -> bool:
+        return self._torque
+
+    @property
+    def url(self) -> str:
+        return f"{self.wiring.interface}:{self.wiring.channel}"
+
+    # --- connection --------------------------------------------------------------------------
+    def open(self) -> None:
+        import canopen
+
+        network = canopen.Network()
+        try:
+            if self._given_bus is not None:
+                network.bus = self._given_bus
+                network.notifier = _notifier(network)
+            else:
+                network.connect(interface=self.wiring.interface, channel=self.wiring.channel,
+                                bitrate=self.wiring.bitrate)
+        except Exception as err:
+            raise ChainError(f"{self.wiring.source}: cannot open CAN interface {self.url}: {err}") from None
+        self.network = network
+        eds = drive_eds()
+        for drive in self.servos:
+            node = network.add_node(drive.id, eds)
+            node.sdo.RESPONSE_TIMEOUT = 0.3
+            self.nodes[drive.id] = node
+
+    def close(self) -> None:
+        if self.network is None:
+            return
+        network, self.network = self.network, None
+        try:
+            if self._given_bus is not None:
+                if network.notifier is not None:
+                    network.notifier.stop(0.5)
+                network.bus = None
+            else:
+                network.disconnect()
+        except Exception:
+            log.exception("canopen chain: error closing the network")
+
+    def _sdo_write(self, drive: DriveWiring, name: Any, value: int, sub: int | None = None) -> None:
+        node = self.nodes[drive.id]
+        try:
+            entry = node.sdo[name] if sub is None else node.sdo[name][sub]
+            entry.raw = value
+        except Exception as err:
+            raise ChainError(f"drive node {drive.id} ({drive.joint}): writing {value} to {name}"
+                             f"{'' if sub is None else f' sub {sub}'} failed: {err}") from None
+
+    def _sdo_read(self, drive: DriveWiring, name: Any) -> int:
+        try:
+            return int(self.nodes[drive.id].sdo[name].raw)
+        except Exception as err:
+            raise ChainError(f"drive node {drive.id} ({drive.joint}): reading {name} failed: {err}") from None
+
+    def check(self) -> dict[int, int]:
+        """Read every drive's device type (CiA 402 servo drive: 0x0192 in its low 16 bits)."""
+        types = {}
+        for drive in self.servos:
+            device_type = self._sdo_read(drive, "Device type")
+            if device_type & 0xFFFF != 402:
+                raise ChainError(f"{self.wiring.source}: node {drive.id} ({drive.joint}) is device type "
+                                 f"0x{device_type:08X}, not a CiA 402 drive")
+            types[drive.id] = device_type
+        return types
+
+    # --- start / stop ----------------------------------------------------------------------------
+    def _configure(self, drive: DriveWiring) -> None:
+        node = self.nodes[drive.id]
+        node.nmt.state = "PRE-OPERATIONAL"
+        position = drive in self.yaw and self.yaw_command == "position"
+        self._sdo_write(drive, "Controlword", 0x00)  # disable voltage: torque off while configuring
+        self._sdo_write(drive, "Modes of operation",
+                        Mode.CYCLIC_SYNCHRONOUS_POSITION if position else Mode.CYCLIC_SYNCHRONOUS_VELOCITY)
+        try:
+            node.tpdo.read()
+            node.rpdo.read()
+            for k in (2, 3, 4):
+                node.tpdo[k].enabled = False
+            node.tpdo[1].clear()
+            node.tpdo[1].add_variable("Statusword")
+            node.tpdo[1].add_variable("Position actual value")
+            node.tpdo[1].trans_type = 1
+            node.tpdo[1].enabled = True
+            node.tpdo.save()
+            node.rpdo[1].clear()
+            node.rpdo[1].add_variable("Controlword")
+            node.rpdo[1].add_variable("Target velocity")
+            node.rpdo[1].trans_type = 255
+            node.rpdo[1].enabled = True
+            node.rpdo[2].clear()
+            node.rpdo[2].add_variable("Target position")
+            node.rpdo[2].trans_type = 255
+            node.rpdo[2].enabled = position
+            for k in (3, 4):
+                node.rpdo[k].enabled = False
+            node.rpdo.save()
+        except ChainError:
+            raise
+        except Exception as err:
+            raise ChainError(f"drive node {drive.id} ({drive.joint}): PDO set-up failed: {err}") from None
+        node.tpdo[1].add_callback(lambda pdo, node_id=drive.id: self._on_tpdo(node_id, pdo))
+
+    def _on_tpdo(self, node_id: int, pdo: Any) -> None:
+        with self._cycle:
+            self._received[node_id] = (int(pdo["Statusword"].raw), int(pdo["Position actual value"].raw))
+            self._cycle.notify_all()
+
+    def _enable(self, drive: DriveWiring) -> None:
+        for controlword, state in ((0x06, State.READY_TO_SWITCH_ON), (0x07, State.SWITCHED_ON),
+                                   (0x0F, State.OPERATION_ENABLED)):
+            self._sdo_write(drive, "Controlword", controlword)
+            word = self._sdo_read(drive, "Statusword")
+            if cia402.state_of(word) != state:
+                raise ChainError(f"drive node {drive.id} ({drive.joint}): controlword 0x{controlword:02X} left it "
+                                 f"in {cia402.state_of(word)} (statusword 0x{word:04X}), not {state.value}")
+
+    def start(self) -> JointReading:
+        for drive in self.servos:
+            self._configure(drive)
+        for drive in self.servos:
+            self.nodes[drive.id].nmt.state = "OPERATIONAL"
+        self._configured = True
+        reading = self.read()
+        if not reading.ok:
+            raise ChainError("cannot read the joint positions during start-up")
+        self._yaw_goal = reading.phi.copy()
+        self.write(np.zeros(self.n - 1), np.zeros(self.n - 1))
+        self._torque = True  # from the first enable: a failure half-way still needs the stop
+        for drive in self.servos:
+            self._enable(drive)
+        return reading
+
+    def stop(self, attempts: int = 3) -> StopReport:
+        """Safe stop: target velocity 0, then per drive quick stop and disable voltage, confirmed
+        by the statusword (switch on disabled). Never raises."""
+        if not self._torque:
+            return StopReport((), ())
+        try:
+            self._yaw_goal = self._last.phi.copy()
+            self.write(np.zeros(self.n - 1), np.zeros(self.n - 1))
+        except Exception:
+            log.exception("canopen chain: the hold command of the safe stop failed")
+        stopped: list[int] = []
+        failed: list[int] = []
+        for drive in self.servos:
+            done = False
+            for _ in range(attempts):
+                try:
+                    self._sdo_write(drive, "Controlword", 0x02)  # quick stop
+                    self._sdo_write(drive, "Controlword", 0x00)  # disable voltage
+                    done = cia402.state_of(self._sdo_read(drive, "Statusword")) == State.SWITCH_ON_DISABLED
+                except Exception:
+                    done = False
+                if done:
+                    break
+            (stopped if done else failed).append(drive.id)
+            if done and self._heartbeat_ms:
+                try:
+                    self._sdo_write(drive, "Consumer heartbeat time", 0, sub=1)
+                except Exception:
+                    log.warning("canopen chain: node %d is off, but its heartbeat consumer could not be cleared",
+                                drive.id)
+        self._torque = bool(failed)
+        detail = f"drive(s) {failed} could not be confirmed disabled" if failed else ""
+        if failed:
+            log.error("canopen chain: safe stop incomplete: %s", detail)
+        return StopReport(tuple(stopped), tuple(failed), detail)
+
+    # --- watchdog and faults -------------------------------------------------------------------
+    def arm_watchdog(self, seconds: float) -> None:
+        """Each drive stops by itself (fault 0x8130) when the controller's heartbeat is missing this long."""
+        self._heartbeat_ms = max(1, min(0xFFFF, round(seconds * 1000)))
+        for drive in self.servos:
+            self._sdo_write(drive, "Consumer heartbeat time", (self.wiring.controller_node << 16) | self._heartbeat_ms,
+                            sub=1)
+
+    def _faulted(self) -> dict[int, int]:
+        """Node -> error code of every drive whose last statusword reports a fault (confirmed by SDO)."""
+        faults = {}
+        for drive in self.servos:
+            word = self._statusword.get(drive.id, 0)
+            if cia402.state_of(word) in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+                try:
+                    faults[drive.id] = self._sdo_read(drive, "Error code")
+                except ChainError:
+                    faults[drive.id] = -1
+        return faults
+
+    def hardware_errors(self) -> dict[int, int]:
+        return {node: code for node, code in self._faulted().items() if code != HEARTBEAT_FAULT}
+
+    def expired_watchdogs(self) -> list[int]:
+        return [node for node, code in self._faulted().items() if code == HEARTBEAT_FAULT]
+
+    def rearm_watchdog(self, ids: list[int]) -> None:
+        """Fault reset and enable again the drives that lost the heartbeat; goals restart where they are."""
+        for drive in self.servos:
+            if drive.id in ids:
+                self._sdo_write(drive, "Controlword", 0x00)
+                self._sdo_write(drive, "Controlword", 0x80)  # fault reset
+                self._enable(drive)
+        self._yaw_goal = self._last.phi.copy()
+
+    # --- per tick ------------------------------------------------------------------------------
+    def _angle(self, drive: DriveWiring, counts: int) -> float:
+        return drive.direction * (counts - drive.zero) * 2.0 * math.pi / (drive.counts_per_rev * drive.gear_ratio)
+
+    def _counts(self, drive: DriveWiring, angle: float) -> int:
+        return round(drive.zero + drive.direction * angle * drive.counts_per_rev * drive.gear_ratio / (2.0 * math.pi))
+
+    def _counts_per_second(self, drive: DriveWiring, rate: float) -> int:
+        return round(drive.direction * rate * drive.counts_per_rev * drive.gear_ratio / (2.0 * math.pi))
+
+    def _transmit(self, send: Any) -> bool:
+        try:
+            send()
+        except Exception as err:
+            self._send_errors += 1
+            self.last_port_error = f"{type(err).__name__}: {err}"
+            log.warning("canopen chain: sending on %s failed: %s", self.url, self.last_port_error)
+            return False
+        self._send_errors = 0
+        return True
+
+    def read(self) -> JointReading:
+        """One SYNC and the TPDO1 of every drive -> (phi, psi); on a missing TPDO the last values.
+        Before :meth:`start` has set the PDOs up, each position is read by SDO."""
+        if not self._configured:
+            return self._read_by_sdo()
+        with self._cycle:
+            self._received.clear()
+        if self.network is None or not self._transmit(self.network.sync.transmit):
+            self.read_failures += 1
+            return JointReading(self._last.phi, self._last.psi, False, len(self.servos))
+        wanted = {d.id for d in self.servos}
+        deadline = time.monotonic() + self.tpdo_timeout
+        with self._cycle:
+            while not wanted <= set(self._received):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                self._cycle.wait(left)
+            received = dict(self._received)
+        for node_id, (word, _) in received.items():
+            self._statusword[node_id] = word
+        missing = wanted - set(received)
+        if missing:
+            self.read_failures += 1
+            return JointReading(self._last.phi, self._last.psi, False, len(missing))
+        phi = np.array([self._angle(d, received[d.id][1]) for d in self.yaw])
+        psi = np.array([self._angle(d, received[d.id][1]) for d in self.pitch])
+        self._last = JointReading(phi, psi, True, 0)
+        return self._last
+
+    def _read_by_sdo(self) -> JointReading:
+        try:
+            counts = {d.id: self._sdo_read(d, "Position actual value") for d in self.servos}
+        except ChainError as err:
+            log.warning("canopen chain: %s", err)
+            self.read_failures += 1
+            return JointReading(self._last.phi, self._last.psi, False, len(self.servos))
+        phi = np.array([self._angle(d, counts[d.id]) for d in self.yaw])
+        psi = np.array([self._angle(d, counts[d.id]) for d in self.pitch])
+        self._last = JointReading(phi, psi, True, 0)
+        return self._last
+
+    def _limited(self, rates: FloatArray, angles: FloatArray, limit: float) -> FloatArray:
+        rates = np.clip(np.asarray(rates, dtype=float), -self.limits.max_speed, self.limits.max_speed)
+        pushing_out = ((angles >= limit) & (rates > 0)) | ((angles <= -limit) & (rates < 0))
+        out: FloatArray = np.where(pushing_out, 0.0, rates)
+        return out
+
+    def write(self, yaw_rate: FloatArray, pitch_rate: FloatArray, dt: float = 0.0) -> bool:
+        """RPDOs with every drive's target (velocity, or position for position-commanded yaw joints),
+        then the controller's heartbeat."""
+        yaw_rate = self._limited(yaw_rate, self._last.phi, self.limits.yaw_limit)
+        pitch_rate = self._limited(pitch_rate, self._last.psi, self.limits.pitch_limit)
+        if self.yaw_command == "position":
+            self._yaw_goal = np.clip(self._yaw_goal + yaw_rate * dt, -self.limits.yaw_limit, self.limits.yaw_limit)
+        if self.network is None:
+            self.write_failures += 1
+            return False
+        ok = True
+        rates = list(zip(self.yaw, yaw_rate, strict=True)) + list(zip(self.pitch, pitch_rate, strict=True))
+        for k, (drive, rate) in enumerate(rates):
+            node = self.nodes[drive.id]
+            if k < len(self.yaw) and self.yaw_command == "position":
+                node.rpdo[2]["Target position"].raw = self._counts(drive, float(self._yaw_goal[k]))
+                ok &= self._transmit(node.rpdo[2].transmit)
+            node.rpdo[1]["Controlword"].raw = 0x0F if self._torque else 0x00
+            node.rpdo[1]["Target velocity"].raw = self._counts_per_second(drive, float(rate))
+            ok &= self._transmit(node.rpdo[1].transmit)
+        ok &= self._transmit(self._heartbeat)
+        if not ok:
+            self.write_failures += 1
+        return ok
+
+    def _heartbeat(self) -> None:
+        self.network.send_message(0x700 + self.wiring.controller_node, bytes([_OPERATIONAL]))
+
+
+def _notifier(network: Any) -> Any:
+    """A python-can notifier that dispatches a given bus's frames to the network (as connect() does)."""
+    import can
+
+    return can.Notifier(network.bus, network.listeners, 1)

@@ -1,0 +1,55 @@
+"""An emulated chain of CiA 402 drives on a python-can virtual bus, and the canopen package's own
+client on the same bus: the tests talk to the drives only through canopen and python-can."""
+
+from __future__ import annotations
+
+import threading
+import uuid
+from collections.abc import Iterator
+from dataclasses import dataclass
+from importlib import resources
+
+import pytest
+
+from snake_hil.emulator.canopen.chain import CanDriveChain
+from snake_hil.emulator.canopen.drive import DriveConfig
+from snake_hil.emulator.dynamixel.device import IdealServo
+
+EDS = str(resources.files("snake_hil.wire.canopen").joinpath("drive.eds"))
+NODES = (1, 2, 3)
+
+
+@dataclass
+class CanRig:
+    network: object  # canopen.Network
+    chain: CanDriveChain
+    servos: dict[int, IdealServo]
+    nodes: dict[int, object]  # node ID -> canopen.RemoteNode
+    channel: str  # the virtual bus's channel
+
+
+@pytest.fixture
+def can_rig() -> Iterator[CanRig]:
+    """Three drives (nodes 1-3) on ideal servos, booted (reset node) and pre-operational."""
+    import can
+    import canopen
+
+    channel = f"snake-{uuid.uuid4().hex[:8]}"
+    device_bus = can.Bus(interface="virtual", channel=channel)
+    network = canopen.Network()
+    network.connect(interface="virtual", channel=channel)
+    servos = {node: IdealServo() for node in NODES}
+    chain = CanDriveChain(device_bus, [DriveConfig(node) for node in NODES], servos)
+    try:
+        nodes = {node: network.add_node(node, EDS) for node in NODES}
+        chain.start()
+        for node in nodes.values():
+            node.nmt.state = "RESET"
+            node.nmt.wait_for_bootup(2.0)
+        yield CanRig(network, chain, servos, nodes, channel)
+    finally:
+        chain.stop()
+        network.disconnect()
+        device_bus.shutdown()
+    alive = [t.name for t in threading.enumerate() if t.name == "canopen-drives"]
+    assert not alive, f"drive threads still running: {alive}"

@@ -1,0 +1,117 @@
+"""The controller's CANopen chain client against emulated CiA 402 drives on a python-can virtual bus:
+start-up, cyclic reads and writes, the heartbeat watchdog, drive faults and the safe stop."""
+
+from __future__ import annotations
+
+import math
+import time
+import uuid
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from snake_hil.emulator.canopen.chain import CanDriveChain
+from snake_hil.emulator.canopen.drive import DriveConfig
+from snake_hil.emulator.dynamixel.device import IdealServo
+from snake_hil.robot.canopen_chain import HEARTBEAT_FAULT, CanopenChainClient
+from snake_hil.robot.dynamixel import ChainError
+from snake_hil.wire.wiring import load_any_wiring
+from tests.paths import ROOT
+
+WIRING = load_any_wiring(ROOT / "bus" / "sim6_canopen.toml")
+
+
+@pytest.fixture
+def rig() -> Iterator[tuple[CanopenChainClient, CanDriveChain, dict[int, IdealServo]]]:
+    """The n = 6 robot's ten drives on ideal servos and the client, each on its own bus instance."""
+    import can
+
+    channel = f"client-{uuid.uuid4().hex[:8]}"
+    device_bus = can.Bus(interface="virtual", channel=channel)
+    client_bus = can.Bus(interface="virtual", channel=channel)
+    servos = {d.id: IdealServo() for d in WIRING.servos}
+    drives = CanDriveChain(device_bus, [DriveConfig(d.id, d.counts_per_rev, d.gear_ratio, d.direction, d.zero)
+                                        for d in WIRING.servos], servos).start()
+    client = CanopenChainClient(WIRING, 6, bus=client_bus)
+    client.open()
+    try:
+        yield client, drives, servos
+    finally:
+        client.close()
+        drives.stop()
+        device_bus.shutdown()
+        client_bus.shutdown()
+
+
+def test_start_read_write_and_a_confirmed_safe_stop(rig) -> None:
+    client, drives, servos = rig
+    assert set(client.check().values()) == {0x00020192}
+    servos[3].set_goal_position(0.25)  # torque off: the ideal servo stays where it is put
+    servos[3]._position = 0.25
+    before = client.read()  # before start: by SDO
+    assert before.ok
+    assert before.phi[2] == pytest.approx(0.25, abs=2 * math.pi / 4096)
+    reading = client.start()
+    assert reading.ok
+    assert all(servo.torque_enabled for servo in servos.values())
+    assert all(drive.state.value == "operation enabled" for drive in drives.drives.values())
+    assert client.write(np.full(5, 0.5), np.full(5, -0.2))
+    drives.settle()
+    assert servos[1].goal_velocity == pytest.approx(0.5, abs=2 * math.pi / 4096)
+    assert servos[6].goal_velocity == pytest.approx(-0.2, abs=2 * math.pi / 4096)
+    for servo in servos.values():
+        servo.advance(0.1)
+    reading = client.read()
+    assert reading.ok
+    np.testing.assert_allclose(reading.phi[[0, 1, 3, 4]], 0.05, atol=2 * math.pi / 4096)
+    np.testing.assert_allclose(reading.psi, -0.02, atol=2 * math.pi / 4096)
+    report = client.stop()
+    assert report.complete
+    assert report.stopped == tuple(d.id for d in client.servos)
+    assert not any(servo.torque_enabled for servo in servos.values())
+    assert all(drive.state.value == "switch on disabled" for drive in drives.drives.values())
+
+
+def test_a_silent_controller_trips_every_drives_heartbeat_watchdog(rig) -> None:
+    client, drives, servos = rig
+    client.start()
+    client.arm_watchdog(0.1)
+    client.write(np.full(5, 0.3), np.zeros(5))  # its heartbeat goes with every write
+    drives.settle()
+    time.sleep(0.3)  # the controller falls silent
+    client.read()
+    assert sorted(client.expired_watchdogs()) == [d.id for d in WIRING.servos]
+    assert client.hardware_errors() == {}
+    assert not any(servo.torque_enabled and servo.goal_velocity for servo in servos.values())
+    assert {drive.values[(0x603F, 0)] for drive in drives.drives.values()} == {HEARTBEAT_FAULT}
+    client.rearm_watchdog(client.expired_watchdogs())
+    assert all(drive.state.value == "operation enabled" for drive in drives.drives.values())
+    client.write(np.zeros(5), np.zeros(5))
+    assert client.read().ok
+    assert client.expired_watchdogs() == []
+
+
+def test_a_drive_fault_is_reported_with_its_error_code(rig) -> None:
+    client, drives, _ = rig
+    client.start()
+    drives.raise_fault(4, 0x2310)  # over-current
+    client.read()
+    assert client.hardware_errors() == {4: 0x2310}
+    assert client.expired_watchdogs() == []
+
+
+def test_a_silent_drive_is_a_failed_read_and_a_missing_one_fails_the_check(rig) -> None:
+    client, drives, _ = rig
+    client.start()
+    drives.set_silent(7)
+    client.tpdo_timeout = 0.05
+    reading = client.read()
+    assert not reading.ok
+    assert reading.failures == 1
+    assert client.read_failures == 1
+    with pytest.raises(ChainError, match=r"node 7 \(pitch3\): reading Device type failed"):
+        client.check()
+    report = client.stop(attempts=1)
+    assert report.not_stopped == (7,)
+    assert "could not be confirmed disabled" in report.detail
