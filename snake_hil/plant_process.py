@@ -37,7 +37,8 @@ from snake_hil.scenario import Scenario
 from snake_hil.scenario.draw import draw
 from snake_hil.sim.ground_truth import GroundTruthRecorder
 from snake_hil.sim.world import plant_for
-from snake_hil.wire.wiring import BusWiring
+from snake_hil.wire.canopen.wiring import CanWiring
+from snake_hil.wire.wiring import AnyWiring
 
 log = logging.getLogger(__name__)
 
@@ -155,7 +156,7 @@ def watch_parent(stop: threading.Event, stream: Any) -> threading.Thread:
     return thread
 
 
-def serve_plant(scenario: Scenario, setup: RunSetup, wiring: BusWiring, link: str | None, mocap_port: int,
+def serve_plant(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, link: str | None, mocap_port: int,
                 ready: Callable[[str, int], None] | None = None, stop: threading.Event | None = None,
                 ground_truth: Path | None = None) -> None:
     """PyBullet + emulated chain on a pty + NatNet server, paced to the wall clock, until stopped.
@@ -166,13 +167,18 @@ def serve_plant(scenario: Scenario, setup: RunSetup, wiring: BusWiring, link: st
     plant = plant_for(scenario, run, setup.obstacle_solids())
     server: NatNetServer | None = None
     bus: EmulatedBus | None = None
+    drives: Any = None
+    can_bus: Any = None
     recorder: GroundTruthRecorder | None = None
     try:
         q0, psi0, _ = setup.start_posture()
         plant.put_down(q0 + np.asarray(run.start_offset), psi0)
         lock = threading.Lock()
         backends = {name: _Locked(plant.servos.handle(name), lock) for name in plant.servos.names}
-        bus = EmulatedBus(wiring, backends=backends)
+        if isinstance(wiring, CanWiring):  # CiA 402 drives on a loopback udp_multicast group of this run's own
+            drives, can_bus, port = _serve_drives(wiring, backends)
+        else:
+            bus = EmulatedBus(wiring, backends=backends)
         source = PlantHeadSource(plant, lock)  # sampled under the same lock as the physics step
         server = NatNetServer(MocapConfig(command_port=mocap_port, data_port=0, seed=run.mocap_seed,
                                           position_noise=run.mocap_position_noise,
@@ -184,7 +190,8 @@ def serve_plant(scenario: Scenario, setup: RunSetup, wiring: BusWiring, link: st
 
         injector = FaultInjector(scenario.faults, bus, server.maker, events=injected, seeds=run.fault_seeds)
         stop = stop or threading.Event()
-        port = bus.start(symlink=link)
+        if bus is not None:
+            port = bus.start(symlink=link)
         server.start()
         if ready is not None:
             ready(port, server.command_port)
@@ -211,7 +218,33 @@ def serve_plant(scenario: Scenario, setup: RunSetup, wiring: BusWiring, link: st
             server.stop()
         if bus is not None:
             bus.stop()
+        if drives is not None:
+            drives.stop()
+        if can_bus is not None:
+            can_bus.shutdown()
         plant.close()
+
+
+def _serve_drives(wiring: CanWiring, backends: dict[str, Any]) -> tuple[Any, Any, str]:
+    """The wiring's CiA 402 drives, served on a udp_multicast group on loopback at a free UDP port
+    (the run's own); (the drive chain, its bus, the bus's URL for the controller)."""
+    import socket
+
+    from snake_hil.emulator.canopen.chain import CanDriveChain
+    from snake_hil.emulator.canopen.drive import DriveConfig
+    from snake_hil.ports import CAN_MULTICAST_GROUP, can_url, open_can_bus
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:  # a UDP port nobody uses now
+        probe.bind(("127.0.0.1", 0))
+        udp_port = int(probe.getsockname()[1])
+    bus = open_can_bus("udp_multicast", CAN_MULTICAST_GROUP, wiring.bitrate, udp_port)
+    try:
+        configs = [DriveConfig(d.id, d.counts_per_rev, d.gear_ratio, d.direction, d.zero) for d in wiring.servos]
+        drives = CanDriveChain(bus, configs, {d.id: backends[d.joint] for d in wiring.servos}).start()
+    except BaseException:
+        bus.shutdown()
+        raise
+    return drives, bus, can_url("udp_multicast", CAN_MULTICAST_GROUP, udp_port)
 
 
 class _Locked:

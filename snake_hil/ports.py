@@ -154,3 +154,61 @@ class SpyPort:
             self.rx_bytes += len(data)
             spy_log.info("%s rx %3d: %s", self._label, len(data), bytes(data).hex(" "))
         return data
+
+
+# --- CAN buses (python-can) ---------------------------------------------------------------------
+
+#: python-can's IPv4 group for udp_multicast (its IPv6 default is not used: loopback only)
+CAN_MULTICAST_GROUP = "239.74.163.2"
+
+
+def can_url(interface: str, channel: str, port: int | None = None) -> str:
+    """``interface:channel`` (``udp_multicast:GROUP:PORT``): a CAN bus by one string, like a port."""
+    return f"{interface}:{channel}" + (f":{port}" if port is not None else "")
+
+
+def parse_can_url(url: str) -> tuple[str, str, int | None]:
+    """(interface, channel, udp port or None) of :func:`can_url`'s string (PortError naming it)."""
+    interface, _, rest = url.partition(":")
+    if not interface or not rest:
+        raise PortError(f"CAN bus {url!r}: expected interface:channel (udp_multicast:GROUP:PORT)")
+    if interface != "udp_multicast":
+        return interface, rest, None
+    group, _, port = rest.rpartition(":")
+    if not group or not port.isdigit() or not 0 < int(port) < 65536:
+        raise PortError(f"CAN bus {url!r}: udp_multicast needs GROUP:PORT (an IPv4 group, a UDP port)")
+    return interface, group, int(port)
+
+
+def open_can_bus(interface: str, channel: str, bitrate: int = 1_000_000, port: int | None = None) -> Any:
+    """A python-can bus. ``udp_multicast`` stays on this machine: an IPv4 group, sent and joined on
+    the loopback interface only (python-can's own joins every interface, with TTL 1 onto the LAN);
+    ``virtual`` is in-process; any other interface is hardware (``socketcan`` can0, ``pcan``...)."""
+    import socket
+    import struct
+
+    import can
+
+    try:
+        if interface == "virtual":
+            return can.Bus(interface="virtual", channel=channel)
+        if interface != "udp_multicast":
+            return can.Bus(interface=interface, channel=channel, bitrate=bitrate)
+        try:
+            group = socket.inet_aton(channel)
+        except OSError:
+            raise PortError(f"CAN bus udp_multicast:{channel}: needs an IPv4 multicast group "
+                            f"(e.g. {CAN_MULTICAST_GROUP}), loopback only") from None
+        bus = can.Bus(interface="udp_multicast", channel=channel, port=port or 43113)
+        sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
+        if not isinstance(sock, socket.socket):
+            bus.shutdown()
+            raise PortError("python-can's udp_multicast bus hides its socket: cannot keep it on loopback")
+        loopback = socket.inet_aton("127.0.0.1")
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, loopback)
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_DROP_MEMBERSHIP, group + struct.pack("@I", socket.INADDR_ANY))
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, group + loopback)
+        return bus
+    except can.CanError as err:
+        raise PortError(f"CAN bus {can_url(interface, channel, port)}: {err}") from None

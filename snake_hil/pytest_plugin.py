@@ -20,6 +20,17 @@ Fixtures of the emulator only (they reach into the devices, which a real robot d
   ``natnet_server.pose.set_pose((x, y, theta))``, ``.drop_frames(n)``, ``.set_tracking(False)``,
   ``.set_noise(position, yaw)``. Configure with ``@pytest.mark.snake_hil_mocap(rate=240, version="4.1")``.
 
+CAN (CiA 402 drives over CANopen):
+
+- ``canopen_bus``: emulated drives (ideal servos) on a python-can virtual bus of the test's own,
+  always stopped. ``canopen_bus.url`` (``virtual:<channel>``) and ``.channel`` for the client;
+  ``canopen_bus.wiring`` (its CANopen wiring, on that channel), ``.eds`` (the drives' EDS, for
+  ``canopen.Network().add_node``), ``.drives`` (the emulated chain: ``.drive(node)``,
+  ``.set_silent(node)``, ``.raise_fault(node, code)``) and ``.servos`` (node -> ideal servo).
+  Choose the wiring with ``@pytest.mark.snake_hil_can(wiring="bus/sim8_canopen.toml")``.
+- ``can_url``: ``interface:channel`` of a CAN bus with drives on it -- ``SNAKE_HIL_CAN`` (e.g.
+  ``socketcan:can0``; the wiring from ``SNAKE_HIL_BUS``), else ``canopen_bus``'s.
+
 Choose the emulated chain with ``@pytest.mark.snake_hil_bus(wiring="bus/sim8.toml")`` or
 ``@pytest.mark.snake_hil_bus(n=8, protocol=1, timing=False)``; the default is the n = 6 chain by
 convention (the same as ``bus/sim6.toml``: Protocol 2.0, 1 Mbps, bus timing on).
@@ -29,6 +40,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterator
+from dataclasses import dataclass
 from typing import Any
 
 import pytest
@@ -39,6 +51,7 @@ from snake_hil.emulator.dynamixel.chain import TimingModel
 from snake_hil.wire.wiring import BusWiring, default_wiring, load_wiring
 
 PORT_VARIABLE, BUS_VARIABLE, MOCAP_VARIABLE = "SNAKE_HIL_PORT", "SNAKE_HIL_BUS", "SNAKE_HIL_MOCAP"
+CAN_VARIABLE = "SNAKE_HIL_CAN"
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -48,12 +61,13 @@ def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "hardware: runs against the lab's robot (SNAKE_HIL_PORT / SNAKE_HIL_MOCAP), "
                                        "or needs it and is skipped without it")
     config.addinivalue_line("markers", "snake_hil_mocap(**MocapConfig fields, path='static'): emulated NatNet server")
+    config.addinivalue_line("markers", "snake_hil_can(wiring='bus/sim6_canopen.toml'): emulated CiA 402 drives")
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Tests that get the lab's robot from the environment are ``hardware`` (``-m hardware`` picks them)."""
     real = {"dxl_port": os.environ.get(PORT_VARIABLE), "dxl_wiring": os.environ.get(PORT_VARIABLE),
-            "natnet_host": os.environ.get(MOCAP_VARIABLE)}
+            "natnet_host": os.environ.get(MOCAP_VARIABLE), "can_url": os.environ.get(CAN_VARIABLE)}
     for item in items:
         if any(real.get(name) for name in getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.hardware)
@@ -136,3 +150,63 @@ def natnet_host(request: pytest.FixtureRequest) -> Iterator[tuple[str, int]]:
         return
     server = request.getfixturevalue("natnet_server")
     yield "127.0.0.1", server.command_port
+
+
+@dataclass
+class EmulatedCanopenBus:
+    """What ``canopen_bus`` yields: the emulated drives and how to reach them."""
+
+    channel: str
+    wiring: Any  # CanWiring, on ``channel``
+    drives: Any  # CanDriveChain
+    servos: dict[int, Any]
+    eds: str
+
+    @property
+    def url(self) -> str:
+        return f"virtual:{self.channel}"
+
+
+@pytest.fixture
+def canopen_bus(request: pytest.FixtureRequest) -> Iterator[EmulatedCanopenBus]:
+    """Emulated CiA 402 drives on ideal servos, on a python-can virtual bus of this test's own."""
+    import dataclasses
+    import uuid
+    from importlib import resources
+
+    import can
+
+    from snake_hil.emulator.canopen.chain import CanDriveChain
+    from snake_hil.emulator.canopen.drive import DriveConfig
+    from snake_hil.emulator.dynamixel.device import IdealServo
+    from snake_hil.wire.canopen.wiring import CanWiring, default_can_wiring
+    from snake_hil.wire.wiring import load_any_wiring
+
+    marker = request.node.get_closest_marker("snake_hil_can")
+    path = marker.kwargs.get("wiring") if marker else None
+    wiring = load_any_wiring(path) if path else default_can_wiring(6)
+    if not isinstance(wiring, CanWiring):
+        pytest.fail(f"snake_hil_can(wiring={path!r}) is not a CANopen wiring (bus = \"canopen\")")
+    channel = f"snake_hil-test-{uuid.uuid4().hex[:10]}"
+    wiring = dataclasses.replace(wiring, interface="virtual", channel=channel)
+    bus = can.Bus(interface="virtual", channel=channel)
+    servos = {d.id: IdealServo() for d in wiring.servos}
+    drives = CanDriveChain(bus, [DriveConfig(d.id, d.counts_per_rev, d.gear_ratio, d.direction, d.zero)
+                                 for d in wiring.servos], servos)
+    eds = str(resources.files("snake_hil.wire.canopen").joinpath("drive.eds"))
+    try:
+        drives.start()
+        yield EmulatedCanopenBus(channel, wiring, drives, servos, eds)
+    finally:
+        drives.stop()
+        bus.shutdown()
+
+
+@pytest.fixture
+def can_url(request: pytest.FixtureRequest) -> Iterator[str]:
+    """``interface:channel`` of a CAN bus with the robot's drives: ``SNAKE_HIL_CAN`` if set, else emulated."""
+    real = os.environ.get(CAN_VARIABLE)
+    if real:
+        yield real
+        return
+    yield request.getfixturevalue("canopen_bus").url

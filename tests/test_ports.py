@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import struct
 
 import pytest
 from dynamixel_sdk import COMM_SUCCESS, PacketHandler, PortHandler
@@ -82,3 +83,36 @@ def test_a_new_transport_is_one_registration() -> None:
     finally:
         chain.close()
         ports._SCHEMES.pop("loopback-test")
+
+
+def test_can_bus_urls_and_a_udp_multicast_bus_that_stays_on_loopback() -> None:
+    import socket
+
+    from snake_hil.ports import CAN_MULTICAST_GROUP, can_url, open_can_bus, parse_can_url
+
+    assert parse_can_url(can_url("udp_multicast", CAN_MULTICAST_GROUP, 40001)) == ("udp_multicast",
+                                                                                     CAN_MULTICAST_GROUP, 40001)
+    assert parse_can_url("socketcan:can0") == ("socketcan", "can0", None)
+    for bad in ("can0", "udp_multicast:239.1.2.3", "udp_multicast:239.1.2.3:x"):
+        with pytest.raises(PortError, match="CAN bus"):
+            parse_can_url(bad)
+    with pytest.raises(PortError, match="needs an IPv4 multicast group"):
+        open_can_bus("udp_multicast", "ff15::1")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    first = open_can_bus("udp_multicast", CAN_MULTICAST_GROUP, port=port)
+    second = open_can_bus("udp_multicast", CAN_MULTICAST_GROUP, port=port)
+    try:
+        sock = first._multicast._socket
+        assert sock.getsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF) == struct.unpack(
+            "<I", socket.inet_aton("127.0.0.1"))[0]
+        import can
+
+        first.send(can.Message(arbitration_id=0x181, data=b"\\x01\\x02", is_extended_id=False))
+        received = second.recv(timeout=2.0)
+        assert received is not None
+        assert (received.arbitration_id, bytes(received.data)) == (0x181, b"\\x01\\x02")
+    finally:
+        first.shutdown()
+        second.shutdown()

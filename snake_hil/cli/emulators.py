@@ -12,7 +12,7 @@ from typing import Any
 from snake_hil.cli.common import CommandError, project_file, stop_on_sigterm, wait_for_stop, wiring_for_run
 from snake_hil.config import ConfigError
 from snake_hil.scenario import load_scenario
-from snake_hil.wire.wiring import BusWiring, load_wiring
+from snake_hil.wire.wiring import load_wiring
 
 DEFAULT_PLANT_SCENARIO = "scenarios/paper_n6_case2.toml"
 
@@ -124,9 +124,6 @@ def cmd_plant(args: argparse.Namespace) -> int:
         watch_parent(stop, sys.stdin.buffer)
     scenario = load_scenario(args.scenario or project_file(DEFAULT_PLANT_SCENARIO))
     wiring = wiring_for_run(scenario, args.bus)
-    if not isinstance(wiring, BusWiring):
-        raise CommandError(f"{wiring.source}: the plant process serves Dynamixel chains only (CANopen drives "
-                           "run in lockstep for now)")
 
     def ready(port: str, mocap_port: int) -> None:
         print(f"plant ready: port {port} mocap 127.0.0.1:{mocap_port}", flush=True)

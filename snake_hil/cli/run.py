@@ -25,7 +25,7 @@ from snake_hil.cli.common import (
     with_duration,
 )
 from snake_hil.loop import signals_deferred
-from snake_hil.robot.io import dry_run
+from snake_hil.robot.io import check_wiring, dry_run
 from snake_hil.run_setup import prepare
 from snake_hil.runs import GROUND_TRUTH_NAME
 from snake_hil.scenario import load_scenario
@@ -110,9 +110,7 @@ def cmd_hil(args: argparse.Namespace) -> int:
         preflight(scenario, mode.physics, not args.no_plots)
         stop_runs_on_sigterm()
         return execute(scenario, mode, args, wiring)
-    if isinstance(wiring, CanWiring):
-        raise CommandError(f"{wiring.source}: real-time HIL on CANopen drives is not built yet; "
-                           "use --mode lockstep")
+    check_wiring(scenario, wiring)  # before the plant process starts
     preflight(scenario, True, not args.no_plots)
     stop_runs_on_sigterm()
     # the plant ignores SIGINT and stops when this process closes its stdin (or dies): Ctrl-C to the

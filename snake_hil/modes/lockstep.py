@@ -29,7 +29,7 @@ from snake_hil.robot.io import InstantPacer, Pacer, RobotIO, chain_for, check_wi
 from snake_hil.robot.mocap import MocapClientConfig, MocapSource
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.runs import GROUND_TRUTH_NAME
-from snake_hil.scenario import Scenario, ScenarioError
+from snake_hil.scenario import Scenario
 from snake_hil.scenario.draw import draw
 from snake_hil.wire.canopen.wiring import CanWiring
 from snake_hil.wire.wiring import AnyWiring
@@ -46,6 +46,7 @@ class LockstepIO(RobotIO):
     def open_records(self, run_dir: Path) -> None:
         from snake_hil.sim.ground_truth import GroundTruthRecorder
 
+        super().open_records(run_dir)
         self.recorder = GroundTruthRecorder(self.plant, run_dir / GROUND_TRUTH_NAME)
 
     def close(self) -> None:
@@ -112,10 +113,6 @@ def _canopen_lockstep_io(scenario: Scenario, setup: RunSetup, wiring: CanWiring,
     from snake_hil.emulator.canopen.drive import DriveConfig
     from snake_hil.sim.world import plant_for
 
-    if any(not fault.kind.startswith("mocap_") for fault in scenario.faults):
-        kinds = sorted({f.kind for f in scenario.faults if not f.kind.startswith("mocap_")})
-        raise ScenarioError(f"{scenario.source}: faults {kinds} act on a Dynamixel chain; faults on the CAN "
-                            "wire are not built yet")
     run = draw(scenario)
     plant = plant_for(scenario, run, setup.obstacle_solids())
     channel = f"snake_hil-lockstep-{uuid.uuid4().hex[:12]}"

@@ -25,15 +25,18 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 import threading
 import time
 from importlib import resources
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from snake_hil.config import ConfigError
 from snake_hil.model.geometry import FloatArray
+from snake_hil.ports import can_url, open_can_bus, parse_can_url
 from snake_hil.robot.dynamixel import ChainError, ChainLimits, JointReading, StopReport
 from snake_hil.wire.canopen import cia402
 from snake_hil.wire.canopen.cia402 import Mode, State
@@ -57,8 +60,12 @@ class CanopenChainClient:
     """Yaw and pitch drives of one robot on one CAN bus (the wiring's python-can interface and channel)."""
 
     def __init__(self, wiring: CanWiring, n: int, yaw_command: str = "velocity", limits: ChainLimits | None = None,
-                 dt: float = 0.02, tpdo_timeout: float = 0.05, bus: Any = None) -> None:
-        """``bus``: an open python-can bus to use instead of opening the wiring's (tests, lockstep)."""
+                 dt: float = 0.02, tpdo_timeout: float | None = None, bus: Any = None, url: str | None = None) -> None:
+        """``bus``: an open python-can bus to use instead of opening one (tests, lockstep); ``url``:
+        the bus as ``interface:channel`` (:func:`snake_hil.ports.can_url`) instead of the wiring's
+        (a plant process's udp_multicast group). ``tpdo_timeout`` [s]: how long a read waits for
+        the TPDOs (default: 0.6 control periods; 0.5 s on a given bus, which a lockstep loop
+        drives: its ticks take no wall time)."""
         if yaw_command not in ("velocity", "position"):
             raise ConfigError("yaw_command", yaw_command, "must be 'velocity' or 'position'")
         self.wiring = wiring
@@ -66,14 +73,22 @@ class CanopenChainClient:
         self.yaw_command = yaw_command
         self.limits = limits or ChainLimits()
         self.dt = dt
-        self.tpdo_timeout = tpdo_timeout
+        self.tpdo_timeout = tpdo_timeout if tpdo_timeout is not None else (0.5 if bus is not None else 0.6 * dt)
         self._given_bus = bus
+        self._own_bus: Any = None
+        self._trace: Any = None  # a python-can log writer
+        if url:
+            self._interface, self._channel, self._udp_port = parse_can_url(url)
+        else:
+            self._interface, self._channel, self._udp_port = wiring.interface, wiring.channel, None
         self.yaw = [wiring.by_joint(f"yaw{i}") for i in range(1, n)]
         self.pitch = [wiring.by_joint(f"pitch{i}") for i in range(2, n + 1)]
         self.servos = self.yaw + self.pitch
         self.network: Any = None
         self.nodes: dict[int, Any] = {}
         self._received: dict[int, tuple[int, int]] = {}
+        self._tpdo_of: dict[int, int] = {}  # TPDO1 COB-ID -> node
+        self._rpdo_cob: dict[int, tuple[int, int]] = {}  # node -> (RPDO1, RPDO2) COB-IDs
         self._cycle = threading.Condition()
         self._yaw_goal = np.zeros(n - 1)
         self._last = JointReading(np.zeros(n - 1), np.zeros(n - 1), False, 0)
@@ -98,7 +113,7 @@ class CanopenChainClient:
 
     @property
     def url(self) -> str:
-        return f"{self.wiring.interface}:{self.wiring.channel}"
+        return can_url(self._interface, self._channel, self._udp_port)
 
     # --- connection --------------------------------------------------------------------------
     def open(self) -> None:
@@ -106,12 +121,11 @@ class CanopenChainClient:
 
         network = canopen.Network()
         try:
-            if self._given_bus is not None:
-                network.bus = self._given_bus
-                network.notifier = _notifier(network)
-            else:
-                network.connect(interface=self.wiring.interface, channel=self.wiring.channel,
-                                bitrate=self.wiring.bitrate)
+            bus = self._given_bus
+            if bus is None:
+                bus = self._own_bus = open_can_bus(self._interface, self._channel, self.wiring.bitrate, self._udp_port)
+            network.bus = bus
+            network.notifier = _notifier(network)
         except Exception as err:
             raise ChainError(f"{self.wiring.source}: cannot open CAN interface {self.url}: {err}") from None
         self.network = network
@@ -121,17 +135,32 @@ class CanopenChainClient:
             node.sdo.RESPONSE_TIMEOUT = 0.3
             self.nodes[drive.id] = node
 
+    def record_trace(self, path: Path) -> None:
+        """Write every frame this client sends and receives, from now on, to ``path`` in a python-can
+        log format chosen by its suffix (``.asc``, ``.blf``, ``.log``, ``.csv``), readable by
+        ``can.LogReader`` and the usual CAN tools. Closed with the client."""
+        import can
+
+        if self.network is None:
+            raise ChainError("open the chain before recording its trace")
+        self._trace = _SerialTrace(can.Logger(str(path)))
+        self.network.notifier.add_listener(self._trace)
+        self.network.bus = _RecordingBus(self.network.bus, self._trace)
+
     def close(self) -> None:
         if self.network is None:
             return
         network, self.network = self.network, None
         try:
-            if self._given_bus is not None:
-                if network.notifier is not None:
-                    network.notifier.stop(0.5)
-                network.bus = None
-            else:
-                network.disconnect()
+            if network.notifier is not None:
+                network.notifier.stop(1.0)  # before the bus closes under its receiving thread
+            network.bus = None
+            if self._trace is not None:
+                self._trace.stop()
+                self._trace = None
+            if self._own_bus is not None:
+                self._own_bus.shutdown()
+                self._own_bus = None
         except Exception:
             log.exception("canopen chain: error closing the network")
 
@@ -196,11 +225,19 @@ class CanopenChainClient:
             raise
         except Exception as err:
             raise ChainError(f"drive node {drive.id} ({drive.joint}): PDO set-up failed: {err}") from None
-        node.tpdo[1].add_callback(lambda pdo, node_id=drive.id: self._on_tpdo(node_id, pdo))
+        # the cyclic frames by COB-ID, packed here: the mappings above fix their layout
+        self._tpdo_of[node.tpdo[1].cob_id & 0x7FF] = drive.id
+        self.network.subscribe(node.tpdo[1].cob_id & 0x7FF, self._on_tpdo)
+        self._rpdo_cob[drive.id] = (node.rpdo[1].cob_id & 0x7FF, node.rpdo[2].cob_id & 0x7FF)
 
-    def _on_tpdo(self, node_id: int, pdo: Any) -> None:
+    def _on_tpdo(self, cob_id: int, data: bytearray, timestamp: float) -> None:
+        """TPDO1 (statusword U16, position actual I32) of a drive, from the network's thread."""
+        node_id = self._tpdo_of.get(cob_id)
+        if node_id is None or len(data) != 6:
+            return
+        statusword, position = _TPDO1.unpack(bytes(data))
         with self._cycle:
-            self._received[node_id] = (int(pdo["Statusword"].raw), int(pdo["Position actual value"].raw))
+            self._received[node_id] = (statusword, position)
             self._cycle.notify_all()
 
     def _enable(self, drive: DriveWiring) -> None:
@@ -271,6 +308,7 @@ class CanopenChainClient:
         for drive in self.servos:
             self._sdo_write(drive, "Consumer heartbeat time", (self.wiring.controller_node << 16) | self._heartbeat_ms,
                             sub=1)
+        self._transmit(self._heartbeat)  # the drives watch from this one on
 
     def _faulted(self) -> dict[int, int]:
         """Node -> error code of every drive whose last statusword reports a fault (confirmed by SDO)."""
@@ -375,19 +413,20 @@ class CanopenChainClient:
         pitch_rate = self._limited(pitch_rate, self._last.psi, self.limits.pitch_limit)
         if self.yaw_command == "position":
             self._yaw_goal = np.clip(self._yaw_goal + yaw_rate * dt, -self.limits.yaw_limit, self.limits.yaw_limit)
-        if self.network is None:
+        if self.network is None or not self._configured:  # no PDOs before start()
             self.write_failures += 1
             return False
         ok = True
         rates = list(zip(self.yaw, yaw_rate, strict=True)) + list(zip(self.pitch, pitch_rate, strict=True))
         for k, (drive, rate) in enumerate(rates):
-            node = self.nodes[drive.id]
+            velocity_cob, position_cob = self._rpdo_cob[drive.id]
             if k < len(self.yaw) and self.yaw_command == "position":
-                node.rpdo[2]["Target position"].raw = self._counts(drive, float(self._yaw_goal[k]))
-                ok &= self._transmit(node.rpdo[2].transmit)
-            node.rpdo[1]["Controlword"].raw = 0x0F if self._torque else 0x00
-            node.rpdo[1]["Target velocity"].raw = self._counts_per_second(drive, float(rate))
-            ok &= self._transmit(node.rpdo[1].transmit)
+                target = _clamp_i32(self._counts(drive, float(self._yaw_goal[k])))
+                ok &= self._transmit(lambda c=position_cob, t=target: self.network.send_message(c, _RPDO2.pack(t)))
+            controlword = 0x0F if self._torque else 0x00
+            velocity = _clamp_i32(self._counts_per_second(drive, float(rate)))
+            ok &= self._transmit(lambda c=velocity_cob, w=controlword, v=velocity:
+                                 self.network.send_message(c, _RPDO1.pack(w, v)))
         ok &= self._transmit(self._heartbeat)
         if not ok:
             self.write_failures += 1
@@ -397,8 +436,56 @@ class CanopenChainClient:
         self.network.send_message(0x700 + self.wiring.controller_node, bytes([_OPERATIONAL]))
 
 
+#: the cyclic PDOs as this client maps them: TPDO1 statusword + position, RPDO1 controlword + velocity, RPDO2 position
+_TPDO1, _RPDO1, _RPDO2 = struct.Struct("<Hi"), struct.Struct("<Hi"), struct.Struct("<i")
+
+
+def _clamp_i32(value: int) -> int:
+    return max(-(1 << 31), min((1 << 31) - 1, value))
+
+
+class _SerialTrace:
+    """A python-can log writer fed from two threads (the notifier's and the sender's), one frame at
+    a time: the writers' text files are not thread-safe."""
+
+    def __init__(self, writer: Any) -> None:
+        self._writer = writer
+        self._lock = threading.Lock()
+
+    def on_message_received(self, message: Any) -> None:
+        with self._lock:
+            self._writer.on_message_received(message)
+
+    def __call__(self, message: Any) -> None:
+        self.on_message_received(message)
+
+    def on_error(self, exc: Exception) -> None:
+        log.warning("canopen chain: trace: %s", exc)
+
+    def stop(self) -> None:
+        with self._lock:
+            self._writer.stop()
+
+
+class _RecordingBus:
+    """The network's bus, with every frame it sends also handed to the trace (as transmitted)."""
+
+    def __init__(self, bus: Any, trace: Any) -> None:
+        self._bus = bus
+        self._trace = trace
+
+    def send(self, message: Any, timeout: float | None = None) -> None:
+        self._bus.send(message, timeout)
+        message.timestamp = time.time()
+        message.is_rx = False
+        self._trace.on_message_received(message)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._bus, name)
+
+
 def _notifier(network: Any) -> Any:
     """A python-can notifier that dispatches a given bus's frames to the network (as connect() does)."""
     import can
 
-    return can.Notifier(network.bus, network.listeners, 1)
+    return can.Notifier(network.bus, network.listeners, 0.05)  # its thread notices a stop within 50 ms

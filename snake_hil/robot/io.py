@@ -17,6 +17,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -36,6 +37,8 @@ from snake_hil.scenario.faults import check_fault_servos
 from snake_hil.wire.canopen.wiring import CanWiring
 from snake_hil.wire.wiring import AnyWiring
 
+#: the run folder's trace of every CAN frame (python-can's ASC log format)
+CAN_TRACE_NAME = "bus.asc"
 #: a chain client of either bus (the run loop cannot tell them apart)
 Chain = ChainClient | CanopenChainClient
 
@@ -127,8 +130,14 @@ def chain_limits(scenario: Scenario) -> ChainLimits:
 
 
 def check_wiring(scenario: Scenario, wiring: AnyWiring) -> None:
-    """The wiring drives every joint, and every fault that names a servo names one of its IDs."""
+    """The wiring drives every joint, every fault that names a servo names one of its IDs, and a
+    CANopen chain has no Dynamixel bus faults (faults on the CAN wire are not built yet)."""
     wiring_for(scenario.robot.n, wiring)
+    if isinstance(wiring, CanWiring):
+        kinds = sorted({f.kind for f in scenario.faults if not f.kind.startswith("mocap_")})
+        if kinds:
+            raise ScenarioError(f"{scenario.source}: faults {kinds} act on a Dynamixel chain; faults on the CAN "
+                                "wire are not built yet")
     try:
         check_fault_servos(scenario.faults, [s.id for s in wiring.servos], wiring.source)
     except ConfigError as err:
@@ -143,7 +152,7 @@ def chain_for(scenario: Scenario, wiring: AnyWiring, url: str, can_bus: Any = No
     chain: Chain
     if isinstance(wiring, CanWiring):
         chain = CanopenChainClient(wiring, scenario.robot.n, scenario.run.yaw_command, limits=chain_limits(scenario),
-                                   dt=scenario.run.control_period, bus=can_bus)
+                                   dt=scenario.run.control_period, bus=can_bus, url=url or None)
     else:
         chain = ChainClient(wiring, url, scenario.robot.n, scenario.run.yaw_command, limits=chain_limits(scenario),
                             dt=scenario.run.control_period)
@@ -208,6 +217,11 @@ class RobotIO:
         self._events = events
         self.supervisor.events = events
         self._controller = controller
+
+    def open_records(self, run_dir: Path) -> None:
+        """Called by the run loop with the run folder: a CAN chain records its frames there (``bus.asc``)."""
+        if isinstance(self.chain, CanopenChainClient):
+            self.chain.record_trace(run_dir / CAN_TRACE_NAME)
 
     def event(self, kind: str, **data: Any) -> None:
         """Log an event at the current tick (also for the emulators' fault injection in lockstep)."""

@@ -8,7 +8,7 @@ import pytest
 
 from snake_hil.cli import main
 from snake_hil.runs import read_events, read_log
-from tests.paths import SCENARIOS
+from tests.paths import ROOT, SCENARIOS
 
 
 def check_run(folder: Path, seconds: float) -> dict:
@@ -57,6 +57,22 @@ def test_realtime_hil_across_processes(tmp_path: Path) -> None:
         assert event["started_t"] == pytest.approx(event["t"] - 0.2, abs=1e-9)
         # the model predicted the measured state at t_k to within what 0.2 s of physics drift gives
         assert event["prediction_error"]["head_m"] < 0.01
+
+
+def test_realtime_hil_on_canopen_drives_across_processes(tmp_path: Path) -> None:
+    """The plant process serves CiA 402 drives on a loopback udp_multicast group of its own; the
+    controller's canopen client drives them from this process."""
+    code = main(["hil", str(SCENARIOS / "paper_n6_case2.toml"), "--bus", str(ROOT / "bus" / "sim6_canopen.toml"),
+                 "--duration", "6", "--out", str(tmp_path), "--no-plots"])
+    assert code == 0
+    (folder,) = list(tmp_path.iterdir())
+    summary = check_run(folder, 6)
+    assert (summary["mode"], summary["protocol"]) == ("realtime", "canopen")
+    assert 45 <= summary["loop_hz"] <= 51
+    assert summary["deadline_misses"] < 0.1 * summary["ticks"]
+    # a missing TPDO is retried on the next tick; measured 0-2 of 1000 on this machine (2026-12-17)
+    assert summary["bus_read_failures"] < 0.03 * summary["ticks"]
+    assert max(summary["max_f"]) < 0.03
 
 
 def test_lockstep_runs_the_same_controller_faster(tmp_path: Path) -> None:

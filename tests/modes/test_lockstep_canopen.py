@@ -27,6 +27,19 @@ def test_the_paper_scenario_runs_on_canopen_drives_and_repeats(tmp_path: Path) -
     assert first.summary["max_f"] == again.summary["max_f"]  # a virtual clock and settled RPDOs: repeatable
     # the same controller on another bus: the encoders' and commands' resolution differ, little else
     np.testing.assert_allclose(first.summary["max_f"], dynamixel.summary["max_f"], atol=2e-3)
+    # every frame of the run, in python-can's ASC format, read back by python-can's own reader
+    import can
+
+    frames = list(can.LogReader(str(first.run_dir / "bus.asc")))
+    syncs = [f for f in frames if f.arbitration_id == 0x080]
+    tpdos = [f for f in frames if 0x181 <= f.arbitration_id <= 0x1FF]
+    assert len(syncs) >= first.summary["ticks"]  # one per tick (and one at start-up)
+    assert len(tpdos) == len(CAN6.servos) * len(syncs)  # every drive answers every SYNC
+    assert all(not f.is_rx for f in syncs)
+    assert all(f.is_rx for f in tpdos)
+    sdo_requests = {f.arbitration_id for f in frames if 0x600 <= f.arbitration_id < 0x680}
+    assert sdo_requests == {0x600 + d.id for d in CAN6.servos}
+    assert any(f.arbitration_id == 0x700 + CAN6.controller_node for f in frames)  # the heartbeat the drives watch
 
 
 def test_bus_faults_are_refused_on_a_canopen_chain_before_anything_starts(tmp_path: Path) -> None:

@@ -13,10 +13,11 @@ from __future__ import annotations
 
 import logging
 import threading
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 
 from snake_hil.clock import Clock, WallClock
 from snake_hil.emulator.canopen.drive import DriveBackend, DriveConfig, EmulatedDrive
+from snake_hil.wire.canopen.protocol import HEARTBEAT_BASE, NMT_COB_ID
 
 log = logging.getLogger(__name__)
 
@@ -24,6 +25,8 @@ __all__ = ["CanDriveChain"]
 
 #: how long the serving thread waits for a frame before it ticks the drives [s]
 POLL = 0.001
+#: the drives' time advances at least this often while frames keep coming [s]
+TICK = 0.001
 
 
 class CanDriveChain:
@@ -48,6 +51,9 @@ class CanDriveChain:
         self._booting = True
         self._pending_boot: list[tuple[int, bytes]] = []
         self._markers: dict[int, threading.Event] = {}
+        self._routes: dict[int, list[EmulatedDrive]] = {}
+        self._routes_version = -1
+        self._last_tick = -1.0
         self.drives = {c.node_id: EmulatedDrive(c, backends[c.node_id], self._send) for c in configs}
         self._booting = False
 
@@ -118,11 +124,27 @@ class CanDriveChain:
                 if message is not None and not message.is_error_frame and not message.is_remote_frame:
                     self.frames_in += 1
                     data = bytes(message.data)
-                    for drive in self.drives.values():
+                    for drive in self._takers(message.arbitration_id):
                         drive.receive(message.arbitration_id, data)
                 now = self.clock.now()
-                for drive in self.drives.values():
-                    drive.tick(now)
+                if message is None or now - self._last_tick >= TICK:
+                    self._last_tick = now
+                    for drive in self.drives.values():
+                        drive.tick(now)
+
+    def _takers(self, cob_id: int) -> Iterable[EmulatedDrive]:
+        """The drives a frame is for: every drive for NMT and heartbeats, else those that listen to it
+        (routes rebuilt when a drive's SYNC or RPDO COB-IDs may have changed)."""
+        if cob_id == NMT_COB_ID or HEARTBEAT_BASE < cob_id <= HEARTBEAT_BASE + 127:
+            return self.drives.values()
+        version = sum(drive.routing_version for drive in self.drives.values())
+        if version != self._routes_version:
+            routes: dict[int, list[EmulatedDrive]] = {}
+            for drive in self.drives.values():
+                for listened in drive.listens_to():
+                    routes.setdefault(listened, []).append(drive)
+            self._routes, self._routes_version = routes, version
+        return self._routes.get(cob_id, [])
 
     # --- handle for tests and fault injection ---------------------------------------------------
     def drive(self, node_id: int) -> EmulatedDrive:

@@ -140,6 +140,8 @@ class EmulatedDrive:
         self._now = 0.0
         self._heard: dict[int, float] = {}  # heartbeat producer node -> when last heard
         self._heartbeat_lost = False
+        #: bumped whenever the COB-IDs the drive listens to may have changed (SYNC, RPDOs, a reset)
+        self.routing_version = 0
         self.boot()
 
     # --- NMT ------------------------------------------------------------------------------------
@@ -149,6 +151,7 @@ class EmulatedDrive:
         for key, entry in self.od.entries.items():
             if not communication_only or key[0] < 0x2000:
                 self.values[key] = entry.default
+        self.routing_version += 1
         self._pending_rpdo.clear()
         self._sync_count.clear()
         self._upload = self._download = None
@@ -238,6 +241,16 @@ class EmulatedDrive:
             log.warning("drive %d: no heartbeat from node %d for %.0f ms: fault", self.config.node_id, producer,
                         (now - heard) * 1000)
             self.raise_fault(HEARTBEAT_ERROR)
+
+    def listens_to(self) -> set[int]:
+        """The COB-IDs of the frames this drive takes besides NMT and heartbeats: SYNC, its SDO
+        requests, its valid RPDOs."""
+        cob_ids = {int(self.values[(0x1005, 0)]) & 0x7FF, SDO_RX_BASE + self.config.node_id}
+        for k in range(4):
+            cob = int(self.values[(0x1400 + k, 1)])
+            if not cob & COB_INVALID:
+                cob_ids.add(cob & 0x7FF)
+        return cob_ids
 
     # --- PDOs ----------------------------------------------------------------------------------
     def _mapped(self, base: int, k: int) -> list[Entry]:
@@ -392,6 +405,11 @@ class EmulatedDrive:
         if index == 0x6060 and value not in (0, *(int(m) for m in Mode)):
             raise SdoAbortError(Abort.VALUE_RANGE)
         self.values[key] = value
+        if index == 0x1005 or 0x1400 <= index <= 0x1403:
+            self.routing_version += 1
+        if key == (0x1016, 1):  # a new consumer setting: monitoring starts at the next heartbeat heard
+            self._heard.pop((int(value) >> 16) & 0x7F, None)
+            self._heartbeat_lost = False
         if index == 0x6040:
             self._on_controlword(int(value))
         elif index == 0x6060:

@@ -27,7 +27,7 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["CanWiring", "DriveWiring", "can_wiring_from_dict"]
+__all__ = ["CanWiring", "DriveWiring", "can_wiring_from_dict", "default_can_wiring"]
 
 _JOINT = re.compile(r"^(yaw[1-9][0-9]*|pitch[2-9][0-9]*|pitch1[0-9]+)$")
 _TOP_KEYS = {"spec", "bus", "interface", "channel", "bitrate", "controller_node", "drive"}
@@ -125,3 +125,11 @@ def can_wiring_from_dict(data: dict[str, Any], source: str, error: type[Exceptio
             raise fail(f"drive.{key}", doubled[0], "appears twice")
     return CanWiring(data["interface"], data["channel"], int(bitrate), tuple(drives), controller, source)
 
+
+
+def default_can_wiring(n: int = 6, interface: str = "virtual", channel: str = "snake_hil") -> CanWiring:
+    """The drives of an n-link robot by convention (``bus/sim{n}_canopen.toml``): yaw1..yaw{n-1} on
+    nodes 1..n-1, then pitch2..pitch{n}; 4096 counts per turn, no gear, direction +1, zero 0."""
+    joints = [f"yaw{i}" for i in range(1, n)] + [f"pitch{i}" for i in range(2, n + 1)]
+    return CanWiring(interface, channel, 1_000_000, tuple(DriveWiring(k + 1, joint) for k, joint in enumerate(joints)),
+                     source=f"<default CANopen n={n}>")

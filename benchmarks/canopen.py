@@ -1,0 +1,106 @@
+"""CANopen SYNC cycles per second (one SYNC, every drive's TPDO1, every drive's RPDO1, the
+controller's heartbeat: what the CANopen chain client does per control tick) against the limit
+the bitrate sets, for 10 and 14 drives.
+
+The limit counts each frame's bits on the wire: a standard (11-bit) data frame of n bytes is
+47 + 8 n bits, plus the worst case of stuff bits, floor((34 + 8 n - 1) / 4). The emulated drives
+do not model bus timing yet, so the measured rate is what the software does (the canopen client
+and the emulated drives, both in this process), on python-can's ``virtual`` bus and on a
+loopback ``udp_multicast`` group. Target (issue 17): >= 80 % of the limit.
+
+Usage: python benchmarks/canopen.py [--seconds 3] [--bitrate 1000000]
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+# run as a script, this file's folder comes first on the path, and this file is named like the
+# canopen package the client imports: take the folder off
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+import argparse  # noqa: E402
+import socket  # noqa: E402
+import time  # noqa: E402
+import uuid  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from snake_hil.emulator.canopen.chain import CanDriveChain  # noqa: E402
+from snake_hil.emulator.canopen.drive import DriveConfig  # noqa: E402
+from snake_hil.emulator.dynamixel.device import IdealServo  # noqa: E402
+from snake_hil.ports import CAN_MULTICAST_GROUP, can_url, open_can_bus  # noqa: E402
+from snake_hil.robot.canopen_chain import CanopenChainClient  # noqa: E402
+from snake_hil.wire.canopen.wiring import default_can_wiring  # noqa: E402
+
+
+def frame_bits(data_bytes: int) -> int:
+    """Bits of a CAN 2.0A data frame with ``data_bytes`` of data, worst-case stuffing included."""
+    return 47 + 8 * data_bytes + (34 + 8 * data_bytes - 1) // 4
+
+
+def cycle_bits(drives: int) -> int:
+    """SYNC (0 bytes) + a TPDO1 (6) and an RPDO1 (6) per drive + the heartbeat (1)."""
+    return frame_bits(0) + drives * (frame_bits(6) + frame_bits(6)) + frame_bits(1)
+
+
+def measure(drives: int, interface: str, seconds: float) -> float:
+    n = drives // 2 + 1
+    if interface == "virtual":
+        channel = f"bench-{uuid.uuid4().hex[:8]}"
+        device_bus = open_can_bus("virtual", channel)
+        client_bus = open_can_bus("virtual", channel)
+        url = None
+    else:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            probe.bind(("127.0.0.1", 0))
+            port = int(probe.getsockname()[1])
+        device_bus = open_can_bus("udp_multicast", CAN_MULTICAST_GROUP, port=port)
+        client_bus = None
+        url = can_url("udp_multicast", CAN_MULTICAST_GROUP, port)
+    wiring = default_can_wiring(n)
+    servos = {d.id: IdealServo() for d in wiring.servos}
+    chain = CanDriveChain(device_bus, [DriveConfig(d.id) for d in wiring.servos], servos).start()
+    client = CanopenChainClient(wiring, n, bus=client_bus, url=url, tpdo_timeout=0.5)
+    try:
+        client.open()
+        client.start()
+        yaw, pitch = np.full(n - 1, 0.1), np.zeros(n - 1)
+        cycles = 0
+        start = time.perf_counter()
+        while time.perf_counter() - start < seconds:
+            client.read()
+            client.write(yaw, pitch)
+            cycles += 1
+        rate = cycles / (time.perf_counter() - start)
+        if client.read_failures:
+            print(f"  ({client.read_failures} cycles missed a TPDO)")
+        client.stop()
+        return rate
+    finally:
+        client.close()
+        chain.stop()
+        device_bus.shutdown()
+        if client_bus is not None:
+            client_bus.shutdown()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=3.0)
+    parser.add_argument("--bitrate", type=int, default=1_000_000)
+    args = parser.parse_args()
+    for drives in (10, 14):
+        limit = args.bitrate / cycle_bits(drives)
+        print(f"{drives} drives: {cycle_bits(drives)} bits per cycle -> wire limit {limit:.0f} cycles/s "
+              f"at {args.bitrate / 1e6:g} Mbit/s")
+        for interface in ("virtual", "udp_multicast"):
+            rate = measure(drives, interface, args.seconds)
+            verdict = "met" if rate >= 0.8 * limit else "MISSED"
+            print(f"  {interface:<13} {rate:6.0f} cycles/s -> {rate / limit:4.0%} of the limit "
+                  f"(target >= 80 %: {verdict})")
+
+
+if __name__ == "__main__":
+    main()
