@@ -185,7 +185,6 @@ def open_can_bus(interface: str, channel: str, bitrate: int = 1_000_000, port: i
     the loopback interface only (python-can's own joins every interface, with TTL 1 onto the LAN);
     ``virtual`` is in-process; any other interface is hardware (``socketcan`` can0, ``pcan``...)."""
     import socket
-    import struct
 
     import can
 
@@ -195,20 +194,54 @@ def open_can_bus(interface: str, channel: str, bitrate: int = 1_000_000, port: i
         if interface != "udp_multicast":
             return can.Bus(interface=interface, channel=channel, bitrate=bitrate)
         try:
-            group = socket.inet_aton(channel)
+            socket.inet_aton(channel)
         except OSError:
             raise PortError(f"CAN bus udp_multicast:{channel}: needs an IPv4 multicast group "
                             f"(e.g. {CAN_MULTICAST_GROUP}), loopback only") from None
         bus = can.Bus(interface="udp_multicast", channel=channel, port=port or 43113)
-        sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
-        if not isinstance(sock, socket.socket):
+        multicast = getattr(bus, "_multicast", None)
+        if not isinstance(getattr(multicast, "_socket", None), socket.socket):
             bus.shutdown()
             raise PortError("python-can's udp_multicast bus hides its socket: cannot keep it on loopback")
-        loopback = socket.inet_aton("127.0.0.1")
-        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, loopback)
-        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
-        sock.setsockopt(socket.IPPROTO_IP, socket.IP_DROP_MEMBERSHIP, group + struct.pack("@I", socket.INADDR_ANY))
-        sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, group + loopback)
+        try:  # its socket, replaced by one that sends and takes datagrams on loopback only
+            multicast._socket = _loopback_multicast_socket(channel, port or 43113, multicast._socket)  # type: ignore[union-attr]
+        except OSError as err:
+            bus.shutdown()
+            raise PortError(f"CAN bus {can_url(interface, channel, port)}: cannot keep it on loopback: {err}") from None
         return bus
     except can.CanError as err:
         raise PortError(f"CAN bus {can_url(interface, channel, port)}: {err}") from None
+
+
+#: Linux's IP_MULTICAST_ALL (not in the socket module): 0 = take only the groups this socket joined
+_IP_MULTICAST_ALL = 49
+
+
+def _loopback_multicast_socket(group: str, port: int, replaced: Any) -> Any:
+    """A UDP socket for ``group:port`` that python-can's udp_multicast bus can use in place of its
+    own (``replaced``, closed here): bound to the group address (no unicast datagram from the LAN
+    reaches it), joined on 127.0.0.1 only, sending on loopback with TTL 1, and the same
+    reuse and timestamp options as python-can's."""
+    import socket
+    import struct
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, struct.pack("@I", 1))
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        if hasattr(socket, "SO_REUSEPORT"):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+        timestamps = replaced.getsockopt(socket.SOL_SOCKET, 35)  # SO_TIMESTAMPNS, as python-can set it
+        sock.setsockopt(socket.SOL_SOCKET, 35, timestamps)
+        loopback = socket.inet_aton("127.0.0.1")
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, loopback)
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+        with contextlib.suppress(OSError):  # Linux only
+            sock.setsockopt(socket.IPPROTO_IP, _IP_MULTICAST_ALL, 0)
+        sock.bind((group, port))
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, socket.inet_aton(group) + loopback)
+    except OSError:
+        sock.close()
+        raise
+    replaced.close()
+    return sock

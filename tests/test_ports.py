@@ -106,13 +106,15 @@ def test_can_bus_urls_and_a_udp_multicast_bus_that_stays_on_loopback() -> None:
     try:
         sock = first._multicast._socket
         assert sock.getsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF) == struct.unpack(
-            "<I", socket.inet_aton("127.0.0.1"))[0]
+            "<I", socket.inet_aton("127.0.0.1"))[0]  # sends on loopback
+        assert sock.getsockname() == (CAN_MULTICAST_GROUP, port)  # bound to the group: no unicast from the LAN
+        assert sock.getsockopt(socket.IPPROTO_IP, 49) == 0  # IP_MULTICAST_ALL off: only the group it joined
         import can
 
-        first.send(can.Message(arbitration_id=0x181, data=b"\\x01\\x02", is_extended_id=False))
+        first.send(can.Message(arbitration_id=0x181, data=b"\x01\x02", is_extended_id=False))
         received = second.recv(timeout=2.0)
         assert received is not None
-        assert (received.arbitration_id, bytes(received.data)) == (0x181, b"\\x01\\x02")
+        assert (received.arbitration_id, bytes(received.data)) == (0x181, b"\x01\x02")
     finally:
         first.shutdown()
         second.shutdown()

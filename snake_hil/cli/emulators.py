@@ -11,6 +11,7 @@ from typing import Any
 
 from snake_hil.cli.common import CommandError, project_file, stop_on_sigterm, wait_for_stop, wiring_for_run
 from snake_hil.config import ConfigError
+from snake_hil.robot.io import check_wiring
 from snake_hil.scenario import load_scenario
 from snake_hil.wire.wiring import load_wiring
 
@@ -124,6 +125,7 @@ def cmd_plant(args: argparse.Namespace) -> int:
         watch_parent(stop, sys.stdin.buffer)
     scenario = load_scenario(args.scenario or project_file(DEFAULT_PLANT_SCENARIO))
     wiring = wiring_for_run(scenario, args.bus)
+    check_wiring(scenario, wiring)  # a CANopen chain takes no Dynamixel bus faults
 
     def ready(port: str, mocap_port: int) -> None:
         print(f"plant ready: port {port} mocap 127.0.0.1:{mocap_port}", flush=True)

@@ -64,6 +64,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     mode = modes.get(args.mode or ("realtime" if args.port else "kinematic"))
     wiring = wiring_for_run(scenario, args.bus)
     if isinstance(wiring, CanWiring) and not args.port:
+        if wiring.interface == "udp_multicast":
+            raise CommandError(f"{wiring.source}: a udp_multicast bus needs --port udp_multicast:GROUP:PORT "
+                               "(snake-hil hil serves one and passes it on)")
         args.port = f"{wiring.interface}:{wiring.channel}"  # a CAN robot's bus is in its wiring
     if args.dry_run:
         if not args.port:

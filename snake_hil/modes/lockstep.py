@@ -74,12 +74,7 @@ def lockstep_io(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, pacer: P
         backends = {name: plant.servos.handle(name) for name in plant.servos.names}
         bus = EmulatedBus(wiring, backends=backends)
         chain = chain_for(scenario, wiring, in_process_url(bus.chain, clock, wiring.baud, "lockstep"))
-        config = MocapConfig(position_noise=run.mocap_position_noise, yaw_noise=run.mocap_yaw_noise,
-                             seed=run.mocap_seed)
-        source = MocapSource(MocapClientConfig(up_axis=config.up_axis, offset=config.offset), clock)
-        feed = InProcessFrameFeed(plant.head_pose_3d, config, clock, source.attach_in_process(),
-                                  pointer=ScriptedPointer.for_scenario(scenario))
-        feed.capture()
+        source, feed = _mocap(scenario, run, plant, clock)
     except BaseException:
         plant.close()
         raise
@@ -126,14 +121,9 @@ def _canopen_lockstep_io(scenario: Scenario, setup: RunSetup, wiring: CanWiring,
         controller_bus = can.Bus(interface="virtual", channel=channel)
         configs = [DriveConfig(d.id, d.counts_per_rev, d.gear_ratio, d.direction, d.zero) for d in wiring.servos]
         handles = {d.id: plant.servos.handle(d.joint) for d in wiring.servos}
-        drives = CanDriveChain(device_bus, configs, handles, clock).start()
+        drives = CanDriveChain(device_bus, configs, handles, clock, tick_in_thread=False).start()
         chain = chain_for(scenario, wiring, "", can_bus=controller_bus)
-        config = MocapConfig(position_noise=run.mocap_position_noise, yaw_noise=run.mocap_yaw_noise,
-                             seed=run.mocap_seed)
-        source = MocapSource(MocapClientConfig(up_axis=config.up_axis, offset=config.offset), clock)
-        feed = InProcessFrameFeed(plant.head_pose_3d, config, clock, source.attach_in_process(),
-                                  pointer=ScriptedPointer.for_scenario(scenario))
-        feed.capture()
+        source, feed = _mocap(scenario, run, plant, clock)
     except BaseException:
         _close_can(drives, device_bus, controller_bus)
         plant.close()
@@ -143,10 +133,12 @@ def _canopen_lockstep_io(scenario: Scenario, setup: RunSetup, wiring: CanWiring,
     def advance(t: float) -> None:
         if robot.recorder is not None:
             robot.recorder.record(plant.time)
-        drives.settle()  # this tick's RPDOs are in force before the physics steps
+        if not drives.settle():  # this tick's RPDOs are in force before the physics steps
+            raise RuntimeError("lockstep: the emulated drives did not take the tick's frames within 1 s")
         injector.tick(t)
         plant.advance(t - plant.time)
         clock.advance_to(t)
+        drives.tick(t)  # the drives' own transitions on the virtual clock, the physics at rest
         feed.capture()
 
     def close() -> None:
@@ -157,6 +149,16 @@ def _canopen_lockstep_io(scenario: Scenario, setup: RunSetup, wiring: CanWiring,
                        on_close=close, extra_summary={"draw": run.as_dict(), "bus": "canopen"}, plant=plant)
     injector.events = lambda t, kind, **data: robot.event(kind, **data)
     return robot
+
+
+def _mocap(scenario: Scenario, run: Any, plant: Any, clock: VirtualClock) -> tuple[MocapSource, InProcessFrameFeed]:
+    """The controller's mocap source fed in-process with the plant's head, the first frame captured."""
+    config = MocapConfig(position_noise=run.mocap_position_noise, yaw_noise=run.mocap_yaw_noise, seed=run.mocap_seed)
+    source = MocapSource(MocapClientConfig(up_axis=config.up_axis, offset=config.offset), clock)
+    feed = InProcessFrameFeed(plant.head_pose_3d, config, clock, source.attach_in_process(),
+                              pointer=ScriptedPointer.for_scenario(scenario))
+    feed.capture()
+    return source, feed
 
 
 def _close_can(drives: Any, *buses: Any) -> None:

@@ -37,7 +37,7 @@ import numpy as np
 from snake_hil.config import ConfigError
 from snake_hil.model.geometry import FloatArray
 from snake_hil.ports import can_url, open_can_bus, parse_can_url
-from snake_hil.robot.dynamixel import ChainError, ChainLimits, JointReading, StopReport
+from snake_hil.robot.dynamixel import ChainError, ChainLimits, JointReading, StopReport, limited_rates
 from snake_hil.wire.canopen import cia402
 from snake_hil.wire.canopen.cia402 import Mode, State
 from snake_hil.wire.canopen.wiring import CanWiring, DriveWiring
@@ -75,6 +75,9 @@ class CanopenChainClient:
         self.dt = dt
         self.tpdo_timeout = tpdo_timeout if tpdo_timeout is not None else (0.5 if bus is not None else 0.6 * dt)
         self._given_bus = bus
+        #: how long the safe stop lets a quick stop ramp down before it disables the voltage [s]
+        #: (on a given bus, lockstep's, the physics waits for the loop: no ramp can run meanwhile)
+        self.quick_stop_wait = 0.0 if bus is not None else 1.0
         self._own_bus: Any = None
         self._trace: Any = None  # a python-can log writer
         if url:
@@ -127,6 +130,9 @@ class CanopenChainClient:
             network.bus = bus
             network.notifier = _notifier(network)
         except Exception as err:
+            if self._own_bus is not None:
+                self._own_bus.shutdown()
+                self._own_bus = None
             raise ChainError(f"{self.wiring.source}: cannot open CAN interface {self.url}: {err}") from None
         self.network = network
         eds = drive_eds()
@@ -280,10 +286,9 @@ class CanopenChainClient:
         for drive in self.servos:
             done = False
             for _ in range(attempts):
+                self._transmit(self._heartbeat)  # the other drives' watchdogs keep hearing us meanwhile
                 try:
-                    self._sdo_write(drive, "Controlword", 0x02)  # quick stop
-                    self._sdo_write(drive, "Controlword", 0x00)  # disable voltage
-                    done = cia402.state_of(self._sdo_read(drive, "Statusword")) == State.SWITCH_ON_DISABLED
+                    done = self._stop_drive(drive)
                 except Exception:
                     done = False
                 if done:
@@ -300,6 +305,23 @@ class CanopenChainClient:
         if failed:
             log.error("canopen chain: safe stop incomplete: %s", detail)
         return StopReport(tuple(stopped), tuple(failed), detail)
+
+
+    def _stop_drive(self, drive: DriveWiring) -> bool:
+        """Quick stop (the drive ramps down on its quick stop deceleration and, by its option code,
+        ends in switch on disabled), then disable voltage; True once the statusword confirms the
+        torque off (switch on disabled; a drive in fault has it off already)."""
+        off = (State.SWITCH_ON_DISABLED, State.FAULT)
+        if cia402.state_of(self._sdo_read(drive, "Statusword")) in off:
+            return True
+        self._sdo_write(drive, "Controlword", 0x02)  # quick stop
+        deadline = time.monotonic() + self.quick_stop_wait
+        while cia402.state_of(self._sdo_read(drive, "Statusword")) == State.QUICK_STOP_ACTIVE:
+            if time.monotonic() > deadline:
+                break
+            time.sleep(0.005)
+        self._sdo_write(drive, "Controlword", 0x00)  # disable voltage
+        return cia402.state_of(self._sdo_read(drive, "Statusword")) in off
 
     # --- watchdog and faults -------------------------------------------------------------------
     def arm_watchdog(self, seconds: float) -> None:
@@ -334,6 +356,9 @@ class CanopenChainClient:
             if drive.id in ids:
                 self._sdo_write(drive, "Controlword", 0x00)
                 self._sdo_write(drive, "Controlword", 0x80)  # fault reset
+                # targets where the joint is before it is enabled: no jump to a goal from before the fault
+                self._sdo_write(drive, "Target velocity", 0)
+                self._sdo_write(drive, "Target position", self._sdo_read(drive, "Position actual value"))
                 self._enable(drive)
         self._yaw_goal = self._last.phi.copy()
 
@@ -354,6 +379,11 @@ class CanopenChainClient:
             self._send_errors += 1
             self.last_port_error = f"{type(err).__name__}: {err}"
             log.warning("canopen chain: sending on %s failed: %s", self.url, self.last_port_error)
+            notifier = getattr(self.network, "notifier", None)
+            if notifier is not None and getattr(notifier, "exception", None) is not None:
+                # one bad frame received would otherwise fail every later send (canopen re-raises it)
+                log.warning("canopen chain: receiving on %s failed: %s", self.url, notifier.exception)
+                notifier.exception = None
             return False
         self._send_errors = 0
         return True
@@ -401,10 +431,7 @@ class CanopenChainClient:
         return self._last
 
     def _limited(self, rates: FloatArray, angles: FloatArray, limit: float) -> FloatArray:
-        rates = np.clip(np.asarray(rates, dtype=float), -self.limits.max_speed, self.limits.max_speed)
-        pushing_out = ((angles >= limit) & (rates > 0)) | ((angles <= -limit) & (rates < 0))
-        out: FloatArray = np.where(pushing_out, 0.0, rates)
-        return out
+        return limited_rates(rates, angles, limit, self.limits.max_speed)
 
     def write(self, yaw_rate: FloatArray, pitch_rate: FloatArray, dt: float = 0.0) -> bool:
         """RPDOs with every drive's target (velocity, or position for position-commanded yaw joints),
@@ -475,10 +502,10 @@ class _RecordingBus:
         self._trace = trace
 
     def send(self, message: Any, timeout: float | None = None) -> None:
-        self._bus.send(message, timeout)
-        message.timestamp = time.time()
+        message.timestamp = time.time()  # logged before it goes: a reply never precedes its request
         message.is_rx = False
         self._trace.on_message_received(message)
+        self._bus.send(message, timeout)
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._bus, name)

@@ -72,6 +72,15 @@ def chain_table(wiring: BusWiring) -> ModelSpec:
     return table
 
 
+def limited_rates(rates: FloatArray, angles: FloatArray, limit: float, max_speed: float) -> FloatArray:
+    """Joint rates clipped to +/-max_speed, and 0 for a joint at its angle limit pushing outwards
+    (both buses' clients apply it to every command)."""
+    rates = np.clip(np.asarray(rates, dtype=float), -max_speed, max_speed)
+    pushing_out = ((angles >= limit) & (rates > 0)) | ((angles <= -limit) & (rates < 0))
+    out: FloatArray = np.where(pushing_out, 0.0, rates)
+    return out
+
+
 class ChainError(RuntimeError):
     """The chain does not match its wiring or does not answer; the message names the servo."""
 
@@ -444,10 +453,7 @@ class ChainClient:
         return self._last
 
     def _limited(self, rates: FloatArray, angles: FloatArray, limit: float) -> FloatArray:
-        rates = np.clip(np.asarray(rates, dtype=float), -self.limits.max_speed, self.limits.max_speed)
-        pushing_out = ((angles >= limit) & (rates > 0)) | ((angles <= -limit) & (rates < 0))
-        out: FloatArray = np.where(pushing_out, 0.0, rates)
-        return out
+        return limited_rates(rates, angles, limit, self.limits.max_speed)
 
     def write(self, yaw_rate: FloatArray, pitch_rate: FloatArray, dt: float = 0.0) -> bool:
         """Command yaw rates (as Goal Velocity or integrated into Goal Position) and pitch rates."""

@@ -147,8 +147,9 @@ def check_wiring(scenario: Scenario, wiring: AnyWiring) -> None:
 def chain_for(scenario: Scenario, wiring: AnyWiring, url: str, can_bus: Any = None) -> Chain:
     """The scenario's chain client on ``url``, opened (locked) and checked -- torque still off.
 
-    A CANopen wiring names its own CAN interface and channel (``url`` is then unused), or runs on
-    ``can_bus``, an open python-can bus (lockstep). The wiring must have passed :func:`check_wiring`."""
+    A CANopen wiring's client opens ``url`` (``interface:channel``, see
+    :func:`snake_hil.ports.can_url`; empty: the wiring's own), or runs on ``can_bus``, an open
+    python-can bus (lockstep). The wiring must have passed :func:`check_wiring`."""
     chain: Chain
     if isinstance(wiring, CanWiring):
         chain = CanopenChainClient(wiring, scenario.robot.n, scenario.run.yaw_command, limits=chain_limits(scenario),
@@ -447,7 +448,7 @@ def dry_run(port: str, wiring: AnyWiring, n: int) -> list[str]:
     """Connect, check every servo's model and read positions without enabling torque."""
     wiring_for(n, wiring)
     if isinstance(wiring, CanWiring):
-        return _can_dry_run(wiring, n)
+        return _can_dry_run(wiring, n, port)
     chain = ChainClient(wiring, port, n)
     chain.open()
     try:
@@ -461,9 +462,9 @@ def dry_run(port: str, wiring: AnyWiring, n: int) -> list[str]:
         chain.close()
 
 
-def _can_dry_run(wiring: CanWiring, n: int) -> list[str]:
+def _can_dry_run(wiring: CanWiring, n: int, url: str) -> list[str]:
     """The CANopen dry run: every drive's device type and position by SDO, torque untouched."""
-    chain = CanopenChainClient(wiring, n)
+    chain = CanopenChainClient(wiring, n, url=url or None)
     chain.open()
     try:
         types = chain.check()

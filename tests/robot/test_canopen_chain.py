@@ -87,18 +87,23 @@ def test_a_silent_controller_trips_every_drives_heartbeat_watchdog(rig) -> None:
     assert {drive.values[(0x603F, 0)] for drive in drives.drives.values()} == {HEARTBEAT_FAULT}
     client.rearm_watchdog(client.expired_watchdogs())
     assert all(drive.state.value == "operation enabled" for drive in drives.drives.values())
+    assert all(servo.goal_velocity == 0.0 for servo in servos.values())  # not the goal from before the fault
     client.write(np.zeros(5), np.zeros(5))
     assert client.read().ok
     assert client.expired_watchdogs() == []
 
 
-def test_a_drive_fault_is_reported_with_its_error_code(rig) -> None:
-    client, drives, _ = rig
+def test_a_drive_fault_is_reported_with_its_error_code_and_counts_as_off_in_the_safe_stop(rig) -> None:
+    client, drives, servos = rig
     client.start()
     drives.raise_fault(4, 0x2310)  # over-current
     client.read()
     assert client.hardware_errors() == {4: 0x2310}
     assert client.expired_watchdogs() == []
+    report = client.stop()
+    assert report.complete  # a drive in fault has its torque off already
+    assert 4 in report.stopped
+    assert not servos[4].torque_enabled
 
 
 def test_a_silent_drive_is_a_failed_read_and_a_missing_one_fails_the_check(rig) -> None:

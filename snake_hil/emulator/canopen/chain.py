@@ -33,7 +33,9 @@ class CanDriveChain:
     """Drives by node ID, served on ``bus`` (a python-can ``BusABC``) between start() and stop()."""
 
     def __init__(self, bus: object, configs: Sequence[DriveConfig], backends: Mapping[int, DriveBackend],
-                 clock: Clock | None = None) -> None:
+                 clock: Clock | None = None, tick_in_thread: bool = True) -> None:
+        """``tick_in_thread``: the serving thread advances the drives' time on ``clock`` (off:
+        :meth:`tick` does, e.g. in lockstep)."""
         import can
 
         if not isinstance(bus, can.BusABC):
@@ -43,6 +45,7 @@ class CanDriveChain:
             raise ValueError(f"node IDs must be unique: {ids}")
         self.bus = bus
         self.clock = clock or WallClock()
+        self.tick_in_thread = tick_in_thread
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -110,9 +113,14 @@ class CanDriveChain:
         return done
 
     def _serve(self) -> None:
+        import can
+
         while not self._stop.is_set():
             try:
                 message = self.bus.recv(timeout=POLL)
+            except can.CanOperationError as err:  # one datagram it could not unpack: the bus goes on
+                log.warning("canopen chain: a frame could not be received: %s", err)
+                continue
             except Exception as err:  # the bus went away
                 log.warning("canopen chain: receive failed: %s", err)
                 return
@@ -121,16 +129,24 @@ class CanDriveChain:
                 marker.set()
                 continue
             with self._lock:
-                if message is not None and not message.is_error_frame and not message.is_remote_frame:
+                if (message is not None and not message.is_error_frame and not message.is_remote_frame
+                        and not message.is_extended_id):  # CANopen's COB-IDs are 11-bit
                     self.frames_in += 1
                     data = bytes(message.data)
                     for drive in self._takers(message.arbitration_id):
                         drive.receive(message.arbitration_id, data)
                 now = self.clock.now()
-                if message is None or now - self._last_tick >= TICK:
+                if self.tick_in_thread and (message is None or now - self._last_tick >= TICK):
                     self._last_tick = now
                     for drive in self.drives.values():
                         drive.tick(now)
+
+    def tick(self, now: float) -> None:
+        """Advance the drives' time to ``now`` (with ``tick_in_thread=False``: lockstep, where the
+        drives' own transitions happen at the virtual clock's ticks, not at wall-clock polls)."""
+        with self._lock:
+            for drive in self.drives.values():
+                drive.tick(now)
 
     def _takers(self, cob_id: int) -> Iterable[EmulatedDrive]:
         """The drives a frame is for: every drive for NMT and heartbeats, else those that listen to it

@@ -152,6 +152,7 @@ class EmulatedDrive:
             if not communication_only or key[0] < 0x2000:
                 self.values[key] = entry.default
         self.routing_version += 1
+        self._previous_controlword = 0
         self._pending_rpdo.clear()
         self._sync_count.clear()
         self._upload = self._download = None
@@ -204,8 +205,10 @@ class EmulatedDrive:
                 if reply is not None:
                     self._emit(SDO_TX_BASE + node, reply)
         elif HEARTBEAT_BASE < cob_id <= HEARTBEAT_BASE + 127:
-            self._heard[cob_id - HEARTBEAT_BASE] = self._now
-            self._heartbeat_lost = False
+            producer = cob_id - HEARTBEAT_BASE
+            self._heard[producer] = self._now
+            if producer == (int(self.values[(0x1016, 1)]) >> 16) & 0x7F:
+                self._heartbeat_lost = False  # the watched producer is back
         elif self.nmt == NmtState.OPERATIONAL:
             for k in range(4):
                 cob = int(self.values[(0x1400 + k, 1)])
@@ -264,11 +267,12 @@ class EmulatedDrive:
         return entries
 
     def _apply_rpdo(self, k: int, data: bytes) -> None:
+        mapped = self._mapped(0x1600, k)
+        if sum(entry.type.size or 0 for entry in mapped) > len(data):
+            return  # a frame shorter than its mapping: ignored whole (CiA 301 says: EMCY 0x8210)
         offset = 0
-        for entry in self._mapped(0x1600, k):
+        for entry in mapped:
             size = entry.type.size or 0
-            if offset + size > len(data):
-                return  # a frame shorter than its mapping: ignored (CiA 301 says: EMCY 0x8210)
             value = entry.type.decode(data[offset : offset + size])
             offset += size
             with contextlib.suppress(SdoAbortError):  # a PDO has no answer: a refused value is dropped
@@ -427,7 +431,9 @@ class EmulatedDrive:
             for sub in range(1, value + 1):
                 index, subindex, length = parse_mapping(int(self.values[(base, sub)]))
                 target = self.od.entry(index, subindex)
-                if target is None or not target.pdo_mappable or target.bits != length:
+                receive = 0x1600 <= base <= 0x1603  # an RPDO writes what it maps: writable objects only
+                if (target is None or not target.pdo_mappable or target.bits != length
+                        or (receive and not target.writable)):
                     raise SdoAbortError(Abort.NOT_MAPPABLE)
                 bits += length
             if bits > 64:

@@ -19,6 +19,15 @@ EDS = str(resources.files("snake_hil.wire.canopen").joinpath("drive.eds"))
 NODES = (1, 2, 3)
 
 
+def reset_and_wait(node: object, command: str = "RESET", timeout: float = 2.0) -> None:
+    """An NMT reset and its boot-up, heard by a callback registered before the command (canopen's
+    wait_for_bootup forgets a boot-up that arrives before it is called)."""
+    booted = threading.Event()
+    node.nmt.add_heartbeat_callback(lambda state: booted.set() if state == 0 else None)  # type: ignore[attr-defined]
+    node.nmt.state = command  # type: ignore[attr-defined]
+    assert booted.wait(timeout), f"no boot-up after NMT {command}"
+
+
 @dataclass
 class CanRig:
     network: object  # canopen.Network
@@ -44,8 +53,7 @@ def can_rig() -> Iterator[CanRig]:
         nodes = {node: network.add_node(node, EDS) for node in NODES}
         chain.start()
         for node in nodes.values():
-            node.nmt.state = "RESET"
-            node.nmt.wait_for_bootup(2.0)
+            reset_and_wait(node, "RESET")
         yield CanRig(network, chain, servos, nodes, channel)
     finally:
         chain.stop()

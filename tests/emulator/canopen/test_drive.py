@@ -10,6 +10,7 @@ import time
 import pytest
 
 from snake_hil.wire.canopen.dictionary import load_eds
+from tests.emulator.canopen.conftest import reset_and_wait
 
 
 def wait_for(predicate, timeout: float = 2.0) -> bool:
@@ -52,8 +53,7 @@ def test_boot_up_nmt_states_and_heartbeat(can_rig) -> None:
 
     with pytest.raises(canopen.SdoCommunicationError):  # a stopped node has no SDO
         node.sdo["Device type"].raw  # noqa: B018
-    node.nmt.state = "RESET COMMUNICATION"
-    node.nmt.wait_for_bootup(1.0)
+    reset_and_wait(node, "RESET COMMUNICATION")
     assert node.sdo["Producer heartbeat time"].raw == 0  # communication area back to defaults
     can_rig.chain.set_silent(2)
     node.sdo.RESPONSE_TIMEOUT = 0.2
