@@ -239,7 +239,7 @@ def _serve_drives(wiring: CanWiring, backends: dict[str, Any]) -> tuple[Any, Any
         udp_port = int(probe.getsockname()[1])
     bus = open_can_bus("udp_multicast", CAN_MULTICAST_GROUP, wiring.bitrate, udp_port)
     try:
-        configs = [DriveConfig(d.id, d.counts_per_rev, d.gear_ratio, d.direction, d.zero) for d in wiring.servos]
+        configs = [DriveConfig.of(d) for d in wiring.servos]
         drives = CanDriveChain(bus, configs, {d.id: backends[d.joint] for d in wiring.servos}).start()
     except BaseException:
         bus.shutdown()

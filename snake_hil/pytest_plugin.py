@@ -191,8 +191,7 @@ def canopen_bus(request: pytest.FixtureRequest) -> Iterator[EmulatedCanopenBus]:
     wiring = dataclasses.replace(wiring, interface="virtual", channel=channel)
     bus = can.Bus(interface="virtual", channel=channel)
     servos = {d.id: IdealServo() for d in wiring.servos}
-    drives = CanDriveChain(bus, [DriveConfig(d.id, d.counts_per_rev, d.gear_ratio, d.direction, d.zero)
-                                 for d in wiring.servos], servos)
+    drives = CanDriveChain(bus, [DriveConfig.of(d) for d in wiring.servos], servos)
     eds = str(resources.files("snake_hil.wire.canopen").joinpath("drive.eds"))
     try:
         drives.start()

@@ -119,7 +119,7 @@ def _canopen_lockstep_io(scenario: Scenario, setup: RunSetup, wiring: CanWiring,
         clock = VirtualClock()
         device_bus = can.Bus(interface="virtual", channel=channel)
         controller_bus = can.Bus(interface="virtual", channel=channel)
-        configs = [DriveConfig(d.id, d.counts_per_rev, d.gear_ratio, d.direction, d.zero) for d in wiring.servos]
+        configs = [DriveConfig.of(d) for d in wiring.servos]
         handles = {d.id: plant.servos.handle(d.joint) for d in wiring.servos}
         drives = CanDriveChain(device_bus, configs, handles, clock, tick_in_thread=False).start()
         chain = chain_for(scenario, wiring, "", can_bus=controller_bus)

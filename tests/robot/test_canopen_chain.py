@@ -31,8 +31,7 @@ def rig() -> Iterator[tuple[CanopenChainClient, CanDriveChain, dict[int, IdealSe
     device_bus = can.Bus(interface="virtual", channel=channel)
     client_bus = can.Bus(interface="virtual", channel=channel)
     servos = {d.id: IdealServo() for d in WIRING.servos}
-    drives = CanDriveChain(device_bus, [DriveConfig(d.id, d.counts_per_rev, d.gear_ratio, d.direction, d.zero)
-                                        for d in WIRING.servos], servos).start()
+    drives = CanDriveChain(device_bus, [DriveConfig.of(d) for d in WIRING.servos], servos).start()
     client = CanopenChainClient(WIRING, 6, bus=client_bus)
     client.open()
     try:

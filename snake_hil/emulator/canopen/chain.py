@@ -50,7 +50,6 @@ class CanDriveChain:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.frames_in = 0
-        self.frames_out = 0
         self._booting = True
         self._pending_boot: list[tuple[int, bytes]] = []
         self._markers: dict[int, threading.Event] = {}
@@ -68,7 +67,6 @@ class CanDriveChain:
             return
         try:
             self.bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
-            self.frames_out += 1
         except Exception as err:  # a full or closed bus must not stop the drives
             log.warning("canopen chain: cannot send 0x%03X: %s", cob_id, err)
 

@@ -34,8 +34,8 @@ import math
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
 
+from snake_hil.emulator.backend import JointBackend
 from snake_hil.wire.canopen import cia402
 from snake_hil.wire.canopen.cia402 import Mode, State
 from snake_hil.wire.canopen.dictionary import Entry, ObjectDictionary, load_eds
@@ -50,6 +50,7 @@ from snake_hil.wire.canopen.protocol import (
     NmtState,
     parse_mapping,
 )
+from snake_hil.wire.canopen.wiring import DriveWiring
 from snake_hil.wire.dynamixel.control_table import OperatingMode
 
 log = logging.getLogger(__name__)
@@ -86,26 +87,18 @@ class DriveConfig:
         if self.counts_per_rev <= 0 or not self.gear_ratio > 0 or self.direction not in (1, -1):
             raise ValueError(f"node {self.node_id}: counts_per_rev and gear_ratio must be > 0, direction 1 or -1")
 
+    @classmethod
+    def of(cls, drive: DriveWiring) -> DriveConfig:
+        """The settings of a drive in a CANopen wiring file."""
+        return cls(drive.id, drive.counts_per_rev, drive.gear_ratio, drive.direction, drive.zero)
+
     @property
     def counts_per_radian(self) -> float:
         return self.counts_per_rev * self.gear_ratio / (2.0 * math.pi)
 
 
-class DriveBackend(Protocol):
-    """What a drive moves: one joint in SI units (the Dynamixel emulator's backends fit)."""
-
-    def set_torque(self, enabled: bool) -> None: ...
-    def set_mode(self, mode: OperatingMode) -> None: ...
-    def set_goal_velocity(self, velocity: float) -> None: ...
-    def set_goal_position(self, position: float) -> None: ...
-    def set_profile(self, acceleration: float, velocity: float) -> None: ...
-
-    @property
-    def present_position(self) -> float: ...
-    @property
-    def present_velocity(self) -> float: ...
-    @property
-    def present_torque(self) -> float: ...
+#: what a drive moves (the Dynamixel emulator's backends fit)
+DriveBackend = JointBackend
 
 
 class SdoAbortError(Exception):
@@ -136,7 +129,6 @@ class EmulatedDrive:
         self._download: tuple[int, int, bytearray, int] | None = None  # index, sub, data so far, size
         self._last_heartbeat = -math.inf
         self._pp_target: int | None = None
-        self.emcy_sent = 0
         self._now = 0.0
         self._heard: dict[int, float] = {}  # heartbeat producer node -> when last heard
         self._heartbeat_lost = False
@@ -570,7 +562,6 @@ class EmulatedDrive:
         cob = int(self.values[(0x1014, 0)])
         if cob & COB_INVALID:
             return
-        self.emcy_sent += 1
         self._emit(cob & 0x7FF, struct.pack("<HB", error_code, register) + b"\0" * 5)
 
     def _leave_fault(self) -> None:

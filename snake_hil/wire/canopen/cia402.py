@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from enum import Enum, IntEnum
 
-__all__ = ["FAULT_RESET", "STATUSWORD", "Mode", "State", "controlword_for", "state_of", "transition"]
+__all__ = ["FAULT_RESET", "STATUSWORD", "Mode", "State", "state_of", "transition"]
 
 
 class State(Enum):
@@ -123,8 +123,3 @@ def transition(state: State, controlword: int, previous: int, quick_stop_to_disa
         return state
     return state
 
-
-def controlword_for(state: State) -> int:
-    """A controlword that leads towards ``state`` (the host's side: shutdown, switch on, enable)."""
-    return {State.SWITCH_ON_DISABLED: 0x0000, State.READY_TO_SWITCH_ON: 0x0006, State.SWITCHED_ON: 0x0007,
-            State.OPERATION_ENABLED: 0x000F, State.QUICK_STOP_ACTIVE: 0x0002}[state]

@@ -101,7 +101,6 @@ class ObjectDictionary:
 
     node_id: int
     entries: dict[tuple[int, int], Entry]
-    product_name: str = ""
 
     def entry(self, index: int, subindex: int = 0) -> Entry | None:
         return self.entries.get((index, subindex))
@@ -176,5 +175,4 @@ def load_eds(node_id: int, source: str | Path | None = None) -> ObjectDictionary
         mappable = _number(values.get("PDOMapping", "0"), node_id, f"{where} PDOMapping") != 0
         entries[(index, subindex)] = Entry(index, subindex, values["ParameterName"], kind, access, default,
                                            mappable, low, high)
-    product = parser.get("DeviceInfo", "ProductName", fallback="")
-    return ObjectDictionary(node_id, entries, product)
+    return ObjectDictionary(node_id, entries)
