@@ -25,7 +25,6 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/lockstep.py
 	$(BIN)/python benchmarks/bus.py
 	$(BIN)/python benchmarks/canopen.py
-	$(BIN)/python benchmarks/recording.py
 	$(BIN)/python benchmarks/mocap.py
 	$(BIN)/python benchmarks/faults.py
 	$(BIN)/python benchmarks/sweep.py

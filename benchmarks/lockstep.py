@@ -7,7 +7,10 @@ For n = 6 and n = 8 (the paper's Case 2 scenarios, same duration and seed), in o
 - ``direct``: :func:`snake_hil.modes.direct.run_direct` (plant + servo model + controller, no packets);
 - ``lockstep``: :func:`snake_hil.modes.lockstep.run_lockstep` on the default wiring (the same plus the
   emulated Dynamixel chain behind the in-process port, the SDK's packet code, and NatNet datagrams
-  through the client's decoders).
+  through the client's decoders);
+- ``recorded``: ``lockstep`` writing ``run.mcap`` (:mod:`snake_hil.recording`), as every run does by
+  default; the others run with ``record=False``. Target (issue 18): at most 10 % slower than
+  ``lockstep``. The file's size is printed scaled to a 100 s run.
 
 The three are interleaved ``--repeats`` times (machine load hits all alike) and the best of each is
 kept. Real-time factors are simulated time over the process's CPU time from the first control tick
@@ -15,7 +18,10 @@ to the last (through the run's progress callback: set-up and the run folder's en
 other processes on the machine disturb far less than wall time; the run loop's own wall-clock
 factor (``summary.json``) is printed beside them. Bare's is its stepping loop. Printed: the factors,
 the time per control tick, and the ratios lockstep/direct and direct/bare. Target (issue 13):
-lockstep/direct >= 0.8, i.e. the packet code costs <= 25 % on top of direct.
+lockstep/direct >= 0.8, i.e. the packet code costs <= 25 % on top of direct. This machine's CPU
+times move by up to 30 % between identical runs, more than the recording's target, so its cost is
+judged on the median tick's CPU time (fastest of the rounds) with and without, which bursts of
+the machine barely move; the whole runs' ratios are printed beside it.
 
 Then the floor: what the packet path costs with no emulator at all -- the unmodified SDK and the
 controller's client code (ChainClient, the hardware poll, MocapSource and the natnet decoder) on
@@ -38,6 +44,7 @@ import numpy as np
 
 from snake_hil.modes.direct import run_direct
 from snake_hil.modes.lockstep import run_lockstep
+from snake_hil.recording.mcap_run import RECORDING_NAME
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.scenario import Scenario, load_scenario
 from snake_hil.scenario.draw import draw
@@ -45,7 +52,8 @@ from snake_hil.wire.wiring import default_wiring
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGET = 0.8
-MODES = ("bare", "direct", "lockstep")
+MODES = ("bare", "direct", "lockstep", "recorded")
+RECORDING_TARGET = 1.10
 
 
 def scenario_for(n: int, duration: float, seed: int) -> Scenario:
@@ -74,34 +82,47 @@ def bare_rtf(scenario: Scenario, setup: RunSetup) -> tuple[float, float]:
 
 
 class TickClock:
-    """Process CPU time at the first and the last control tick (the run's progress callback)."""
+    """Process CPU time at every control tick (the run's progress callback)."""
 
     def __init__(self) -> None:
-        self.first: tuple[float, float] | None = None
-        self.last: tuple[float, float] = (0.0, 0.0)
+        self.times: list[float] = []
+        self.last_t = 0.0
+        self.first_t: float | None = None
 
     def __call__(self, t: float, _out: object) -> None:
-        self.last = (t, time.process_time())
-        if self.first is None:
-            self.first = self.last
+        self.times.append(time.process_time())
+        self.last_t = t
+        if self.first_t is None:
+            self.first_t = t
 
     def rtf(self) -> float:
-        assert self.first is not None
-        return (self.last[0] - self.first[0]) / (self.last[1] - self.first[1])
+        if self.first_t is None or len(self.times) < 2:
+            raise RuntimeError("the run had fewer than two control ticks")
+        return (self.last_t - self.first_t) / (self.times[-1] - self.times[0])
+
+    def median_tick_ms(self) -> float:
+        """The median tick's CPU time [ms]: what a constant cost per tick adds to, robust to the
+        machine's bursts (and to the few ticks that decide a mode, which both variants share)."""
+        return 1e3 * float(np.median(np.diff(self.times)))
 
 
-def run_rtf(mode: str, scenario: Scenario, setup: RunSetup, out: str) -> tuple[float, float]:
-    """(CPU real-time factor, the run loop's wall-clock real-time factor) of one run."""
+def run_rtf(mode: str, scenario: Scenario, setup: RunSetup, out: str) -> tuple[float, float, int, float]:
+    """(CPU real-time factor, the run loop's wall-clock real-time factor, run.mcap's bytes, the
+    median tick's CPU ms) of one run."""
     if mode == "bare":
-        return bare_rtf(scenario, setup)
+        return (*bare_rtf(scenario, setup), 0, 0.0)
     ticks = TickClock()
     if mode == "direct":
-        summary = run_direct(scenario, out, ticks, setup=setup).summary
+        result = run_direct(scenario, out, ticks, setup=setup, record=False)
     else:
-        summary = run_lockstep(scenario, out, default_wiring(scenario.robot.n), ticks, setup=setup).summary
+        result = run_lockstep(scenario, out, default_wiring(scenario.robot.n), ticks, setup=setup,
+                              record=mode == "recorded")
+    summary = result.summary
     if not summary["completed"]:
         raise RuntimeError(f"{mode} n = {scenario.robot.n} did not complete: {summary['stop_detail']}")
-    return ticks.rtf(), float(summary["realtime_factor"])
+    recording = Path(result.run_dir) / RECORDING_NAME
+    size = recording.stat().st_size if recording.exists() else 0
+    return ticks.rtf(), float(summary["realtime_factor"]), size, ticks.median_tick_ms()
 
 
 def replaying_port(chain: Any, clock: Any, baud: int) -> tuple[Any, Any]:
@@ -199,15 +220,24 @@ def main() -> None:
     scenarios = {n: scenario_for(n, args.duration, args.seed) for n in args.n}
     setups = {n: prepare(scenarios[n]) for n in args.n}
     best: dict[tuple[int, str], tuple[float, float]] = {}
+    recording_ratios: dict[int, list[float]] = {n: [] for n in args.n}
+    median_ticks: dict[tuple[int, str], list[float]] = {}
+    recording_bytes: dict[int, int] = {}
     with tempfile.TemporaryDirectory(prefix="bench_lockstep_") as out:
         for round_ in range(args.repeats):
             for n in args.n:
+                factors = {}
                 for mode in MODES:
-                    cpu, wall = run_rtf(mode, scenarios[n], setups[n], out)
+                    cpu, wall, size, median_ms = run_rtf(mode, scenarios[n], setups[n], out)
+                    factors[mode] = cpu
+                    median_ticks.setdefault((n, mode), []).append(median_ms)
+                    if size:
+                        recording_bytes[n] = size
                     kept = best.get((n, mode), (0.0, 0.0))
                     best[(n, mode)] = (max(kept[0], cpu), max(kept[1], wall))
                     print(f"  round {round_ + 1}: n = {n} {mode:<8} real-time factor {cpu:6.2f} (wall {wall:6.2f})",
                           flush=True)
+                recording_ratios[n].append(factors["lockstep"] / factors["recorded"])
     print(f"\n{args.duration:g} s simulated, seed {args.seed}, best of {args.repeats} interleaved rounds; real-time "
           "factor = simulated time / CPU time of the control ticks (wall clock in brackets); ms = CPU time per "
           "control tick")
@@ -223,6 +253,16 @@ def main() -> None:
               f"direct/bare {cpu_of['direct'] / cpu_of['bare']:.2f}; "
               f"packet path {per_tick['lockstep'] - per_tick['direct']:.2f} ms a tick = "
               f"{100 * (per_tick['lockstep'] / per_tick['direct'] - 1):.0f} % on top of direct")
+        slower = cpu_of["lockstep"] / cpu_of["recorded"]
+        median = float(np.median(recording_ratios[n]))
+        typical = {mode: min(median_ticks[(n, mode)]) for mode in ("lockstep", "recorded")}
+        by_tick = typical["recorded"] / typical["lockstep"]
+        met = "met" if by_tick <= RECORDING_TARGET else "MISSED"
+        print(f"    run.mcap: the median tick {typical['lockstep']:.2f} ms without, {typical['recorded']:.2f} ms with "
+              f"(fastest of the rounds) -> {by_tick:.3f}x (target <= {RECORDING_TARGET:.2f}: {met}); whole runs: "
+              f"{slower:.3f}x (best of each), {median:.3f}x (median of the rounds' pairs: "
+              f"{', '.join(f'{r:.3f}' for r in recording_ratios[n])}); "
+              f"{recording_bytes.get(n, 0) / 1e6 * 100 / args.duration:.1f} MB per 100 s")
         floor = floor_ms(n, scenarios[n])
         reachable = per_tick["direct"] / (per_tick["direct"] + floor)
         print(f"    floor: the SDK + client code on replayed bytes (no emulator) {floor:.2f} ms a tick; with an "

@@ -31,7 +31,7 @@ from snake_hil.control.mode_selection import SelectionResult
 from snake_hil.control.safety import SafeStopError, SafetySupervisor
 from snake_hil.model.geometry import FloatArray
 from snake_hil.model.modes import ModeSet
-from snake_hil.recording.mcap_run import RECORDING_NAME, RunRecording
+from snake_hil.recording.mcap_run import RECORDING_NAME, PlantTruth, RunRecording
 from snake_hil.robot.live import LiveFeed, open_feed
 from snake_hil.run_setup import RunSetup
 from snake_hil.runs import RunFolder, RunStats, encode_fields
@@ -121,7 +121,9 @@ class ControlIO(Protocol):
     Implemented by each run mode: the kinematic model, the PyBullet servo interface (direct),
     or :class:`~snake_hil.robot.io.RobotIO` on the wire. It may also have ``attach(events,
     controller)``, ``open_records(run_dir)`` (a simulated robot writes its ground truth there)
-    and ``start()`` (called once the run folder exists: on the wire, torque is enabled here),
+    ``start()`` (called once the run folder exists: on the wire, torque is enabled here),
+    ``truth()`` (a plant in this process: its ground truth at the tick just applied, for the
+    recording's robot frames, wheel loads and slip),
     and ``wall_clock = True`` when the loop is paced by the wall clock (then mode decisions are
     computed ahead in a worker, see :mod:`snake_hil.control.controller`).
     """
@@ -238,8 +240,8 @@ def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | 
             if open_records is not None:  # a simulated robot's ground truth, beside the log
                 open_records(folder.path)
             record_packets = getattr(plant, "record_packets", None)
-            if record_packets is not None and recording is not None:  # the wire's bytes beside the motion
-                record_packets(recording.packet)
+            if record_packets is not None:  # the wire's bytes beside the motion (or none kept)
+                record_packets(None if recording is None else recording.pieces.append)
             live = open_feed(setup, plant)  # before anything moves: a port in use fails the run here
             if live is not None:
                 event(0.0, "live_path", **live.describe())
@@ -251,6 +253,7 @@ def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | 
             start = getattr(plant, "start", None)
             if start is not None:
                 start()
+            truth = getattr(plant, "truth", None)  # a plant in this process: its ground truth for the recording
             for tick in range(ticks):
                 t = tick * dt
                 if recording is not None:
@@ -279,8 +282,10 @@ def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | 
                 plant.apply(t, dt, out)
                 # after the tick is done (a signal inside the recording must not leave a row whose
                 # tick never counted); on the wall clock this is the next period's, not this one's
-                if recording is not None and not _recorded(recording, t, w, phi, psi, out):
+                if recording is not None and not _recorded(recording, t, w, phi, psi, out, truth):
                     recording = event.recording = None  # the run goes on, its log complete
+                    if record_packets is not None:
+                        _quietly(record_packets, None)  # nothing keeps the port's bytes any more
         except Terminated:
             reason, detail = "terminated", "terminated by a signal (SIGTERM)"
         except KeyboardInterrupt:
@@ -334,10 +339,11 @@ class _Events:
 
 
 def _recorded(recording: RunRecording, t: float, w: FloatArray, phi: FloatArray, psi: FloatArray,
-              out: ControlOutput) -> bool:
-    """One tick into the recording; False (logged) if it failed (a full disk): the run goes on."""
+              out: ControlOutput, truth: Callable[[], PlantTruth | None] | None) -> bool:
+    """One tick into the recording (with the plant's truth, when the robot has ``truth()``); False
+    (logged) if it failed (a full disk): the run goes on."""
     try:
-        recording.tick(t, w, phi, psi, out)
+        recording.tick(t, w, phi, psi, out, None if truth is None else truth())
         return True
     except Exception:
         log.exception("run.mcap: tick t = %.3f s could not be recorded; the run goes on without it", t)

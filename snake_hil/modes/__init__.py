@@ -16,11 +16,20 @@ import pkgutil
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from snake_hil.loop import ProgressCallback, RunResult
+from snake_hil.recording.mcap_run import PlantTruth
 from snake_hil.run_setup import RunSetup
 from snake_hil.scenario import Scenario
 from snake_hil.wire.wiring import AnyWiring
+
+
+def plant_truth(recorder: Any) -> PlantTruth | None:
+    """The last state a plant's ground-truth recorder (:mod:`snake_hil.sim.ground_truth`) wrote, for
+    the run's recording; None before its first row."""
+    last = None if recorder is None else recorder.last
+    return None if last is None else PlantTruth(**last)
 
 
 @dataclass(frozen=True)

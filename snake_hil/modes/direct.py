@@ -20,7 +20,8 @@ from snake_hil.control.pitch import PitchController, PitchSchedule
 from snake_hil.ground_truth import add_ground_truth
 from snake_hil.loop import ProgressCallback, RunResult, run_loop
 from snake_hil.model.geometry import FloatArray
-from snake_hil.modes import RunMode, register
+from snake_hil.modes import RunMode, plant_truth, register
+from snake_hil.recording.mcap_run import PlantTruth
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.runs import GROUND_TRUTH_NAME
 from snake_hil.scenario import Scenario
@@ -83,6 +84,10 @@ class DirectIO:
         if self.recorder is not None:
             self.recorder.record(t)  # the state the controller measured at t
         self.plant.advance(dt)
+
+    def truth(self) -> PlantTruth | None:
+        """The plant's state the controller measured this tick, for the run's recording."""
+        return plant_truth(self.recorder)
 
     def summary(self) -> dict[str, Any]:
         return {

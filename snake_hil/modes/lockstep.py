@@ -24,7 +24,8 @@ from snake_hil.emulator.natnet.server import MocapConfig
 from snake_hil.emulator.natnet.sources import ScriptedPointer
 from snake_hil.ground_truth import add_ground_truth
 from snake_hil.loop import ProgressCallback, RunResult, run_loop
-from snake_hil.modes import RunMode, register
+from snake_hil.modes import RunMode, plant_truth, register
+from snake_hil.recording.mcap_run import PlantTruth
 from snake_hil.robot.io import InstantPacer, Pacer, RobotIO, chain_for, check_wiring
 from snake_hil.robot.mocap import MocapClientConfig, MocapSource
 from snake_hil.run_setup import RunSetup, prepare
@@ -48,6 +49,10 @@ class LockstepIO(RobotIO):
 
         super().open_records(run_dir)
         self.recorder = GroundTruthRecorder(self.plant, run_dir / GROUND_TRUTH_NAME)
+
+    def truth(self) -> PlantTruth | None:
+        """The plant's state the controller measured this tick, for the run's recording."""
+        return plant_truth(self.recorder)
 
     def close(self) -> None:
         super().close()

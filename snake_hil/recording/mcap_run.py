@@ -1,13 +1,18 @@
 """``run.mcap``: one run in one file for Foxglove -- the robot in 3D, what the controller saw and
-decided, its events, and the Dynamixel packets beside the motion.
+decided, what the plant really did, its events, and the Dynamixel packets beside the motion.
 
 Written with the ``mcap`` library; the robot, the paths and the log use Foxglove's own schemas
 (protobuf, from ``foxglove-sdk``), the rest is JSON with a JSON schema. Topics:
 
 ==========================  ====================  =================================================
-``/tf``                     foxglove.FrameTransforms  per tick: world -> link1 (the measured head pose),
-                                                  then every yaw (phi) and pitch (psi) joint of the
-                                                  URDF: the URDF's links move with them
+``/tf``                     foxglove.FrameTransforms  per tick: world -> link1, then every yaw (phi) and
+                                                  pitch (psi) joint of the URDF (its links move with
+                                                  them). With a plant in the process (lockstep,
+                                                  direct) the plant's truth: the head's frame in 3D
+                                                  and the true joint angles, plus world ->
+                                                  ``head_measured``, the pose the controller saw.
+                                                  Otherwise the measured state, the head at the
+                                                  wheels' axle height
 ``/tf_static``              foxglove.FrameTransforms  the wheels' joints, once (at 0: not measured)
 ``/scene/reference``        foxglove.SceneUpdate  the reference path, once
 ``/scene/head_path``        foxglove.SceneUpdate  the head's path so far, every :data:`PATH_EVERY` s
@@ -15,7 +20,11 @@ Written with the ``mcap`` library; the robot, the paths and the log use Foxglove
                                                   ticks (each picture on a topic of its own: a
                                                   viewer that seeks shows the last of each)
 ``/tracking``               JSON                  per tick: w, w_d, phi, psi, f_i, sigma, grounded
-                                                  links, d, k
+                                                  links, d, k; with a plant in the process
+                                                  ``plant``: the head's true position, and per
+                                                  wheeled link its wheel load, sideways (slip) and
+                                                  forward speed and floor contact, as in
+                                                  ``plant.csv``
 ``/log``                    foxglove.Log          every event of ``events.jsonl`` (faults, mode
                                                   switches, safe stops), its level by kind
 ``/dynamixel/packets``      JSON                  every instruction and status packet, decoded
@@ -26,30 +35,35 @@ Written with the ``mcap`` library; the robot, the paths and the log use Foxglove
 ==========================  ====================  =================================================
 
 Message times are the run's time t from the wall-clock time the run started (a lockstep run's
-ticks are as far apart as their control period, however fast it ran); a packet carries the time
-of the tick it crossed the port in (:meth:`RunRecording.at`). The packets of a tick go in one
-message: one per packet cost the run half its speed in lockstep (``benchmarks/recording.py``).
-The robot's URDF is an attachment. Not recorded here: the plant's ground truth (it is in
-``plant.csv``; the transforms are the measured state), wheel loads and slip, CAN frames (in
-``bus.asc``/``bus.blf``).
+ticks are as far apart as their control period, however fast it ran); the packets of a tick carry
+its time (:meth:`RunRecording.at`). What it costs (``benchmarks/lockstep.py``) decided how it is
+written: a tick's packets go in one message, each distinct packet is decoded once, the per-tick
+numbers are formatted by one format string, and ``/tf`` is laid out once and filled in
+(:mod:`snake_hil.recording.frames`). Not recorded here: the CAN frames (in ``bus.asc``/``bus.blf``);
+the plant's truth of a real-time HIL run (its plant is another process: ``plant.csv``).
 """
 
 from __future__ import annotations
 
+import contextlib
+import itertools
 import json
 import math
 import time
+import xml.etree.ElementTree as ET
 from collections.abc import Sequence
+from operator import itemgetter
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, NamedTuple
 
 import numpy as np
 
 from snake_hil.model.geometry import ChainGeometry, ChainPose, FloatArray
+from snake_hil.recording.frames import FrameTransformsEncoder
 from snake_hil.recording.packets import PacketStream
 from snake_hil.runs import json_safe
 
-__all__ = ["PATH_EVERY", "RECORDING_NAME", "RunRecording", "read_packets"]
+__all__ = ["MEASURED_HEAD", "PATH_EVERY", "RECORDING_NAME", "PlantTruth", "RunRecording", "read_packets"]
 
 RECORDING_NAME = "run.mcap"
 #: how often the head's path so far is drawn again [s of run time]
@@ -58,6 +72,25 @@ PATH_EVERY = 1.0
 PATH_DECIMATION = 5
 #: the tracked points are drawn every this many ticks (the robot itself, on /tf, every tick)
 SCENE_DECIMATION = 5
+_DIRECTION, _PIECE = itemgetter(0), itemgetter(1)
+#: the frame of the measured head pose on /tf when the robot's frames are the plant's truth
+MEASURED_HEAD = "head_measured"
+
+
+class PlantTruth(NamedTuple):
+    """What a simulated robot really did at a tick (its ground truth, as in ``plant.csv``): given
+    to :meth:`RunRecording.tick` by the run modes that have a plant in the process. Per wheeled
+    link 2..n: ``load`` on its two wheels [N], ``slip`` its larger sideways speed at a wheel
+    contact [m/s], ``forward`` its mean wheel speed [m/s], ``touching`` the floor."""
+
+    head_position: FloatArray  # the head link's frame (the tip) in the world [m], (3,)
+    head_orientation: FloatArray  # its quaternion (x, y, z, w)
+    phi: FloatArray  # true yaw angles [rad], (n-1,)
+    psi: FloatArray  # true pitch angles of links 2..n [rad], (n-1,)
+    load: FloatArray
+    slip: FloatArray
+    forward: FloatArray
+    touching: Sequence[bool]
 
 _TRACKING_SCHEMA = {
     "type": "object",
@@ -66,12 +99,15 @@ _TRACKING_SCHEMA = {
         "t": {"type": "number"}, "w": {"type": "array"}, "w_d": {"type": "array"}, "phi": {"type": "array"},
         "psi": {"type": "array"}, "f": {"type": "array"}, "sigma": {"type": "integer"},
         "grounded": {"type": "array"}, "d": {"type": "number"}, "k": {"type": "number"},
+        "plant": {"type": "object", "description": "the plant's truth (lockstep, direct)",
+                  "properties": {"head": {"type": "array"}, "load": {"type": "array"}, "slip": {"type": "array"},
+                                 "forward": {"type": "array"}, "touching": {"type": "array"}}},
     },
 }
 _PACKET = {
     "type": "object",
     "properties": {
-        "t": {"type": "number"}, "direction": {"type": "string", "enum": ["tx", "rx"]},
+        "direction": {"type": "string", "enum": ["tx", "rx"]},
         "protocol": {"type": "integer"}, "id": {"type": "integer"}, "kind": {"type": "string"},
         "bytes": {"type": "string"}, "address": {"type": "integer"}, "length": {"type": "integer"},
         "error": {"type": "integer"},
@@ -84,9 +120,27 @@ _PACKET_SCHEMA = {
 }
 _DESCRIPTION_SCHEMA = {"type": "object", "title": "snake_hil.RobotDescription",
                        "properties": {"data": {"type": "string", "description": "the robot's URDF"}}}
+_JSON_TOPICS = {"/tracking": _TRACKING_SCHEMA, "/dynamixel/packets": _PACKET_SCHEMA,
+                "/robot_description": _DESCRIPTION_SCHEMA}
 #: events worth a warning or an error in the log panel; the rest are info
 _WARNINGS = ("fault_detected", "deadline_miss", "start_posture_mismatch", "fault_injected")
 _ERRORS = ("safe_stop", "safe_stop_incomplete", "run_stopped")
+
+
+def _wheel_radius(urdf: str | None) -> float:
+    """The radius of the URDF's wheels (the height of the links' frames over the floor), 0 without one."""
+    if urdf is None:
+        return 0.0
+    try:
+        root = ET.fromstring(urdf)
+    except ET.ParseError:
+        return 0.0
+    for link in root.iter("link"):
+        if link.get("name", "").startswith("wheel"):
+            for shape in link.iterfind(".//geometry/*"):  # a cylinder or a sphere
+                with contextlib.suppress(TypeError, ValueError):
+                    return float(shape.get("radius"))  # type: ignore[arg-type]
+    return 0.0
 
 
 def _float(value: Any) -> float | None:
@@ -135,11 +189,8 @@ class RunRecording:
             if proto.name not in schema_ids:
                 schema_ids[proto.name] = self._writer.register_schema(proto.name, proto.encoding, proto.data)
             self._channels[topic] = self._writer.register_channel(topic, "protobuf", schema_ids[proto.name])
-        for topic, json_schema in (("/tracking", _TRACKING_SCHEMA), ("/dynamixel/packets", _PACKET_SCHEMA),
-                                   ("/robot_description", _DESCRIPTION_SCHEMA)):
-            schema_id = self._writer.register_schema(str(json_schema["title"]), "jsonschema",
-                                                     json.dumps(json_schema).encode())
-            self._channels[topic] = self._writer.register_channel(topic, "json", schema_id)
+        for topic in ("/tracking", "/robot_description"):
+            self._json_channel(topic)
         self.t = 0.0
         self._closed = False
         if urdf is not None:  # an attachment, and a message for the 3D panel's URDF layer (source: topic)
@@ -148,10 +199,21 @@ class RunRecording:
             self._write_json("/robot_description", {"data": urdf}, 0.0)
         self._packets = PacketStream(protocol)
         self._joint_list = self._joints()
-        self._pending: list[tuple[float, str, bytes]] = []  # port bytes since the last flush
+        moving = [joint for joint in self._joint_list if joint[4] != 0]
+        turned = [(parent, child, origin, axis) for parent, child, origin, axis, _ in moving]
+        self._tf = FrameTransformsEncoder(["link1"], turned)  # the measured state
+        self._tf_truth = FrameTransformsEncoder(["link1", MEASURED_HEAD], turned)  # the plant's, and the measured head
+        self._axle_height = _wheel_radius(urdf)
+        # where each moving joint's angle is in (phi, psi) put end to end
+        self._angle_index = np.array([k - 1 if k > 0 else self.geom.n - 1 + (-k - 1) for *_, k in moving],
+                                     dtype=np.intp)
+        #: the port's pieces of bytes since the last tick's message, (direction, data) in order (the
+        #: SDK reads a reply in pieces: each direction's run of pieces is put together at the flush)
+        self.pieces: list[tuple[str, bytes]] = []
         self._head_path: list[tuple[float, float]] = []
         self._next_path = 0.0
         self._ticks = 0
+        self._tracking_formats: dict[tuple[int | bool, ...], str] = {}
         if reference_xy is not None and len(reference_xy):
             self._write_proto("/scene/reference",
                               self._scene([self._line("reference", reference_xy, (0.3, 0.3, 0.3, 1.0))]))
@@ -164,12 +226,25 @@ class RunRecording:
         ns = self._stamp(t)
         return self._fox.Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
 
+    def _json_channel(self, topic: str) -> int:
+        """A JSON topic's channel, registered with its schema (:data:`_JSON_TOPICS`) on first use: a
+        run without a Dynamixel chain has no /dynamixel/packets."""
+        json_schema = _JSON_TOPICS[topic]
+        schema_id = self._writer.register_schema(str(json_schema["title"]), "jsonschema",
+                                                 json.dumps(json_schema).encode())
+        channel: int = self._writer.register_channel(topic, "json", schema_id)
+        self._channels[topic] = channel
+        return channel
+
     def _write(self, topic: str, data: bytes, t: float) -> None:
         if self._closed:
             return
         stamp = self._stamp(t)
         self._sequence += 1
-        self._writer.add_message(self._channels[topic], stamp, data, stamp, self._sequence)
+        channel = self._channels.get(topic)
+        if channel is None:
+            channel = self._json_channel(topic)
+        self._writer.add_message(channel, stamp, data, stamp, self._sequence)
 
     def _write_proto(self, topic: str, message: Any) -> None:
         self._write(topic, message.encode(), self.t)
@@ -179,19 +254,19 @@ class RunRecording:
         self._write(topic, json.dumps(record if safe else json_safe(record), separators=(",", ":")).encode(), t)
 
     # --- the robot -------------------------------------------------------------------------------
-    def _joints(self) -> list[tuple[str, str, Any, str, int]]:
-        """The generated URDF's joints (:mod:`snake_hil.sim.urdf`'s tree): parent, child, origin (a
-        Vector3, made once), axis, and which measured angle turns it (k: phi_k+1; -k: psi_k; 0: none)."""
-        fox, g = self._fox, self.geom
-        joints = []
+    def _joints(self) -> list[tuple[str, str, tuple[float, float, float], str, int]]:
+        """The generated URDF's joints (:mod:`snake_hil.sim.urdf`'s tree): parent, child, origin,
+        axis, and which measured angle turns it (k: phi_k+1; -k: psi_k; 0: none, a wheel)."""
+        g = self.geom
+        joints: list[tuple[str, str, tuple[float, float, float], str, int]] = []
         parent = "link1"
         for i in range(2, g.n + 1):
             front, rear = f"link{i}", f"link{i}_rear"
             offset = -(g.link_length if parent == "link1" else g.l_b)
-            joints.append((parent, front, fox.Vector3(x=offset, y=0.0, z=0.0), "z", i - 1))
-            joints.append((front, rear, fox.Vector3(x=-g.l_f, y=0.0, z=0.0), "y", -(i - 1)))
+            joints.append((parent, front, (offset, 0.0, 0.0), "z", i - 1))
+            joints.append((front, rear, (-g.l_f, 0.0, 0.0), "y", -(i - 1)))
             for side, y in (("left", g.l_w), ("right", -g.l_w)):
-                joints.append((rear, f"wheel{i}_{side}", fox.Vector3(x=0.0, y=y, z=0.0), "y", 0))
+                joints.append((rear, f"wheel{i}_{side}", (0.0, y, 0.0), "y", 0))
             parent = rear
         return joints
 
@@ -201,30 +276,22 @@ class RunRecording:
         stamp = self._timestamp(self.t)
         identity = fox.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
         return fox.FrameTransforms(transforms=[
-            fox.FrameTransform(timestamp=stamp, parent_frame_id=parent, child_frame_id=child, translation=origin,
-                               rotation=identity)
+            fox.FrameTransform(timestamp=stamp, parent_frame_id=parent, child_frame_id=child,
+                               translation=fox.Vector3(x=origin[0], y=origin[1], z=origin[2]), rotation=identity)
             for parent, child, origin, _, angle_of in self._joint_list if angle_of == 0])
 
-    def _frames(self, w: FloatArray, phi: FloatArray, psi: FloatArray) -> Any:
-        """world -> link1 and every yaw and pitch joint of the URDF."""
-        fox = self._fox
-        stamp = self._timestamp(self.t)
-        frame = fox.FrameTransform
-
-        def turned(axis: str, angle: float) -> Any:
-            s, c = math.sin(0.5 * angle), math.cos(0.5 * angle)
-            return fox.Quaternion(x=0.0, y=s, z=0.0, w=c) if axis == "y" else fox.Quaternion(x=0.0, y=0.0, z=s, w=c)
-
-        transforms = [frame(timestamp=stamp, parent_frame_id="world", child_frame_id="link1",
-                            translation=fox.Vector3(x=float(w[0]), y=float(w[1]), z=0.0),
-                            rotation=turned("z", float(w[2])))]
-        for parent, child, origin, axis, angle_of in self._joint_list:
-            if angle_of == 0:
-                continue
-            angle = float(phi[angle_of - 1]) if angle_of > 0 else float(psi[-angle_of - 1])
-            transforms.append(frame(timestamp=stamp, parent_frame_id=parent, child_frame_id=child,
-                                    translation=origin, rotation=turned(axis, angle)))
-        return fox.FrameTransforms(transforms=transforms)
+    def _frames(self, w: FloatArray, phi: FloatArray, psi: FloatArray, truth: PlantTruth | None) -> bytes:
+        """world -> link1 and every yaw and pitch joint of the URDF (:mod:`~snake_hil.recording.frames`):
+        the plant's truth when there is one (and the measured head pose as ``head_measured``), else
+        the measured state with the head at the wheels' axle height."""
+        theta = float(w[2])
+        measured = (float(w[0]), float(w[1]), self._axle_height, 0.0, 0.0, math.sin(0.5 * theta), math.cos(0.5 * theta))
+        if truth is None:
+            angles = np.concatenate((phi, psi))[self._angle_index]
+            return self._tf.encode(self._stamp(self.t), measured, angles)
+        angles = np.concatenate((truth.phi, truth.psi))[self._angle_index]
+        poses = np.concatenate((truth.head_position, truth.head_orientation, measured))
+        return self._tf_truth.encode(self._stamp(self.t), poses, angles)
 
     def _line(self, entity: str, points: Sequence[Any] | FloatArray, rgba: tuple[float, float, float, float]) -> Any:
         fox = self._fox
@@ -253,19 +320,14 @@ class RunRecording:
         self._flush_packets()
         self.t = t
 
-    def tick(self, t: float, w: FloatArray, phi: FloatArray, psi: FloatArray, out: Any) -> None:
+    def tick(self, t: float, w: FloatArray, phi: FloatArray, psi: FloatArray, out: Any,
+             truth: PlantTruth | None = None) -> None:
         """One control tick: the robot's frames, what the controller saw and decided, the paths."""
         self.t = t
         if self._ticks == 0:  # on a topic of their own: a viewer that seeks still finds them
             self._write_proto("/tf_static", self._wheel_frames())
-        self._write_proto("/tf", self._frames(w, phi, psi))
-        grounded = getattr(out, "grounded", None)
-        w_d = getattr(out, "w_d", None)
-        self._write_json("/tracking", {
-            "t": t, "w": _floats(w), "w_d": None if w_d is None else _floats(w_d), "phi": _floats(phi),
-            "psi": _floats(psi), "f": _floats(out.f), "sigma": int(out.sigma),
-            "grounded": None if grounded is None else [int(g) for g in grounded],
-            "d": _float(out.d), "k": _float(out.k)}, t, safe=True)
+        self._write("/tf", self._frames(w, phi, psi, truth), t)
+        self._write("/tracking", self._tracking(t, w, phi, psi, out, truth), t)
         if self._ticks % PATH_DECIMATION == 0:
             self._head_path.append((float(w[0]), float(w[1])))
         if self._ticks % SCENE_DECIMATION == 0:
@@ -276,6 +338,57 @@ class RunRecording:
             self._next_path = t + PATH_EVERY
             self._write_proto("/scene/head_path",
                               self._scene([self._line("head_path", self._head_path, (0.85, 0.3, 0.2, 1.0))]))
+
+    def _tracking(self, t: float, w: FloatArray, phi: FloatArray, psi: FloatArray, out: Any,
+                  truth: PlantTruth | None) -> bytes:
+        """The /tracking message: what the controller saw and decided, and with a plant's truth
+        its ``plant`` (the head's true position; per wheeled link its wheel load, sideways and
+        forward speed and floor contact). The numbers are written like log.csv's (9 significant
+        digits) by one format string for the tick's shape: JSON's own float formatting cost the
+        run 1 % by itself, and one message a tick for both costs less than two. A value that is
+        not finite is written as null."""
+        grounded = getattr(out, "grounded", None)
+        w_d = getattr(out, "w_d", None)
+        arrays = [w, () if w_d is None else w_d, phi, psi, out.f, (out.d, out.k)]
+        if truth is not None:
+            arrays += [truth.head_position, truth.load, truth.slip, truth.forward]
+        values = [float(v) for v in itertools.chain.from_iterable(arrays)]
+        touching = () if truth is None else [1 if touch else 0 for touch in truth.touching]
+        if not math.isfinite(sum(values)):
+            record: dict[str, Any] = {
+                "t": t, "w": _floats(w), "w_d": None if w_d is None else _floats(w_d), "phi": _floats(phi),
+                "psi": _floats(psi), "f": _floats(out.f), "sigma": int(out.sigma),
+                "grounded": None if grounded is None else [int(g) for g in grounded],
+                "d": _float(out.d), "k": _float(out.k)}
+            if truth is not None:
+                record["plant"] = {"head": _floats(truth.head_position), "load": _floats(truth.load),
+                                   "slip": _floats(truth.slip), "forward": _floats(truth.forward),
+                                   "touching": touching}
+            return json.dumps(json_safe(record), separators=(",", ":")).encode()
+        shape = (*(len(array) for array in arrays), w_d is None)
+        template = self._tracking_formats.get(shape)
+        if template is None:
+            template = self._tracking_format(shape, w_d is None)
+        text = template % (float(t), *values[:sum(shape[:5])], int(out.sigma),
+                           "null" if grounded is None else "[" + ",".join(str(int(g)) for g in grounded) + "]",
+                           *values[sum(shape[:5]):], *touching)
+        return text.encode()
+
+    def _tracking_format(self, shape: tuple[int | bool, ...], no_w_d: bool) -> str:
+        def numbers(count: int) -> str:
+            return "[" + ",".join(["%.9g"] * count) + "]"
+
+        template = ('{"t":%r,"w":' + numbers(shape[0]) + ',"w_d":' + ("null" if no_w_d else numbers(shape[1]))
+                    + ',"phi":' + numbers(shape[2]) + ',"psi":' + numbers(shape[3]) + ',"f":' + numbers(shape[4])
+                    + ',"sigma":%d,"grounded":%s,"d":%.9g,"k":%.9g')
+        if len(shape) > 7:  # with the plant's truth
+            links = int(shape[7])
+            template += (',"plant":{"head":' + numbers(3) + ',"load":' + numbers(links) + ',"slip":'
+                         + numbers(links) + ',"forward":' + numbers(links) + ',"touching":['
+                         + ",".join(["%d"] * links) + "]}")
+        template += "}"
+        self._tracking_formats[shape] = template
+        return template
 
     def event(self, t: float, kind: str, data: dict[str, Any], encoded_fields: str | None = None) -> None:
         """An event of the run (the same as its ``events.jsonl`` line: ``encoded_fields`` from
@@ -290,28 +403,27 @@ class RunRecording:
         self._write("/log", message.encode(), t)
 
     def packet(self, direction: str, data: bytes) -> None:
-        """Bytes as they crossed the Dynamixel port (``tx``/``rx``), kept for the tick's message."""
-        if direction not in ("tx", "rx"):
+        """Bytes as they crossed the Dynamixel port (``tx``/``rx``), kept for the tick's message.
+        A port tap appends ``(direction, data)`` to :attr:`pieces` itself (no call per piece)."""
+        if direction != "tx" and direction != "rx":
             raise ValueError(f"direction must be 'tx' or 'rx', got {direction!r}")
-        if self._closed:  # the port may still be tapped after the recording ended
-            return
-        pending = self._pending
-        if pending and pending[-1][1] == direction and pending[-1][0] == self.t:
-            pending[-1] = (self.t, direction, pending[-1][2] + data)  # the SDK reads a reply in pieces
-        else:
-            pending.append((self.t, direction, bytes(data)))
+        self.pieces.append((direction, data))
 
     def _flush_packets(self) -> None:
-        """Decode the bytes since the last flush into packets: one message, if any completed."""
-        if not self._pending:
+        """Decode the bytes since the last flush into packets: one message at the tick's time, if
+        any packet completed. The packets' JSON objects are joined as they are (decoded once per
+        distinct packet: :meth:`PacketStream.json_objects`)."""
+        pieces = self.pieces
+        if not pieces or self._closed:
             return
-        records = []
-        for t, direction, data in self._pending:
-            records += self._packets.feed_dicts(t, direction, data)
-        first = self._pending[0][0]
-        self._pending = []
-        if records:
-            self._write_json("/dynamixel/packets", {"t": round(first, 6), "packets": records}, first, safe=True)
+        pending = pieces.copy()
+        pieces.clear()  # the same list: a tap holds its append
+        texts: list[str] = []
+        for direction, run in itertools.groupby(pending, _DIRECTION):  # each direction's run of pieces, put together
+            texts += self._packets.json_objects(direction, b"".join(map(_PIECE, run)))
+        if texts:
+            self._write("/dynamixel/packets",
+                        f'{{"t":{json.dumps(round(self.t, 6))},"packets":[{",".join(texts)}]}}'.encode(), self.t)
 
     def close(self) -> None:
         """The last packets, the summary and the index; the file is complete. Never raises twice."""
@@ -337,7 +449,10 @@ def read_packets(path: str | Path) -> list[dict[str, Any]]:
     try:
         with path.open("rb") as handle:
             reader = make_reader(handle)
-            return [packet for _, _, message in reader.iter_messages(topics=["/dynamixel/packets"])
-                    for packet in json.loads(message.data)["packets"]]
+            packets = []
+            for _, _, message in reader.iter_messages(topics=["/dynamixel/packets"]):
+                record = json.loads(message.data)
+                packets += [{"t": record["t"], **packet} for packet in record["packets"]]
+            return packets
     except (McapError, ValueError, EOFError) as err:
         raise ValueError(f"{path}: not a readable MCAP recording ({err})") from None

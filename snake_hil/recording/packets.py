@@ -12,12 +12,30 @@ they are depends on the request), register names (they depend on each servo's mo
 
 from __future__ import annotations
 
+import functools
+import json
+import struct
 from dataclasses import dataclass, field
 from typing import Any
 
-from snake_hil.wire.dynamixel.protocol import BadPacket, Decoder, Instruction, Packet
+from snake_hil.wire.dynamixel.protocol import (
+    HEADER1,
+    HEADER2,
+    MAX_LENGTH2,
+    BadPacket,
+    Decoder,
+    Instruction,
+    Packet,
+    crc16,
+    decode_frame1,
+    decode_frame2,
+)
 
-__all__ = ["PacketRecord", "PacketStream", "describe"]
+__all__ = ["PacketRecord", "PacketStream", "describe", "whole_packets"]
+
+#: decoded packets kept by their bytes (a chain repeats its requests and many of its answers
+#: tick after tick); the memory is emptied when full
+FRAGMENT_CACHE = 4096
 
 
 @dataclass(frozen=True)
@@ -40,6 +58,10 @@ class PacketRecord:
         """One line, as a bus sniffer prints it."""
         shown = " ".join(f"{key}={value}" for key, value in self.fields.items())
         return f"{self.t:10.6f} {self.direction} id {self.id:>3} {self.kind:<13} {shown}".rstrip()
+
+
+#: a bulk instruction's entry for one servo: ID, address, length
+_BULK_ENTRY = struct.Struct("<BHH").unpack_from
 
 
 def _value(data: bytes) -> int | str:
@@ -83,13 +105,15 @@ def describe(packet: Packet | BadPacket, direction: str = "tx") -> tuple[str, di
         fields.update(address=address, length=length, values=values)
     elif name in ("BULK_WRITE", "BULK_READ", "FAST_BULK_READ") and wide:  # per servo: ID, address, length[, data]
         servos: dict[str, Any] = {}
-        at = 0
-        while at + 5 <= len(params):
-            servo_id, address = params[at], int.from_bytes(params[at + 1:at + 3], "little")
-            length = int.from_bytes(params[at + 3:at + 5], "little")
+        at, end = 0, len(params)
+        writes = name == "BULK_WRITE"
+        while at + 5 <= end:
+            servo_id, address, length = _BULK_ENTRY(params, at)
             at += 5
-            if name == "BULK_WRITE":
-                servos[str(servo_id)] = {"address": address, "value": _value(params[at:at + length])}
+            if writes:
+                data = params[at:at + length]
+                value = int.from_bytes(data, "little") if length in (1, 2, 4) and len(data) == length else data.hex(" ")
+                servos[str(servo_id)] = {"address": address, "value": value}
                 at += length
             else:
                 servos[str(servo_id)] = {"address": address, "length": length}
@@ -99,12 +123,38 @@ def describe(packet: Packet | BadPacket, direction: str = "tx") -> tuple[str, di
     return name, fields
 
 
+def whole_packets(protocol: int, data: bytes) -> list[bytes] | None:
+    """``data`` cut into packets by their headers' lengths, if it is whole packets and nothing
+    else (what the SDK writes, and what a chain answers a request with); None otherwise, and for
+    any header the streaming decoder would skip. The checksums are not checked here."""
+    frames = []
+    at, end = 0, len(data)
+    while at < end:
+        if protocol == 2:
+            if not data.startswith(HEADER2, at) or at + 7 > end:
+                return None
+            length = data[at + 5] | (data[at + 6] << 8)
+            if not 3 <= length <= MAX_LENGTH2:
+                return None
+            total = 7 + length
+        else:
+            if not data.startswith(HEADER1, at) or at + 4 > end or data[at + 2] == 0xFF or data[at + 3] < 2:
+                return None
+            total = 4 + data[at + 3]
+        if at + total > end:
+            return None
+        frames.append(data[at:at + total])
+        at += total
+    return frames
+
+
 class PacketStream:
     """Bytes of both directions in, packet records out (one decoder per direction)."""
 
     def __init__(self, protocol: int = 2) -> None:
         self._decoders = {"tx": Decoder(protocol), "rx": Decoder(protocol)}
         self.protocol = protocol
+        self._fragments: dict[str, dict[bytes, str]] = {"tx": {}, "rx": {}}
 
     def _decoded(self, direction: str, data: bytes) -> list[tuple[Packet | BadPacket, str, dict[str, Any]]]:
         decoder = self._decoders.get(direction)
@@ -122,3 +172,71 @@ class PacketStream:
         stamp = round(t, 6)
         return [{"t": stamp, "direction": direction, "protocol": packet.protocol, "id": packet.id, "kind": kind,
                  "bytes": packet.raw.hex(" "), **fields} for packet, kind, fields in self._decoded(direction, data)]
+
+    def json_objects(self, direction: str, data: bytes) -> list[str]:
+        """:meth:`feed_dicts` without the time, each packet as its JSON object's text: what the
+        recording writes, once per tick. A packet already seen is not decoded again (its bytes
+        find its text); bytes that are not whole, good packets take the streaming decoder."""
+        cache = self._fragments.get(direction)
+        if cache is None:
+            raise ValueError(f"direction must be 'tx' or 'rx', got {direction!r}")
+        frames = None if self._decoders[direction].pending() else whole_packets(self.protocol, data)
+        if frames is not None:
+            texts = []
+            for frame in frames:
+                text = cache.get(frame)
+                if text is None:
+                    text = self._fresh(direction, frame)
+                    if text is None:
+                        break
+                    if len(cache) >= FRAGMENT_CACHE:
+                        cache.clear()
+                    cache[frame] = text
+                texts.append(text)
+            else:
+                return texts
+        return [self._text(direction, packet, kind, fields) for packet, kind, fields in self._decoded(direction, data)]
+
+    def _fresh(self, direction: str, frame: bytes) -> str | None:
+        """The text of one whole packet, or None if it is not a good one (a checksum, a framing).
+        The two packets a control tick is made of are read in place (a status; a bulk write of
+        4-byte values: the goals), the others through :func:`describe`; the texts are the same."""
+        if self.protocol == 2 and b"\xff\xff\xfd" not in frame[7:-2]:  # not stuffed: the bytes are the body
+            if crc16(frame[:-2]) != frame[-2] | (frame[-1] << 8):
+                return None
+            code = frame[7]
+            if direction == "rx" and code == Instruction.STATUS and len(frame) >= 11:
+                params = frame[9:-2]
+                return (f'{{"direction":"rx","protocol":2,"id":{frame[4]},"kind":"STATUS",'
+                        f'"bytes":"{frame.hex(" ")}","error":{frame[8]}'
+                        + (f',"params":"{params.hex(" ")}"}}' if params else "}"))
+            if direction == "tx" and code == Instruction.BULK_WRITE:
+                count, rest = divmod(len(frame) - 10, 9)  # per servo: ID, address, length 4, a 4-byte value
+                if count and not rest:
+                    layout = _uniform_bulk_write(count)
+                    entries = layout[0](frame, 8)
+                    if all(length == 4 for length in entries[2::4]):
+                        return (f'{{"direction":"tx","protocol":2,"id":{frame[4]},"kind":"BULK_WRITE",'
+                                f'"bytes":"{frame.hex(" ")}","servos":{{{layout[1] % entries}}}}}')
+        packet = decode_frame2(frame) if self.protocol == 2 else decode_frame1(frame)
+        if isinstance(packet, BadPacket):
+            return None
+        return self._text(direction, packet, *describe(packet, direction))
+
+    @staticmethod
+    def _text(direction: str, packet: Packet | BadPacket, kind: str, fields: dict[str, Any]) -> str:
+        if kind == "STATUS":  # written directly (ints and hex strings only)
+            params = fields.get("params")
+            return (f'{{"direction":"{direction}","protocol":{packet.protocol},"id":{packet.id},"kind":"STATUS",'
+                    f'"bytes":"{packet.raw.hex(" ")}","error":{fields["error"]}'
+                    + (f',"params":"{params}"}}' if params is not None else "}"))
+        return json.dumps({"direction": direction, "protocol": packet.protocol, "id": packet.id, "kind": kind,
+                           "bytes": packet.raw.hex(" "), **fields}, separators=(",", ":"))
+
+
+@functools.lru_cache(maxsize=64)
+def _uniform_bulk_write(count: int) -> tuple[Any, str]:
+    """(unpack of ``count`` bulk-write entries of 4-byte values, the JSON text of their ``servos``
+    with each entry's length consumed but not written) -- :func:`describe`'s result, at once."""
+    unpack = struct.Struct("<" + "BHHI" * count).unpack_from
+    return unpack, ",".join(['"%d":{"address":%d%.0s,"value":%d}'] * count)

@@ -150,6 +150,8 @@ class ChainClient:
         self._last = JointReading(np.zeros(n - 1), np.zeros(n - 1), False, 0)
         self._torque = False
         self._opened = False
+        self._untapped: tuple[Any, Any] = (None, None)  # the port's own writePort and readPort
+        self._startup: list[tuple[str, bytes]] | None = None  # the bytes kept since open (keep_startup)
         self._reader: Any = None
         self._byte_readers: dict[str, Any] = {}
         self._wiring_arrays: dict[int, tuple[list[ServoWiring], FloatArray, FloatArray]] = {}
@@ -179,33 +181,59 @@ class ChainClient:
         return self._torque
 
     # --- connection --------------------------------------------------------------------------
-    def open(self) -> None:
-        """Open and lock the port (PortError / PortBusyError naming it)."""
+    def open(self, keep_startup: bool = False) -> None:
+        """Open and lock the port (PortError / PortBusyError naming it). ``keep_startup``: keep the
+        port's bytes from now on (up to :data:`STARTUP_PIECES` reads and writes) for a tap that
+        comes later -- a run's recording opens after the chain's model check."""
         self.port = open_port(self.url, self.wiring.baud)
         self._opened = True
+        self._untapped = (self.port.writePort, self.port.readPort)
+        if keep_startup:
+            self._startup = []
+            self._wrap(self._keep)
 
-    def tap(self, sink: Callable[[str, bytes], None]) -> None:
-        """From now on hand every byte written to and read from the port to ``sink(direction,
-        data)`` (the run's recording). The port's own write and read are wrapped in place: a
-        wrapper object would put a Python call in each of the SDK's many other port accesses (in
-        lockstep that cost 10 % of the run)."""
+    #: a start-up tap keeps at most this many pieces (a chain opened but never run stays small)
+    STARTUP_PIECES = 20_000
+
+    def _keep(self, piece: tuple[str, bytes]) -> None:
+        if self._startup is not None and len(self._startup) < self.STARTUP_PIECES:
+            self._startup.append(piece)
+
+    def tap(self, sink: Callable[[tuple[str, bytes]], None] | None) -> None:
+        """From now on hand every byte written to and read from the port to ``sink((direction,
+        data))`` (``tx``/``rx``; a list's ``append`` will do: the run's recording takes them so),
+        after the bytes kept since :meth:`open` (``keep_startup``). None: no tap, and those bytes
+        are dropped. The port's own write and read are wrapped in place: a wrapper object would put
+        a Python call in each of the SDK's many other port accesses (in lockstep that cost 10 % of
+        the run), and the SDK reads a status packet in pieces (34 reads a tick on 14 servos)."""
+        kept, self._startup = self._startup, None
         if self.port is None:
+            if sink is None:  # nothing to take off
+                return
             raise ChainError("open the chain before tapping its port")
-        port = self.port
-        write, read = port.writePort, port.readPort
+        if sink is None:
+            self.port.writePort, self.port.readPort = self._untapped
+            return
+        for piece in kept or ():
+            sink(piece)
+        self._wrap(sink)
+
+    def _wrap(self, sink: Callable[[tuple[str, bytes]], None]) -> None:
+        """The port's own write and read, each handing its bytes to ``sink`` as well."""
+        write, read = self._untapped
 
         def write_tapped(packet: Any) -> int:
-            sink("tx", bytes(packet))
+            sink(("tx", bytes(packet)))
             return int(write(packet))
 
         def read_tapped(length: int) -> Any:
             data = read(length)
             if data:
-                sink("rx", bytes(data))
+                sink(("rx", bytes(data)))
             return data
 
-        port.writePort = write_tapped
-        port.readPort = read_tapped
+        self.port.writePort = write_tapped
+        self.port.readPort = read_tapped
 
     def _guard(self, call: Any, *args: Any, even_if_lost: bool = False) -> Any:
         """Run one SDK exchange; a port that raises makes it a failed exchange (ChainError)."""

@@ -161,7 +161,10 @@ def chain_for(scenario: Scenario, wiring: AnyWiring, url: str, can_bus: Any = No
     else:
         chain = ChainClient(wiring, url, scenario.robot.n, scenario.run.yaw_command, limits=chain_limits(scenario),
                             dt=scenario.run.control_period)
-    chain.open()
+    if isinstance(chain, ChainClient):
+        chain.open(keep_startup=True)  # the model check's PINGs for the run's recording, which opens later
+    else:
+        chain.open()
     try:
         chain.check()
     except BaseException:
@@ -235,9 +238,10 @@ class RobotIO:
                 raise ValueError(f"CAN trace format {self.can_trace!r}: choose one of {', '.join(CAN_TRACE_FORMATS)}")
             self.chain.record_trace(run_dir / f"bus.{self.can_trace}")
 
-    def record_packets(self, sink: Callable[[str, bytes], None]) -> None:
-        """Called by the run loop with its recording: a Dynamixel chain hands it every byte of its
-        port (a CANopen chain records its frames in its own trace)."""
+    def record_packets(self, sink: Callable[[tuple[str, bytes]], None] | None) -> None:
+        """Called by the run loop with its recording's sink, or None without one: a Dynamixel chain
+        hands it every byte of its port from its opening on (the model check's PINGs included), or
+        stops keeping them. A CANopen chain records its frames in its own trace."""
         if isinstance(self.chain, ChainClient):
             self.chain.tap(sink)
 

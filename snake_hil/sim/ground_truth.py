@@ -46,6 +46,8 @@ class GroundTruthRecorder:
         self._flush_every = flush_every
         self._last_flush = -np.inf
         self.rows = 0
+        #: the last row's state, for the run's recording (:class:`snake_hil.recording.mcap_run.PlantTruth`'s fields)
+        self.last: dict[str, Any] | None = None
 
     def record(self, t: float) -> None:
         """One row for the plant's state now, stamped ``t``."""
@@ -57,6 +59,9 @@ class GroundTruthRecorder:
         fwd = forward.mean(axis=1)
         touch = (forces > plant.physics.grounded_force_threshold).any(axis=1)
         head = plant.head_velocity()
+        position, orientation = plant.head_pose_3d()
+        self.last = {"head_position": position, "head_orientation": orientation, "phi": plant.joint_angles(),
+                     "psi": plant.pitch_angles(), "load": load, "slip": slip, "forward": fwd, "touching": touch}
         digest = int(plant.state_hash()[:13], 16)
         values = ",".join(f"{v:.6g}" for v in (*load, *slip, *fwd))
         flags = ",".join("1" if v else "0" for v in touch)

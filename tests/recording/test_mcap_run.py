@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -111,40 +112,107 @@ def _decoded(path: Path, topic: str) -> list:
     return out
 
 
-def test_the_transforms_follow_the_urdf_tree_with_the_measured_angles(lockstep_run) -> None:
-    import math
+def _urdf_joints(urdf: bytes) -> dict[tuple[str, str], tuple[str, tuple[float, ...]]]:
+    """(parent, child) -> (joint name, origin xyz) of a URDF."""
     import xml.etree.ElementTree as ET
 
-    path = Path(lockstep_run.run_dir) / RECORDING_NAME
-    _, _, attachments = _read(path)
     joints = {}
-    for joint in ET.fromstring(attachments[0].data).iter("joint"):
+    for joint in ET.fromstring(urdf).iter("joint"):
         xyz = tuple(float(v) for v in joint.find("origin").get("xyz").split())
         joints[(joint.find("parent").get("link"), joint.find("child").get("link"))] = (joint.get("name"), xyz)
-    transforms = _decoded(path, "/tf")
-    (static,) = _decoded(path, "/tf_static")
-    last = transforms[-1]
-    wheels = {pair for pair, (name, _) in joints.items() if name.startswith("wheel")}
-    assert {(t.parent_frame_id, t.child_frame_id) for t in static.transforms} == wheels  # the wheels, once
-    pairs = [(t.parent_frame_id, t.child_frame_id) for t in last.transforms]
-    assert pairs[0] == ("world", "link1")
-    moving = {pair for pair, (name, _) in joints.items() if not name.startswith("wheel")}
-    assert set(pairs[1:]) == moving  # then every tick the joints that move: yaw and pitch
-    columns, rows = read_log(lockstep_run.run_dir)
-    row = rows[-1]
-    head = last.transforms[0]
-    assert (head.translation.x, head.translation.y) == pytest.approx((row[columns.index("x_h")],
-                                                                      row[columns.index("y_h")]))
-    assert 2 * math.atan2(head.rotation.z, head.rotation.w) == pytest.approx(row[columns.index("theta_h")])
-    for transform in last.transforms[1:]:
+    return joints
+
+
+def _check_joints(transforms: list, joints: dict, phi: np.ndarray, psi: np.ndarray, tolerance: float) -> None:
+    """Every yaw and pitch transform at its URDF origin, turned by phi_i about z or psi_k about y."""
+    import math
+
+    for transform in transforms:
         name, xyz = joints[(transform.parent_frame_id, transform.child_frame_id)]
         assert (transform.translation.x, transform.translation.y, transform.translation.z) == pytest.approx(xyz)
         q = transform.rotation
-        if name.startswith("yaw"):  # about z by phi_i, as measured
-            assert 2 * math.atan2(q.z, q.w) == pytest.approx(row[columns.index(f"phi_{name[3:]}")], abs=1e-7)
-        elif name.startswith("pitch"):  # pitch k (links 2..n) about y by psi_{k-1}
-            assert 2 * math.atan2(q.y, q.w) == pytest.approx(row[columns.index(f"psi_{int(name[5:]) - 1}")],
-                                                             abs=1e-7)
+        if name.startswith("yaw"):  # yaw i turns link i+1 by phi_i
+            assert 2 * math.atan2(q.z, q.w) == pytest.approx(phi[int(name[3:]) - 1], abs=tolerance)
+        else:  # pitch k (links 2..n) by psi_{k-1}
+            assert name.startswith("pitch")
+            assert 2 * math.atan2(q.y, q.w) == pytest.approx(psi[int(name[5:]) - 2], abs=tolerance)
+
+
+def test_the_transforms_are_the_plants_truth_on_the_urdf_tree(lockstep_run) -> None:
+    import math
+
+    path = Path(lockstep_run.run_dir) / RECORDING_NAME
+    _, _, attachments = _read(path)
+    joints = _urdf_joints(attachments[0].data)
+    transforms = _decoded(path, "/tf")
+    (static,) = _decoded(path, "/tf_static")
+    wheels = {pair for pair, (name, _) in joints.items() if name.startswith("wheel")}
+    assert {(t.parent_frame_id, t.child_frame_id) for t in static.transforms} == wheels  # the wheels, once
+    last = transforms[-1]
+    pairs = [(t.parent_frame_id, t.child_frame_id) for t in last.transforms]
+    assert pairs[:2] == [("world", "link1"), ("world", "head_measured")]
+    moving = {pair for pair, (name, _) in joints.items() if not name.startswith("wheel")}
+    assert set(pairs[2:]) == moving  # then every tick the joints that move: yaw and pitch
+    columns, rows = read_log(lockstep_run.run_dir)
+    row = rows[-1]
+    measured = last.transforms[1]  # what the controller saw: exactly the log's w
+    assert (measured.translation.x, measured.translation.y) == pytest.approx(
+        (row[columns.index("x_h")], row[columns.index("y_h")]), rel=1e-8)  # log.csv has 9 digits
+    assert 2 * math.atan2(measured.rotation.z, measured.rotation.w) == pytest.approx(row[columns.index("theta_h")])
+    # the plant's truth: the head's frame in 3D (standing on its wheels), near what the mocap measured
+    head = last.transforms[0]
+    assert head.translation.z == pytest.approx(0.025, abs=0.005)  # the wheels' radius
+    assert math.hypot(head.translation.x - measured.translation.x,
+                      head.translation.y - measured.translation.y) < 0.005
+    q = head.rotation
+    assert math.hypot(q.x, q.y, q.z, q.w) == pytest.approx(1.0)
+    # the true joint angles: within the servos' resolution (and a tick's motion) of the measured ones
+    phi = row[[columns.index(f"phi_{i}") for i in range(1, 6)]]
+    psi = row[[columns.index(f"psi_{k}") for k in range(1, 6)]]
+    _check_joints(last.transforms[2:], joints, phi, psi, tolerance=0.02)
+    true_phi = [2 * math.atan2(t.rotation.z, t.rotation.w) for t in last.transforms[2:] if t.rotation.z]
+    assert not np.array_equal(true_phi, phi)  # not the measured values: the plant's own
+
+
+def test_tracking_has_the_ground_truths_wheel_loads_and_slip(lockstep_run) -> None:
+    from snake_hil.ground_truth import read_ground_truth
+
+    _, messages, _ = _read(Path(lockstep_run.run_dir) / RECORDING_NAME)
+    records = [json.loads(data) for _, data in messages["/tracking"]]
+    plant = [{"t": record["t"], **record["plant"]} for record in records]
+    columns, rows = read_ground_truth(lockstep_run.run_dir)
+    assert len(plant) == len(rows)  # one row of plant.csv per tick, the same state
+    links = range(2, 7)
+    for key, column in (("load", "load"), ("slip", "slip"), ("forward", "fwd")):
+        np.testing.assert_allclose([r[key] for r in plant], rows[:, [columns.index(f"{column}_{i}") for i in links]],
+                                   rtol=1e-5, atol=1e-9)
+    assert [r["touching"] for r in plant] == rows[:, [columns.index(f"touch_{i}") for i in links]].astype(int).tolist()
+    assert [r["t"] for r in plant] == pytest.approx(rows[:, 0].tolist())
+    assert all(len(r["head"]) == 3 for r in plant)
+
+
+def test_a_run_without_a_plant_records_the_measured_state(tmp_path: Path) -> None:
+    import math
+
+    from snake_hil.modes.kinematic import run_kinematic
+
+    scenario = load_scenario(SCENARIOS / "paper_n6_case2.toml").with_duration(0.5)
+    result = run_kinematic(scenario, tmp_path)
+    path = Path(result.run_dir) / RECORDING_NAME
+    channels, messages, attachments = _read(path)
+    assert "/dynamixel/packets" not in channels  # no chain
+    assert all("plant" not in json.loads(data) for _, data in messages["/tracking"])  # no ground truth to show
+    last = _decoded(path, "/tf")[-1]
+    assert (last.transforms[0].parent_frame_id, last.transforms[0].child_frame_id) == ("world", "link1")
+    columns, rows = read_log(result.run_dir)
+    row = rows[-1]
+    head = last.transforms[0]
+    assert (head.translation.x, head.translation.y, head.translation.z) == pytest.approx(
+        (row[columns.index("x_h")], row[columns.index("y_h")], 0.025))  # on its wheels' axles
+    assert 2 * math.atan2(head.rotation.z, head.rotation.w) == pytest.approx(row[columns.index("theta_h")])
+    phi = row[[columns.index(f"phi_{i}") for i in range(1, 6)]]
+    psi = row[[columns.index(f"psi_{k}") for k in range(1, 6)]]
+    _check_joints(last.transforms[1:], _urdf_joints(attachments[0].data), phi, psi, tolerance=1e-7)
 
 
 def test_every_packet_is_recorded_byte_for_byte_and_decoded() -> None:
@@ -165,7 +233,7 @@ def test_every_packet_is_recorded_byte_for_byte_and_decoded() -> None:
     path = Path(__file__).parent / "_packets.mcap"
     recording = RunRecording(path, ChainGeometry(6))
     try:
-        chain.tap(recording.packet)
+        chain.tap(recording.pieces.append)
         chain.check()  # pings
         reading = chain.start()  # set-up writes, torque on, a sync read
         assert reading.ok
@@ -254,10 +322,16 @@ def test_the_foxglove_layout_shows_what_a_recording_has(lockstep_run) -> None:
     text = json.dumps(panels)
     topics = set(re.findall(r'"(/[a-z_/]+)', text))
     assert topics <= set(channels), topics - set(channels)
-    tracking = json.loads(messages["/tracking"][0][1])
-    for path in re.findall(r"/tracking\.([a-z_]+)", text):  # every plotted field is in the messages
-        assert path in tracking
-    assert len(tracking["f"]) == 6
+    first = json.loads(messages["/tracking"][0][1])
+    plotted = re.findall(r"/tracking\.([a-z_.]+)(?:\[(\d+)\])?", text)
+    assert {path for path, _ in plotted} >= {"f", "sigma", "plant.load", "plant.slip"}
+    for path, index in plotted:  # every plotted field is in the messages, each index too
+        value: Any = first
+        for key in path.split("."):
+            value = value[key]
+        if index:
+            assert int(index) < len(value)
+    assert len(first["f"]) == 6
 
 
 def test_a_recording_that_fails_costs_the_run_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,

@@ -20,7 +20,6 @@ from snake_hil.emulator.dynamixel.bus import EmulatedBus
 from snake_hil.emulator.dynamixel.ports import in_process_url
 from snake_hil.recording.mcap_run import read_packets
 from snake_hil.recording.packets import PacketStream
-from snake_hil.robot.dynamixel import ChainClient
 from snake_hil.robot.packet_replay import PacketReplayReport, replay_packets, replay_run
 from snake_hil.wire.dynamixel.control_table import MODELS
 from snake_hil.wire.wiring import BusWiring, load_wiring
@@ -93,20 +92,13 @@ def test_replay_through_the_cli_on_the_emulators_pty(run_dir: Path, packets: lis
 
 # --- (b) another model at ID 3 ---------------------------------------------------------------------
 
-def recorded_check(wiring: BusWiring) -> list[dict[str, Any]]:
-    """The controller's model check (a PING of every wired servo) as a run records its packets:
-    the chain client's own exchanges on a tapped port of a fresh emulated chain. A run taps its
-    port only after that check, so its run.mcap holds no PING."""
-    stream = PacketStream(wiring.protocol)
-    records: list[dict[str, Any]] = []
-    chain = ChainClient(wiring, f"emulated:{SIM6}", 6)
-    chain.open()
-    try:
-        chain.tap(lambda direction, data: records.extend(stream.feed_dicts(0.0, direction, data)))
-        assert set(chain.check()) == {servo.id for servo in wiring.servos}
-    finally:
-        chain.close()
-    return records
+def test_a_run_records_its_model_check(packets: list[dict[str, Any]], wiring: BusWiring) -> None:
+    # the chain is opened and its models checked before the run folder exists: its port's bytes
+    # are kept from the opening, so the recording starts with a PING of every wired servo
+    check = packets[:20]
+    assert [p["kind"] for p in check] == ["PING", "STATUS"] * 10
+    assert [p["id"] for p in check[::2]] == [servo.id for servo in wiring.servos]
+    assert {p["t"] for p in check} == {0.0}
 
 
 def test_another_model_at_id_3_differs_in_its_ping_only(packets: list[dict[str, Any]], wiring: BusWiring,
@@ -121,11 +113,9 @@ def test_another_model_at_id_3_differs_in_its_ping_only(packets: list[dict[str, 
     for name in ("Return Delay Time", "Operating Mode", "Torque Enable", "Hardware Error Status", "Bus Watchdog",
                  "Goal Position", "Present Position"):
         assert MODELS[321].register(name) == MODELS[311].register(name), name
-    check = recorded_check(wiring)
-    assert [p["kind"] for p in check] == ["PING", "STATUS"] * 10
 
-    report = replay_on(EmulatedBus(load_wiring(swapped)), check + packets, wiring)
-    assert report.answers_compared == answers(check) + answers(packets)
+    report = replay_on(EmulatedBus(load_wiring(swapped)), packets, wiring)
+    assert report.answers_compared == answers(packets)
     (difference,) = report.differences
     assert (difference.servo_id, difference.kind, difference.request) == (3, "value", "PING ID 3")
     assert difference.registers == ("Model Number", "Firmware Version")

@@ -206,6 +206,31 @@ def encode_status1(packet_id: int, error: int, params: bytes = b"") -> bytes:
     return _frame1(packet_id, error, params)
 
 
+# --- one whole frame ---------------------------------------------------------------------------
+
+CRC_MISMATCH = "CRC mismatch"
+
+
+def decode_frame2(frame: bytes) -> Packet | BadPacket:
+    """One whole Protocol 2.0 packet (header to CRC, its LEN already checked against its size)."""
+    if crc16(frame[:-2]) != frame[-2] | (frame[-1] << 8):
+        return BadPacket(2, frame[4], CRC_MISMATCH, frame)
+    body = unstuff(frame[7:-2])
+    code = body[0]
+    if code == Instruction.STATUS:
+        if len(body) < 2:
+            return BadPacket(2, frame[4], "status without error byte", frame)
+        return Packet(2, frame[4], code, body[2:], error=body[1], raw=frame)
+    return Packet(2, frame[4], code, body[1:], raw=frame)
+
+
+def decode_frame1(frame: bytes) -> Packet | BadPacket:
+    """One whole Protocol 1.0 packet (header to checksum, its LEN already checked against its size)."""
+    if checksum1(frame[2:-1]) != frame[-1]:
+        return BadPacket(1, frame[2], "checksum mismatch", frame)
+    return Packet(1, frame[2], frame[4], frame[5:-1], raw=frame)
+
+
 # --- streaming decoders ----------------------------------------------------------------------
 
 class Decoder:
@@ -259,19 +284,12 @@ class Decoder:
             total = 7 + length
             if len(buf) < total:
                 return None
-            frame = bytes(buf[:total])
-            crc = frame[-2] | (frame[-1] << 8)
-            if crc16(frame[:-2]) != crc:
+            packet = decode_frame2(bytes(buf[:total]))
+            if isinstance(packet, BadPacket) and packet.reason == CRC_MISMATCH:
                 self._drop(1)
-                return BadPacket(2, frame[4], "CRC mismatch", frame)
-            del self._buffer[:total]  # a whole packet: consumed, not discarded
-            body = unstuff(frame[7:-2])
-            code = body[0]
-            if code == Instruction.STATUS:
-                if len(body) < 2:
-                    return BadPacket(2, frame[4], "status without error byte", frame)
-                return Packet(2, frame[4], code, body[2:], error=body[1], raw=frame)
-            return Packet(2, frame[4], code, body[1:], raw=frame)
+            else:
+                del self._buffer[:total]  # a whole packet: consumed, not discarded
+            return packet
 
     def _next1(self) -> Packet | BadPacket | None:
         buf = self._buffer
@@ -295,9 +313,9 @@ class Decoder:
             total = 4 + length
             if len(buf) < total:
                 return None
-            frame = bytes(buf[:total])
-            if checksum1(frame[2:-1]) != frame[-1]:
+            packet = decode_frame1(bytes(buf[:total]))
+            if isinstance(packet, BadPacket):
                 self._drop(1)
-                return BadPacket(1, frame[2], "checksum mismatch", frame)
-            del self._buffer[:total]  # a whole packet: consumed, not discarded
-            return Packet(1, frame[2], frame[4], frame[5:-1], raw=frame)
+            else:
+                del self._buffer[:total]  # a whole packet: consumed, not discarded
+            return packet
