@@ -9,8 +9,7 @@ For n = 6 and n = 8 (the paper's Case 2 scenarios, same duration and seed), in o
   emulated Dynamixel chain behind the in-process port, the SDK's packet code, and NatNet datagrams
   through the client's decoders);
 - ``recorded``: ``lockstep`` writing ``run.mcap`` (:mod:`snake_hil.recording`), as every run does by
-  default; the others run with ``record=False``. Target (issue 18): at most 10 % slower than
-  ``lockstep``. The file's size is printed scaled to a 100 s run.
+  default; the others run with ``record=False``. The file's size is printed scaled to a 100 s run.
 
 The three are interleaved ``--repeats`` times (machine load hits all alike) and the best of each is
 kept. Real-time factors are simulated time over the process's CPU time from the first control tick
@@ -18,17 +17,23 @@ to the last (through the run's progress callback: set-up and the run folder's en
 other processes on the machine disturb far less than wall time; the run loop's own wall-clock
 factor (``summary.json``) is printed beside them. Bare's is its stepping loop. Printed: the factors,
 the time per control tick, and the ratios lockstep/direct and direct/bare. Target (issue 13):
-lockstep/direct >= 0.8, i.e. the packet code costs <= 25 % on top of direct. This machine's CPU
-times move by up to 30 % between identical runs, more than the recording's target, so its cost is
-judged on the median tick's CPU time (fastest of the rounds) with and without, which bursts of
-the machine barely move; the whole runs' ratios are printed beside it.
+lockstep/direct >= 0.8, i.e. the packet code costs <= 25 % on top of direct.
+
+Then what the recording costs (target, issue 18: lockstep at most 10 % slower with run.mcap). This
+machine's CPU times move by up to 40 % between identical runs back to back, more than the target,
+so it is measured on ``--pairs`` pairs of short runs (``--pair-duration`` s) without and with the
+recording, alternating which goes first: each run's median tick CPU time (robust to the machine's
+bursts, and to the few ticks that decide a mode), each pair's ratio, and the median and quartiles
+of the pairs' ratios. The median tick is the cheap one, so the ratio is if anything an upper bound
+of the recording's share of a mean tick.
 
 Then the floor: what the packet path costs with no emulator at all -- the unmodified SDK and the
 controller's client code (ChainClient, the hardware poll, MocapSource and the natnet decoder) on
 replayed bytes: each request answered at once with the bytes the emulated chain sent for it. No
 emulator can make lockstep cheaper than direct plus that, so it bounds the reachable ratio.
 
-Usage: python benchmarks/lockstep.py [--duration 30] [--repeats 3] [--seed 0] [--n 6 8]
+Usage: python benchmarks/lockstep.py [--duration 30] [--repeats 3] [--seed 0] [--n 6 8] [--pairs 16]
+       [--pair-duration 3]
 """
 
 from __future__ import annotations
@@ -216,21 +221,21 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="interleaved rounds; the best of each is kept")
     parser.add_argument("--seed", type=int, default=0, help="[run] seed of every run")
     parser.add_argument("--n", type=int, nargs="+", default=[6, 8], choices=(6, 8))
+    parser.add_argument("--pairs", type=int, default=16, help="pairs of short runs without and with run.mcap")
+    parser.add_argument("--pair-duration", type=float, default=3.0, help="simulated seconds of each paired run")
     args = parser.parse_args()
     scenarios = {n: scenario_for(n, args.duration, args.seed) for n in args.n}
     setups = {n: prepare(scenarios[n]) for n in args.n}
     best: dict[tuple[int, str], tuple[float, float]] = {}
     recording_ratios: dict[int, list[float]] = {n: [] for n in args.n}
-    median_ticks: dict[tuple[int, str], list[float]] = {}
     recording_bytes: dict[int, int] = {}
     with tempfile.TemporaryDirectory(prefix="bench_lockstep_") as out:
         for round_ in range(args.repeats):
             for n in args.n:
                 factors = {}
                 for mode in MODES:
-                    cpu, wall, size, median_ms = run_rtf(mode, scenarios[n], setups[n], out)
+                    cpu, wall, size, _ = run_rtf(mode, scenarios[n], setups[n], out)
                     factors[mode] = cpu
-                    median_ticks.setdefault((n, mode), []).append(median_ms)
                     if size:
                         recording_bytes[n] = size
                     kept = best.get((n, mode), (0.0, 0.0))
@@ -253,21 +258,39 @@ def main() -> None:
               f"direct/bare {cpu_of['direct'] / cpu_of['bare']:.2f}; "
               f"packet path {per_tick['lockstep'] - per_tick['direct']:.2f} ms a tick = "
               f"{100 * (per_tick['lockstep'] / per_tick['direct'] - 1):.0f} % on top of direct")
-        slower = cpu_of["lockstep"] / cpu_of["recorded"]
-        median = float(np.median(recording_ratios[n]))
-        typical = {mode: min(median_ticks[(n, mode)]) for mode in ("lockstep", "recorded")}
-        by_tick = typical["recorded"] / typical["lockstep"]
-        met = "met" if by_tick <= RECORDING_TARGET else "MISSED"
-        print(f"    run.mcap: the median tick {typical['lockstep']:.2f} ms without, {typical['recorded']:.2f} ms with "
-              f"(fastest of the rounds) -> {by_tick:.3f}x (target <= {RECORDING_TARGET:.2f}: {met}); whole runs: "
-              f"{slower:.3f}x (best of each), {median:.3f}x (median of the rounds' pairs: "
-              f"{', '.join(f'{r:.3f}' for r in recording_ratios[n])}); "
+        print(f"    run.mcap: lockstep/recorded {cpu_of['lockstep'] / cpu_of['recorded']:.3f}x (best of each), "
+              f"{float(np.median(recording_ratios[n])):.3f}x (median of the rounds' pairs); "
               f"{recording_bytes.get(n, 0) / 1e6 * 100 / args.duration:.1f} MB per 100 s")
         floor = floor_ms(n, scenarios[n])
         reachable = per_tick["direct"] / (per_tick["direct"] + floor)
         print(f"    floor: the SDK + client code on replayed bytes (no emulator) {floor:.2f} ms a tick; with an "
               f"emulator that cost nothing lockstep/direct would be {reachable:.2f}; "
               f"the emulator's own share today {per_tick['lockstep'] - per_tick['direct'] - floor:.2f} ms a tick")
+
+    for n in args.n:
+        recording_cost(n, args.pairs, args.pair_duration, args.seed)
+
+
+def recording_cost(n: int, pairs: int, duration: float, seed: int) -> None:
+    """The recording's cost on ``pairs`` pairs of short lockstep runs (see the docstring)."""
+    scenario = scenario_for(n, duration, seed)
+    setup = prepare(scenario)
+    ratios: list[float] = []
+    ticks: dict[str, list[float]] = {"lockstep": [], "recorded": []}
+    with tempfile.TemporaryDirectory(prefix="bench_recording_") as out:
+        for pair in range(pairs):
+            median: dict[str, float] = {}
+            for mode in ("lockstep", "recorded") if pair % 2 == 0 else ("recorded", "lockstep"):
+                median[mode] = run_rtf(mode, scenario, setup, out)[3]
+                ticks[mode].append(median[mode])
+            ratios.append(median["recorded"] / median["lockstep"])
+    low, middle, high = np.percentile(ratios, [25, 50, 75])
+    verdict = "met" if middle <= RECORDING_TARGET else "MISSED"
+    print(f"n = {n}: run.mcap over {pairs} pairs of {duration:g} s runs: median tick "
+          f"{np.median(ticks['lockstep']):.2f} ms without, {np.median(ticks['recorded']):.2f} ms with; "
+          f"recorded/lockstep {middle:.3f}x "
+          f"(quartiles {low:.3f}-{high:.3f}; target <= {RECORDING_TARGET:.2f}: {verdict})", flush=True)
+
 
 if __name__ == "__main__":
     main()

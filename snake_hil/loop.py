@@ -256,8 +256,9 @@ def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | 
             truth = getattr(plant, "truth", None)  # a plant in this process: its ground truth for the recording
             for tick in range(ticks):
                 t = tick * dt
-                if recording is not None:
-                    recording.at(t)
+                if recording is not None and not _recorded(recording, t, recording.at, t):
+                    recording = None
+                    _without_recording(event, record_packets)
                 w, phi, psi = plant.measure()
                 if live is not None:
                     _feed_live(live, t, event, supervisor, controller)
@@ -282,10 +283,10 @@ def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | 
                 plant.apply(t, dt, out)
                 # after the tick is done (a signal inside the recording must not leave a row whose
                 # tick never counted); on the wall clock this is the next period's, not this one's
-                if recording is not None and not _recorded(recording, t, w, phi, psi, out, truth):
-                    recording = event.recording = None  # the run goes on, its log complete
-                    if record_packets is not None:
-                        _quietly(record_packets, None)  # nothing keeps the port's bytes any more
+                if recording is not None and not _recorded(recording, t, _record_tick, recording, t, w, phi, psi, out,
+                                                           truth):
+                    recording = None
+                    _without_recording(event, record_packets)
         except Terminated:
             reason, detail = "terminated", "terminated by a signal (SIGTERM)"
         except KeyboardInterrupt:
@@ -338,18 +339,31 @@ class _Events:
                 self.recording = None
 
 
-def _recorded(recording: RunRecording, t: float, w: FloatArray, phi: FloatArray, psi: FloatArray,
-              out: ControlOutput, truth: Callable[[], PlantTruth | None] | None) -> bool:
-    """One tick into the recording (with the plant's truth, when the robot has ``truth()``); False
-    (logged) if it failed (a full disk): the run goes on."""
+def _recorded(recording: RunRecording, t: float, step: Callable[..., None], *args: Any) -> bool:
+    """One step of the recording (a tick's start or its tick); False (logged, the recording
+    closed) if it failed (a full disk): the run goes on."""
     try:
-        recording.tick(t, w, phi, psi, out, None if truth is None else truth())
+        step(*args)
         return True
     except Exception:
-        log.exception("run.mcap: tick t = %.3f s could not be recorded; the run goes on without it", t)
+        log.exception("run.mcap: t = %.3f s could not be recorded; the run goes on without it", t)
         with contextlib.suppress(Exception):
             recording.close()
         return False
+
+
+def _record_tick(recording: RunRecording, t: float, w: FloatArray, phi: FloatArray, psi: FloatArray,
+                 out: ControlOutput, truth: Callable[[], PlantTruth | None] | None) -> None:
+    """The tick into the recording, with the plant's truth when the robot has ``truth()``."""
+    recording.tick(t, w, phi, psi, out, None if truth is None else truth())
+
+
+def _without_recording(event: _Events, record_packets: Callable[[Any], None] | None) -> None:
+    """The run goes on without its recording (its log complete); nothing keeps the port's bytes."""
+    event.recording = None
+    if record_packets is not None:
+        with contextlib.suppress(Exception):
+            record_packets(None)
 
 
 def _open_recording(run_dir: Path, setup: RunSetup, plant: ControlIO) -> RunRecording | None:

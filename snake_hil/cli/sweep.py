@@ -62,6 +62,8 @@ def register(sub: Any) -> None:
     sweep.add_argument("--out", type=Path, default=Path("runs"),
                        help="folder that receives the sweep folder (default: runs)")
     sweep.add_argument("--no-plots", action="store_true", help="skip the sweep's PNG figures")
+    sweep.add_argument("--no-recording", action="store_true",
+                       help="the runs write no run.mcap (each is 4-5 MB per 100 s of run)")
     sweep.set_defaults(handler=cmd_sweep)
 
 
@@ -120,7 +122,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             bar = _Bar(runs)
             try:
                 result = engine.run_sweep(plan, args.out, workers=args.workers, plots=not args.no_plots,
-                                          on_outcome=bar, info={"address": args.address, "cpus": cluster.cpus})
+                                          on_outcome=bar, info={"address": args.address, "cpus": cluster.cpus},
+                                          record=not args.no_recording)
             finally:
                 bar.close()
     except SweepError as err:

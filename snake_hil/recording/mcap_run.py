@@ -414,7 +414,10 @@ class RunRecording:
         any packet completed. The packets' JSON objects are joined as they are (decoded once per
         distinct packet: :meth:`PacketStream.json_objects`)."""
         pieces = self.pieces
-        if not pieces or self._closed:
+        if self._closed:
+            pieces.clear()  # a port still tapped after the close: nothing grows
+            return
+        if not pieces:
             return
         pending = pieces.copy()
         pieces.clear()  # the same list: a tap holds its append
@@ -433,6 +436,7 @@ class RunRecording:
             self._flush_packets()
         finally:
             self._closed = True
+            self.pieces.clear()
             try:
                 self._writer.finish()
             finally:

@@ -111,9 +111,7 @@ def describe(packet: Packet | BadPacket, direction: str = "tx") -> tuple[str, di
             servo_id, address, length = _BULK_ENTRY(params, at)
             at += 5
             if writes:
-                data = params[at:at + length]
-                value = int.from_bytes(data, "little") if length in (1, 2, 4) and len(data) == length else data.hex(" ")
-                servos[str(servo_id)] = {"address": address, "value": value}
+                servos[str(servo_id)] = {"address": address, "value": _value(params[at:at + length])}
                 at += length
             else:
                 servos[str(servo_id)] = {"address": address, "length": length}
@@ -212,10 +210,11 @@ class PacketStream:
                         + (f',"params":"{params.hex(" ")}"}}' if params else "}"))
             if direction == "tx" and code == Instruction.BULK_WRITE:
                 count, rest = divmod(len(frame) - 10, 9)  # per servo: ID, address, length 4, a 4-byte value
+                # (each ID once: describe keeps the last value of an ID named twice)
                 if count and not rest:
                     layout = _uniform_bulk_write(count)
                     entries = layout[0](frame, 8)
-                    if all(length == 4 for length in entries[2::4]):
+                    if all(length == 4 for length in entries[2::4]) and len(set(entries[0::4])) == count:
                         return (f'{{"direction":"tx","protocol":2,"id":{frame[4]},"kind":"BULK_WRITE",'
                                 f'"bytes":"{frame.hex(" ")}","servos":{{{layout[1] % entries}}}}}')
         packet = decode_frame2(frame) if self.protocol == 2 else decode_frame1(frame)

@@ -206,11 +206,12 @@ class ChainClient:
         are dropped. The port's own write and read are wrapped in place: a wrapper object would put
         a Python call in each of the SDK's many other port accesses (in lockstep that cost 10 % of
         the run), and the SDK reads a status packet in pieces (34 reads a tick on 14 servos)."""
-        kept, self._startup = self._startup, None
         if self.port is None:
             if sink is None:  # nothing to take off
+                self._startup = None
                 return
             raise ChainError("open the chain before tapping its port")
+        kept, self._startup = self._startup, None
         if sink is None:
             self.port.writePort, self.port.readPort = self._untapped
             return

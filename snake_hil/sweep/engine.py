@@ -83,6 +83,8 @@ class RunTask:
     out: str
     #: replaces the mode's run function (tests inject a failing run with it); None: the registry's mode
     runner: Runner | None = None
+    #: the run writes its run.mcap (snake_hil.recording)
+    record: bool = True
 
 
 def execute(task: RunTask) -> Outcome:
@@ -94,7 +96,8 @@ def execute(task: RunTask) -> Outcome:
         scenario = scenario_from_dict(spec.variant.run_data(spec.seed), spec.variant.source)
         setup = prepare(scenario)
         run = task.runner or modes.get(task.mode).run
-        result = run(scenario, setup, modes.RunOptions(Path(task.out), default_wiring(scenario.robot.n)))
+        result = run(scenario, setup, modes.RunOptions(Path(task.out), default_wiring(scenario.robot.n),
+                                                       record=task.record))
     except Exception as err:
         log.exception("sweep run %d (%s, seed %d) failed", spec.index, spec.variant.label, spec.seed)
         return failed(describe_error(err), time.perf_counter() - start, host)
@@ -248,20 +251,21 @@ def _cancel(pending: dict[Any, int], outcomes: list[Outcome | None]) -> None:
 
 def run_sweep(plan: SweepPlan, out: str | Path, *, workers: int | None = None, plots: bool = True,
               on_outcome: OutcomeCallback | None = None, runner: Runner | None = None,
-              info: dict[str, Any] | None = None) -> SweepResult:
+              info: dict[str, Any] | None = None, record: bool = True) -> SweepResult:
     """Run every run of ``plan`` on the Ray instance of this process (see :func:`ray_session`).
 
     ``workers`` bounds the runs in flight (default: all submitted; Ray runs one per CPU).
     Ctrl-C / SIGTERM stop the sweep (``stopped``) instead of propagating: the outcomes so far,
     the table and the figures are written either way. ``runner`` replaces the mode's run function
-    in every task (tests); ``info`` is added to sweep.json's ``sweep`` table."""
+    in every task (tests); ``info`` is added to sweep.json's ``sweep`` table; ``record``: each run
+    writes its run.mcap (4-5 MB per 100 s of run)."""
     if not ray.is_initialized():
         raise SweepError("Ray is not running in this process (use ray_session())")
     if workers is not None and workers < 1:
         raise SweepError(f"--workers {workers}: must be >= 1")
     folder = make_sweep_folder(out)
     specs = plan.runs
-    tasks = [RunTask(spec, plan.mode, str(folder / "runs" / spec.folder_name), runner) for spec in specs]
+    tasks = [RunTask(spec, plan.mode, str(folder / "runs" / spec.folder_name), runner, record) for spec in specs]
     outcomes: list[Outcome | None] = [None] * len(tasks)
     queue = deque(range(len(tasks)))
     pending: dict[Any, int] = {}

@@ -334,22 +334,55 @@ def test_the_foxglove_layout_shows_what_a_recording_has(lockstep_run) -> None:
     assert len(first["f"]) == 6
 
 
+@pytest.mark.parametrize("step", ["at", "tick"])
 def test_a_recording_that_fails_costs_the_run_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                                                      caplog: pytest.LogCaptureFixture) -> None:
-    """A full disk under run.mcap: the recording stops, the run and its log go on to the end."""
-    real_tick = RunRecording.tick
+                                                      caplog: pytest.LogCaptureFixture, step: str) -> None:
+    """A full disk under run.mcap, at a tick's start (its packets) or in its tick: the recording
+    stops, the run and its log go on to the end, and the port is no longer tapped."""
+    real = getattr(RunRecording, step)
 
     def full_disk(self: RunRecording, t: float, *args: object) -> None:
         if t >= 0.5:
             raise OSError(28, "No space left on device")
-        real_tick(self, t, *args)  # type: ignore[arg-type]
+        real(self, t, *args)
 
-    monkeypatch.setattr(RunRecording, "tick", full_disk)
+    monkeypatch.setattr(RunRecording, step, full_disk)
+    tapped: list[ChainClient] = []
+    real_tap = ChainClient.tap
+
+    def tap(self: ChainClient, sink: object) -> None:
+        tapped.append(self)
+        real_tap(self, sink)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(ChainClient, "tap", tap)
     scenario = load_scenario(SCENARIOS / "paper_n6_case2.toml").with_duration(1.0)
     result = run_lockstep(scenario, tmp_path, default_wiring(6))
     assert result.summary["completed"]
     _, rows = read_log(result.run_dir)
     assert len(rows) == result.summary["ticks"] == 50
-    assert "tick t = 0.500 s could not be recorded" in caplog.text
+    assert "t = 0.500 s could not be recorded" in caplog.text
     _, messages, _ = _read(Path(result.run_dir) / RECORDING_NAME)  # closed, readable, up to the failure
     assert len(messages["/tracking"]) == 25
+    # the start-up's packets (the model check), then each tick's, flushed at the next tick's start or
+    # at the close: ticks 0..0.48 when the tick's start failed, 0..0.5 when its tick did
+    assert len(messages["/dynamixel/packets"]) == {"at": 26, "tick": 27}[step]
+    chain = tapped[0]
+    assert len(tapped) == 2  # tapped for the recording, then taken off when it failed
+    assert chain._startup is None  # nothing kept
+
+
+def test_a_direct_run_records_its_plants_truth(tmp_path: Path) -> None:
+    from snake_hil.ground_truth import read_ground_truth
+    from snake_hil.modes.direct import run_direct
+
+    scenario = load_scenario(SCENARIOS / "paper_n6_case2.toml").with_duration(0.5)
+    result = run_direct(scenario, tmp_path)
+    path = Path(result.run_dir) / RECORDING_NAME
+    _, messages, _ = _read(path)
+    records = [json.loads(data) for _, data in messages["/tracking"]]
+    columns, rows = read_ground_truth(result.run_dir)
+    np.testing.assert_allclose([r["plant"]["load"] for r in records],
+                               rows[:, [columns.index(f"load_{i}") for i in range(2, 7)]], rtol=1e-5, atol=1e-9)
+    first = _decoded(path, "/tf")[0]
+    assert [t.child_frame_id for t in first.transforms[:2]] == ["link1", "head_measured"]
+    assert first.transforms[0].translation.z == pytest.approx(0.025, abs=0.005)

@@ -50,12 +50,14 @@ def _chunk(draw: st.DrawFn, packets: st.SearchStrategy[bytes]) -> bytes:
     return bytes(out)
 
 
-def _texts_and_dicts(protocol: int, direction: str, chunks: list[bytes]) -> tuple[list[dict], list[dict]]:
+def _texts_and_dicts(protocol: int, direction: str, chunks: list[bytes]) -> tuple[list[str], list[str]]:
+    """The recording's texts, and the decoder's records written by json (the same text, key for
+    key: a viewer shows them as they are)."""
     fast, slow = PacketStream(protocol), PacketStream(protocol)
     texts, dicts = [], []
     for chunk in chunks * 2:  # twice: the second time from the memory of texts
-        texts += [json.loads(text) for text in fast.json_objects(direction, chunk)]
-        dicts += [{key: value for key, value in record.items() if key != "t"}
+        texts += fast.json_objects(direction, chunk)
+        dicts += [json.dumps({key: value for key, value in record.items() if key != "t"}, separators=(",", ":"))
                   for record in slow.feed_dicts(0.0, direction, chunk)]
     return texts, dicts
 
@@ -96,4 +98,41 @@ def test_a_bulk_write_that_only_looks_uniform_is_decoded_entry_by_entry() -> Non
                       for servo in (1, 2, 3))
     texts, dicts = _texts_and_dicts(2, "tx", [encode_instruction2(0xFE, Instruction.BULK_WRITE, params)])
     assert texts == dicts
-    assert texts[0]["servos"] == {str(servo): {"address": 64, "value": 1} for servo in (1, 2, 3)}
+    assert json.loads(texts[0])["servos"] == {str(servo): {"address": 64, "value": 1} for servo in (1, 2, 3)}
+
+
+def _entry(servo: int, value: int) -> bytes:
+    return bytes([servo]) + (116).to_bytes(2, "little") + (4).to_bytes(2, "little") + value.to_bytes(4, "little")
+
+
+def test_awkward_packets_are_written_as_the_decoder_reads_them() -> None:
+    stuffed_value = 0xFDFFFF00  # little-endian 00 FF FF FD: the encoder stuffs an FD after it
+    packets = {
+        "tx": [
+            encode_instruction2(0xFE, Instruction.BULK_WRITE, _entry(1, 10) + _entry(1, 20)),  # ID 1 twice
+            encode_instruction2(0xFE, Instruction.BULK_WRITE, _entry(1, stuffed_value) + _entry(2, 5)),
+            encode_instruction2(3, Instruction.WRITE, bytes([116, 0]) + stuffed_value.to_bytes(4, "little")),
+        ],
+        "rx": [
+            encode_status2(4, 0, stuffed_value.to_bytes(4, "little")),
+            encode_status2(4, 0, b""),
+            bytes.fromhex("ff ff fd 00 04 03 00 55") + bytes(2),  # a status without its error byte: BAD
+        ],
+    }
+    assert b"\xff\xff\xfd\xfd" in packets["tx"][1]  # stuffed indeed
+    for direction, chunk in packets.items():
+        for one in chunk:
+            texts, dicts = _texts_and_dicts(2, direction, [one])
+            assert texts == dicts, one.hex(" ")
+        for cut in range(1, len(chunk[0])):  # a packet split across two reads at every byte
+            texts, dicts = _texts_and_dicts(2, direction, [chunk[0][:cut], chunk[0][cut:] + chunk[1]])
+            assert texts == dicts
+    duplicate = json.loads(_texts_and_dicts(2, "tx", [packets["tx"][0]])[0][0])
+    assert duplicate["servos"] == {"1": {"address": 116, "value": 20}}
+    too_long = bytearray(encode_status2(4, 0, bytes(4)))
+    too_long[5:7] = (1025).to_bytes(2, "little")  # LEN over the decoder's limit: garbage, skipped
+    assert _texts_and_dicts(2, "rx", [bytes(too_long)]) == ([], [])
+    p1 = encode_status1(0xFD, 0, bytes([1]))  # Protocol 1.0 has no stuffing: ID 0xFD is an ID
+    texts, dicts = _texts_and_dicts(1, "rx", [b"\xff" + p1, p1])  # three FF first: a header one later
+    assert texts == dicts
+    assert len(texts) == 4

@@ -28,7 +28,7 @@ def read_csv(path: Path) -> list[dict[str, str]]:
 def test_a_sweep_writes_its_table_statistics_and_figures(ray_cluster: Cluster, tmp_path: Path,
                                                         capsys: pytest.CaptureFixture[str]) -> None:
     code = main(["sweep", CASE1, CASE2, "--seeds", "2", "--mode", "lockstep", "--duration", "1",
-                 "--out", str(tmp_path)])
+                 "--out", str(tmp_path), "--no-recording"])
     printed = capsys.readouterr().out
     assert code == 0, printed
     (folder,) = tmp_path.iterdir()
@@ -49,6 +49,8 @@ def test_a_sweep_writes_its_table_statistics_and_figures(ray_cluster: Cluster, t
         assert run_dir.parent.parent == folder / "runs"
         summary = json.loads((run_dir / "summary.json").read_text())
         assert float(row["worst_max_f"]) == pytest.approx(max(summary["max_f"]))
+        assert (run_dir / "log.csv").exists()
+        assert not (run_dir / "run.mcap").exists()  # --no-recording reached the run
         # the seed reached the run: its resolved scenario says so, and it changed the physics run
         assert load_scenario(run_dir / SCENARIO_NAME).run.seed == int(row["seed"])
         assert summary["draw"]["seed"] == int(row["seed"])
