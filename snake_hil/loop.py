@@ -370,7 +370,8 @@ def _open_recording(run_dir: Path, setup: RunSetup, plant: ControlIO) -> RunReco
     """The run's ``run.mcap`` (None, logged, if it cannot be written: the run goes on without it)."""
     try:
         return RunRecording(run_dir / RECORDING_NAME, setup.geom, urdf=getattr(plant, "urdf", None),
-                            reference_xy=setup.reference_curve(), protocol=_protocol_of(plant))
+                            reference_xy=setup.reference_curve(), protocol=_protocol_of(plant),
+                            models=getattr(getattr(plant, "chain", None), "servo_models", None))
     except Exception:
         log.exception("run.mcap cannot be written: the run goes on without its recording")
         return None

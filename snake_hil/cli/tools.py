@@ -352,6 +352,9 @@ def cmd_trace(args: argparse.Namespace) -> int:
         if args.ids and packet["id"] not in args.ids and not broadcast_to_them:
             continue
         fields = {k: v for k, v in packet.items() if k not in ("t", "direction", "protocol", "id", "kind", "bytes")}
+        register = fields.pop("register", None)
+        if register is not None:  # the address by its name
+            fields["address"] = f"{fields['address']} ({register})"
         detail = " ".join(f"{k}={v}" for k, v in fields.items())
         print(f"{packet['t']:10.3f} {packet['direction']} id {packet['id']:>3} {packet['kind']:<13} {detail}  "
               f"[{packet['bytes']}]")

@@ -28,8 +28,10 @@ Written with the ``mcap`` library; the robot, the paths and the log use Foxglove
 ``/log``                    foxglove.Log          every event of ``events.jsonl`` (faults, mode
                                                   switches, safe stops), its level by kind
 ``/dynamixel/packets``      JSON                  every instruction and status packet, decoded
-                                                  (:mod:`snake_hil.recording.packets`), one message
-                                                  per control tick with the tick's packets in order
+                                                  (:mod:`snake_hil.recording.packets`, register names
+                                                  by each servo's model), one message per control
+                                                  tick with the tick's packets in order; the first
+                                                  at t = 0 has the start-up's (the model check)
 ``/robot_description``      JSON                  the URDF once (``data``), for the 3D panel's URDF
                                                   layer; it is also an attachment
 ==========================  ====================  =================================================
@@ -51,7 +53,7 @@ import json
 import math
 import time
 import xml.etree.ElementTree as ET
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from operator import itemgetter
 from pathlib import Path
 from typing import IO, Any, NamedTuple
@@ -62,6 +64,7 @@ from snake_hil.model.geometry import ChainGeometry, ChainPose, FloatArray
 from snake_hil.recording.frames import FrameTransformsEncoder
 from snake_hil.recording.packets import PacketStream
 from snake_hil.runs import json_safe
+from snake_hil.wire.dynamixel.control_table import ModelSpec
 
 __all__ = ["MEASURED_HEAD", "PATH_EVERY", "RECORDING_NAME", "PlantTruth", "RunRecording", "read_packets"]
 
@@ -109,8 +112,8 @@ _PACKET = {
     "properties": {
         "direction": {"type": "string", "enum": ["tx", "rx"]},
         "protocol": {"type": "integer"}, "id": {"type": "integer"}, "kind": {"type": "string"},
-        "bytes": {"type": "string"}, "address": {"type": "integer"}, "length": {"type": "integer"},
-        "error": {"type": "integer"},
+        "bytes": {"type": "string"}, "address": {"type": "integer"}, "register": {"type": "string"},
+        "length": {"type": "integer"}, "error": {"type": "integer"},
     },
 }
 _PACKET_SCHEMA = {
@@ -158,7 +161,9 @@ class RunRecording:
     the MCAP tools can recover up to its last chunk)."""
 
     def __init__(self, path: str | Path, geom: ChainGeometry, urdf: str | None = None,
-                 reference_xy: FloatArray | None = None, protocol: int = 2, start_ns: int | None = None) -> None:
+                 reference_xy: FloatArray | None = None, protocol: int = 2, start_ns: int | None = None,
+                 models: Mapping[int, ModelSpec] | None = None) -> None:
+        """``models``: the chain's servo ID -> model, for the packets' register names."""
         import foxglove.messages as fox
         from mcap.writer import CompressionType, Writer
 
@@ -168,14 +173,14 @@ class RunRecording:
         self._start_ns = time.time_ns() if start_ns is None else start_ns
         self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - held for the run, closed by close()
         try:
-            self._start(fox, Writer, CompressionType, urdf, reference_xy, protocol)
+            self._start(fox, Writer, CompressionType, urdf, reference_xy, protocol, models)
         except BaseException:
             self._file.close()
             self.path.unlink(missing_ok=True)
             raise
 
     def _start(self, fox: Any, writer: Any, compression: Any, urdf: str | None, reference_xy: FloatArray | None,
-               protocol: int) -> None:
+               protocol: int, models: Mapping[int, ModelSpec] | None) -> None:
         geom = self.geom
         self._writer = writer(self._file, compression=compression.ZSTD)
         self._writer.start(profile="", library="snake_hil")
@@ -197,7 +202,7 @@ class RunRecording:
             self._writer.add_attachment(self._start_ns, self._start_ns, f"snake{geom.n}.urdf", "application/xml",
                                         urdf.encode("utf-8"))
             self._write_json("/robot_description", {"data": urdf}, 0.0)
-        self._packets = PacketStream(protocol)
+        self._packets = PacketStream(protocol, models)
         self._joint_list = self._joints()
         moving = [joint for joint in self._joint_list if joint[4] != 0]
         turned = [(parent, child, origin, axis) for parent, child, origin, axis, _ in moving]

@@ -5,9 +5,9 @@ packets) go through the protocol's streaming decoder (:class:`~snake_hil.wire.dy
 and come out as records: time, direction, ID, instruction or status, and the parameters read as
 the instruction lays them out (address, length, the IDs of a sync read, each servo's value of a
 sync write, each servo's address and value of a bulk write; 1-, 2- and 4-byte values as
-little-endian integers). Not decoded: the meaning of a status packet's parameters (which register
-they are depends on the request), register names (they depend on each servo's model), Protocol
-1.0's bulk read.
+little-endian integers), and given each servo's model the names of the registers the addresses
+start. Not decoded: the meaning of a status packet's parameters (which register they are depends
+on the request), Protocol 1.0's bulk read.
 """
 
 from __future__ import annotations
@@ -15,9 +15,11 @@ from __future__ import annotations
 import functools
 import json
 import struct
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from snake_hil.wire.dynamixel.control_table import ModelSpec
 from snake_hil.wire.dynamixel.protocol import (
     HEADER1,
     HEADER2,
@@ -31,7 +33,7 @@ from snake_hil.wire.dynamixel.protocol import (
     decode_frame2,
 )
 
-__all__ = ["PacketRecord", "PacketStream", "describe", "whole_packets"]
+__all__ = ["PacketRecord", "PacketStream", "describe", "register_name", "whole_packets"]
 
 #: decoded packets kept by their bytes (a chain repeats its requests and many of its answers
 #: tick after tick); the memory is emptied when full
@@ -68,9 +70,20 @@ def _value(data: bytes) -> int | str:
     return int.from_bytes(data, "little") if len(data) in (1, 2, 4) else data.hex(" ")
 
 
-def describe(packet: Packet | BadPacket, direction: str = "tx") -> tuple[str, dict[str, Any]]:
+def register_name(models: Mapping[int, ModelSpec] | None, servo_id: int, address: int) -> str | None:
+    """The name of the register that starts at ``address`` on the servo ``servo_id`` (its model
+    from ``models``, ID -> model); None for an unknown servo or an address inside a register."""
+    spec = None if models is None else models.get(servo_id)
+    register = None if spec is None else spec.at(address)
+    return register.name if register is not None and register.address == address else None
+
+
+def describe(packet: Packet | BadPacket, direction: str = "tx",
+             models: Mapping[int, ModelSpec] | None = None) -> tuple[str, dict[str, Any]]:
     """(kind, fields) of a decoded packet. Protocol 1.0 frames a status like an instruction (its
-    error byte where the instruction would be): the direction tells them apart."""
+    error byte where the instruction would be): the direction tells them apart. With ``models``
+    (servo ID -> model) an instruction's address also gets its ``register`` name: the addressed
+    servo's, a sync instruction's by its first servo, a bulk one's per servo."""
     if isinstance(packet, BadPacket):
         return "BAD", {"reason": packet.reason}
     params = packet.params
@@ -88,21 +101,27 @@ def describe(packet: Packet | BadPacket, direction: str = "tx") -> tuple[str, di
         return int.from_bytes(params[at:at + step], "little")
 
     fields: dict[str, Any] = {}
+
+    def named(servo_id: int, address: int) -> dict[str, Any]:
+        register = register_name(models, servo_id, address)
+        return {"address": address} if register is None else {"address": address, "register": register}
+
     if name in ("READ", "WRITE", "REG_WRITE") and len(params) >= step:
-        fields["address"] = number(0)
+        fields.update(named(packet.id, number(0)))
         if name == "READ" and len(params) >= 2 * step:
             fields["length"] = number(step)
         elif name != "READ":
             fields["value"] = _value(params[step:])
     elif name in ("SYNC_READ", "FAST_SYNC_READ") and len(params) >= 2 * step:
-        fields.update(address=number(0), length=number(step), ids=list(params[2 * step:]))
+        ids = list(params[2 * step:])
+        fields.update(named(ids[0] if ids else packet.id, number(0)), length=number(step), ids=ids)
     elif name == "SYNC_WRITE" and len(params) >= 2 * step:
         address, length = number(0), number(step)
         values: dict[str, Any] = {}
         body = params[2 * step:]
         for at in range(0, len(body) - length, length + 1) if length else ():
             values[str(body[at])] = _value(body[at + 1:at + 1 + length])
-        fields.update(address=address, length=length, values=values)
+        fields.update(named(body[0] if body else packet.id, address), length=length, values=values)
     elif name in ("BULK_WRITE", "BULK_READ", "FAST_BULK_READ") and wide:  # per servo: ID, address, length[, data]
         servos: dict[str, Any] = {}
         at, end = 0, len(params)
@@ -111,10 +130,10 @@ def describe(packet: Packet | BadPacket, direction: str = "tx") -> tuple[str, di
             servo_id, address, length = _BULK_ENTRY(params, at)
             at += 5
             if writes:
-                servos[str(servo_id)] = {"address": address, "value": _value(params[at:at + length])}
+                servos[str(servo_id)] = {**named(servo_id, address), "value": _value(params[at:at + length])}
                 at += length
             else:
-                servos[str(servo_id)] = {"address": address, "length": length}
+                servos[str(servo_id)] = {**named(servo_id, address), "length": length}
         fields["servos"] = servos
     elif params:
         fields["params"] = params.hex(" ")
@@ -149,16 +168,19 @@ def whole_packets(protocol: int, data: bytes) -> list[bytes] | None:
 class PacketStream:
     """Bytes of both directions in, packet records out (one decoder per direction)."""
 
-    def __init__(self, protocol: int = 2) -> None:
+    def __init__(self, protocol: int = 2, models: Mapping[int, ModelSpec] | None = None) -> None:
+        """``models``: servo ID -> model, for the register names (:func:`describe`)."""
         self._decoders = {"tx": Decoder(protocol), "rx": Decoder(protocol)}
         self.protocol = protocol
+        self.models = models
+        self._bulk_texts: dict[tuple[int, ...], str] = {}  # the goals' text layout by their IDs and addresses
         self._fragments: dict[str, dict[bytes, str]] = {"tx": {}, "rx": {}}
 
     def _decoded(self, direction: str, data: bytes) -> list[tuple[Packet | BadPacket, str, dict[str, Any]]]:
         decoder = self._decoders.get(direction)
         if decoder is None:
             raise ValueError(f"direction must be 'tx' or 'rx', got {direction!r}")
-        return [(packet, *describe(packet, direction)) for packet in decoder.feed(data)]
+        return [(packet, *describe(packet, direction, self.models)) for packet in decoder.feed(data)]
 
     def feed(self, t: float, direction: str, data: bytes) -> list[PacketRecord]:
         return [PacketRecord(t, direction, packet.protocol, packet.id, kind, packet.raw, fields)
@@ -212,19 +234,34 @@ class PacketStream:
                 count, rest = divmod(len(frame) - 10, 9)  # per servo: ID, address, length 4, a 4-byte value
                 # (each ID once: describe keeps the last value of an ID named twice)
                 if count and not rest:
-                    layout = _uniform_bulk_write(count)
-                    entries = layout[0](frame, 8)
+                    entries = _uniform_bulk_write(count)(frame, 8)
                     if all(length == 4 for length in entries[2::4]) and len(set(entries[0::4])) == count:
                         return (f'{{"direction":"tx","protocol":2,"id":{frame[4]},"kind":"BULK_WRITE",'
-                                f'"bytes":"{frame.hex(" ")}","servos":{{{layout[1] % entries}}}}}')
+                                f'"bytes":"{frame.hex(" ")}","servos":{{{self._bulk_text(entries) % entries}}}}}')
         packet = decode_frame2(frame) if self.protocol == 2 else decode_frame1(frame)
         if isinstance(packet, BadPacket):
             return None
-        return self._text(direction, packet, *describe(packet, direction))
+        return self._text(direction, packet, *describe(packet, direction, self.models))
+
+    def _bulk_text(self, entries: tuple[int, ...]) -> str:
+        """The format of a bulk write's ``servos`` for its IDs and addresses (each entry's length
+        consumed but not written), with the register names (:func:`describe`'s text)."""
+        key = entries[0::4] + entries[1::4]
+        text = self._bulk_texts.get(key)
+        if text is None:
+            parts = []
+            for servo_id, address in zip(entries[0::4], entries[1::4], strict=True):
+                register = register_name(self.models, servo_id, address)
+                shown = "" if register is None else ',"register":' + json.dumps(register)
+                parts.append('"%d":{"address":%d' + shown.replace("%", "%%") + '%.0s,"value":%d}')
+            text = ",".join(parts)
+            if len(self._bulk_texts) < FRAGMENT_CACHE:
+                self._bulk_texts[key] = text
+        return text
 
     @staticmethod
     def _text(direction: str, packet: Packet | BadPacket, kind: str, fields: dict[str, Any]) -> str:
-        if kind == "STATUS":  # written directly (ints and hex strings only)
+        if kind == "STATUS" and "error" in fields:  # written directly (ints and hex strings only)
             params = fields.get("params")
             return (f'{{"direction":"{direction}","protocol":{packet.protocol},"id":{packet.id},"kind":"STATUS",'
                     f'"bytes":"{packet.raw.hex(" ")}","error":{fields["error"]}'
@@ -234,8 +271,6 @@ class PacketStream:
 
 
 @functools.lru_cache(maxsize=64)
-def _uniform_bulk_write(count: int) -> tuple[Any, str]:
-    """(unpack of ``count`` bulk-write entries of 4-byte values, the JSON text of their ``servos``
-    with each entry's length consumed but not written) -- :func:`describe`'s result, at once."""
-    unpack = struct.Struct("<" + "BHHI" * count).unpack_from
-    return unpack, ",".join(['"%d":{"address":%d%.0s,"value":%d}'] * count)
+def _uniform_bulk_write(count: int) -> Any:
+    """The unpack of ``count`` bulk-write entries of 4-byte values (ID, address, length, value each)."""
+    return struct.Struct("<" + "BHHI" * count).unpack_from

@@ -166,6 +166,11 @@ class ChainClient:
     def p2(self) -> bool:
         return self.wiring.protocol == 2
 
+    @property
+    def servo_models(self) -> dict[int, ModelSpec]:
+        """Each wired servo's model by its ID (for the recording's register names)."""
+        return {servo.id: MODELS[servo.model] for servo in self.wiring.servos if servo.model in MODELS}
+
     #: this many exchanges in a row raising from the port: the device is gone (unplugged, plant exited)
     PORT_LOST_AFTER = 3
 

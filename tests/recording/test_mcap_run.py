@@ -215,7 +215,12 @@ def test_a_run_without_a_plant_records_the_measured_state(tmp_path: Path) -> Non
     _check_joints(last.transforms[1:], _urdf_joints(attachments[0].data), phi, psi, tolerance=1e-7)
 
 
-def test_every_packet_is_recorded_byte_for_byte_and_decoded() -> None:
+@pytest.mark.parametrize("transport", ["in-process", "pty"])
+def test_every_packet_is_recorded_byte_for_byte_and_decoded(tmp_path: Path, transport: str) -> None:
+    """What the servos' end of the wire received and sent, against the recording of the chain
+    client's port -- on the in-process port, and on the emulator's pty through the SDK's own
+    serial port handler. The chain keeps its port's bytes from its opening (the model check comes
+    before a run's recording)."""
     bus = EmulatedBus(default_wiring(6))
     crossed = {"tx": bytearray(), "rx": bytearray()}
     receive = bus.chain.receive
@@ -228,13 +233,18 @@ def test_every_packet_is_recorded_byte_for_byte_and_decoded() -> None:
         return replies
 
     bus.chain.receive = device_side  # type: ignore[method-assign]
-    chain = ChainClient(bus.wiring, in_process_url(bus.chain, VirtualClock(), 1_000_000), 6)
-    chain.open()
-    path = Path(__file__).parent / "_packets.mcap"
+    if transport == "pty":
+        bus.start()
+        url = bus.port
+    else:
+        url = in_process_url(bus.chain, VirtualClock(), 1_000_000)
+    chain = ChainClient(bus.wiring, url, 6)
+    path = tmp_path / "packets.mcap"
     recording = RunRecording(path, ChainGeometry(6))
     try:
-        chain.tap(recording.pieces.append)
-        chain.check()  # pings
+        chain.open(keep_startup=True)
+        chain.check()  # pings, kept
+        chain.tap(recording.pieces.append)  # the kept bytes first, then the rest as they cross
         reading = chain.start()  # set-up writes, torque on, a sync read
         assert reading.ok
         chain.write(np.full(5, 0.1), np.zeros(5), 0.02)  # sync write of goals
@@ -243,10 +253,8 @@ def test_every_packet_is_recorded_byte_for_byte_and_decoded() -> None:
     finally:
         chain.close()
         recording.close()
-    try:
-        packets = read_packets(path)
-    finally:
-        path.unlink()
+        bus.stop()
+    packets = read_packets(path)
     for direction in ("tx", "rx"):
         recorded = b"".join(bytes.fromhex(p["bytes"]) for p in packets if p["direction"] == direction)
         assert recorded == bytes(crossed[direction])
@@ -296,6 +304,7 @@ def test_snake_hil_trace_prints_the_packets_of_a_run(lockstep_run, capsys: pytes
     assert len(lines) == 3
     assert all(" id   3 " in line for line in lines)
     assert " WRITE " in lines[0]
+    assert " address=64 (Torque Enable) value=0 " in "\n".join(lines)  # by the register's name
     assert "3 of " in captured.err
     assert main(["trace", str(tmp_path)]) == 2
     assert "no run.mcap" in capsys.readouterr().err

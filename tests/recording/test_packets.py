@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from snake_hil.recording.packets import PacketStream, whole_packets
+from snake_hil.wire.dynamixel.control_table import MODELS
 from snake_hil.wire.dynamixel.protocol import (
     Instruction,
     encode_instruction1,
@@ -18,11 +19,13 @@ from snake_hil.wire.dynamixel.protocol import (
 )
 
 _ids = st.integers(0, 253)
+_addresses = st.sampled_from([64, 65, 104, 116, 117, 132, 700])  # register starts, inside ones, off the table
 
 
 @st.composite
 def _bulk_write(draw: st.DrawFn) -> bytes:
-    servos = draw(st.lists(st.tuples(_ids, st.integers(0, 700), st.sampled_from([1, 2, 4, 4, 4, 3])), max_size=16))
+    servos = draw(st.lists(st.tuples(_ids, _addresses | st.integers(0, 700), st.sampled_from([1, 2, 4, 4, 4, 3])),
+                           max_size=16))
     params = b"".join(bytes([servo]) + address.to_bytes(2, "little") + length.to_bytes(2, "little")
                       + draw(st.binary(min_size=length, max_size=length)) for servo, address, length in servos)
     return encode_instruction2(0xFE, Instruction.BULK_WRITE, params)
@@ -50,10 +53,15 @@ def _chunk(draw: st.DrawFn, packets: st.SearchStrategy[bytes]) -> bytes:
     return bytes(out)
 
 
-def _texts_and_dicts(protocol: int, direction: str, chunks: list[bytes]) -> tuple[list[str], list[str]]:
+#: every ID an MX-64(2.0): the register names of any address a packet may name
+_NAMED = {servo: MODELS[311] for servo in range(254)}
+
+
+def _texts_and_dicts(protocol: int, direction: str, chunks: list[bytes],
+                     models: dict | None = None) -> tuple[list[str], list[str]]:
     """The recording's texts, and the decoder's records written by json (the same text, key for
     key: a viewer shows them as they are)."""
-    fast, slow = PacketStream(protocol), PacketStream(protocol)
+    fast, slow = PacketStream(protocol, models), PacketStream(protocol, models)
     texts, dicts = [], []
     for chunk in chunks * 2:  # twice: the second time from the memory of texts
         texts += fast.json_objects(direction, chunk)
@@ -64,9 +72,9 @@ def _texts_and_dicts(protocol: int, direction: str, chunks: list[bytes]) -> tupl
 
 @settings(max_examples=150, deadline=None)
 @given(st.lists(_chunk(_status2 | _bulk_write() | _instruction2), min_size=1, max_size=4),
-       st.sampled_from(["tx", "rx"]))
-def test_protocol_2_texts_are_the_decoders_records(chunks: list[bytes], direction: str) -> None:
-    texts, dicts = _texts_and_dicts(2, direction, chunks)
+       st.sampled_from(["tx", "rx"]), st.booleans())
+def test_protocol_2_texts_are_the_decoders_records(chunks: list[bytes], direction: str, named: bool) -> None:
+    texts, dicts = _texts_and_dicts(2, direction, chunks, _NAMED if named else None)
     assert texts == dicts
 
 
@@ -136,3 +144,19 @@ def test_awkward_packets_are_written_as_the_decoder_reads_them() -> None:
     texts, dicts = _texts_and_dicts(1, "rx", [b"\xff" + p1, p1])  # three FF first: a header one later
     assert texts == dicts
     assert len(texts) == 4
+
+
+def test_instructions_name_their_registers_by_each_servos_model() -> None:
+    models = {1: MODELS[311], 2: MODELS[311]}
+    stream = PacketStream(2, models)
+    goals = encode_instruction2(0xFE, Instruction.BULK_WRITE, _entry(1, 100) + _entry(2, 200) + _entry(9, 1))
+    read = encode_instruction2(0xFE, Instruction.SYNC_READ, bytes([132, 0, 4, 0, 1, 2]))
+    write = encode_instruction2(2, Instruction.WRITE, bytes([65, 0, 1]))  # LED
+    inside = encode_instruction2(2, Instruction.READ, bytes([117, 0, 2, 0]))  # Goal Position's second byte
+    texts = [json.loads(text) for text in stream.json_objects("tx", goals + read + write + inside)]
+    assert texts[0]["servos"] == {"1": {"address": 116, "register": "Goal Position", "value": 100},
+                                  "2": {"address": 116, "register": "Goal Position", "value": 200},
+                                  "9": {"address": 116, "value": 1}}  # ID 9: no model known
+    assert (texts[1]["address"], texts[1]["register"]) == (132, "Present Position")
+    assert (texts[2]["address"], texts[2]["register"], texts[2]["value"]) == (65, "LED", 1)
+    assert "register" not in texts[3]
