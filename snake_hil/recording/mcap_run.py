@@ -156,9 +156,10 @@ def _floats(values: Any) -> list[float | None]:
 
 
 class RunRecording:
-    """Writes ``run.mcap`` of one run: :meth:`tick`, :meth:`event` and :meth:`packet` as they happen,
-    :meth:`close` at the end (the file is valid only once closed; a killed process leaves a file
-    the MCAP tools can recover up to its last chunk)."""
+    """Writes ``run.mcap`` of one run: :meth:`at` and :meth:`tick` every control tick, :meth:`event`
+    as they happen, the port's bytes appended to :attr:`pieces` by a tap (``pieces.append`` is the
+    sink: no Python call per read), :meth:`close` at the end (the file is valid only once closed; a
+    killed process leaves a file the MCAP tools can recover up to its last chunk)."""
 
     def __init__(self, path: str | Path, geom: ChainGeometry, urdf: str | None = None,
                  reference_xy: FloatArray | None = None, protocol: int = 2, start_ns: int | None = None,
@@ -406,13 +407,6 @@ class RunRecording:
             text = f"{text[:-1]}{', ' if len(text) > 2 else ''}{encoded_fields}}}"
         message = fox.Log(timestamp=self._timestamp(t), level=level, message=f"{kind} {text}", name="snake_hil")
         self._write("/log", message.encode(), t)
-
-    def packet(self, direction: str, data: bytes) -> None:
-        """Bytes as they crossed the Dynamixel port (``tx``/``rx``), kept for the tick's message.
-        A port tap appends ``(direction, data)`` to :attr:`pieces` itself (no call per piece)."""
-        if direction != "tx" and direction != "rx":
-            raise ValueError(f"direction must be 'tx' or 'rx', got {direction!r}")
-        self.pieces.append((direction, data))
 
     def _flush_packets(self) -> None:
         """Decode the bytes since the last flush into packets: one message at the tick's time, if
