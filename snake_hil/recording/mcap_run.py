@@ -75,9 +75,10 @@ PATH_EVERY = 1.0
 PATH_DECIMATION = 5
 #: the tracked points are drawn every this many ticks (the robot itself, on /tf, every tick)
 SCENE_DECIMATION = 5
-_DIRECTION, _PIECE = itemgetter(0), itemgetter(1)
 #: the frame of the measured head pose on /tf when the robot's frames are the plant's truth
 MEASURED_HEAD = "head_measured"
+#: a port piece's direction and bytes
+_DIRECTION, _PIECE = itemgetter(0), itemgetter(1)
 
 
 class PlantTruth(NamedTuple):
@@ -94,6 +95,7 @@ class PlantTruth(NamedTuple):
     slip: FloatArray
     forward: FloatArray
     touching: Sequence[bool]
+
 
 _TRACKING_SCHEMA = {
     "type": "object",
@@ -255,9 +257,8 @@ class RunRecording:
     def _write_proto(self, topic: str, message: Any) -> None:
         self._write(topic, message.encode(), self.t)
 
-    def _write_json(self, topic: str, record: dict[str, Any], t: float, safe: bool = False) -> None:
-        """``safe``: the record holds only JSON's own types and finite numbers already."""
-        self._write(topic, json.dumps(record if safe else json_safe(record), separators=(",", ":")).encode(), t)
+    def _write_json(self, topic: str, record: dict[str, Any], t: float) -> None:
+        self._write(topic, json.dumps(json_safe(record), separators=(",", ":")).encode(), t)
 
     # --- the robot -------------------------------------------------------------------------------
     def _joints(self) -> list[tuple[str, str, tuple[float, float, float], str, int]]:
@@ -374,13 +375,16 @@ class RunRecording:
         shape = (*(len(array) for array in arrays), w_d is None)
         template = self._tracking_formats.get(shape)
         if template is None:
-            template = self._tracking_format(shape, w_d is None)
+            template = self._tracking_format(shape)
         text = template % (float(t), *values[:sum(shape[:5])], int(out.sigma),
                            "null" if grounded is None else "[" + ",".join(str(int(g)) for g in grounded) + "]",
                            *values[sum(shape[:5]):], *touching)
         return text.encode()
 
-    def _tracking_format(self, shape: tuple[int | bool, ...], no_w_d: bool) -> str:
+    def _tracking_format(self, shape: tuple[int | bool, ...]) -> str:
+        """The /tracking format for a shape: the arrays' lengths, then whether w_d is missing."""
+        no_w_d = bool(shape[-1])
+
         def numbers(count: int) -> str:
             return "[" + ",".join(["%.9g"] * count) + "]"
 

@@ -227,9 +227,7 @@ class PacketStream:
             code = frame[7]
             if direction == "rx" and code == Instruction.STATUS and len(frame) >= 11:
                 params = frame[9:-2]
-                return (f'{{"direction":"rx","protocol":2,"id":{frame[4]},"kind":"STATUS",'
-                        f'"bytes":"{frame.hex(" ")}","error":{frame[8]}'
-                        + (f',"params":"{params.hex(" ")}"}}' if params else "}"))
+                return _status_text("rx", 2, frame[4], frame, frame[8], params.hex(" ") if params else None)
             if direction == "tx" and code == Instruction.BULK_WRITE:
                 count, rest = divmod(len(frame) - 10, 9)  # per servo: ID, address, length 4, a 4-byte value
                 # (each ID once: describe keeps the last value of an ID named twice)
@@ -261,13 +259,17 @@ class PacketStream:
 
     @staticmethod
     def _text(direction: str, packet: Packet | BadPacket, kind: str, fields: dict[str, Any]) -> str:
-        if kind == "STATUS" and "error" in fields:  # written directly (ints and hex strings only)
-            params = fields.get("params")
-            return (f'{{"direction":"{direction}","protocol":{packet.protocol},"id":{packet.id},"kind":"STATUS",'
-                    f'"bytes":"{packet.raw.hex(" ")}","error":{fields["error"]}'
-                    + (f',"params":"{params}"}}' if params is not None else "}"))
+        if kind == "STATUS" and "error" in fields:
+            return _status_text(direction, packet.protocol, packet.id, packet.raw, fields["error"],
+                                fields.get("params"))
         return json.dumps({"direction": direction, "protocol": packet.protocol, "id": packet.id, "kind": kind,
                            "bytes": packet.raw.hex(" "), **fields}, separators=(",", ":"))
+
+
+def _status_text(direction: str, protocol: int, servo_id: int, raw: bytes, error: int, params: str | None) -> str:
+    """A status packet's JSON text, written directly (ints and hex strings only): most of a run's packets."""
+    return (f'{{"direction":"{direction}","protocol":{protocol},"id":{servo_id},"kind":"STATUS",'
+            f'"bytes":"{raw.hex(" ")}","error":{error}' + (f',"params":"{params}"}}' if params is not None else "}"))
 
 
 @functools.lru_cache(maxsize=64)
