@@ -8,10 +8,11 @@ For n = 6 and n = 8 (the paper's Case 2 scenarios, same duration and seed), in o
 - ``lockstep``: :func:`snake_hil.modes.lockstep.run_lockstep` on the default wiring (the same plus the
   emulated Dynamixel chain behind the in-process port, the SDK's packet code, and NatNet datagrams
   through the client's decoders);
-- ``recorded``: ``lockstep`` writing ``run.mcap`` (:mod:`snake_hil.recording`), as every run does by
-  default; the others run with ``record=False``. The file's size is printed scaled to a 100 s run.
+- ``recorded``: ``lockstep`` writing ``run.mcap`` (:mod:`snake_hil.recording`, by its recorder process),
+  as every run does by default; the others run with ``record=False``. The file's size is printed
+  scaled to a 100 s run.
 
-The three are interleaved ``--repeats`` times (machine load hits all alike) and the best of each is
+The four are interleaved ``--repeats`` times (machine load hits all alike) and the best of each is
 kept. Real-time factors are simulated time over the process's CPU time from the first control tick
 to the last (through the run's progress callback: set-up and the run folder's end excluded), which
 other processes on the machine disturb far less than wall time; the run loop's own wall-clock
@@ -21,19 +22,23 @@ lockstep/direct >= 0.8, i.e. the packet code costs <= 25 % on top of direct.
 
 Then what the recording costs (target, issue 18: lockstep at most 10 % slower with run.mcap). This
 machine's CPU times move by up to 40 % between identical runs back to back, more than the target,
-so it is measured on ``--pairs`` pairs of short runs (``--pair-duration`` s) without and with the
-recording, alternating which goes first: each run's median tick CPU time (robust to the machine's
-bursts, and to the few ticks that decide a mode), each pair's ratio, and the median and quartiles
-of the pairs' ratios. The median tick is the cheap one, so the ratio is if anything an upper bound
-of the recording's share of a mean tick.
+so it is measured on ``--pairs`` rounds of ``--pair-duration`` s lockstep runs: without the
+recording, with it (written by the recorder process beside the run, the default:
+:mod:`snake_hil.recording.recorder`), and written by the run's own process
+(``snake_hil.loop.RECORD_IN_PROCESS``), in a rotating order. Each run's tick time is the median
+over its 1 s windows of their mean tick (every tick of a window counts; the median drops the
+windows the machine's bursts hit); printed are the median and quartiles of the rounds' ratios, in
+the run's CPU time and its wall-clock time, the recorder's own CPU time a tick (on the other core)
+and its start-up, and the run's and the recorder's CPU time together against lockstep's (what a
+sweep that keeps both cores busy pays).
 
 Then the floor: what the packet path costs with no emulator at all -- the unmodified SDK and the
 controller's client code (ChainClient, the hardware poll, MocapSource and the natnet decoder) on
 replayed bytes: each request answered at once with the bytes the emulated chain sent for it. No
 emulator can make lockstep cheaper than direct plus that, so it bounds the reachable ratio.
 
-Usage: python benchmarks/lockstep.py [--duration 30] [--repeats 3] [--seed 0] [--n 6 8] [--pairs 16]
-       [--pair-duration 3]
+Usage: python benchmarks/lockstep.py [--duration 30] [--repeats 3] [--seed 0] [--n 6 8] [--pairs 12]
+       [--pair-duration 10]
 """
 
 from __future__ import annotations
@@ -47,6 +52,7 @@ from typing import Any
 
 import numpy as np
 
+import snake_hil.loop
 from snake_hil.modes.direct import run_direct
 from snake_hil.modes.lockstep import run_lockstep
 from snake_hil.recording.mcap_run import RECORDING_NAME
@@ -87,15 +93,17 @@ def bare_rtf(scenario: Scenario, setup: RunSetup) -> tuple[float, float]:
 
 
 class TickClock:
-    """Process CPU time at every control tick (the run's progress callback)."""
+    """Process CPU time and wall-clock time at every control tick (the run's progress callback)."""
 
     def __init__(self) -> None:
         self.times: list[float] = []
+        self.walls: list[float] = []
         self.last_t = 0.0
         self.first_t: float | None = None
 
     def __call__(self, t: float, _out: object) -> None:
         self.times.append(time.process_time())
+        self.walls.append(time.perf_counter())
         self.last_t = t
         if self.first_t is None:
             self.first_t = t
@@ -105,29 +113,79 @@ class TickClock:
             raise RuntimeError("the run had fewer than two control ticks")
         return (self.last_t - self.first_t) / (self.times[-1] - self.times[0])
 
-    def median_tick_ms(self) -> float:
-        """The median tick's CPU time [ms]: what a constant cost per tick adds to, robust to the
-        machine's bursts (and to the few ticks that decide a mode, which both variants share)."""
-        return 1e3 * float(np.median(np.diff(self.times)))
+    def window_tick_ms(self, window: int = 50) -> tuple[float, float]:
+        """(CPU, wall-clock) ms a control tick: the median over the run's windows of ``window``
+        ticks of their mean tick. Every tick of a window counts (those that draw the scenes, send
+        the recorder its batch or decide a mode too: their periods divide the window), and the
+        median keeps the windows the machine's bursts did not hit."""
+        if len(self.times) <= window:
+            raise RuntimeError(f"the run had fewer than {window + 1} control ticks")
+
+        def median(times: list[float]) -> float:
+            stamps = np.asarray(times)[::window]
+            return 1e3 * float(np.median(np.diff(stamps))) / window
+
+        return median(self.times), median(self.walls)
 
 
-def run_rtf(mode: str, scenario: Scenario, setup: RunSetup, out: str) -> tuple[float, float, int, float]:
-    """(CPU real-time factor, the run loop's wall-clock real-time factor, run.mcap's bytes, the
-    median tick's CPU ms) of one run."""
+@dataclasses.dataclass
+class RunCost:
+    """One run's figures: real-time factors (CPU, the loop's wall clock), run.mcap's bytes, the
+    mean tick's CPU and wall-clock ms, and the recorder process's CPU ms a tick (its start-up apart)."""
+
+    cpu_rtf: float
+    wall_rtf: float
+    recording_bytes: int = 0
+    tick_cpu_ms: float = 0.0
+    tick_wall_ms: float = 0.0
+    recorder_tick_ms: float = 0.0
+    recorder_startup_s: float = 0.0
+
+
+#: the answers of the recorder processes (:mod:`snake_hil.recording.recorder`) of the runs so far
+RECORDER_REPORTS: list[dict[str, Any]] = []
+
+
+def _keep_recorder_reports() -> None:
+    from snake_hil.recording.recorder import RecorderProcess
+
+    close = RecorderProcess.close
+
+    def keeping(self: RecorderProcess) -> None:
+        try:
+            close(self)
+        finally:
+            RECORDER_REPORTS.append(self.report or {})
+
+    RecorderProcess.close = keeping  # type: ignore[method-assign]
+
+
+def run_rtf(mode: str, scenario: Scenario, setup: RunSetup, out: str) -> RunCost:
+    """One run of a mode (:data:`MODES`, or ``in-process``: recorded by the run's own process)."""
     if mode == "bare":
-        return (*bare_rtf(scenario, setup), 0, 0.0)
+        return RunCost(*bare_rtf(scenario, setup))
     ticks = TickClock()
+    reports = len(RECORDER_REPORTS)
     if mode == "direct":
         result = run_direct(scenario, out, ticks, setup=setup, record=False)
     else:
-        result = run_lockstep(scenario, out, default_wiring(scenario.robot.n), ticks, setup=setup,
-                              record=mode == "recorded")
+        snake_hil.loop.RECORD_IN_PROCESS = mode == "in-process"
+        try:
+            result = run_lockstep(scenario, out, default_wiring(scenario.robot.n), ticks, setup=setup,
+                                  record=mode in ("recorded", "in-process"))
+        finally:
+            snake_hil.loop.RECORD_IN_PROCESS = False
     summary = result.summary
     if not summary["completed"]:
         raise RuntimeError(f"{mode} n = {scenario.robot.n} did not complete: {summary['stop_detail']}")
     recording = Path(result.run_dir) / RECORDING_NAME
     size = recording.stat().st_size if recording.exists() else 0
-    return ticks.rtf(), float(summary["realtime_factor"]), size, ticks.median_tick_ms()
+    cost = RunCost(ticks.rtf(), float(summary["realtime_factor"]), size, *ticks.window_tick_ms())
+    if len(RECORDER_REPORTS) > reports:
+        report = RECORDER_REPORTS[-1]
+        cost.recorder_tick_ms = 1e3 * (report["cpu_s"] - report["startup_cpu_s"]) / report["ticks"]
+        cost.recorder_startup_s = report["startup_cpu_s"]
+    return cost
 
 
 def replaying_port(chain: Any, clock: Any, baud: int) -> tuple[Any, Any]:
@@ -216,13 +274,15 @@ def floor_ms(n: int, scenario: Scenario, ticks: int = 3000) -> float:
 
 
 def main() -> None:
+    _keep_recorder_reports()
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=30.0, help="simulated seconds per run")
     parser.add_argument("--repeats", type=int, default=3, help="interleaved rounds; the best of each is kept")
     parser.add_argument("--seed", type=int, default=0, help="[run] seed of every run")
     parser.add_argument("--n", type=int, nargs="+", default=[6, 8], choices=(6, 8))
-    parser.add_argument("--pairs", type=int, default=16, help="pairs of short runs without and with run.mcap")
-    parser.add_argument("--pair-duration", type=float, default=3.0, help="simulated seconds of each paired run")
+    parser.add_argument("--pairs", type=int, default=12,
+                        help="rounds of short runs without run.mcap, with it, and with it written in-process")
+    parser.add_argument("--pair-duration", type=float, default=10.0, help="simulated seconds of each such run")
     args = parser.parse_args()
     scenarios = {n: scenario_for(n, args.duration, args.seed) for n in args.n}
     setups = {n: prepare(scenarios[n]) for n in args.n}
@@ -234,10 +294,11 @@ def main() -> None:
             for n in args.n:
                 factors = {}
                 for mode in MODES:
-                    cpu, wall, size, _ = run_rtf(mode, scenarios[n], setups[n], out)
+                    cost = run_rtf(mode, scenarios[n], setups[n], out)
+                    cpu, wall = cost.cpu_rtf, cost.wall_rtf
                     factors[mode] = cpu
-                    if size:
-                        recording_bytes[n] = size
+                    if cost.recording_bytes:
+                        recording_bytes[n] = cost.recording_bytes
                     kept = best.get((n, mode), (0.0, 0.0))
                     best[(n, mode)] = (max(kept[0], cpu), max(kept[1], wall))
                     print(f"  round {round_ + 1}: n = {n} {mode:<8} real-time factor {cpu:6.2f} (wall {wall:6.2f})",
@@ -272,24 +333,44 @@ def main() -> None:
 
 
 def recording_cost(n: int, pairs: int, duration: float, seed: int) -> None:
-    """The recording's cost on ``pairs`` pairs of short lockstep runs (see the docstring)."""
+    """The recording's cost on ``pairs`` rounds of short lockstep runs without it, with the
+    recorder process and with the run writing it itself (see the docstring)."""
     scenario = scenario_for(n, duration, seed)
     setup = prepare(scenario)
-    ratios: list[float] = []
-    ticks: dict[str, list[float]] = {"lockstep": [], "recorded": []}
+    variants = ("lockstep", "recorded", "in-process")
+    costs: dict[str, list[RunCost]] = {mode: [] for mode in variants}
+    ratios: dict[str, list[float]] = {"recorded": [], "in-process": [], "recorded wall": []}
     with tempfile.TemporaryDirectory(prefix="bench_recording_") as out:
-        for pair in range(pairs):
-            median: dict[str, float] = {}
-            for mode in ("lockstep", "recorded") if pair % 2 == 0 else ("recorded", "lockstep"):
-                median[mode] = run_rtf(mode, scenario, setup, out)[3]
-                ticks[mode].append(median[mode])
-            ratios.append(median["recorded"] / median["lockstep"])
-    low, middle, high = np.percentile(ratios, [25, 50, 75])
+        for round_ in range(pairs):
+            order = variants[round_ % 3:] + variants[:round_ % 3]
+            cost = {mode: run_rtf(mode, scenario, setup, out) for mode in order}
+            for mode in variants:
+                costs[mode].append(cost[mode])
+            for mode in ("recorded", "in-process"):
+                ratios[mode].append(cost[mode].tick_cpu_ms / cost["lockstep"].tick_cpu_ms)
+            ratios["recorded wall"].append(cost["recorded"].tick_wall_ms / cost["lockstep"].tick_wall_ms)
+    def tick_ms(mode: str) -> float:
+        return float(np.median([c.tick_cpu_ms for c in costs[mode]]))
+
+    def spread(values: list[float]) -> str:
+        low, middle, high = np.percentile(values, [25, 50, 75])
+        return f"{middle:.3f}x (quartiles {low:.3f}-{high:.3f})"
+
+    recorder_ms = float(np.median([c.recorder_tick_ms for c in costs["recorded"]]))
+    startup = float(np.median([c.recorder_startup_s for c in costs["recorded"]]))
+    middle = float(np.median(ratios["recorded"]))
     verdict = "met" if middle <= RECORDING_TARGET else "MISSED"
-    print(f"n = {n}: run.mcap over {pairs} pairs of {duration:g} s runs: median tick "
-          f"{np.median(ticks['lockstep']):.2f} ms without, {np.median(ticks['recorded']):.2f} ms with; "
-          f"recorded/lockstep {middle:.3f}x "
-          f"(quartiles {low:.3f}-{high:.3f}; target <= {RECORDING_TARGET:.2f}: {verdict})", flush=True)
+    print(f"n = {n}: run.mcap over {pairs} rounds of {duration:g} s runs, tick CPU of the run's process "
+          "(median of its 1 s windows): "
+          f"{tick_ms('lockstep'):.2f} ms without, {tick_ms('recorded'):.2f} ms with the recorder process, "
+          f"{tick_ms('in-process'):.2f} ms writing it itself", flush=True)
+    print(f"    recorded/lockstep {spread(ratios['recorded'])} (target <= {RECORDING_TARGET:.2f}: {verdict}); "
+          f"wall clock {spread(ratios['recorded wall'])}; in-process/lockstep {spread(ratios['in-process'])}")
+    print(f"    the recorder process: {recorder_ms:.2f} ms CPU a tick on the other core, and its start-up "
+          f"{startup:.2f} s CPU a run; the run's process plus the recorder against lockstep "
+          f"{(tick_ms('recorded') + recorder_ms) / tick_ms('lockstep'):.3f}x; "
+          f"run.mcap {float(np.median([c.recording_bytes for c in costs['recorded']])) / 1e6 * 100 / duration:.1f} "
+          "MB per 100 s", flush=True)
 
 
 if __name__ == "__main__":

@@ -32,6 +32,7 @@ from snake_hil.control.safety import SafeStopError, SafetySupervisor
 from snake_hil.model.geometry import FloatArray
 from snake_hil.model.modes import ModeSet
 from snake_hil.recording.mcap_run import RECORDING_NAME, PlantTruth, RunRecording
+from snake_hil.recording.recorder import RecorderProcess, RecorderUnavailableError
 from snake_hil.robot.live import LiveFeed, open_feed
 from snake_hil.run_setup import RunSetup
 from snake_hil.runs import RunFolder, RunStats, encode_fields
@@ -111,6 +112,12 @@ REALTIME_SWITCH_INTERVAL = 0.0005
 #: rejected live-path targets logged one by one in events.jsonl (the summary counts them all)
 MAX_LIVE_REJECTION_EVENTS = 100
 
+#: write run.mcap in the run's own process instead of a recorder process beside it
+#: (:mod:`snake_hil.recording.recorder`); ``benchmarks/lockstep.py`` compares the two
+RECORD_IN_PROCESS = False
+#: what writes a run's run.mcap
+Recording = RunRecording | RecorderProcess
+
 #: how a run ended -> what the summary's ``stop_reason`` says
 STOP_REASONS = ("completed", "interrupted", "terminated", "safe_stop", "diverged", "error")
 
@@ -176,7 +183,8 @@ def run_loop(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: st
     on). However the loop ends -- completed, Ctrl-C, SIGTERM, a fault, divergence or an error --
     the plant is closed (the safe stop, shielded from further signals), and the folder ends with
     ``run_end`` and ``summary.json``. Errors do not propagate: the summary says what happened.
-    ``record``: also write ``run.mcap`` (:mod:`snake_hil.recording.mcap_run`).
+    ``record``: also write ``run.mcap`` (:mod:`snake_hil.recording.mcap_run`, by a recorder process:
+    :mod:`snake_hil.recording.recorder`).
     """
     wall_start = time.perf_counter()
     controller = setup.controller()
@@ -325,7 +333,7 @@ def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | 
 class _Events:
     """Where a run's events go: its ``events.jsonl`` and, when there is one, its recording."""
 
-    def __init__(self, folder: RunFolder, recording: RunRecording | None) -> None:
+    def __init__(self, folder: RunFolder, recording: Recording | None) -> None:
         self._folder = folder
         self.recording = recording
 
@@ -339,7 +347,7 @@ class _Events:
                 self.recording = None
 
 
-def _recorded(recording: RunRecording, t: float, step: Callable[..., None], *args: Any) -> bool:
+def _recorded(recording: Recording, t: float, step: Callable[..., None], *args: Any) -> bool:
     """One step of the recording (a tick's start or its tick); False (logged, the recording
     closed) if it failed (a full disk): the run goes on."""
     try:
@@ -352,7 +360,7 @@ def _recorded(recording: RunRecording, t: float, step: Callable[..., None], *arg
         return False
 
 
-def _record_tick(recording: RunRecording, t: float, w: FloatArray, phi: FloatArray, psi: FloatArray,
+def _record_tick(recording: Recording, t: float, w: FloatArray, phi: FloatArray, psi: FloatArray,
                  out: ControlOutput, truth: Callable[[], PlantTruth | None] | None) -> None:
     """The tick into the recording, with the plant's truth when the robot has ``truth()``."""
     recording.tick(t, w, phi, psi, out, None if truth is None else truth())
@@ -366,12 +374,21 @@ def _without_recording(event: _Events, record_packets: Callable[[Any], None] | N
             record_packets(None)
 
 
-def _open_recording(run_dir: Path, setup: RunSetup, plant: ControlIO) -> RunRecording | None:
-    """The run's ``run.mcap`` (None, logged, if it cannot be written: the run goes on without it)."""
+def _open_recording(run_dir: Path, setup: RunSetup, plant: ControlIO) -> Recording | None:
+    """The run's ``run.mcap``, written by a recorder process beside the run (in the run's own
+    process if :data:`RECORD_IN_PROCESS`, or if the recorder cannot start); None, logged, if it
+    cannot be written: the run goes on without it."""
+    path = run_dir / RECORDING_NAME
+    options: dict[str, Any] = {"urdf": getattr(plant, "urdf", None), "reference_xy": setup.reference_curve(),
+                               "protocol": _protocol_of(plant),
+                               "models": getattr(getattr(plant, "chain", None), "servo_models", None)}
     try:
-        return RunRecording(run_dir / RECORDING_NAME, setup.geom, urdf=getattr(plant, "urdf", None),
-                            reference_xy=setup.reference_curve(), protocol=_protocol_of(plant),
-                            models=getattr(getattr(plant, "chain", None), "servo_models", None))
+        if not RECORD_IN_PROCESS:
+            try:
+                return RecorderProcess(path, setup.geom, **options)
+            except RecorderUnavailableError as err:
+                log.warning("run.mcap: %s; the run writes it itself", err)
+        return RunRecording(path, setup.geom, **options)
     except Exception:
         log.exception("run.mcap cannot be written: the run goes on without its recording")
         return None

@@ -41,8 +41,10 @@ ticks are as far apart as their control period, however fast it ran); the packet
 its time (:meth:`RunRecording.at`). What it costs (``benchmarks/lockstep.py``) decided how it is
 written: a tick's packets go in one message, each distinct packet is decoded once, the per-tick
 numbers are formatted by one format string, and ``/tf`` is laid out once and filled in
-(:mod:`snake_hil.recording.frames`). Not recorded here: the CAN frames (in ``bus.asc``/``bus.blf``);
-the plant's truth of a real-time HIL run (its plant is another process: ``plant.csv``).
+(:mod:`snake_hil.recording.frames`). A run hands its ticks to a recorder process that runs this
+class (:mod:`snake_hil.recording.recorder`), unless it cannot start. Not recorded here: the CAN
+frames (in ``bus.asc``/``bus.blf``); the plant's truth of a real-time HIL run (its plant is another
+process: ``plant.csv``).
 """
 
 from __future__ import annotations

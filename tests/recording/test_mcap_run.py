@@ -18,6 +18,7 @@ from snake_hil.model.geometry import ChainGeometry
 from snake_hil.modes.lockstep import run_lockstep
 from snake_hil.recording.mcap_run import RECORDING_NAME, RunRecording, read_packets
 from snake_hil.recording.packets import PacketStream
+from snake_hil.recording.recorder import RecorderProcess
 from snake_hil.robot.dynamixel import ChainClient
 from snake_hil.runs import read_events, read_log
 from snake_hil.scenario import load_scenario
@@ -343,19 +344,26 @@ def test_the_foxglove_layout_shows_what_a_recording_has(lockstep_run) -> None:
     assert len(first["f"]) == 6
 
 
+@pytest.mark.parametrize("recorder", ["process", "in-process"])
 @pytest.mark.parametrize("step", ["at", "tick"])
 def test_a_recording_that_fails_costs_the_run_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                                                      caplog: pytest.LogCaptureFixture, step: str) -> None:
-    """A full disk under run.mcap, at a tick's start (its packets) or in its tick: the recording
-    stops, the run and its log go on to the end, and the port is no longer tapped."""
-    real = getattr(RunRecording, step)
+                                                      caplog: pytest.LogCaptureFixture, step: str,
+                                                      recorder: str) -> None:
+    """A full disk under run.mcap, at a tick's start (its packets) or in its tick, with the recorder
+    process or the run writing the file itself: the recording stops, the run and its log go on to
+    the end, and the port is no longer tapped."""
+    import snake_hil.loop
 
-    def full_disk(self: RunRecording, t: float, *args: object) -> None:
+    kind = RunRecording if recorder == "in-process" else RecorderProcess
+    monkeypatch.setattr(snake_hil.loop, "RECORD_IN_PROCESS", recorder == "in-process")
+    real = getattr(kind, step)
+
+    def full_disk(self: Any, t: float, *args: object) -> None:
         if t >= 0.5:
             raise OSError(28, "No space left on device")
         real(self, t, *args)
 
-    monkeypatch.setattr(RunRecording, step, full_disk)
+    monkeypatch.setattr(kind, step, full_disk)
     tapped: list[ChainClient] = []
     real_tap = ChainClient.tap
 

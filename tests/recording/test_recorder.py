@@ -1,0 +1,220 @@
+"""The recorder process: the file it writes is the one the run would have written itself, message
+for message; a recorder that fails says why; a run killed outright, or stopped by a Ctrl-C at the
+terminal, still leaves a complete file; a run whose recorder cannot start records by itself."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pytest
+
+from snake_hil.model.geometry import ChainGeometry
+from snake_hil.recording import recorder as recorder_module
+from snake_hil.recording.mcap_run import RECORDING_NAME, PlantTruth, RunRecording
+from snake_hil.recording.recorder import SEND_EVERY, RecorderProcess, RecordingError
+from snake_hil.wire.dynamixel.control_table import MODELS
+from snake_hil.wire.dynamixel.protocol import encode_instruction2, encode_status2
+
+ROOT = Path(__file__).resolve().parents[2]
+URDF = (ROOT / "urdf" / "snake6.urdf").read_text()
+
+
+def _messages(path: Path) -> tuple[list[tuple[str, int, int, int, bytes]], list[tuple[str, bytes]], dict[str, str]]:
+    """(every message as (topic, log time, publish time, sequence, data) in the file's order, the
+    attachments, topic -> schema name)."""
+    from mcap.reader import make_reader
+
+    with path.open("rb") as handle:
+        reader = make_reader(handle)
+        messages = [(channel.topic, m.log_time, m.publish_time, m.sequence, m.data)
+                    for _, channel, m in reader.iter_messages(log_time_order=False)]
+        attachments = [(a.name, a.data) for a in reader.iter_attachments()]
+        summary = reader.get_summary()
+        assert summary is not None
+        schemas = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    return messages, attachments, schemas
+
+
+def _drive(recording: Any, ticks: int, rng: np.random.Generator) -> None:
+    """A run's calls, as the loop makes them: a tick's start, the port's pieces, the tick; events
+    now and then; a tick with a value that is not finite, one without w_d, one without truth."""
+    n = recording.geom.n
+    models = MODELS[311]
+    assert models.model_number == 311
+    for tick in range(ticks):
+        t = 0.02 * tick
+        recording.at(t)
+        for servo in (1, 2, 3):
+            recording.pieces.append(("tx", encode_instruction2(servo, 0x02, bytes([132, 0, 4, 0]))))
+            reply = encode_status2(servo, 0, int(rng.integers(0, 4096)).to_bytes(4, "little"))
+            recording.pieces += [("rx", reply[:4]), ("rx", reply[4:])]  # read in pieces, as the SDK does
+        w = rng.normal(size=3)
+        phi, psi = rng.normal(size=n - 1), rng.normal(size=n - 1)
+        f = np.abs(rng.normal(size=n))
+        if tick == 7:
+            f[2] = np.nan
+        out = SimpleNamespace(f=f, sigma=int(tick % 4), grounded=tuple(range(2, n + 1, 2)),
+                              w_d=None if tick == 11 else rng.normal(size=3), d=float(rng.normal()), k=0.5)
+        truth = None if tick == 13 else PlantTruth(
+            rng.normal(size=3), rng.normal(size=4), rng.normal(size=n - 1), rng.normal(size=n - 1),
+            np.abs(rng.normal(size=n - 1)), np.abs(rng.normal(size=n - 1)), rng.normal(size=n - 1),
+            [bool(v) for v in rng.integers(0, 2, size=n - 1)])
+        recording.tick(t, w, phi, psi, out, truth)
+        if tick % 9 == 4:
+            recording.event(t, "mode_switch", {"from": 1, "to": 2, "values": np.arange(3.0), "bad": np.inf},
+                            '"extra":1')
+    recording.at(0.02 * ticks)  # a tick's start without its tick (the run stopped in its measurement)
+    recording.pieces.append(("tx", encode_instruction2(0xFE, 0x01)))
+
+
+def _fds() -> int:
+    return len(os.listdir("/proc/self/fd"))
+
+
+def test_the_recorder_writes_the_file_the_run_would_have_written(tmp_path: Path) -> None:
+    """Both ways of writing run.mcap fed the same calls: the same messages, byte for byte, in the
+    same order, the same attachment; the recorder exits and no file descriptor stays open."""
+    geom = ChainGeometry(6)
+    options = {"urdf": URDF, "reference_xy": np.column_stack([np.linspace(0, 1, 50), np.zeros(50)]),
+               "protocol": 2, "start_ns": 1_700_000_000_123_456_789, "models": {i: MODELS[311] for i in range(1, 11)}}
+    ticks = 5 * SEND_EVERY + 3  # batches and a remainder
+    fds = _fds()
+    itself = RunRecording(tmp_path / "itself.mcap", geom, **options)
+    _drive(itself, ticks, np.random.default_rng(7))
+    itself.close()
+    process = RecorderProcess(tmp_path / "process.mcap", geom, **options)
+    _drive(process, ticks, np.random.default_rng(7))
+    process.close()
+    assert process._process.returncode == 0
+    assert process.report is not None
+    assert process.report["ok"]
+    assert _fds() == fds
+    expected, attachments, schemas = _messages(tmp_path / "itself.mcap")
+    got, got_attachments, got_schemas = _messages(tmp_path / "process.mcap")
+    assert [m[0] for m in got] == [m[0] for m in expected]
+    assert got == expected
+    assert got_attachments == attachments == [("snake6.urdf", URDF.encode())]
+    assert got_schemas == schemas
+    topics = [m[0] for m in got]
+    assert topics.count("/tracking") == ticks
+    assert topics.count("/dynamixel/packets") == ticks + 1  # each tick's, and the last start's at the close
+    assert topics.count("/log") == len([t for t in range(ticks) if t % 9 == 4])
+
+
+def test_a_recorder_that_fails_says_why_and_the_run_hears_it(tmp_path: Path) -> None:
+    """A full disk under the recorder (/dev/full): the run's next write to it raises RecordingError
+    with the recorder's reason; the close after it does not raise again."""
+    recording = RecorderProcess("/dev/full", ChainGeometry(6), urdf=URDF)
+    rng = np.random.default_rng(1)
+
+    def drive_until_it_fails() -> None:
+        for _ in range(200):  # the recorder's start-up takes a while: its failure comes with a later write
+            _drive(recording, SEND_EVERY, rng)
+            time.sleep(0.05)
+
+    with pytest.raises(RecordingError, match="No space left on device"):
+        drive_until_it_fails()
+    recording.close()
+    assert recording._process.returncode == 1
+
+
+def test_the_recorder_of_a_folder_that_cannot_hold_it_fails_in_the_run(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError, match="no-such-folder"):
+        RecorderProcess(tmp_path / "no-such-folder" / RECORDING_NAME, ChainGeometry(6))
+
+
+_CHILD = textwrap.dedent("""
+    import os, signal, sys, time
+    from types import SimpleNamespace
+    import numpy as np
+    from snake_hil.model.geometry import ChainGeometry
+    from snake_hil.recording.recorder import RecorderProcess
+
+    recording = RecorderProcess(sys.argv[1], ChainGeometry(6))
+    out = SimpleNamespace(f=np.zeros(6), sigma=1, grounded=(2, 4, 6), w_d=np.zeros(3), d=0.1, k=0.2)
+    stop = []
+    signal.signal(signal.SIGINT, lambda *_: stop.append(1))  # as the loop's: the tick in progress ends
+    ticks = 0
+    while not stop:
+        recording.at(0.02 * ticks)
+        recording.tick(0.02 * ticks, np.zeros(3), np.zeros(5), np.zeros(5), out)
+        ticks += 1
+        if ticks == int(sys.argv[3]):
+            print(recording._process.pid, flush=True)
+            if sys.argv[2] == "kill":
+                os.kill(os.getpid(), signal.SIGKILL)
+        time.sleep(0.002)
+    recording.close()
+    print(ticks, flush=True)
+""")
+
+
+def _gone(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().rsplit(")", 1)[1].split()[0] == "Z"  # a zombie nobody reaps: it has exited
+    except FileNotFoundError:
+        return True
+
+
+def test_a_run_killed_outright_leaves_a_complete_file(tmp_path: Path) -> None:
+    """The run's process is killed (SIGKILL) after 25 ticks: the recorder sees its pipe end and
+    finishes the file, with the ticks it was sent (two batches; the five not yet sent are lost)."""
+    path = tmp_path / RECORDING_NAME
+    child = subprocess.run([sys.executable, "-c", _CHILD, str(path), "kill", "25"], capture_output=True, text=True,
+                           timeout=60, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert child.returncode == -signal.SIGKILL
+    recorder_pid = int(child.stdout.split()[0])
+    deadline = time.monotonic() + 30
+    while not _gone(recorder_pid):
+        assert time.monotonic() < deadline, "the recorder did not finish after its run was killed"
+        time.sleep(0.05)
+    messages, _, _ = _messages(path)  # a complete MCAP file: summary and index
+    assert [m[0] for m in messages].count("/tracking") == 2 * SEND_EVERY
+
+
+def test_a_ctrl_c_at_the_terminal_reaches_the_run_and_not_its_recorder(tmp_path: Path) -> None:
+    """SIGINT to the run's whole process group, as a terminal sends it: the run closes its
+    recording, and the recorder (in a session of its own) writes every tick to the end."""
+    path = tmp_path / RECORDING_NAME
+    run = subprocess.Popen([sys.executable, "-c", _CHILD, str(path), "interrupt", "30"], stdout=subprocess.PIPE,
+                           text=True, start_new_session=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    try:
+        assert run.stdout is not None
+        recorder_pid = int(run.stdout.readline())
+        assert os.getsid(recorder_pid) != os.getsid(run.pid)
+        os.killpg(run.pid, signal.SIGINT)
+        answer, _ = run.communicate(timeout=60)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+    assert run.returncode == 0
+    ticks = int(answer.split()[-1])
+    messages, _, _ = _messages(path)
+    assert [m[0] for m in messages].count("/tracking") == ticks >= 30
+
+
+def test_a_run_whose_recorder_cannot_start_records_by_itself(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                              caplog: pytest.LogCaptureFixture) -> None:
+    from snake_hil.modes.lockstep import run_lockstep
+    from snake_hil.scenario import load_scenario
+    from snake_hil.wire.wiring import default_wiring
+    from tests.paths import SCENARIOS
+
+    monkeypatch.setattr(recorder_module, "RECORDER_COMMAND", (str(tmp_path / "no-such-python"),))
+    scenario = load_scenario(SCENARIOS / "paper_n6_case2.toml").with_duration(0.4)
+    result = run_lockstep(scenario, tmp_path, default_wiring(6))
+    assert result.summary["completed"]
+    assert "the recorder process could not start" in caplog.text
+    messages, _, _ = _messages(Path(result.run_dir) / RECORDING_NAME)
+    assert [m[0] for m in messages].count("/tracking") == 20
