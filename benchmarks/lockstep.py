@@ -25,8 +25,8 @@ machine's CPU times move by up to 40 % between identical runs back to back, more
 so it is measured on ``--pairs`` rounds of ``--pair-duration`` s lockstep runs: without the
 recording, with it (written by the recorder process beside the run, the default:
 :mod:`snake_hil.recording.recorder`), and written by the run's own process
-(``snake_hil.loop.RECORD_IN_PROCESS``), in a rotating order. Each run's tick time is the median
-over its 1 s windows of their mean tick (every tick of a window counts; the median drops the
+(``snake_hil.loop.recording_in_process``, as a sweep's runs do), in a rotating order. Each run's tick time is the median
+over its windows of 50 ticks (1 s at 50 Hz) of their mean tick (every tick of a window counts; the median drops the
 windows the machine's bursts hit); printed are the median and quartiles of the rounds' ratios, in
 the run's CPU time and its wall-clock time, the recorder's own CPU time a tick (on the other core)
 and its start-up, and the run's and the recorder's CPU time together against lockstep's (what a
@@ -52,7 +52,7 @@ from typing import Any
 
 import numpy as np
 
-import snake_hil.loop
+from snake_hil.loop import recording_in_process
 from snake_hil.modes.direct import run_direct
 from snake_hil.modes.lockstep import run_lockstep
 from snake_hil.recording.mcap_run import RECORDING_NAME
@@ -169,19 +169,16 @@ def run_rtf(mode: str, scenario: Scenario, setup: RunSetup, out: str) -> RunCost
     if mode == "direct":
         result = run_direct(scenario, out, ticks, setup=setup, record=False)
     else:
-        snake_hil.loop.RECORD_IN_PROCESS = mode == "in-process"
-        try:
+        with recording_in_process(mode == "in-process"):
             result = run_lockstep(scenario, out, default_wiring(scenario.robot.n), ticks, setup=setup,
                                   record=mode in ("recorded", "in-process"))
-        finally:
-            snake_hil.loop.RECORD_IN_PROCESS = False
     summary = result.summary
     if not summary["completed"]:
         raise RuntimeError(f"{mode} n = {scenario.robot.n} did not complete: {summary['stop_detail']}")
     recording = Path(result.run_dir) / RECORDING_NAME
     size = recording.stat().st_size if recording.exists() else 0
     cost = RunCost(ticks.rtf(), float(summary["realtime_factor"]), size, *ticks.window_tick_ms())
-    if len(RECORDER_REPORTS) > reports:
+    if len(RECORDER_REPORTS) > reports and RECORDER_REPORTS[-1].get("ok"):
         report = RECORDER_REPORTS[-1]
         cost.recorder_tick_ms = 1e3 * (report["cpu_s"] - report["startup_cpu_s"]) / report["ticks"]
         cost.recorder_startup_s = report["startup_cpu_s"]
@@ -366,9 +363,15 @@ def recording_cost(n: int, pairs: int, duration: float, seed: int) -> None:
           f"{tick_ms('in-process'):.2f} ms writing it itself", flush=True)
     print(f"    recorded/lockstep {spread(ratios['recorded'])} (target <= {RECORDING_TARGET:.2f}: {verdict}); "
           f"wall clock {spread(ratios['recorded wall'])}; in-process/lockstep {spread(ratios['in-process'])}")
+    dt = scenario.run.control_period
+
+    def in_all(seconds: float) -> float:  # the run's and the recorder's CPU a tick, its start-up spread over the run
+        return (tick_ms("recorded") + recorder_ms + 1e3 * startup * dt / seconds) / tick_ms("lockstep")
+
     print(f"    the recorder process: {recorder_ms:.2f} ms CPU a tick on the other core, and its start-up "
-          f"{startup:.2f} s CPU a run; the run's process plus the recorder against lockstep "
-          f"{(tick_ms('recorded') + recorder_ms) / tick_ms('lockstep'):.3f}x; "
+          f"{startup:.2f} s CPU a run; the run's process and the recorder together against lockstep "
+          f"{in_all(duration):.3f}x for these {duration:g} s runs, {in_all(100.0):.3f}x for a 100 s run "
+          f"(in-process: {float(np.median(ratios['in-process'])):.3f}x); "
           f"run.mcap {float(np.median([c.recording_bytes for c in costs['recorded']])) / 1e6 * 100 / duration:.1f} "
           "MB per 100 s", flush=True)
 

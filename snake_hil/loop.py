@@ -113,7 +113,7 @@ REALTIME_SWITCH_INTERVAL = 0.0005
 MAX_LIVE_REJECTION_EVENTS = 100
 
 #: write run.mcap in the run's own process instead of a recorder process beside it
-#: (:mod:`snake_hil.recording.recorder`); ``benchmarks/lockstep.py`` compares the two
+#: (:mod:`snake_hil.recording.recorder`): see :func:`recording_in_process`
 RECORD_IN_PROCESS = False
 #: what writes a run's run.mcap
 Recording = RunRecording | RecorderProcess
@@ -372,6 +372,20 @@ def _without_recording(event: _Events, record_packets: Callable[[Any], None] | N
     if record_packets is not None:
         with contextlib.suppress(Exception):
             record_packets(None)
+
+
+@contextlib.contextmanager
+def recording_in_process(in_process: bool = True) -> Iterator[None]:
+    """The runs started inside write their run.mcap in their own process (``in_process``) or by a
+    recorder process beside them. A sweep's runs record in their own process: its workers keep
+    every core busy, where a recorder's work would only add to theirs (it costs a run less in all,
+    and more in the run's own process: ``benchmarks/lockstep.py``)."""
+    global RECORD_IN_PROCESS
+    kept, RECORD_IN_PROCESS = RECORD_IN_PROCESS, in_process
+    try:
+        yield
+    finally:
+        RECORD_IN_PROCESS = kept
 
 
 def _open_recording(run_dir: Path, setup: RunSetup, plant: ControlIO) -> Recording | None:

@@ -176,12 +176,14 @@ class RunRecording:
         self.geom = geom
         self._fox = fox
         self._start_ns = time.time_ns() if start_ns is None else start_ns
+        created = not self.path.exists()
         self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - held for the run, closed by close()
         try:
             self._start(fox, Writer, CompressionType, urdf, reference_xy, protocol, models)
         except BaseException:
             self._file.close()
-            self.path.unlink(missing_ok=True)
+            if created and self.path.is_file():  # never a device or a file that was there before
+                self.path.unlink(missing_ok=True)
             raise
 
     def _start(self, fox: Any, writer: Any, compression: Any, urdf: str | None, reference_xy: FloatArray | None,

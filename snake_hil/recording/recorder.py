@@ -6,20 +6,26 @@ another core.
 :class:`RecorderProcess` has :class:`RunRecording`'s interface (``at``, ``tick``, ``event``,
 ``pieces``, ``close``) and the file it writes is the same, message for message. The recorder:
 
-- is ``python -m snake_hil.recording.recorder``, started per run in a session of its own (a Ctrl-C
-  at the terminal reaches the run, which closes the recording, and not the recorder), with no
-  file descriptor of the run's but its pipes;
-- reads pickled messages from its stdin; the first is the recording's set-up; a message never
-  goes over the pipe in part (:meth:`RecorderProcess._send` finishes one that a signal interrupts);
-- finishes the file when the run closes it and also when its stdin ends without a close (the
-  run's process was killed): the file is then a complete MCAP file up to the last tick sent;
-- answers one JSON line on its stdout at the end: ``{"ok": true, "cpu_s": ..., "startup_cpu_s":
-  ..., "ticks": ...}`` (its CPU time in all and up to the file's start, the ticks it wrote) or
+- is ``python -P -m snake_hil.recording.recorder``, started per run in a session of its own (a
+  Ctrl-C at the terminal reaches the run, which closes the recording, and not the recorder); it
+  ignores SIGINT, SIGTERM and SIGHUP (a whole process group or cgroup stopped) and ends when the
+  run closes the recording or its pipe ends; it holds no file descriptor of the run's but its
+  pipes and stderr;
+- reads pickled batches of messages from its stdin; the first is the recording's set-up, and it
+  answers ``{"ready": true}`` on its stdout once the file is started (the run waits for that: a
+  recorder that cannot start is known before the run, which then writes the file itself);
+- a batch never goes over the pipe in part or twice: SIGINT and SIGTERM that arrive while it is
+  written are raised again after it, with the run's own handlers;
+- finishes the file when the run closes it, and also when its stdin ends without a close (the
+  run's process was killed): the file is then a complete MCAP file up to the last batch sent;
+- answers a last JSON line at the end: ``{"ok": true, "cpu_s": ..., "startup_cpu_s": ...,
+  "ticks": ...}`` (its CPU time in all and up to the file's start, the ticks it wrote) or
   ``{"ok": false, "error": "..."}``. A recorder that failed (a full disk) exits, and the run's next
   write to it raises :class:`RecordingError` with its reason.
 
 What it does not do: the pipe holds :data:`PIPE_BYTES`; a recorder slower than the run (one core
-for both) makes the run wait for it rather than lose ticks.
+for both) makes the run wait for it rather than lose ticks, for at most :data:`STALL_TIMEOUT`
+at a time (then the recorder is taken for hung, killed, and the run goes on without it).
 """
 
 from __future__ import annotations
@@ -30,11 +36,14 @@ import json
 import logging
 import os
 import pickle
+import select
+import signal
 import site
 import subprocess
 import sys
+import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -50,11 +59,17 @@ __all__ = ["PIPE_BYTES", "RecorderProcess", "RecorderUnavailableError", "Recordi
 log = logging.getLogger(__name__)
 
 #: the recorder's command (its module)
-RECORDER_COMMAND = (sys.executable, "-m", "snake_hil.recording.recorder")
+RECORDER_COMMAND = (sys.executable, "-P", "-m", "snake_hil.recording.recorder")  # -P: not the cwd first
 #: the pipe's capacity asked for [bytes]: ~1000 ticks, the recorder's start-up (~0.4 s) with room
 PIPE_BYTES = 1 << 20
 #: how long a close waits for the recorder to write what it was sent and finish the file [s]
-CLOSE_TIMEOUT = 60.0
+CLOSE_TIMEOUT = 20.0
+#: how long the run waits for a recorder to start its file [s]
+READY_TIMEOUT = 30.0
+#: a recorder that takes no bytes for this long is taken for hung [s]
+STALL_TIMEOUT = 10.0
+#: signals held back while a batch goes over the pipe (their handlers run right after it)
+_HELD_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 #: the ticks' messages go over the pipe this many at a time (fewer writes, and fewer wake-ups of
 #: the recorder); a run killed outright loses at most these
 SEND_EVERY = 10
@@ -91,31 +106,62 @@ class RecorderProcess:
                  models: Mapping[int, ModelSpec] | None = None) -> None:
         self.path = Path(path)
         self.geom = geom
+        created = not self.path.exists()
         open(self.path, "wb").close()  # only to fail in the run's process, naming the file
-        try:
-            self._process = subprocess.Popen(RECORDER_COMMAND, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                             env=_recorder_environment(), start_new_session=True)
-        except OSError as err:
-            raise RecorderUnavailableError(f"the recorder process could not start: {err}") from err
-        assert self._process.stdin is not None
-        self._fd = self._process.stdin.fileno()
-        with contextlib.suppress(OSError):  # the default 64 KiB still works, with less slack
-            fcntl.fcntl(self._fd, _F_SETPIPE_SZ, PIPE_BYTES)
         #: the port's pieces of bytes since the last tick's start (a tap's sink is ``pieces.append``)
         self.pieces: list[tuple[str, bytes]] = []
         self._at: tuple[float, list[tuple[str, bytes]]] | None = None
         #: the messages not yet written to the pipe (a write every SEND_EVERY ticks)
         self._outbox: list[tuple[Any, ...]] = []
         self._closed = False
+        self._answer = b""  # what the recorder has said on its stdout so far
+        self._stopped = False
         self.report: dict[str, Any] | None = None
         try:
-            self._send([(str(self.path), geom, urdf, reference_xy, protocol,
-                         time.time_ns() if start_ns is None else start_ns,
-                         None if models is None else {i: spec.model_number for i, spec in models.items()})])
-        except BaseException:
+            self._process = subprocess.Popen(RECORDER_COMMAND, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                             env=_recorder_environment(), start_new_session=True)
+        except OSError as err:
+            raise RecorderUnavailableError(f"the recorder process could not start: {err}") from err
+        try:
+            assert self._process.stdin is not None
+            self._fd = self._process.stdin.fileno()
+            os.set_blocking(self._fd, False)  # writes wait in select, with a deadline
+            with contextlib.suppress(OSError):  # the default 64 KiB still works, with less slack
+                fcntl.fcntl(self._fd, _F_SETPIPE_SZ, PIPE_BYTES)
+            self._outbox = [(str(self.path), geom, urdf, reference_xy, protocol,
+                             time.time_ns() if start_ns is None else start_ns,
+                             None if models is None else {i: spec.model_number for i, spec in models.items()})]
+            self._flush()
+            self._wait_ready()
+        except BaseException as err:
+            self._closed = True
             self._stop()
-            self.path.unlink(missing_ok=True)
+            if created and self.path.is_file():  # never a device or a file that was there before
+                self.path.unlink(missing_ok=True)
+            if isinstance(err, RecordingError):
+                raise RecorderUnavailableError(str(err)) from None
             raise
+
+    def _wait_ready(self) -> None:
+        """The recorder's first line: ready, or why not (RecordingError)."""
+        assert self._process.stdout is not None
+        fd = self._process.stdout.fileno()
+        deadline = time.monotonic() + READY_TIMEOUT
+        while b"\n" not in self._answer:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([fd], [], [], left)[0]:
+                raise RecordingError(f"{self.path}: the recorder did not start within {READY_TIMEOUT:g} s")
+            chunk = os.read(fd, 65536)
+            if not chunk:
+                break
+            self._answer += chunk
+        line, _, self._answer = self._answer.partition(b"\n")
+        try:
+            first = json.loads(line)
+        except ValueError:
+            first = {}
+        if not first.get("ready"):
+            raise RecordingError(f"{self.path}: {first.get('error', 'the recorder exited before its file started')}")
 
     # --- the run's side ---------------------------------------------------------------------------
     def at(self, t: float) -> None:
@@ -146,16 +192,20 @@ class RecorderProcess:
                        truth.slip, truth.forward]
             touching = np.asarray(truth.touching, dtype=np.bool_).tobytes()
         outbox = self._outbox
-        outbox.append((_TICK, at, t, tuple(map(len, arrays)), np.concatenate(arrays).tobytes(), int(out.sigma),
-                       None if grounded is None else tuple(map(int, grounded)), w_d is not None, touching))
+        outbox.append((_TICK, at, t, tuple(map(len, arrays)), np.concatenate(arrays, dtype=np.float64).tobytes(),
+                       int(out.sigma), None if grounded is None else tuple(map(int, grounded)), w_d is not None,
+                       touching))
         if len(outbox) >= SEND_EVERY:
-            self._outbox = []
-            self._send(outbox)
+            self._flush()
 
     def event(self, t: float, kind: str, data: dict[str, Any], encoded_fields: str | None = None) -> None:
         """An event of the run (see :meth:`RunRecording.event`)."""
-        if not self._closed:
-            self._outbox.append((_EVENT, t, kind, json_safe(data), encoded_fields))
+        if self._closed:
+            return
+        if self._at is not None:  # the tick's start came first: so do its packets, as in the file the run writes
+            self._outbox.append((_AT, *self._at))
+            self._at = None
+        self._outbox.append((_EVENT, t, kind, json_safe(data), encoded_fields))
 
     def close(self) -> None:
         """The last packets; then the recorder finishes the file and exits. RecordingError if it
@@ -166,37 +216,55 @@ class RecorderProcess:
         try:
             if self._at is not None:
                 self._outbox.append((_AT, *self._at))
-            self._send([*self._outbox, (_CLOSE, self.pieces.copy())])
+            self._outbox.append((_CLOSE, self.pieces.copy()))
+            self._flush()
         except RecordingError:
             pass  # the recorder is gone: its reason below
         finally:
             self.pieces.clear()
             self._at = None
             self._outbox = []
-        self._stop()
+            self._stop()
         report = self.report or {}
         if not report.get("ok"):
             raise RecordingError(f"{self.path}: {report.get('error', 'the recorder gave no answer')}")
 
     # --- the pipe ---------------------------------------------------------------------------------
-    def _send(self, messages: list[tuple[Any, ...]]) -> None:
-        """Messages in one pickle, whole: a signal's exception in the middle waits for its last byte."""
-        data = memoryview(pickle.dumps(messages, protocol=pickle.HIGHEST_PROTOCOL))
-        try:
+    def _flush(self) -> None:
+        """The outbox in one pickle over the pipe, whole and once: SIGINT and SIGTERM wait until it
+        is written and the outbox emptied (a signal's exception right after a write would lose the
+        count of bytes written). RecordingError if the recorder exited or is hung."""
+        with _signals_held():
+            data = memoryview(pickle.dumps(self._outbox, protocol=pickle.HIGHEST_PROTOCOL))
+            deadline = time.monotonic() + STALL_TIMEOUT
             while data:
-                data = data[os.write(self._fd, data):]
-        except BrokenPipeError:
-            self._closed = True
-            self._stop()
-            raise RecordingError(f"{self.path}: {(self.report or {}).get('error', 'the recorder exited')}") from None
-        except BaseException:
-            with contextlib.suppress(OSError):
-                while data:
+                try:
                     data = data[os.write(self._fd, data):]
-            raise
+                except BlockingIOError:
+                    pass
+                except BrokenPipeError:
+                    self._fail(None)
+                if data:
+                    left = deadline - time.monotonic()
+                    if left <= 0 or not select.select([], [self._fd], [], left)[1]:
+                        self._fail(f"the recorder took nothing for {STALL_TIMEOUT:g} s: taken for hung, killed")
+            self._outbox = []
+
+    def _fail(self, reason: str | None) -> None:
+        """The recorder is gone (or hung: ``reason``, and it is killed): RecordingError with why."""
+        self._closed = True
+        if reason is not None:
+            self._process.kill()
+        self._stop()
+        why = reason or (self.report or {}).get("error", "the recorder exited")
+        raise RecordingError(f"{self.path}: {why}")
 
     def _stop(self) -> None:
-        """Close the pipe, and wait for the recorder's answer (killed if it does not come)."""
+        """Close the pipe, and wait for the recorder's last answer (killed if it does not come).
+        Once: a second call does nothing."""
+        if self._stopped:
+            return
+        self._stopped = True
         process = self._process
         try:
             try:  # it closes the pipe (a broken one too)
@@ -209,15 +277,40 @@ class RecorderProcess:
         except BaseException:
             process.kill()
             process.wait()
+            for pipe in (process.stdin, process.stdout):
+                with contextlib.suppress(OSError, ValueError):
+                    if pipe is not None:
+                        pipe.close()
             raise
-        lines = answer.decode("utf-8", "replace").strip().splitlines()
+        lines = (self._answer + (answer or b"")).decode("utf-8", "replace").strip().splitlines()
         try:
             self.report = json.loads(lines[-1]) if lines else None
         except ValueError:
             self.report = None
-        if self.report is None:
+        if self.report is None or "ready" in self.report:
             self.report = {"ok": False, "error": f"the recorder exited with code {process.returncode} "
                                                  "and no answer"}
+
+
+@contextlib.contextmanager
+def _signals_held() -> Iterator[None]:
+    """SIGINT and SIGTERM arriving inside are raised again once it is left, with the handlers the
+    run had (a KeyboardInterrupt comes after the batch, not in the middle of it). Python runs
+    signal handlers in the main thread only: elsewhere there is nothing to hold."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    arrived: list[int] = []
+    handlers = {sig: signal.getsignal(sig) for sig in _HELD_SIGNALS}
+    for sig in _HELD_SIGNALS:
+        signal.signal(sig, lambda number, _frame: arrived.append(number))
+    try:
+        yield
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+        for number in dict.fromkeys(arrived):
+            signal.raise_signal(number)
 
 
 def _recorder_environment() -> dict[str, str]:
@@ -255,15 +348,20 @@ def _at(recording: RunRecording, t: float, pieces: list[tuple[str, bytes]]) -> N
 
 
 def main() -> int:
-    """The recorder: messages from stdin into ``run.mcap``, one JSON line on stdout at the end."""
+    """The recorder: batches of messages from stdin into ``run.mcap``; JSON lines on stdout (ready,
+    then the last answer). Anything else it would print goes to stderr."""
+    for held in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):  # the run decides when it ends
+        signal.signal(held, signal.SIG_IGN)
     stream = sys.stdin.buffer
+    answers = os.dup(sys.stdout.fileno())
+    os.dup2(sys.stderr.fileno(), sys.stdout.fileno())
 
     def answer(**fields: Any) -> None:
-        sys.stdout.write(json.dumps(fields) + "\n")
-        sys.stdout.flush()
+        with contextlib.suppress(OSError):  # a run killed outright hears nothing
+            os.write(answers, (json.dumps(fields) + "\n").encode())
 
     try:
-        (path, geom, urdf, reference_xy, protocol, start_ns, model_numbers), = pickle.load(stream)
+        ((path, geom, urdf, reference_xy, protocol, start_ns, model_numbers),) = pickle.load(stream)
         models = None if model_numbers is None else {
             servo: MODELS[number] for servo, number in model_numbers.items() if number in MODELS}
         recording = RunRecording(path, geom, urdf=urdf, reference_xy=reference_xy, protocol=protocol,
@@ -272,6 +370,7 @@ def main() -> int:
     except Exception as err:
         answer(ok=False, error=f"the recording could not start: {type(err).__name__}: {err}")
         return 1
+    answer(ready=True)
     ticks = 0
     try:
         closing = False
@@ -300,8 +399,7 @@ def main() -> int:
             recording.close()
         answer(ok=False, error=f"{type(err).__name__}: {err}")
         return 1
-    cpu = time.process_time()
-    answer(ok=True, cpu_s=round(cpu, 6), startup_cpu_s=round(started, 6), ticks=ticks)
+    answer(ok=True, cpu_s=round(time.process_time(), 6), startup_cpu_s=round(started, 6), ticks=ticks)
     return 0
 
 

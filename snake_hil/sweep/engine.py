@@ -38,7 +38,7 @@ import ray
 import ray.exceptions
 
 from snake_hil import modes
-from snake_hil.loop import RunFolderError, RunResult, Terminated, signals_deferred
+from snake_hil.loop import RunFolderError, RunResult, Terminated, recording_in_process, signals_deferred
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.scenario import Scenario, scenario_from_dict
 from snake_hil.sweep import SweepError
@@ -96,8 +96,9 @@ def execute(task: RunTask) -> Outcome:
         scenario = scenario_from_dict(spec.variant.run_data(spec.seed), spec.variant.source)
         setup = prepare(scenario)
         run = task.runner or modes.get(task.mode).run
-        result = run(scenario, setup, modes.RunOptions(Path(task.out), default_wiring(scenario.robot.n),
-                                                       record=task.record))
+        with recording_in_process():  # the sweep's workers keep the cores busy: no recorder beside them
+            result = run(scenario, setup, modes.RunOptions(Path(task.out), default_wiring(scenario.robot.n),
+                                                           record=task.record))
     except Exception as err:
         log.exception("sweep run %d (%s, seed %d) failed", spec.index, spec.variant.label, spec.seed)
         return failed(describe_error(err), time.perf_counter() - start, host)

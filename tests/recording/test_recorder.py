@@ -1,6 +1,7 @@
 """The recorder process: the file it writes is the one the run would have written itself, message
-for message; a recorder that fails says why; a run killed outright, or stopped by a Ctrl-C at the
-terminal, still leaves a complete file; a run whose recorder cannot start records by itself."""
+for message; a recorder that fails, at its start or in the run, says why; a hung one is let go; a
+run killed outright, or stopped by a Ctrl-C at the terminal while its recorder lags, still leaves a
+complete file; a run whose recorder cannot start records by itself."""
 
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ import pytest
 from snake_hil.model.geometry import ChainGeometry
 from snake_hil.recording import recorder as recorder_module
 from snake_hil.recording.mcap_run import RECORDING_NAME, PlantTruth, RunRecording
-from snake_hil.recording.recorder import SEND_EVERY, RecorderProcess, RecordingError
+from snake_hil.recording.recorder import SEND_EVERY, RecorderProcess, RecorderUnavailableError, RecordingError
 from snake_hil.wire.dynamixel.control_table import MODELS
 from snake_hil.wire.dynamixel.protocol import encode_instruction2, encode_status2
 
@@ -45,8 +46,10 @@ def _messages(path: Path) -> tuple[list[tuple[str, int, int, int, bytes]], list[
 
 
 def _drive(recording: Any, ticks: int, rng: np.random.Generator) -> None:
-    """A run's calls, as the loop makes them: a tick's start, the port's pieces, the tick; events
-    now and then; a tick with a value that is not finite, one without w_d, one without truth."""
+    """A run's calls, as the loop makes them: a tick's start, the port's pieces, events (a mode
+    switch between a tick's start and its tick, as the loop logs it, a fault after it), the tick;
+    a tick with a value that is not finite, one without w_d, one without truth, one without
+    grounded links; events after the last tick's start."""
     n = recording.geom.n
     models = MODELS[311]
     assert models.model_number == 311
@@ -62,7 +65,9 @@ def _drive(recording: Any, ticks: int, rng: np.random.Generator) -> None:
         f = np.abs(rng.normal(size=n))
         if tick == 7:
             f[2] = np.nan
-        out = SimpleNamespace(f=f, sigma=int(tick % 4), grounded=tuple(range(2, n + 1, 2)),
+        if tick % 4 == 1:
+            recording.event(t, "mode_switch", {"from": 1, "to": 2}, '"encoded":[1,2]')
+        out = SimpleNamespace(f=f, sigma=int(tick % 4), grounded=None if tick == 17 else tuple(range(2, n + 1, 2)),
                               w_d=None if tick == 11 else rng.normal(size=3), d=float(rng.normal()), k=0.5)
         truth = None if tick == 13 else PlantTruth(
             rng.normal(size=3), rng.normal(size=4), rng.normal(size=n - 1), rng.normal(size=n - 1),
@@ -70,10 +75,11 @@ def _drive(recording: Any, ticks: int, rng: np.random.Generator) -> None:
             [bool(v) for v in rng.integers(0, 2, size=n - 1)])
         recording.tick(t, w, phi, psi, out, truth)
         if tick % 9 == 4:
-            recording.event(t, "mode_switch", {"from": 1, "to": 2, "values": np.arange(3.0), "bad": np.inf},
-                            '"extra":1')
+            recording.event(t, "fault_detected", {"values": np.arange(3.0), "bad": np.inf}, '"extra":1')
     recording.at(0.02 * ticks)  # a tick's start without its tick (the run stopped in its measurement)
     recording.pieces.append(("tx", encode_instruction2(0xFE, 0x01)))
+    recording.event(0.02 * ticks, "run_stopped", {"reason": "interrupted"})
+    recording.event(0.02 * ticks, "run_end", {"rows": ticks})
 
 
 def _fds() -> int:
@@ -107,24 +113,74 @@ def test_the_recorder_writes_the_file_the_run_would_have_written(tmp_path: Path)
     topics = [m[0] for m in got]
     assert topics.count("/tracking") == ticks
     assert topics.count("/dynamixel/packets") == ticks + 1  # each tick's, and the last start's at the close
-    assert topics.count("/log") == len([t for t in range(ticks) if t % 9 == 4])
+    assert topics.count("/log") == len([t for t in range(ticks) if t % 9 == 4]) + len(range(1, ticks, 4)) + 2
 
 
-def test_a_recorder_that_fails_says_why_and_the_run_hears_it(tmp_path: Path) -> None:
-    """A full disk under the recorder (/dev/full): the run's next write to it raises RecordingError
-    with the recorder's reason; the close after it does not raise again."""
-    recording = RecorderProcess("/dev/full", ChainGeometry(6), urdf=URDF)
-    rng = np.random.default_rng(1)
+def test_a_recorder_that_cannot_start_its_file_says_why_before_the_run() -> None:
+    """A full disk under the recorder (/dev/full): the constructor waits for the recorder's file
+    to start, and raises with its reason (the run then writes the file itself, or goes without)."""
+    assert Path("/dev/full").is_char_device()
+    with pytest.raises(RecorderUnavailableError, match="No space left on device"):
+        RecorderProcess("/dev/full", ChainGeometry(6), urdf=URDF)  # the URDF's attachment fills a buffer
+    assert Path("/dev/full").is_char_device()  # a failed start removes only a file it made
+
+
+_FAILING_AT = 0.3
+#: a recorder whose disk fills at t = 0.3 s of the run
+_FAILING_RECORDER = (sys.executable, "-P", "-c", textwrap.dedent(f"""
+    import sys
+    from snake_hil.recording import mcap_run, recorder
+    write_tick = mcap_run.RunRecording.tick
+    def tick(self, t, *args):
+        if t >= {_FAILING_AT}:
+            raise OSError(28, "No space left on device")
+        write_tick(self, t, *args)
+    mcap_run.RunRecording.tick = tick
+    sys.exit(recorder.main())
+"""))
+
+
+def test_a_recorder_that_fails_in_the_run_says_why_and_its_file_stays_readable(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture) -> None:
+    """The recorder's disk fills in the middle of a lockstep run: the run hears why at its next
+    write, goes on to its end without the recording, and the file has every tick up to the failure."""
+    from snake_hil.modes.lockstep import run_lockstep
+    from snake_hil.runs import read_log
+    from snake_hil.scenario import load_scenario
+    from snake_hil.wire.wiring import default_wiring
+    from tests.paths import SCENARIOS
+
+    monkeypatch.setattr(recorder_module, "RECORDER_COMMAND", _FAILING_RECORDER)
+    scenario = load_scenario(SCENARIOS / "paper_n6_case2.toml").with_duration(1.0)
+    result = run_lockstep(scenario, tmp_path, default_wiring(6))
+    assert result.summary["completed"]
+    _, rows = read_log(result.run_dir)
+    assert len(rows) == 50
+    assert "could not be recorded; the run goes on without it" in caplog.text
+    assert "No space left on device" in caplog.text
+    messages, _, _ = _messages(Path(result.run_dir) / RECORDING_NAME)
+    assert [m[0] for m in messages].count("/tracking") == round(_FAILING_AT / 0.02)
+
+
+def test_a_recorder_that_takes_nothing_is_let_go(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """A recorder that stops reading (SIGSTOP): once its pipe is full, the run waits for it
+    :data:`STALL_TIMEOUT`, then kills it and hears RecordingError; the close after it does not raise."""
+    monkeypatch.setattr(recorder_module, "STALL_TIMEOUT", 0.5)
+    recording = RecorderProcess(tmp_path / RECORDING_NAME, ChainGeometry(6))
+    os.kill(recording._process.pid, signal.SIGSTOP)
+    rng = np.random.default_rng(2)
+    start = time.monotonic()
 
     def drive_until_it_fails() -> None:
-        for _ in range(200):  # the recorder's start-up takes a while: its failure comes with a later write
+        for _ in range(1000):
+            recording.pieces.append(("rx", bytes(4000)))  # ~40 kB a batch: the pipe is full after 25 or so
             _drive(recording, SEND_EVERY, rng)
-            time.sleep(0.05)
 
-    with pytest.raises(RecordingError, match="No space left on device"):
+    with pytest.raises(RecordingError, match=r"took nothing for 0\.5 s"):
         drive_until_it_fails()
+    assert time.monotonic() - start < 30
+    assert recording._process.returncode == -signal.SIGKILL
     recording.close()
-    assert recording._process.returncode == 1
 
 
 def test_the_recorder_of_a_folder_that_cannot_hold_it_fails_in_the_run(tmp_path: Path) -> None:
@@ -141,20 +197,21 @@ _CHILD = textwrap.dedent("""
 
     recording = RecorderProcess(sys.argv[1], ChainGeometry(6))
     out = SimpleNamespace(f=np.zeros(6), sigma=1, grounded=(2, 4, 6), w_d=np.zeros(3), d=0.1, k=0.2)
-    stop = []
-    signal.signal(signal.SIGINT, lambda *_: stop.append(1))  # as the loop's: the tick in progress ends
     ticks = 0
-    while not stop:
-        recording.at(0.02 * ticks)
-        recording.tick(0.02 * ticks, np.zeros(3), np.zeros(5), np.zeros(5), out)
-        ticks += 1
-        if ticks == int(sys.argv[3]):
-            print(recording._process.pid, flush=True)
-            if sys.argv[2] == "kill":
-                os.kill(os.getpid(), signal.SIGKILL)
-        time.sleep(0.002)
-    recording.close()
-    print(ticks, flush=True)
+    try:
+        while True:
+            recording.at(0.02 * ticks)
+            recording.pieces.append(("rx", bytes(int(sys.argv[4]))))
+            recording.tick(0.02 * ticks, np.zeros(3), np.zeros(5), np.zeros(5), out)
+            ticks += 1
+            if ticks == int(sys.argv[3]):
+                print(recording._process.pid, flush=True)
+                if sys.argv[2] == "kill":
+                    os.kill(os.getpid(), signal.SIGKILL)
+            time.sleep(0.002)
+    except KeyboardInterrupt:  # as in the loop: anywhere in a tick
+        recording.close()
+        print(ticks, flush=True)
 """)
 
 
@@ -170,8 +227,8 @@ def test_a_run_killed_outright_leaves_a_complete_file(tmp_path: Path) -> None:
     """The run's process is killed (SIGKILL) after 25 ticks: the recorder sees its pipe end and
     finishes the file, with the ticks it was sent (two batches; the five not yet sent are lost)."""
     path = tmp_path / RECORDING_NAME
-    child = subprocess.run([sys.executable, "-c", _CHILD, str(path), "kill", "25"], capture_output=True, text=True,
-                           timeout=60, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    child = subprocess.run([sys.executable, "-c", _CHILD, str(path), "kill", "25", "10"], capture_output=True,
+                           text=True, timeout=60, env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert child.returncode == -signal.SIGKILL
     recorder_pid = int(child.stdout.split()[0])
     deadline = time.monotonic() + 30
@@ -183,16 +240,23 @@ def test_a_run_killed_outright_leaves_a_complete_file(tmp_path: Path) -> None:
 
 
 def test_a_ctrl_c_at_the_terminal_reaches_the_run_and_not_its_recorder(tmp_path: Path) -> None:
-    """SIGINT to the run's whole process group, as a terminal sends it: the run closes its
-    recording, and the recorder (in a session of its own) writes every tick to the end."""
+    """SIGINT to the run's whole process group, as a terminal sends it, while the run waits for its
+    lagging recorder (stopped, its pipe full): the batch in the pipe is finished first, then the
+    run's KeyboardInterrupt closes the recording, and the recorder (in a session of its own) writes
+    every tick to the end -- nothing of a batch lost or doubled."""
     path = tmp_path / RECORDING_NAME
-    run = subprocess.Popen([sys.executable, "-c", _CHILD, str(path), "interrupt", "30"], stdout=subprocess.PIPE,
-                           text=True, start_new_session=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    run = subprocess.Popen([sys.executable, "-c", _CHILD, str(path), "interrupt", "5", "20000"],
+                           stdout=subprocess.PIPE, text=True, start_new_session=True,
+                           env={**os.environ, "PYTHONPATH": str(ROOT)})
     try:
         assert run.stdout is not None
         recorder_pid = int(run.stdout.readline())
         assert os.getsid(recorder_pid) != os.getsid(run.pid)
+        os.kill(recorder_pid, signal.SIGSTOP)  # it lags: ~200 kB a batch, the pipe fills
+        time.sleep(1.0)
         os.killpg(run.pid, signal.SIGINT)
+        time.sleep(0.3)
+        os.kill(recorder_pid, signal.SIGCONT)
         answer, _ = run.communicate(timeout=60)
     finally:
         if run.poll() is None:
@@ -201,20 +265,27 @@ def test_a_ctrl_c_at_the_terminal_reaches_the_run_and_not_its_recorder(tmp_path:
     assert run.returncode == 0
     ticks = int(answer.split()[-1])
     messages, _, _ = _messages(path)
-    assert [m[0] for m in messages].count("/tracking") == ticks >= 30
+    recorded = [m[0] for m in messages].count("/tracking")
+    assert ticks >= 5
+    assert recorded in (ticks, ticks + 1)  # the interrupt may come after a tick's message, before it counts
 
 
+@pytest.mark.parametrize("why", ["no python", "the recorder fails"])
 def test_a_run_whose_recorder_cannot_start_records_by_itself(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                                                              caplog: pytest.LogCaptureFixture) -> None:
+                                                              caplog: pytest.LogCaptureFixture, why: str) -> None:
     from snake_hil.modes.lockstep import run_lockstep
     from snake_hil.scenario import load_scenario
     from snake_hil.wire.wiring import default_wiring
     from tests.paths import SCENARIOS
 
-    monkeypatch.setattr(recorder_module, "RECORDER_COMMAND", (str(tmp_path / "no-such-python"),))
+    command = ((str(tmp_path / "no-such-python"),) if why == "no python"
+               else (sys.executable, "-c", "import sys; print('no mcap here', file=sys.stderr); sys.exit(3)"))
+    monkeypatch.setattr(recorder_module, "RECORDER_COMMAND", command)
     scenario = load_scenario(SCENARIOS / "paper_n6_case2.toml").with_duration(0.4)
     result = run_lockstep(scenario, tmp_path, default_wiring(6))
     assert result.summary["completed"]
-    assert "the recorder process could not start" in caplog.text
+    assert {"no python": "the recorder process could not start",
+            "the recorder fails": "the recorder exited before its file started"}[why] in caplog.text
+    assert "the run writes it itself" in caplog.text
     messages, _, _ = _messages(Path(result.run_dir) / RECORDING_NAME)
     assert [m[0] for m in messages].count("/tracking") == 20
