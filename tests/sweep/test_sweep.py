@@ -121,3 +121,22 @@ def test_ctrl_c_cancels_the_rest_and_still_writes_the_table(ray_cluster: Cluster
     assert document["sweep"]["stopped"] == "interrupted"
     assert (document["sweep"]["completed"], document["sweep"]["cancelled"]) == (1, 4)
     assert (result.folder / "worst_max_f.png").read_bytes()[:8] == PNG
+
+
+def test_a_sweeps_runs_write_their_recording_in_their_own_process(tmp_path: Path) -> None:
+    """A sweep's workers keep every core busy: its runs record without a recorder process beside
+    them (snake_hil.loop.recording_in_process), and the setting is the run's only."""
+    import snake_hil.loop
+    from snake_hil.sweep.engine import RunTask, execute
+
+    seen: list[bool] = []
+
+    def probe(*_args: Any) -> Any:
+        seen.append(snake_hil.loop.RECORD_IN_PROCESS)
+        raise RuntimeError("probed")
+
+    (spec,) = plan_sweep([CASE2], 1, "kinematic", 1.0).runs
+    outcome = execute(RunTask(spec, "kinematic", str(tmp_path), probe))
+    assert outcome.error == "RuntimeError: probed"
+    assert seen == [True]
+    assert snake_hil.loop.RECORD_IN_PROCESS is False
