@@ -177,7 +177,8 @@ class RecorderProcess:
 
     def tick(self, t: float, w: FloatArray, phi: FloatArray, psi: FloatArray, out: Any,
              truth: PlantTruth | None = None) -> None:
-        """One control tick, with the packets since the last one, in one write to the recorder."""
+        """One control tick, with the packets since the last one: packed into the outbox, which goes
+        to the recorder every :data:`SEND_EVERY` ticks."""
         if self._closed:
             return
         at, self._at = self._at, None
