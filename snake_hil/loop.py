@@ -15,9 +15,7 @@ import contextlib
 import dataclasses
 import logging
 import math
-import signal
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -35,7 +33,7 @@ from snake_hil.recording.mcap_run import RECORDING_NAME, PlantTruth, RunRecordin
 from snake_hil.recording.recorder import RecorderProcess, RecorderUnavailableError
 from snake_hil.robot.live import LiveFeed, open_feed
 from snake_hil.run_setup import RunSetup
-from snake_hil.runs import RunFolder, RunStats, encode_fields
+from snake_hil.runs import RunFolder, RunStats, encode_fields, signals_deferred
 from snake_hil.scenario import Scenario, scenario_to_toml
 
 log = logging.getLogger(__name__)
@@ -152,27 +150,6 @@ class ControlIO(Protocol):
     def close(self) -> None:
         """Stop the plant (on the wire: the safe stop). Must not raise."""
         ...
-
-
-@contextlib.contextmanager
-def signals_deferred() -> Iterator[list[int]]:
-    """While the robot is being stopped, SIGINT and SIGTERM are recorded instead of raising.
-
-    A second Ctrl-C (or the SIGINT a terminal sends the whole process group) must not abort a
-    safe stop half-way. Outside the main thread this does nothing.
-    """
-    received: list[int] = []
-    if threading.current_thread() is not threading.main_thread():
-        yield received
-        return
-    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-    for sig in previous:
-        signal.signal(sig, lambda number, _frame: received.append(number))
-    try:
-        yield received
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
 
 
 def run_loop(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | Path,

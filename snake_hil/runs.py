@@ -7,14 +7,20 @@ ends, however it ends (completed, Ctrl-C, error), from statistics accumulated ti
 
 Both JSON files are strict JSON whatever the run produced: a diverged run's NaN and infinite
 values are written as ``null`` (:func:`json_safe`), never as the non-standard ``NaN``/``Infinity``.
+What must not be cut in the middle (a run folder's end, a safe stop, a recording's batch) is
+written under :func:`signals_deferred`.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import datetime as dt
 import json
 import math
+import signal
+import threading
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -255,3 +261,33 @@ def read_events(run_dir: str | Path) -> list[dict[str, Any]]:
         except json.JSONDecodeError:
             continue  # a line cut by a kill
     return events
+
+
+#: the signals held back while a run folder's end, a safe stop or a recording's batch is written
+HELD_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextlib.contextmanager
+def signals_deferred(raise_after: bool = False) -> Iterator[list[int]]:
+    """SIGINT and SIGTERM arriving inside are recorded (the list yielded) instead of raising; with
+    ``raise_after`` they are raised again once it is left, to the handlers there were before.
+
+    A second Ctrl-C (or the SIGINT a terminal sends the whole process group) must not abort a
+    safe stop half-way. Python runs signal handlers in the main thread only: outside it this does
+    nothing.
+    """
+    received: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield received
+        return
+    previous = {sig: signal.getsignal(sig) for sig in HELD_SIGNALS}
+    for sig in previous:
+        signal.signal(sig, lambda number, _frame: received.append(number))
+    try:
+        yield received
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        if raise_after:
+            for number in dict.fromkeys(received):
+                signal.raise_signal(number)

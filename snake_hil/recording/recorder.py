@@ -41,9 +41,8 @@ import signal
 import site
 import subprocess
 import sys
-import threading
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -51,7 +50,7 @@ import numpy as np
 
 from snake_hil.model.geometry import ChainGeometry, FloatArray
 from snake_hil.recording.mcap_run import PlantTruth, RunRecording
-from snake_hil.runs import json_safe
+from snake_hil.runs import json_safe, signals_deferred
 from snake_hil.wire.dynamixel.control_table import MODELS, ModelSpec
 
 __all__ = ["PIPE_BYTES", "RecorderProcess", "RecorderUnavailableError", "RecordingError", "main"]
@@ -68,8 +67,6 @@ CLOSE_TIMEOUT = 20.0
 READY_TIMEOUT = 30.0
 #: a recorder that takes no bytes for this long is taken for hung [s]
 STALL_TIMEOUT = 10.0
-#: signals held back while a batch goes over the pipe (their handlers run right after it)
-_HELD_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 #: the ticks' messages go over the pipe this many at a time (fewer writes, and fewer wake-ups of
 #: the recorder); a run killed outright loses at most these
 SEND_EVERY = 10
@@ -170,8 +167,7 @@ class RecorderProcess:
         if self._closed:
             pieces.clear()  # a port still tapped after the close: nothing grows
             return
-        if self._at is not None:  # a tick's start without its tick (its measurement failed)
-            self._outbox.append((_AT, *self._at))
+        self._queue_tick_start()  # one without its tick (its measurement failed)
         self._at = (t, pieces.copy())
         pieces.clear()  # the same list: a tap holds its append
 
@@ -203,10 +199,14 @@ class RecorderProcess:
         """An event of the run (see :meth:`RunRecording.event`)."""
         if self._closed:
             return
-        if self._at is not None:  # the tick's start came first: so do its packets, as in the file the run writes
+        self._queue_tick_start()  # it came first: so do its packets, as in the file the run writes
+        self._outbox.append((_EVENT, t, kind, json_safe(data), encoded_fields))
+
+    def _queue_tick_start(self) -> None:
+        """A tick's start still waiting for its tick goes into the outbox on its own."""
+        if self._at is not None:
             self._outbox.append((_AT, *self._at))
             self._at = None
-        self._outbox.append((_EVENT, t, kind, json_safe(data), encoded_fields))
 
     def close(self) -> None:
         """The last packets; then the recorder finishes the file and exits. RecordingError if it
@@ -215,8 +215,7 @@ class RecorderProcess:
             return
         self._closed = True
         try:
-            if self._at is not None:
-                self._outbox.append((_AT, *self._at))
+            self._queue_tick_start()
             self._outbox.append((_CLOSE, self.pieces.copy()))
             self._flush()
         except RecordingError:
@@ -235,7 +234,7 @@ class RecorderProcess:
         """The outbox in one pickle over the pipe, whole and once: SIGINT and SIGTERM wait until it
         is written and the outbox emptied (a signal's exception right after a write would lose the
         count of bytes written). RecordingError if the recorder exited or is hung."""
-        with _signals_held():
+        with signals_deferred(raise_after=True):
             data = memoryview(pickle.dumps(self._outbox, protocol=pickle.HIGHEST_PROTOCOL))
             deadline = time.monotonic() + STALL_TIMEOUT
             while data:
@@ -291,27 +290,6 @@ class RecorderProcess:
         if self.report is None or "ready" in self.report:
             self.report = {"ok": False, "error": f"the recorder exited with code {process.returncode} "
                                                  "and no answer"}
-
-
-@contextlib.contextmanager
-def _signals_held() -> Iterator[None]:
-    """SIGINT and SIGTERM arriving inside are raised again once it is left, with the handlers the
-    run had (a KeyboardInterrupt comes after the batch, not in the middle of it). Python runs
-    signal handlers in the main thread only: elsewhere there is nothing to hold."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    arrived: list[int] = []
-    handlers = {sig: signal.getsignal(sig) for sig in _HELD_SIGNALS}
-    for sig in _HELD_SIGNALS:
-        signal.signal(sig, lambda number, _frame: arrived.append(number))
-    try:
-        yield
-    finally:
-        for sig, handler in handlers.items():
-            signal.signal(sig, handler)
-        for number in dict.fromkeys(arrived):
-            signal.raise_signal(number)
 
 
 def _recorder_environment() -> dict[str, str]:
