@@ -30,7 +30,6 @@ A run without ``plant.csv`` (kinematic, or the physical robot) gets no such keys
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -39,7 +38,7 @@ import numpy as np
 
 from snake_hil.model.geometry import FloatArray
 from snake_hil.model.modes import ModeSet
-from snake_hil.runs import GROUND_TRUTH_NAME, SUMMARY_NAME, json_safe, read_log
+from snake_hil.runs import GROUND_TRUTH_NAME, read_log, update_summary
 
 #: a head slide shorter than this is not an event [s]
 MIN_SLIDE_S = 0.1
@@ -200,10 +199,5 @@ def add_ground_truth(result: Any, scenario: Any) -> dict[str, Any]:
         keys.update(contact_summary(run_dir, scenario.robot.n))
     annotate(run_dir, scenario.robot.n, grounded_of)
     result.summary.update(keys)
-    path = run_dir / SUMMARY_NAME
-    summary = json.loads(path.read_text(encoding="utf-8")) if path.exists() else {}
-    summary.update(keys)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(json_safe(summary), indent=2, allow_nan=False) + "\n", encoding="utf-8")
-    tmp.replace(path)
+    update_summary(run_dir, keys)
     return keys

@@ -35,6 +35,7 @@ from snake_hil.run_setup import RunSetup
 from snake_hil.runs import GROUND_TRUTH_NAME
 from snake_hil.scenario import Scenario
 from snake_hil.scenario.draw import draw
+from snake_hil.scheduling import PLANT_PRIORITY, Scheduling, release, request_realtime
 from snake_hil.sim.ground_truth import GroundTruthRecorder
 from snake_hil.sim.world import plant_for
 from snake_hil.wire.canopen.wiring import CanWiring
@@ -67,6 +68,8 @@ class PlantProcess:
             self.command += ["--ground-truth", str(ground_truth)]
         self.process: subprocess.Popen[str] | None = None
         self.ready_line = ""
+        #: the plant's scheduling as its ready line says (``plant ready (SCHED_FIFO:41): ...``)
+        self.scheduling: Scheduling | None = None
 
     @property
     def pid(self) -> int | None:
@@ -83,6 +86,8 @@ class PlantProcess:
             why = f"exit status {code}" if code is not None else line.strip() or f"no ready line within {timeout:g} s"
             raise PlantStartError(f"the plant process did not start ({why})")
         self.ready_line = line.strip()
+        head = line.partition("): ")[0] if line.startswith(READY + " (") else ""
+        self.scheduling = Scheduling.parse(head.removeprefix(READY + " (")) if head else None
         port = line.split("port ", 1)[1].split(" mocap ", 1)[0].strip()
         return port, line.split("mocap ", 1)[1].strip()
 
@@ -157,12 +162,16 @@ def watch_parent(stop: threading.Event, stream: Any) -> threading.Thread:
 
 
 def serve_plant(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, link: str | None, mocap_port: int,
-                ready: Callable[[str, int], None] | None = None, stop: threading.Event | None = None,
+                ready: Callable[[str, int, Scheduling], None] | None = None, stop: threading.Event | None = None,
                 ground_truth: Path | None = None) -> None:
     """PyBullet + emulated chain on a pty + NatNet server, paced to the wall clock, until stopped.
 
-    ``ground_truth``: record the plant's truth there once per control period, stamped with the
-    wall clock (``time.monotonic``, the clock the controller's run also reads)."""
+    Once the plant is loaded the process asks for real-time priority
+    (:func:`snake_hil.scheduling.request_realtime`): its bus and NatNet threads, started after,
+    share it. ``ready(port, mocap port, scheduling)`` is called once the chain has answered from
+    outside (:func:`answered_from_inside`). ``ground_truth``: record the plant's truth there once
+    per control period, stamped with the wall clock (``time.monotonic``, the clock the
+    controller's run also reads)."""
     run = draw(scenario)
     plant = plant_for(scenario, run, setup.obstacle_solids())
     server: NatNetServer | None = None
@@ -170,9 +179,12 @@ def serve_plant(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, link: st
     drives: Any = None
     can_bus: Any = None
     recorder: GroundTruthRecorder | None = None
+    scheduling: Scheduling | None = None
     try:
         q0, psi0, _ = setup.start_posture()
         plant.put_down(q0 + np.asarray(run.start_offset), psi0)
+        # after the loading (seconds of work without blocking), before the threads that serve
+        scheduling = request_realtime(PLANT_PRIORITY, "plant process")
         lock = threading.Lock()
         backends = {name: _Locked(plant.servos.handle(name), lock) for name in plant.servos.names}
         if isinstance(wiring, CanWiring):  # CiA 402 drives on a loopback udp_multicast group of this run's own
@@ -194,8 +206,9 @@ def serve_plant(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, link: st
         if bus is not None:
             port = bus.start(symlink=link)
         server.start()
-        if ready is not None:
-            ready(port, server.command_port)
+        if ready is not None:  # only once the chain answers from the outside of its transport
+            answered_from_inside(wiring, port)
+            ready(port, server.command_port, scheduling)
         recorder = GroundTruthRecorder(plant, ground_truth) if ground_truth is not None else None
         clock = WallClock()
         start = clock.now()
@@ -216,6 +229,8 @@ def serve_plant(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, link: st
                 injector.tick(steps * dt)
             steps += 1
     finally:
+        if scheduling is not None:
+            release(scheduling)
         if recorder is not None:
             recorder.close()
         if server is not None:
@@ -227,6 +242,58 @@ def serve_plant(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, link: st
         if can_bus is not None:
             can_bus.shutdown()
         plant.close()
+
+
+#: how long the plant's own check of its chain may take before it gives up [s]
+SELF_CHECK_TIMEOUT = 60.0
+
+
+def answered_from_inside(wiring: AnyWiring, port: str, timeout: float = SELF_CHECK_TIMEOUT) -> None:
+    """Ask the chain just served, through its own transport, until its first servo or drive answers:
+    a PING on the pty (Dynamixel), an SDO upload of the device type over the CAN bus (CANopen).
+    The ready line is printed only after that, so a controller that starts then finds a chain that
+    is serving. PlantStartError if nothing answered within ``timeout``."""
+    deadline = time.monotonic() + timeout
+    first = wiring.servos[0].id
+    ask = _ping_on_the_pty if not isinstance(wiring, CanWiring) else _sdo_on_the_can_bus
+    while not ask(wiring, port, first):
+        if time.monotonic() > deadline:
+            raise PlantStartError(f"the plant's own chain did not answer within {timeout:g} s")
+        time.sleep(0.05)
+
+
+def _ping_on_the_pty(wiring: AnyWiring, port: str, servo_id: int) -> bool:
+    from dynamixel_sdk import COMM_SUCCESS, PacketHandler
+
+    from snake_hil.ports import open_port
+
+    assert not isinstance(wiring, CanWiring)
+    handler = open_port(port, wiring.baud)
+    try:
+        return bool(PacketHandler(float(wiring.protocol)).ping(handler, servo_id)[1] == COMM_SUCCESS)
+    finally:
+        handler.closePort()
+
+
+def _sdo_on_the_can_bus(wiring: AnyWiring, url: str, node: int) -> bool:
+    import can
+
+    from snake_hil.ports import open_can_bus, parse_can_url
+
+    interface, channel, udp_port = parse_can_url(url)
+    bus = open_can_bus(interface, channel, getattr(wiring, "bitrate", 1_000_000), udp_port)
+    try:  # SDO expedited upload of 0x1000:00 (device type); the answer on 0x580 + node
+        bus.send(can.Message(arbitration_id=0x600 + node, data=[0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0],
+                             is_extended_id=False))
+        deadline = time.monotonic() + 0.5
+        while (left := deadline - time.monotonic()) > 0:
+            message = bus.recv(left)
+            if (message is not None and message.arbitration_id == 0x580 + node and len(message.data) == 8
+                    and message.data[0] & 0xE0 == 0x40 and bytes(message.data[1:4]) == b"\x00\x10\x00"):
+                return True
+        return False
+    finally:
+        bus.shutdown()
 
 
 def _serve_drives(wiring: CanWiring, backends: dict[str, Any]) -> tuple[Any, Any, str]:

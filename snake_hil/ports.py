@@ -3,7 +3,8 @@
 Every command that talks to a bus opens it here, by one string:
 
 ==============================  ==========================================================
-``/dev/ttyUSB0``, ``/dev/pts/4``  a serial device (the SDK's ``PortHandler``), locked for this
+``/dev/ttyUSB0``, ``/dev/pts/4``  a serial device (the SDK's ``PortHandler``, its reads blocking:
+                                  :mod:`snake_hil.serial_port`), locked for this
                                   process: a second controller, a scan or Dynamixel Wizard on
                                   the same bus would interleave packets, so a port another
                                   process holds is refused as busy
@@ -72,9 +73,9 @@ def port_for_url(url: str, baud: int) -> Any:
     """The port a URL names, not yet opened (see the module docstring)."""
     match = None if url.startswith(("/", ".")) else _SCHEME.fullmatch(url)
     if match is None:
-        from dynamixel_sdk import PortHandler
+        from snake_hil.serial_port import BlockingSerialPort
 
-        return PortHandler(url)
+        return BlockingSerialPort(url)
     scheme, rest = match.groups()
     if scheme == "spy":
         return SpyPort(port_for_url(rest, baud), rest)

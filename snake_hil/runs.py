@@ -267,6 +267,16 @@ def read_events(run_dir: str | Path) -> list[dict[str, Any]]:
 HELD_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
+def update_summary(run_dir: str | Path, keys: dict[str, Any]) -> None:
+    """Add ``keys`` to a finished run's ``summary.json`` (written whole again, atomically)."""
+    path = Path(run_dir) / SUMMARY_NAME
+    summary = json.loads(path.read_text(encoding="utf-8")) if path.exists() else {}
+    summary.update(keys)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(_dumps(summary, indent=2) + "\n", encoding="utf-8")
+    tmp.replace(path)
+
+
 @contextlib.contextmanager
 def signals_deferred(raise_after: bool = False) -> Iterator[list[int]]:
     """SIGINT and SIGTERM arriving inside are recorded (the list yielded) instead of raising; with

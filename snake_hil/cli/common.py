@@ -164,9 +164,22 @@ def stop_runs_on_sigterm() -> None:
 
 
 def stop_on_sigterm() -> threading.Event:
-    """An event that SIGTERM sets (a service stopped by its parent process)."""
+    """An event that SIGTERM sets (a service stopped by its parent process).
+
+    The handler sets it from a thread of its own: a handler runs in the main thread between two
+    bytecodes, and one that called ``Event.set`` while the main thread was inside ``Event.set``
+    (its lock held, a second SIGTERM) would wait for that lock forever -- a plant orphaned by a
+    killed ``hil`` did. Later signals, once one is handled, do nothing."""
     stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    handled: list[int] = []
+
+    def on_sigterm(number: int, _frame: Any) -> None:
+        if handled:
+            return
+        handled.append(number)
+        threading.Thread(target=stop.set, name="sigterm", daemon=True).start()
+
+    signal.signal(signal.SIGTERM, on_sigterm)
     return stop
 
 

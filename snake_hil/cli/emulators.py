@@ -117,6 +117,7 @@ def cmd_mocap_serve(args: argparse.Namespace) -> int:
 def cmd_plant(args: argparse.Namespace) -> int:
     from snake_hil.plant_process import die_with_parent, serve_plant, watch_parent
     from snake_hil.run_setup import prepare
+    from snake_hil.scheduling import Scheduling
 
     stop = stop_on_sigterm()
     if args.managed:  # started by `snake-hil hil`: outlive the controller's safe stop, die with it
@@ -127,8 +128,8 @@ def cmd_plant(args: argparse.Namespace) -> int:
     wiring = wiring_for_run(scenario, args.bus)
     check_wiring(scenario, wiring)  # a CANopen chain takes no Dynamixel bus faults
 
-    def ready(port: str, mocap_port: int) -> None:
-        print(f"plant ready: port {port} mocap 127.0.0.1:{mocap_port}", flush=True)
+    def ready(port: str, mocap_port: int, scheduling: Scheduling) -> None:
+        print(f"plant ready ({scheduling.describe()}): port {port} mocap 127.0.0.1:{mocap_port}", flush=True)
 
     link = str(args.link) if args.link else None
     with contextlib.suppress(KeyboardInterrupt):

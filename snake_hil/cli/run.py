@@ -27,7 +27,7 @@ from snake_hil.cli.common import (
 from snake_hil.loop import signals_deferred
 from snake_hil.robot.io import check_wiring, dry_run
 from snake_hil.run_setup import prepare
-from snake_hil.runs import GROUND_TRUTH_NAME
+from snake_hil.runs import GROUND_TRUTH_NAME, update_summary
 from snake_hil.scenario import load_scenario
 from snake_hil.wire.canopen.wiring import CanWiring
 
@@ -125,6 +125,10 @@ def cmd_hil(args: argparse.Namespace) -> int:
         def ground_truth(result: Any) -> None:  # the plant stops first, so its record is complete
             with signals_deferred():
                 plant.stop()
+            scheduling = {**result.summary.get("scheduling", {}),
+                          "plant": plant.scheduling.as_dict() if plant.scheduling is not None else None}
+            result.summary["scheduling"] = scheduling
+            update_summary(result.run_dir, {"scheduling": scheduling})
             plant.hand_over_ground_truth(result, scenario)
 
         try:

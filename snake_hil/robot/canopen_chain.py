@@ -47,7 +47,8 @@ import numpy as np
 from snake_hil.config import ConfigError
 from snake_hil.model.geometry import FloatArray
 from snake_hil.ports import can_url, open_can_bus, parse_can_url
-from snake_hil.robot.dynamixel import ChainError, ChainLimits, JointReading, StopReport, limited_rates
+from snake_hil.robot.dynamixel import ChainError, ChainLimits, JointReading, StopReport, first_reading, limited_rates
+from snake_hil.robot.startup import StartupRetry, TransientMissError
 from snake_hil.wire.canopen import cia402
 from snake_hil.wire.canopen.cia402 import Mode, State
 from snake_hil.wire.canopen.timing import BusLoadMeter
@@ -119,6 +120,8 @@ class CanopenChainClient:
         self.read_failures = 0
         self.write_failures = 0
         self._send_errors = 0
+        #: the exchanges before torque are tried again when they miss (counted in its ``retries``)
+        self.startup = StartupRetry()
         self.last_port_error: str | None = None
         self.meter = BusLoadMeter(wiring.bitrate)
         self._loads: list[float] = []  # wire time / the period it came in (at least a control period), per read
@@ -242,7 +245,17 @@ class CanopenChainClient:
         """Read every drive's device type (CiA 402 servo drive: 0x0192 in its low 16 bits)."""
         types = {}
         for drive in self.servos:
-            device_type = self._sdo_read(drive, "Device type")
+
+            def device_type_of(drive: DriveWiring = drive) -> int:
+                try:
+                    return self._sdo_read(drive, "Device type")
+                except ChainError as err:  # no SDO answer (yet): a drive still booting, a busy machine
+                    raise TransientMissError(str(err)) from None
+
+            try:
+                device_type = self.startup.run("sdo", f"node {drive.id}'s device type", device_type_of)
+            except TransientMissError as miss:
+                raise ChainError(f"{miss} ({self.startup.attempts} tries within {self.startup.within:g} s)") from None
             if device_type & 0xFFFF != 402:
                 raise ChainError(f"{self.wiring.source}: node {drive.id} ({drive.joint}) is device type "
                                  f"0x{device_type:08X}, not a CiA 402 drive")
@@ -315,9 +328,7 @@ class CanopenChainClient:
         for drive in self.servos:
             self.nodes[drive.id].nmt.state = "OPERATIONAL"
         self._configured = True
-        reading = self.read()
-        if not reading.ok:
-            raise ChainError("cannot read the joint positions during start-up")
+        reading = first_reading(self)
         self._yaw_goal = reading.phi.copy()
         self.write(np.zeros(self.n - 1), np.zeros(self.n - 1))
         self._torque = True  # from the first enable: a failure half-way still needs the stop
@@ -481,6 +492,10 @@ class CanopenChainClient:
             return False
         self._send_errors = 0
         return True
+
+    def first_reading(self) -> JointReading:
+        """The joint positions before torque, the read tried again while it misses (:attr:`startup`)."""
+        return first_reading(self)
 
     def read(self) -> JointReading:
         """One SYNC and the TPDO1 of every drive -> (phi, psi); on a missing TPDO the last values.

@@ -37,6 +37,7 @@ import numpy as np
 from snake_hil.config import ConfigError, require_positive
 from snake_hil.model.geometry import FloatArray
 from snake_hil.ports import PORT_FAILURES, open_port
+from snake_hil.robot.startup import StartupRetry, TransientMissError
 from snake_hil.wire.dynamixel.control_table import MODELS, ModelSpec, OperatingMode
 from snake_hil.wire.wiring import AnyWiring, BusWiring, ServoWiring
 
@@ -161,6 +162,8 @@ class ChainClient:
         #: exchanges in a row whose port raised, and the last such error
         self._port_errors = 0
         self.last_port_error: str | None = None
+        #: the exchanges before torque are tried again when they miss (counted in its ``retries``)
+        self.startup = StartupRetry()
 
     @property
     def p2(self) -> bool:
@@ -264,26 +267,51 @@ class ChainClient:
         return result
 
     def check(self) -> dict[int, int]:
-        """Ping every wired servo and compare model numbers; raises ChainError naming the first problem."""
+        """Ping every wired servo and compare model numbers; raises ChainError naming the first problem.
+
+        A PING without answer is tried again (:attr:`startup`: 3 tries within 1 s): a servo just
+        powered up, or an emulated one on a busy machine, may miss the first."""
         from dynamixel_sdk import COMM_SUCCESS
 
         models = {}
         for servo in self.servos:
-            model, result, _ = self._guard(self.handler.ping, self.port, servo.id)
-            if result != COMM_SUCCESS:
+
+            def ping(servo: ServoWiring = servo) -> int:
+                model, result, _ = self._guard(self.handler.ping, self.port, servo.id)
+                if result != COMM_SUCCESS:
+                    raise TransientMissError(self.handler.getTxRxResult(result))
+                return int(model)
+
+            try:
+                model = self.startup.run("ping", f"PING of servo ID {servo.id}", ping)
+            except TransientMissError as miss:
                 raise ChainError(f"{self.wiring.source}: servo ID {servo.id} ({servo.joint}) does not answer "
-                                 f"({self.handler.getTxRxResult(result)})")
+                                 f"({miss}; {self.startup.attempts} tries within {self.startup.within:g} s)") from None
             if model != servo.model:
                 raise ChainError(f"{self.wiring.source}: servo ID {servo.id} ({servo.joint}) is model {model}, "
                                  f"the wiring says {servo.model}")
             models[servo.id] = model
         return models
 
-    def _write(self, servo: ServoWiring, address: int, value: int, size: int = 1) -> None:
+    def _write(self, servo: ServoWiring, address: int, value: int, size: int = 1, retried: bool = False) -> None:
+        """One register write, confirmed by its status; ``retried``: a write of the start-up, tried
+        again when its status does not come (:attr:`startup`). A refusal is never retried."""
         from dynamixel_sdk import COMM_SUCCESS
 
         call = self.handler.write1ByteTxRx if size == 1 else self.handler.write2ByteTxRx
-        result, error = self._guard(call, self.port, servo.id, address, value)
+
+        def write() -> tuple[int, int]:
+            result, error = self._guard(call, self.port, servo.id, address, value)
+            if result != COMM_SUCCESS and retried:
+                raise TransientMissError(self.handler.getTxRxResult(result))
+            return int(result), int(error)
+
+        try:
+            result, error = self.startup.run("write", f"servo ID {servo.id}: writing {value} to address {address}",
+                                             write)
+        except TransientMissError as miss:
+            raise ChainError(f"servo ID {servo.id} ({servo.joint}): writing {value} to address {address} failed "
+                             f"({miss}; {self.startup.attempts} tries within {self.startup.within:g} s)") from None
         if result != COMM_SUCCESS or self._refused(error):
             raise ChainError(f"servo ID {servo.id} ({servo.joint}): writing {value} to address {address} failed "
                              f"({self.handler.getTxRxResult(result)}, error {error})")
@@ -300,7 +328,7 @@ class ChainClient:
             return
         self._watchdog_units = max(1, min(127, round(seconds / self.table.scale("Bus Watchdog"))))
         for servo in self.servos:
-            self._write(servo, self.reg["watchdog"], self._watchdog_units)
+            self._write(servo, self.reg["watchdog"], self._watchdog_units, retried=True)
 
     def _read_byte_of_all(self, name: str) -> dict[int, int] | None:
         """One sync read of a 1-byte register of every servo (2.0); None if the read failed."""
@@ -383,17 +411,17 @@ class ChainClient:
         for servo in self.servos:
             is_yaw = servo in self.yaw
             if self.p2:
-                self._write(servo, self.reg["torque"], 0)
-                self._write(servo, self.reg["rdt"], self.return_delay_units)
+                self._write(servo, self.reg["torque"], 0, retried=True)
+                self._write(servo, self.reg["rdt"], self.return_delay_units, retried=True)
                 position_mode = is_yaw and self.yaw_command == "position"
                 mode = OperatingMode.POSITION if position_mode else OperatingMode.VELOCITY
-                self._write(servo, self.reg["mode"], mode)
+                self._write(servo, self.reg["mode"], mode, retried=True)
             else:  # joint mode with the joint limits as the servo's own angle limits
-                self._write(servo, self.reg["torque"], 0)
-                self._write(servo, self.reg["rdt"], self.return_delay_units)
+                self._write(servo, self.reg["torque"], 0, retried=True)
+                self._write(servo, self.reg["rdt"], self.return_delay_units, retried=True)
                 cw, ccw = self._raw_limits(servo, self.limits.yaw_limit if is_yaw else self.limits.pitch_limit)
-                self._write(servo, self.reg["cw"], cw, size=2)
-                self._write(servo, self.reg["ccw"], ccw, size=2)
+                self._write(servo, self.reg["cw"], cw, size=2, retried=True)
+                self._write(servo, self.reg["ccw"], ccw, size=2, retried=True)
         if not self.p2:
             log.warning("Protocol 1.0 chain: the servos have no Bus Watchdog. If this controller dies, each "
                         "servo finishes at most one step (%.3f rad) and holds still under torque; their angle "
@@ -402,15 +430,13 @@ class ChainClient:
             if self.yaw_command == "velocity":
                 log.info("Protocol 1.0: yaw joints are driven by stepped Goal Position (velocity mode would be "
                          "wheel mode, which never stops by itself)")
-        reading = self.read()
-        if not reading.ok:
-            raise ChainError("cannot read the joint positions during start-up")
+        reading = self.first_reading()
         self._yaw_goal = reading.phi.copy()
         self._goal = np.concatenate([reading.phi, reading.psi])
         self.write(np.zeros(self.n - 1), np.zeros(self.n - 1))
         self._torque = True  # from the first torque-on write: a failure half-way still needs the stop
         for servo in self.servos:
-            self._write(servo, self.reg["torque"], 1)
+            self._write(servo, self.reg["torque"], 1, retried=True)
         return reading
 
     def stop(self, attempts: int = 3) -> StopReport:
@@ -482,6 +508,11 @@ class ChainClient:
 
     def _to_raw_position(self, servo: ServoWiring, angle: float) -> int:
         return round(servo.zero_offset + servo.direction * angle / self._position_unit)
+
+    def first_reading(self) -> JointReading:
+        """The joint positions before torque: the read tried again while it misses (:attr:`startup`;
+        the misses count as start-up retries, not as the run's read failures); ChainError if none came."""
+        return first_reading(self)
 
     def read(self) -> JointReading:
         """Present Position of every servo -> (phi, psi); on a failed exchange the last values."""
@@ -624,3 +655,25 @@ def wiring_for(scenario_n: int, wiring: AnyWiring) -> None:
                if j not in joints]
     if missing:
         raise ChainError(f"{wiring.source}: no servo for joint(s) {', '.join(missing)} of the n = {scenario_n} robot")
+
+
+def first_reading(chain: Any) -> JointReading:
+    """A chain's joint positions before torque (either bus's client): its ``read()`` tried again
+    while it misses, by the chain's ``startup`` retry. The misses count as start-up retries, not as
+    the run's ``read_failures``; ChainError if no try succeeded."""
+    failures_before = chain.read_failures
+
+    def attempt() -> JointReading:
+        reading: JointReading = chain.read()
+        if not reading.ok:
+            raise TransientMissError(f"{reading.failures} joint(s) without an answer")
+        return reading
+
+    retry: StartupRetry = chain.startup
+    try:
+        return retry.run("read", "the first read of the joint positions", attempt)
+    except TransientMissError as miss:
+        raise ChainError(f"cannot read the joint positions during start-up ({miss}; {retry.attempts} tries "
+                         f"within {retry.within:g} s)") from None
+    finally:
+        chain.read_failures = failures_before

@@ -34,6 +34,7 @@ from snake_hil.robot.mocap import MocapClientConfig, MocapSource
 from snake_hil.run_setup import RunSetup
 from snake_hil.scenario import Scenario, ScenarioError
 from snake_hil.scenario.faults import FAULT_KINDS, check_fault_servos
+from snake_hil.scheduling import CONTROLLER_PRIORITY, Scheduling, release, request_realtime
 from snake_hil.wire.canopen.wiring import CanWiring
 from snake_hil.wire.wiring import AnyWiring
 
@@ -214,6 +215,8 @@ class RobotIO:
         self.can_trace = "asc"
         #: the robot's URDF for the run's recording (set by the mode that knows it)
         self.urdf: str | None = None
+        #: the loop thread's scheduling on the wall clock (:mod:`snake_hil.scheduling`); None in lockstep
+        self.scheduling: Scheduling | None = None
 
     @property
     def wall_clock(self) -> bool:
@@ -256,7 +259,9 @@ class RobotIO:
         w = self.mocap.latest().w
         begin = getattr(self._controller, "begin", None)
         if begin is not None and w is not None:  # the decision for t = 0, before torque and the clock
-            begin(w, self.chain.read().phi)
+            begin(w, self.chain.first_reading().phi)
+        if self.wall_clock:  # the loop thread, from torque on to the end of the safe stop
+            self.scheduling = request_realtime(CONTROLLER_PRIORITY, "control loop")
         self._reading = self.chain.start()
         self.chain.arm_watchdog(self.safety.bus_watchdog)
         self._check_start_posture(self._reading.phi)
@@ -398,6 +403,7 @@ class RobotIO:
             "deadline_miss_worst_ms": round(1e3 * self.counters.worst_lateness, 3),
             "stale_mocap_ticks": self.counters.stale_mocap_ticks,
             "bus_read_failures": self.chain.read_failures,
+            "startup_retries": dict(self.chain.startup.retries),
             "bus_write_failures": self.chain.write_failures,
             "yaw_command": self.chain.yaw_command,
             "protocol": self.chain.wiring.protocol,
@@ -408,6 +414,7 @@ class RobotIO:
             "safe_stop_detail": report.detail if report else "",
             "mocap_rejected_datagrams": getattr(self.mocap.latest(), "rejected", 0),
             **self.chain.bus_summary(),
+            **({"scheduling": {"controller": self.scheduling.as_dict()}} if self.scheduling is not None else {}),
             **self._extra_summary,
         }
 
@@ -423,6 +430,8 @@ class RobotIO:
                            detail=self.stop_report.detail)
         except Exception:
             log.exception("safe stop failed")
+        if self.scheduling is not None:
+            release(self.scheduling)
         for closing in (self.chain.close, self.mocap.close, self._on_close):
             if closing is None:
                 continue

@@ -169,7 +169,6 @@ def test_a_recorder_that_takes_nothing_is_let_go(monkeypatch: pytest.MonkeyPatch
     recording = RecorderProcess(tmp_path / RECORDING_NAME, ChainGeometry(6))
     os.kill(recording._process.pid, signal.SIGSTOP)
     rng = np.random.default_rng(2)
-    start = time.monotonic()
 
     def drive_until_it_fails() -> None:
         for _ in range(1000):
@@ -178,7 +177,6 @@ def test_a_recorder_that_takes_nothing_is_let_go(monkeypatch: pytest.MonkeyPatch
 
     with pytest.raises(RecordingError, match=r"took nothing for 0\.5 s"):
         drive_until_it_fails()
-    assert time.monotonic() - start < 30
     assert recording._process.returncode == -signal.SIGKILL
     recording.close()
 

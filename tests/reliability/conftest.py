@@ -3,6 +3,7 @@ were told, a NatNet host holding the head at the scenario's start, CLI processes
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -18,6 +19,7 @@ from snake_hil.emulator.dynamixel.device import IdealServo
 from snake_hil.emulator.natnet.server import MocapConfig, NatNetServer
 from snake_hil.emulator.natnet.sources import ScriptedPose
 from snake_hil.run_setup import prepare
+from snake_hil.runs import read_log
 from snake_hil.scenario import load_scenario
 from snake_hil.wire.wiring import BusWiring, default_wiring
 from tests.paths import ROOT, SCENARIOS
@@ -89,12 +91,42 @@ def finish(process: subprocess.Popen[str], timeout: float) -> tuple[int, str, st
     return process.returncode, out, err
 
 
-def wait_until(predicate: Callable[[], bool], timeout: float, what: str) -> None:
+#: how long a wait may take before it is called a hang: a guard, not a measure (each wait ends
+#: on what the run reports, or on the process's end)
+HANG_GUARD_S = 180.0
+
+
+def wait_until(predicate: Callable[[], bool], what: str, *, running: subprocess.Popen[str] | None = None,
+               timeout: float = HANG_GUARD_S) -> None:
+    """Until ``predicate()`` holds; fails at once (with its stderr) if ``running`` ends first."""
     deadline = time.monotonic() + timeout
     while not predicate():
+        if running is not None and running.poll() is not None:
+            _, err = running.communicate()
+            pytest.fail(f"the process ended (status {running.returncode}) before {what}; stderr:\n{err[-2000:]}")
         if time.monotonic() > deadline:
-            pytest.fail(f"timed out waiting for {what}")
+            pytest.fail(f"no sign of {what} after {timeout:.0f} s (a hang)")
         time.sleep(0.02)
+
+
+def stop_all(*processes: subprocess.Popen[str] | None) -> str:
+    """Kill what is still running (its whole session) and close every pipe: no process or fd leaks.
+    Returns the last process's stderr (what it said before it ended)."""
+    err = ""
+    for process in processes:
+        if process is None:
+            continue
+        # the whole session, even when its leader has ended: a child left in it holds the pipes open
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(process.pid, signal.SIGKILL)
+        _, err = process.communicate()
+    return err or ""
+
+
+def rows_logged(out: Path) -> int:
+    """Ticks the run under ``out`` has logged so far (what the run reports of its progress)."""
+    folders = list(out.iterdir()) if out.exists() else []
+    return len(read_log(folders[0])[1]) if folders and (folders[0] / "log.csv").exists() else 0
 
 
 def alive(pid: int) -> bool:

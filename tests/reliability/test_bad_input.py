@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import os
+import resource
 import tempfile
-import time
 from pathlib import Path
 
 import pytest
@@ -35,9 +35,10 @@ def test_oversized_scenarios_are_refused_at_once(tmp_path: Path, capsys: pytest.
     scenario = tmp_path / "big.toml"
     assert change[0] in PAPER
     scenario.write_text(PAPER.replace(*change, 1))
-    started = time.monotonic()
+    peak_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # [KiB]
     assert main(["check", str(scenario)]) == 2  # today n = 40 grew to 24 GB and was killed
-    assert time.monotonic() - started < 5
+    # refused before anything was built: the process's peak memory grew by less than 200 MB
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - peak_before < 200_000
     assert expected in one_error_line(capsys)
 
 

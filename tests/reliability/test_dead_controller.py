@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.reliability.conftest import SCENARIO, cli, finish, wait_until, wiring_toml
+from tests.reliability.conftest import SCENARIO, cli, rows_logged, stop_all, wait_until, wiring_toml
 
 
 @pytest.mark.parametrize("protocol", [1, 2])
@@ -21,8 +21,9 @@ def test_sigkill_of_the_controller_leaves_every_joint_still(chain_and_mocap, tmp
     process = cli("run", str(SCENARIO), "--bus", str(wiring), "--port", bus.port,
                   "--mocap", f"127.0.0.1:{server.command_port}", "--no-plots", "--out", str(tmp_path / "runs"))
     try:
-        wait_until(lambda: all(s.torque_enabled for s in servos.values()), 30, "torque on every servo")
-        time.sleep(2.0)  # the controller moves the joints (the head is held still: its error grows)
+        wait_until(lambda: all(s.torque_enabled for s in servos.values()), "torque on every servo", running=process)
+        # two seconds of the run: the controller moves the joints (the head is held still: its error grows)
+        wait_until(lambda: rows_logged(tmp_path / "runs") > 100, "two seconds of the run", running=process)
         moving = np.array([s.present_position for s in servos.values()])
         time.sleep(0.2)
         assert np.abs(np.array([s.present_position for s in servos.values()]) - moving).max() > 1e-3
@@ -31,9 +32,7 @@ def test_sigkill_of_the_controller_leaves_every_joint_still(chain_and_mocap, tmp
         time.sleep(1.5)
         after = np.array([s.present_position for s in servos.values()])
     finally:
-        if process.poll() is None:
-            process.kill()
-        finish(process, timeout=10)
+        stop_all(process)
     # 1.0: at most the last step (one tick at the joint speed limit); today, pitch joints in wheel mode
     # kept turning (about 0.5 rad in 7.5 s). 2.0: the Bus Watchdog (0.1 s) stops them.
     bound = 3.0 * 0.02 if protocol == 1 else 3.0 * (0.1 + 0.04)

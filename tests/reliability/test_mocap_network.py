@@ -41,7 +41,7 @@ def streaming() -> Iterator[tuple[NatNetServer, MocapSource]]:
     server = NatNetServer(MocapConfig(command_port=0, data_port=0, position_noise=0.0, yaw_noise=0.0), pose).start()
     source = MocapSource(MocapClientConfig(command_port=server.command_port)).connect()
     try:
-        wait_until(lambda: source.latest().w is not None, 3, "the first frame")
+        wait_until(lambda: source.latest().w is not None, "the first frame")
         yield server, source
     finally:
         source.close()
@@ -58,7 +58,7 @@ def test_the_client_binds_the_interface_that_routes_to_the_host() -> None:
                                       yaw_noise=0.0), pose).start()
     try:
         with MocapSource(MocapClientConfig(server=address, command_port=server.command_port)) as source:
-            wait_until(lambda: source.latest().w is not None, 3, f"frames from {address}")
+            wait_until(lambda: source.latest().w is not None, f"frames from {address}")
             assert source.local_address == address  # today: bound to 127.0.0.1 whatever the host
             assert [client[0] for client in server.stats.clients] == [address]
             np.testing.assert_allclose(source.latest().w, [0.4, -0.1, 0.2], atol=1e-6)
@@ -96,7 +96,7 @@ def test_a_forged_frame_from_another_sender_is_ignored(streaming: tuple[NatNetSe
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as forger:  # another address
         forger.bind(("127.0.0.2", 0))
         forger.sendto(forged_frame(2**31 - 1), source.endpoint)
-    wait_until(lambda: source.latest().rejected >= before + 2, 2, "both forged frames refused")
+    wait_until(lambda: source.latest().rejected >= before + 2, "both forged frames refused")
     time.sleep(0.3)
     sample = source.latest()
     assert not sample.stale  # today: every genuine frame looked repeated -> mocap_stale -> safe stop
@@ -106,7 +106,7 @@ def test_a_forged_frame_from_another_sender_is_ignored(streaming: tuple[NatNetSe
 def test_a_restarted_server_is_followed(streaming: tuple[NatNetServer, MocapSource]) -> None:
     server, source = streaming
     port = server.command_port
-    wait_until(lambda: source.latest().frame_number > 30, 3, "some frames")
+    wait_until(lambda: source.latest().frame_number > 30, "some frames")
     numbers_before = source.latest().frame_number
     server.stop()
     pose = ScriptedPose("static")
@@ -114,7 +114,7 @@ def test_a_restarted_server_is_followed(streaming: tuple[NatNetServer, MocapSour
     restarted = NatNetServer(MocapConfig(command_port=port, data_port=0, position_noise=0.0, yaw_noise=0.0),
                              pose).start()
     try:
-        wait_until(lambda: np.allclose(source.latest().w, [0.5, 0.5, 0.5], atol=1e-6), 5,
+        wait_until(lambda: np.allclose(source.latest().w, [0.5, 0.5, 0.5], atol=1e-6),
                    "frames of the restarted server (numbered from 0 again)")
         assert not source.latest().stale
         assert source.latest().frame_number < numbers_before

@@ -12,23 +12,18 @@ from pathlib import Path
 import pytest
 
 from snake_hil.runs import read_events, read_log
-from tests.reliability.conftest import SCENARIO, alive, cli, finish, wait_until
+from tests.reliability.conftest import HANG_GUARD_S, SCENARIO, alive, cli, finish, rows_logged, stop_all, wait_until
 
 
-def first_line(process: subprocess.Popen[str], prefix: str, timeout: float = 60) -> str:
+def first_line(process: subprocess.Popen[str], prefix: str, timeout: float = HANG_GUARD_S) -> str:
+    """The process's first line of output (it starts with ``prefix``); readline returns at its end too."""
     assert process.stdout is not None
     ready, _, _ = select.select([process.stdout], [], [], timeout)
     line = process.stdout.readline() if ready else ""
     if not line.startswith(prefix):
-        process.kill()
-        _, err = process.communicate()
+        err = stop_all(process)
         pytest.fail(f"expected a line starting {prefix!r}, got {line!r}; stderr:\n{err[-2000:]}")
     return line
-
-
-def rows_logged(out: Path) -> int:
-    folders = list(out.iterdir()) if out.exists() else []
-    return len(read_log(folders[0])[1]) if folders and (folders[0] / "log.csv").exists() else 0
 
 
 def finished_run(out: Path) -> tuple[dict, list[dict]]:
@@ -42,19 +37,18 @@ def finished_run(out: Path) -> tuple[dict, list[dict]]:
 
 def test_a_killed_plant_process_is_a_bus_fault_and_the_run_ends_cleanly(tmp_path: Path) -> None:
     plant = cli("plant", "--scenario", str(SCENARIO), "--mocap-port", "0")
+    controller = None
     try:
         line = first_line(plant, "plant ready")
         port = line.split("port ", 1)[1].split(" mocap ", 1)[0]
         mocap = line.split("mocap ", 1)[1].strip()
         controller = cli("run", str(SCENARIO), "--port", port, "--mocap", mocap, "--duration", "60", "--no-plots",
                          "--out", str(tmp_path))
-        wait_until(lambda: rows_logged(tmp_path) > 100, 60, "two seconds of the run")
+        wait_until(lambda: rows_logged(tmp_path) > 100, "two seconds of the run", running=controller)
         os.killpg(plant.pid, signal.SIGKILL)
-        code, _, err = finish(controller, timeout=30)
+        code, _, err = finish(controller, timeout=HANG_GUARD_S)
     finally:
-        if plant.poll() is None:
-            os.killpg(plant.pid, signal.SIGKILL)
-        plant.communicate()
+        stop_all(controller, plant)
     assert "Traceback" not in err  # today: termios.error (5, 'Input/output error'), printed twice
     summary, events = finished_run(tmp_path)
     assert summary["stop_reason"] == "safe_stop"
@@ -70,33 +64,32 @@ def test_hil_stopped_by_a_signal_stops_the_robot_then_the_plant(tmp_path: Path, 
     hil = cli("hil", str(SCENARIO), "--duration", "60", "--no-plots", "--out", str(tmp_path))
     try:
         plant_pid = int(first_line(hil, "plant process").split()[2].rstrip(":"))
-        wait_until(lambda: rows_logged(tmp_path) > 100, 60, "two seconds of the run")
+        wait_until(lambda: rows_logged(tmp_path) > 100, "two seconds of the run", running=hil)
         if how == "SIGTERM":
             os.kill(hil.pid, signal.SIGTERM)  # today: hil died at once and orphaned the plant
         else:
             os.killpg(hil.pid, signal.SIGINT)  # what a terminal's Ctrl-C sends: today the plant died first
-        code, _, err = finish(hil, timeout=30)
+        code, _, err = finish(hil, timeout=HANG_GUARD_S)
     finally:
-        if hil.poll() is None:
-            os.killpg(hil.pid, signal.SIGKILL)
+        stop_all(hil)
     assert "Traceback" not in err
     summary, _ = finished_run(tmp_path)
     assert (code, summary["stop_reason"]) == ((143, "terminated") if how == "SIGTERM" else (130, "interrupted"))
     assert summary["servos_not_stopped"] == []  # the plant outlived the safe stop
     assert sorted(summary["servos_stopped"]) == list(range(1, 11))
-    wait_until(lambda: not alive(plant_pid), 10, "the plant process to stop after the controller")
+    wait_until(lambda: not alive(plant_pid), "the plant process to stop after the controller")
 
 
 def test_a_plant_dies_with_a_killed_hil(tmp_path: Path) -> None:
     hil = cli("hil", str(SCENARIO), "--duration", "60", "--no-plots", "--out", str(tmp_path))
+    plant_pid = None
     try:
         plant_pid = int(first_line(hil, "plant process").split()[2].rstrip(":"))
-        wait_until(lambda: rows_logged(tmp_path) > 50, 60, "the run to start")
+        wait_until(lambda: rows_logged(tmp_path) > 50, "the run to start", running=hil)
         os.kill(hil.pid, signal.SIGKILL)
-        hil.communicate(timeout=10)
-        wait_until(lambda: not alive(plant_pid), 10, "the orphaned plant to exit")  # today: PPID 1, kept running
+        # today: PPID 1, kept running; once, deadlocked in its SIGTERM handler
+        wait_until(lambda: not alive(plant_pid), "the orphaned plant to exit")
     finally:
-        if hil.poll() is None:
-            os.killpg(hil.pid, signal.SIGKILL)
-        if alive(plant_pid):
-            os.kill(plant_pid, signal.SIGKILL)
+        if plant_pid is not None and alive(plant_pid):
+            os.kill(plant_pid, signal.SIGKILL)  # first: it holds hil's stderr open
+        stop_all(hil)

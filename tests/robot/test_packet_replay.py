@@ -288,6 +288,10 @@ def test_not_conformant_exits_1(run_dir: Path, wiring: BusWiring, capsys: pytest
         assert main(["replay", str(run_dir / "run.mcap"), "--port", bus.port, "--bus", str(SIM6),
                      "--speed", "4"]) == 1
     out = capsys.readouterr().out
-    assert "NOT conformant:" in out
-    assert "missing); ID 10:" in out
-    assert "SYNC_READ Present Position (132, 4 bytes) of IDs 1-10: ID 10 missing answer" in out
+    (verdict,) = [line for line in out.splitlines() if line.lstrip().startswith("NOT conformant:")]
+    # every answer of ID 10 is missing; on a loaded machine another servo's answer may come late too
+    per_id = {int(i): int(count) for i, count in re.findall(r"ID (\d+): (\d+)", verdict)}
+    assert per_id[10] >= 10, verdict
+    assert all(count < per_id[10] for i, count in per_id.items() if i != 10), verdict
+    assert re.search(r"SYNC_READ Present Position \(132, 4 bytes\) of IDs 1-10: (ID 10 missing answer|IDs [\d, -]*10 "
+                     r"missing answers)", out)

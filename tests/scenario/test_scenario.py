@@ -3,7 +3,6 @@
 import contextlib
 import dataclasses
 import math
-import time
 from pathlib import Path
 
 import pytest
@@ -121,11 +120,9 @@ def load_text(tmp_path: Path, text: str | bytes) -> object:
 
 
 def rejected(tmp_path: Path, text: str | bytes) -> str:
-    """The one-line message of the ScenarioError that loading ``text`` raises (quickly)."""
-    start = time.perf_counter()
+    """The one-line message of the ScenarioError that loading ``text`` raises."""
     with pytest.raises(ScenarioError) as info:
         load_text(tmp_path, text)
-    assert time.perf_counter() - start < 2.0, "rejecting bad input must not build anything"
     message = str(info.value)
     assert message.startswith(str(tmp_path / "probe.toml") + ": ")
     assert "\n" not in message

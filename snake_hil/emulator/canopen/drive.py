@@ -219,7 +219,10 @@ class EmulatedDrive:
         self._watch_heartbeat(now)
         period = int(self.values[(0x1017, 0)]) / 1000.0
         if period > 0 and now - self._last_heartbeat >= period - 1e-9:
-            self._last_heartbeat = now
+            # on the producer's own timer: a late tick does not push every later heartbeat back (a
+            # drive's heartbeat keeps its period); after a longer gap it starts over from now
+            due = self._last_heartbeat + period
+            self._last_heartbeat = due if now - due < period else now
             self._emit(HEARTBEAT_BASE + self.config.node_id, bytes([int(self.nmt)]))
         self._progress()
 

@@ -56,7 +56,6 @@ def test_in_process_port_drops_a_partial_packet_on_virtual_time() -> None:
     port = InProcessPort(bus.chain, clock)
     assert port.openPort()
     h = PacketHandler(2.0)
-    start_wall = time.perf_counter()
     # whole requests (what the SDK writes) never count as partial
     assert h.ping(port, 3)[1] == COMM_SUCCESS
     assert bus.chain.dropped_partial == 0
@@ -66,7 +65,7 @@ def test_in_process_port_drops_a_partial_packet_on_virtual_time() -> None:
     assert result == COMM_SUCCESS
     assert sorted(found) == [d.id for d in bus.devices]
     assert bus.chain.dropped_partial == 1
-    assert time.perf_counter() - start_wall < 2.0  # the SDK's 0.8 s scan wait ran on the virtual clock
+    assert clock.now() >= GAP + 0.8  # the SDK's scan wait ran on the virtual clock (no wall-clock wait)
 
 
 def test_a_packet_split_with_a_short_gap_is_still_one_packet() -> None:

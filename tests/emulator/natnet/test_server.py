@@ -29,8 +29,10 @@ def test_handshake_model_definitions_and_frame_rate(mocap_pair, version: str, mu
     first, t_first = client.latest().frames, time.monotonic()
     time.sleep(1.0)
     sample, t_last = client.latest(), time.monotonic()
-    rate = (sample.frames - first) / (t_last - t_first)
-    assert 80 <= rate <= 120  # 100 Hz configured (loose: a loaded machine delivers in bursts)
+    # paced to 100 Hz: never more frames than the wall clock allows (a loaded machine delivers fewer,
+    # or a burst of at most ten it fell behind by); each frame stamped on the capture schedule
+    assert 0 < sample.frames - first <= 100 * (t_last - t_first) + 11
+    assert sample.frame_timestamp == pytest.approx(sample.frame_number / 100.0, abs=1e-9)
     assert not sample.stale
     np.testing.assert_allclose(sample.w, [0.3, -0.2, 0.4], atol=1e-6)
 

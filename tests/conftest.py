@@ -1,0 +1,58 @@
+"""Session-wide test set-up: a temp dir of each test's own, a short one for Ray, kernels compiled once.
+
+- Every test gets its own ``TMPDIR`` (for this process's :mod:`tempfile` and every child process it
+  starts), so no test sees another's -- or another program's -- temporary files.
+- Ray puts its Unix sockets under ``RAY_TMPDIR``: one short directory of this session's own (a
+  socket path is limited to 107 bytes, more than a pytest temp path leaves).
+- numba's kernels are compiled (or loaded from their on-disk cache) once, before the first test,
+  rather than inside whichever test comes first.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+#: the machine's temp dir, before any test's own replaced it
+SYSTEM_TEMP = tempfile.gettempdir()
+
+
+@pytest.fixture(autouse=True)
+def own_temp_dir(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """A temp dir of this test's own, as ``TMPDIR`` and :data:`tempfile.tempdir`."""
+    own = tmp_path_factory.mktemp("tmp", numbered=True)
+    monkeypatch.setenv("TMPDIR", str(own))
+    monkeypatch.setattr(tempfile, "tempdir", str(own))
+    return own
+
+
+@pytest.fixture(scope="session", autouse=True)
+def short_ray_temp_dir() -> Iterator[Path]:
+    """``RAY_TMPDIR``: a short directory of this session's own, removed at the end."""
+    path = Path(tempfile.mkdtemp(prefix="ray", dir=SYSTEM_TEMP))
+    kept = os.environ.get("RAY_TMPDIR")
+    os.environ["RAY_TMPDIR"] = str(path)
+    try:
+        yield path
+    finally:
+        if kept is None:
+            os.environ.pop("RAY_TMPDIR", None)
+        else:
+            os.environ["RAY_TMPDIR"] = kept
+        shutil.rmtree(path, ignore_errors=True)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels() -> None:
+    """numba's kernels, compiled or loaded from the cache once for the session."""
+    from snake_hil.control.mode_selection import compile_selection_kernel
+    from snake_hil.model.geometry import ChainGeometry
+    from snake_hil.model.kernels import TickKernels
+
+    compile_selection_kernel()
+    TickKernels(ChainGeometry(6)).warm_up()
