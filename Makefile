@@ -1,10 +1,10 @@
-# make demo | make test | make bench | make lint -- each sets up .venv from this repo's own files.
+# make demo | make test | make check | make bench | make lint -- each sets up .venv from this repo's own files.
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: demo test bench lint clean
+.PHONY: demo test check bench lint clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -15,8 +15,13 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/snake-hil hil scenarios/paper_n6_case2.toml --out runs
 
+# the whole suite, one worker per core (pytest-xdist)
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto
+
+# the fast tier: everything but the tests marked slow (physics runs, processes, sweeps)
+check: $(STAMP)
+	$(BIN)/python -m pytest -n auto -m "not slow"
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/kinematic.py

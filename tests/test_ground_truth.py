@@ -73,6 +73,7 @@ def test_short_slides_are_not_events() -> None:
     assert len(slides(t, against, 0.01)) == 1
 
 
+@pytest.mark.slow
 def test_a_physics_run_writes_its_ground_truth_and_the_slip_figure(tmp_path: Path) -> None:
     from snake_hil.cli import main
     from tests.paths import SCENARIOS

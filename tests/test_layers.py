@@ -155,6 +155,7 @@ def test_the_check_finds_a_deliberate_violation(tmp_path: Path) -> None:
     assert "snake_hil.scenario.sections -> snake_hil.sim.world" in upward_imports(graph)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("module", ["snake_hil.robot.io", "snake_hil.loop", "snake_hil.cli"])
 def test_a_controller_process_loads_no_physics(module: str) -> None:
     """A robot-mode process (its command line parsed, every run mode registered) loads no simulator."""

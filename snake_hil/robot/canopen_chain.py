@@ -66,6 +66,9 @@ COMMUNICATION_ERRORS = 0x8100
 _OPERATIONAL = 0x05
 #: each drive's producer heartbeat, set up by start() [ms]
 DRIVE_HEARTBEAT_MS = 100
+#: the canopen notifier's longest wait for a frame [s]: how long close() waits for its reader
+#: (canopen's default, 1 s, adds a second to the end of every run)
+NOTIFIER_CYCLE = 0.1
 #: a drive is lost after this many heartbeat periods without one
 NODE_LOST_AFTER = 3
 
@@ -153,6 +156,7 @@ class CanopenChainClient:
         import canopen
 
         network = canopen.Network()
+        network.NOTIFIER_CYCLE = NOTIFIER_CYCLE
         try:
             bus = self._given_bus
             if bus is None:

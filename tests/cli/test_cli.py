@@ -9,6 +9,7 @@ from snake_hil.cli import main
 from tests.paths import SCENARIOS
 
 
+@pytest.mark.slow
 def test_run_writes_folder_and_figures(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     code = main(["run", str(SCENARIOS / "paper_n8_case2.toml"), "--mode", "kinematic", "--duration", "4",
                  "--out", str(tmp_path)])
@@ -26,6 +27,7 @@ def test_run_writes_folder_and_figures(tmp_path: Path, capsys: pytest.CaptureFix
     assert summary["duration_s"] == pytest.approx(4.0)
 
 
+@pytest.mark.slow
 def test_plot_redraws_a_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["run", str(SCENARIOS / "paper_n6_case1.toml"), "--duration", "2", "--no-plots",
                  "--out", str(tmp_path)]) == 0
@@ -81,6 +83,7 @@ def test_urdf_command_matches_committed_file(tmp_path: Path) -> None:
     assert main(["urdf", "1"]) == 2
 
 
+@pytest.mark.slow
 def test_bus_serve_and_scan_as_processes(tmp_path: Path) -> None:
     import subprocess
     import sys

@@ -29,6 +29,7 @@ def converge(setup: RunSetup, mode: int, rng: np.random.Generator, t0: float = 1
     return np.array(times), np.array(errors)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fixture_name", ["setup_n6", "setup_n8"])
 def test_head_error_decays_exponentially_in_every_mode(fixture_name: str, request: pytest.FixtureRequest) -> None:
     setup = request.getfixturevalue(fixture_name)

@@ -84,6 +84,7 @@ def loop_selection(geom: ChainGeometry, table: ReferenceTable, modes: ModeSet, t
     return (previous_number if previous_number in tied else tied[0]), costs_arr, ok_arr
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("exhaustive", [True, False], ids=["full", "pruned"])
 @pytest.mark.parametrize("fixture_name", ["setup_n6", "setup_n8"])
 def test_batched_selection_matches_per_mode_loop(fixture_name: str, exhaustive: bool,
@@ -204,6 +205,7 @@ def setup_n10() -> RunSetup:
 @pytest.mark.parametrize(("fixture_name", "lift_limit", "states"), [
     ("setup_n6", False, 80), ("setup_n8", False, 50), ("setup_n8", True, 30), ("setup_n10", False, 15),
 ])
+@pytest.mark.slow
 def test_pruned_search_equals_full_search_on_random_states(fixture_name: str, lift_limit: bool, states: int,
                                                            request: pytest.FixtureRequest) -> None:
     setup = request.getfixturevalue(fixture_name)

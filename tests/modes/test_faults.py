@@ -20,6 +20,8 @@ from snake_hil.scenario.faults import FaultSpec
 from snake_hil.wire.wiring import default_wiring
 from tests.paths import ROOT, SCENARIOS
 
+pytestmark = pytest.mark.slow  # physics runs and processes: not in the fast tier (make check)
+
 BASE = load_scenario(SCENARIOS / "paper_n6_case2.toml").with_duration(4.0)
 
 # fault, extra fields, what the controller must detect, whether the policy ends the run

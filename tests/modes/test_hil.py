@@ -10,6 +10,8 @@ from snake_hil.cli import main
 from snake_hil.runs import read_events, read_log
 from tests.paths import ROOT, SCENARIOS
 
+pytestmark = pytest.mark.slow  # physics runs and processes: not in the fast tier (make check)
+
 
 def check_run(folder: Path, seconds: float) -> dict:
     summary = json.loads((folder / "summary.json").read_text())

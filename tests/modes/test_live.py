@@ -22,6 +22,8 @@ from snake_hil.scenario import load_scenario, scenario_from_dict
 from snake_hil.wire.wiring import default_wiring
 from tests.paths import SCENARIOS
 
+pytestmark = pytest.mark.slow  # physics runs and processes: not in the fast tier (make check)
+
 
 def test_online_reference_gives_the_tables_run(tmp_path) -> None:
     """Case 2 (mode decisions predict over the horizon) with the same serpenoid, table or online."""

@@ -18,6 +18,8 @@ from snake_hil.wire.canopen.timing import message_duration
 from snake_hil.wire.wiring import default_wiring, load_any_wiring
 from tests.paths import ROOT
 
+pytestmark = pytest.mark.slow  # physics runs and processes: not in the fast tier (make check)
+
 CAN6 = load_any_wiring(ROOT / "bus" / "sim6_canopen.toml")
 BASE = load_scenario(ROOT / "scenarios" / "paper_n6_case2.toml").with_duration(4.0)
 

@@ -22,6 +22,7 @@ def run(seed: int, out: Path) -> Path:
     return Path(run_lockstep(scenario, out, default_wiring(6)).run_dir)
 
 
+@pytest.mark.slow
 def test_a_seed_repeats_its_lockstep_run_bit_for_bit(tmp_path: Path) -> None:
     first, again, other = run(11, tmp_path / "a"), run(11, tmp_path / "b"), run(12, tmp_path / "c")
     for name in ("log.csv", "plant.csv"):  # plant.csv holds the plant's state hash at every tick

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -70,6 +71,7 @@ def _texts_and_dicts(protocol: int, direction: str, chunks: list[bytes],
     return texts, dicts
 
 
+@pytest.mark.slow
 @settings(max_examples=150, deadline=None)
 @given(st.lists(_chunk(_status2 | _bulk_write() | _instruction2), min_size=1, max_size=4),
        st.sampled_from(["tx", "rx"]), st.booleans())

@@ -237,6 +237,7 @@ def test_a_run_killed_outright_leaves_a_complete_file(tmp_path: Path) -> None:
     assert [m[0] for m in messages].count("/tracking") == 2 * SEND_EVERY
 
 
+@pytest.mark.slow
 def test_a_ctrl_c_at_the_terminal_reaches_the_run_and_not_its_recorder(tmp_path: Path) -> None:
     """SIGINT to the run's whole process group, as a terminal sends it, while the run waits for its
     lagging recorder (stopped, its pipe full): the batch in the pipe is finished first, then the

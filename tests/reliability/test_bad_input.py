@@ -70,6 +70,7 @@ def test_an_unusable_out_folder_is_one_line_in_every_mode(tmp_path: Path, capsys
     assert blocker.read_text() == "keep me\n"
 
 
+@pytest.mark.slow
 def test_a_gui_plant_without_a_display_is_refused_and_leaves_nothing(tmp_path: Path) -> None:
     scenario = tmp_path / "gui.toml"
     scenario.write_text(PAPER + "\n[plant]\ngui = true\n")

@@ -9,6 +9,8 @@ import pytest
 from snake_hil.ports import open_port
 from tests.reliability.conftest import SCENARIO, cli, finish
 
+pytestmark = pytest.mark.slow  # physics runs and processes: not in the fast tier (make check)
+
 
 @pytest.mark.parametrize("where", ["under_a_file", "a_file"])
 def test_an_unusable_out_folder_is_refused_before_torque_and_the_process_ends(

@@ -12,6 +12,8 @@ import pytest
 
 from tests.reliability.conftest import SCENARIO, cli, rows_logged, stop_all, wait_until, wiring_toml
 
+pytestmark = pytest.mark.slow  # physics runs and processes: not in the fast tier (make check)
+
 
 @pytest.mark.parametrize("protocol", [1, 2])
 def test_sigkill_of_the_controller_leaves_every_joint_still(chain_and_mocap, tmp_path: Path, protocol: int) -> None:

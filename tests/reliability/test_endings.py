@@ -21,6 +21,8 @@ from snake_hil.scenario.faults import FaultSpec
 from snake_hil.wire.wiring import default_wiring
 from tests.paths import SCENARIOS
 
+pytestmark = pytest.mark.slow  # physics runs and processes: not in the fast tier (make check)
+
 
 def strict_json(path: Path) -> dict:
     def refuse(constant: str) -> None:

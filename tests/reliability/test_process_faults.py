@@ -14,6 +14,8 @@ import pytest
 from snake_hil.runs import read_events, read_log
 from tests.reliability.conftest import HANG_GUARD_S, SCENARIO, alive, cli, finish, rows_logged, stop_all, wait_until
 
+pytestmark = pytest.mark.slow  # physics runs and processes: not in the fast tier (make check)
+
 
 def first_line(process: subprocess.Popen[str], prefix: str, timeout: float = HANG_GUARD_S) -> str:
     """The process's first line of output (it starts with ``prefix``); readline returns at its end too."""

@@ -105,6 +105,7 @@ def test_a_drive_fault_is_reported_with_its_error_code_and_counts_as_off_in_the_
     assert not servos[4].torque_enabled
 
 
+@pytest.mark.slow
 def test_a_silent_drive_is_a_failed_read_and_a_missing_one_fails_the_check(rig) -> None:
     client, drives, _ = rig
     client.start()

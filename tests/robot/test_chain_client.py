@@ -120,6 +120,7 @@ def test_a_busy_port_is_one_clear_line(capsys) -> None:
         assert main(["run", "scenarios/paper_n6_case2.toml", "--port", bus.port, "--dry-run"]) == 0  # released
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("streams", [False, True])
 def test_a_mocap_host_that_does_not_answer_stops_before_torque(capsys, tmp_path, streams: bool) -> None:
     import socket

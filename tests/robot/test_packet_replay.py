@@ -251,6 +251,7 @@ def error_of(capsys: pytest.CaptureFixture[str], *argv: str) -> str:
     return err
 
 
+@pytest.mark.slow
 def test_bad_input_is_one_line_exit_2(run_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     port = f"emulated:{SIM6}"
     empty = tmp_path / "empty_run"
@@ -281,6 +282,7 @@ def test_bad_input_is_one_line_exit_2(run_dir: Path, tmp_path: Path, capsys: pyt
     assert f"{can_run / 'run.mcap'}: no Dynamixel packets recorded" in error_of(capsys, str(can_run), "--port", port)
 
 
+@pytest.mark.slow
 def test_not_conformant_exits_1(run_dir: Path, wiring: BusWiring, capsys: pytest.CaptureFixture[str]) -> None:
     bus = EmulatedBus(wiring)
     bus.set_silent(10)

@@ -11,6 +11,8 @@ from snake_hil.scenario import ScenarioError, load_scenario, scenario_from_dict,
 from snake_hil.scenario.obstacles import ObstacleSpec, obstacle_solids
 from tests.paths import SCENARIOS
 
+pytestmark = pytest.mark.slow  # physics runs and processes: not in the fast tier (make check)
+
 CORRIDORS = ["corridor_n6_case1", "corridor_n6_case2", "corridor_n8_case1", "corridor_n8_case2"]
 
 

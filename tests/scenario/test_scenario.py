@@ -265,6 +265,7 @@ def test_fault_entries_that_are_not_tables(tmp_path: Path, faults: str, expected
     assert expected in rejected(tmp_path, BASE + faults + "[robot]\nn = 6\n")
 
 
+@pytest.mark.slow
 def test_any_wrong_value_anywhere_gives_a_scenario_error(tmp_path: Path) -> None:
     """Every key of every section with values of every TOML type: ScenarioError or a valid scenario."""
     values = ["5", "-5", "0", "9223372036854775807", "1.5", "-1e308", "1e308", "nan", "inf", "true", '"x"', '""',

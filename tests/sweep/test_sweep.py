@@ -16,6 +16,8 @@ from snake_hil.sweep.results import Outcome
 from tests.paths import SCENARIOS
 from tests.sweep import hooks
 
+pytestmark = pytest.mark.slow  # physics runs and processes: not in the fast tier (make check)
+
 CASE1, CASE2 = str(SCENARIOS / "paper_n6_case1.toml"), str(SCENARIOS / "paper_n6_case2.toml")
 PNG = b"\x89PNG\r\n\x1a\n"
 

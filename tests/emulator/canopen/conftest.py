@@ -46,6 +46,7 @@ def can_rig() -> Iterator[CanRig]:
     channel = f"snake-{uuid.uuid4().hex[:8]}"
     device_bus = can.Bus(interface="virtual", channel=channel)
     network = canopen.Network()
+    network.NOTIFIER_CYCLE = 0.05  # its disconnect waits this long for the reader, not 1 s
     network.connect(interface="virtual", channel=channel)
     servos = {node: IdealServo() for node in NODES}
     chain = CanDriveChain(device_bus, [DriveConfig(node) for node in NODES], servos)

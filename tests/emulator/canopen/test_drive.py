@@ -41,6 +41,7 @@ def enable(node, mode: int) -> None:
     assert node.sdo["Statusword"].raw & 0x6F == 0x27
 
 
+@pytest.mark.slow
 def test_boot_up_nmt_states_and_heartbeat(can_rig) -> None:
     node = can_rig.nodes[2]
     node.sdo["Producer heartbeat time"].raw = 50
@@ -126,6 +127,7 @@ def test_the_402_state_machine_quick_stop_and_fault_reset(can_rig) -> None:
     assert wait_for(lambda: len(emergencies) == 2 and emergencies[1].code == 0)  # "error reset"
 
 
+@pytest.mark.slow
 def test_pdo_remap_and_sync(can_rig) -> None:
     network, node, servo = can_rig.network, can_rig.nodes[2], can_rig.servos[2]
     node.tpdo.read()

@@ -11,6 +11,7 @@ def test_canopen_bus_serves_the_robots_drives_to_a_canopen_client(canopen_bus, c
     assert can_url == canopen_bus.url
     assert len(canopen_bus.wiring.servos) == 10  # the n = 6 robot by default
     network = canopen.Network()
+    network.NOTIFIER_CYCLE = 0.05  # its disconnect waits this long for the reader, not 1 s
     network.connect(interface="virtual", channel=canopen_bus.channel)
     try:
         node = network.add_node(4, canopen_bus.eds)

@@ -27,6 +27,8 @@ from snake_hil.emulator.canopen.replay import (
     statuswords_agree,
 )
 
+pytestmark = pytest.mark.slow  # physics runs and processes: not in the fast tier (make check)
+
 ROOT = Path(__file__).resolve().parents[3]
 #: lockstep drives' time does not depend on the pace: replay fast
 SPEED = "4"

@@ -24,6 +24,7 @@ def slow_rig():
     channel = f"snake-{uuid.uuid4().hex[:8]}"
     device_bus = can.Bus(interface="virtual", channel=channel)
     network = canopen.Network()
+    network.NOTIFIER_CYCLE = 0.05  # its disconnect waits this long for the reader, not 1 s
     chain = None
     try:
         network.connect(interface="virtual", channel=channel)
@@ -83,6 +84,7 @@ def test_bus_off_error_frames_and_a_node_cut_off_the_wire(slow_rig) -> None:
         chain.set_off_bus([9])
 
 
+@pytest.mark.slow
 def test_a_destroyed_frame_is_sent_again_and_too_many_errors_make_the_node_bus_off(slow_rig) -> None:
     import can
 

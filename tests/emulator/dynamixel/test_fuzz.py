@@ -2,6 +2,7 @@
 
 import random
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -46,7 +47,8 @@ def mutated_packets(rng: random.Random, protocol: int, count: int) -> bytes:
 
 @settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**32 - 1), protocol=st.sampled_from([1, 2]))
-def test_chain_survives_random_and_mutated_packets(seed: int, protocol: int) -> None:
+def chain_survives(seed: int, protocol: int) -> None:
+    """One example: a stream of random and mutated packets, then a clean PING of every servo."""
     bus = _buses[protocol]
     stream = mutated_packets(random.Random(seed), protocol, PACKETS_PER_EXAMPLE)
     rng = random.Random(seed ^ 0xA5)
@@ -76,9 +78,12 @@ for _device in _buses[2].devices:  # Indirect Data 1..4 -> Goal Position, 5 -> L
 _fed = {1: 0, 2: 0}
 
 
-def test_fuzz_volume() -> None:
-    """The property above ran on at least 100 000 packets in total (run it first)."""
-    assert _fed[1] + _fed[2] >= 100_000
+@pytest.mark.slow
+def test_chain_survives_random_and_mutated_packets() -> None:
+    """The property above, on at least 100 000 packets in total."""
+    fed_before = _fed[1] + _fed[2]
+    chain_survives()
+    assert _fed[1] + _fed[2] - fed_before >= 100_000
 
 
 @settings(max_examples=300, deadline=None)

@@ -25,6 +25,7 @@ PARTIAL_HEADER1 = bytes([0xFF, 0xFF, 0x01, 0x20])
 GAP = 0.2
 
 
+@pytest.mark.slow
 def test_partial_header_does_not_block_the_next_scan(sdk) -> None:
     port, h, bus = sdk
     assert len(bus.devices) == 10

@@ -88,6 +88,7 @@ def test_protocol_1_servos_report_their_own_error_bits_and_clear_them() -> None:
 MOVING_STATUS, PROFILE_ACCELERATION, PROFILE_VELOCITY, GOAL_POSITION = 123, 108, 112, 116
 
 
+@pytest.mark.slow
 def test_moving_status_reports_the_profile_and_the_arrival(sdk) -> None:
     """Facts (e-Manual, Moving Status(123)): bits 4-5 the profile type (0x00 none, 0x10 rectangular,
     0x20 triangular, 0x30 trapezoidal), bit 1 Profile Ongoing, bit 0 In-Position."""

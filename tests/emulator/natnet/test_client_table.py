@@ -105,6 +105,7 @@ class LiveClient:
             time.sleep(0.005)
 
 
+@pytest.mark.slow
 def test_closed_clients_are_forgotten_and_the_live_one_keeps_streaming() -> None:
     with serving(rate=100.0, client_timeout=0.5) as server, LiveClient(server) as live:
         assert wait_for(lambda: live.frames > 3, step=live.poll)
@@ -169,6 +170,7 @@ def test_a_closed_port_is_dropped_at_once_and_never_blamed_on_another_client() -
         assert server.stats.clients == [endpoint]
 
 
+@pytest.mark.slow
 def test_a_client_that_keeps_talking_is_never_expired() -> None:
     with serving(rate=100.0, client_timeout=0.3) as server, LiveClient(server) as live, sockets(2) as (keeper, odd):
         keeper.sendto(CONNECT, ("127.0.0.1", server.command_port))

@@ -55,6 +55,7 @@ def test_dropouts_arrive_as_tracking_invalid_and_hold_the_pose(mocap_pair) -> No
     assert wait_for(lambda: client.latest().invalid_frames >= before + 12)
 
 
+@pytest.mark.slow
 def test_noise_statistics_match_the_configuration(mocap_pair) -> None:
     pose = ScriptedPose("static")
     pose.set_pose([0.1, 0.2, 0.3])

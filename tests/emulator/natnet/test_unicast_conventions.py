@@ -136,6 +136,7 @@ def test_snake_hils_client_refuses_frames_from_an_unannounced_port_unless_told(s
     assert wait_for(lambda: lenient.latest().w is not None)
 
 
+@pytest.mark.slow
 def test_unicast_to_data_sends_to_the_data_port_only_and_needs_no_keepalive(serve) -> None:
     start, client, _ = serve
     server = start(unicast_to="data", client_timeout=0.5)
