@@ -10,8 +10,9 @@ from pathlib import Path
 import pytest
 
 from snake_hil.cli import main
+from tests.conftest import SYSTEM_TEMP
 from tests.paths import SCENARIOS
-from tests.reliability.conftest import cli, finish
+from tests.reliability.conftest import HANG_GUARD_S, cli, finish
 
 PAPER = (SCENARIOS / "paper_n6_case2.toml").read_text()
 
@@ -75,13 +76,21 @@ def test_a_gui_plant_without_a_display_is_refused_and_leaves_nothing(tmp_path: P
     scenario = tmp_path / "gui.toml"
     scenario.write_text(PAPER + "\n[plant]\ngui = true\n")
     env = {key: value for key, value in os.environ.items() if key != "DISPLAY"}
-    before = set(Path(tempfile.gettempdir()).glob("snake_hil_*"))
-    for command in (["run", str(scenario), "--mode", "direct", "--duration", "1"], ["hil", str(scenario)]):
-        code, _, err = finish(cli(*command, "--out", str(tmp_path / "runs"), env=env), timeout=60)
-        assert code == 2, err  # today: PyBullet exit(1) from C, no message
-        assert "[plant] gui = true: no display: DISPLAY is not set" in err
-        assert "Traceback" not in err
-    assert set(Path(tempfile.gettempdir()).glob("snake_hil_*")) == before  # no temp dir left behind
+    own = Path(tempfile.gettempdir())
+    assert own != Path(SYSTEM_TEMP)
+    assert env["TMPDIR"] == str(own)
+    before = set(own.glob("snake_hil_*"))
+    # another snake_hil process on the machine, mid-test: not this test's business (it failed the test once)
+    stray = Path(tempfile.mkdtemp(prefix="snake_hil_", dir=SYSTEM_TEMP))
+    try:
+        for command in (["run", str(scenario), "--mode", "direct", "--duration", "1"], ["hil", str(scenario)]):
+            code, _, err = finish(cli(*command, "--out", str(tmp_path / "runs"), env=env), timeout=HANG_GUARD_S)
+            assert code == 2, err  # today: PyBullet exit(1) from C, no message
+            assert "[plant] gui = true: no display: DISPLAY is not set" in err
+            assert "Traceback" not in err
+    finally:
+        stray.rmdir()
+    assert set(own.glob("snake_hil_*")) == before  # no temp dir left behind
     assert not (tmp_path / "runs").exists()
 
 

@@ -89,6 +89,9 @@ class CanDriveChain:
         self._routes: dict[int, list[EmulatedDrive]] = {}
         self._routes_version = -1
         self._last_tick = -1.0
+        #: the longest time between two of the serving thread's ticks [s]: about POLL, more when the
+        #: machine did not schedule the thread (a replay says so)
+        self.longest_tick_gap = 0.0
         #: the wire time of every frame, either way (None: no timing model)
         self.meter = BusLoadMeter(bitrate) if bitrate else None
         self._paced = bool(bitrate) and (tick_in_thread if paced is None else paced)
@@ -251,6 +254,8 @@ class CanDriveChain:
                 self._answering_since = None
                 now = self.clock.now()
                 if self.tick_in_thread and (message is None or now - self._last_tick >= TICK):
+                    if self._last_tick >= 0:
+                        self.longest_tick_gap = max(self.longest_tick_gap, now - self._last_tick)
                     self._last_tick = now
                     for drive in self.drives.values():
                         drive.tick(now)

@@ -64,6 +64,8 @@ AT_REST = 50
 #: error codes (CiA 301 / 402) of the faults the emulator raises
 GENERIC_ERROR, HEARTBEAT_ERROR = 0x1000, 0x8130
 _SEGMENT = 7  # data bytes per SDO segment
+#: a late tick sends the heartbeats that fell due within this much of it; past it, one [s]
+HEARTBEAT_CATCH_UP = 1.0
 
 #: a frame to send: (COB-ID, data)
 Send = Callable[[int, bytes], None]
@@ -219,11 +221,14 @@ class EmulatedDrive:
         self._watch_heartbeat(now)
         period = int(self.values[(0x1017, 0)]) / 1000.0
         if period > 0 and now - self._last_heartbeat >= period - 1e-9:
-            # on the producer's own timer: a late tick does not push every later heartbeat back (a
-            # drive's heartbeat keeps its period); after a longer gap it starts over from now
-            due = self._last_heartbeat + period
-            self._last_heartbeat = due if now - due < period else now
-            self._emit(HEARTBEAT_BASE + self.config.node_id, bytes([int(self.nmt)]))
+            # on the producer's own timer: a tick that comes late (its thread was not scheduled)
+            # sends the heartbeats that fell due meanwhile, so their number keeps the period as a
+            # drive's timer does; after a gap of more than HEARTBEAT_CATCH_UP it starts over from now
+            if now - self._last_heartbeat > HEARTBEAT_CATCH_UP:
+                self._last_heartbeat = now - period
+            while now - self._last_heartbeat >= period - 1e-9:
+                self._last_heartbeat += period
+                self._emit(HEARTBEAT_BASE + self.config.node_id, bytes([int(self.nmt)]))
         self._progress()
 
     def _watch_heartbeat(self, now: float) -> None:

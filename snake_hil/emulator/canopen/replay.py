@@ -331,7 +331,9 @@ def replay(frames: Sequence[TraceFrame], configs: Sequence[DriveConfig] | None =
             device.shutdown()
     finally:
         host.shutdown()
-    report = compare(frames, replayed, sorted(c.node_id for c in configs), on_wall_clock=lockstep is None)
+    stall = chain.longest_tick_gap if chain is not None else 0.0
+    report = compare(frames, replayed, sorted(c.node_id for c in configs), on_wall_clock=lockstep is None,
+                     drive_stall=stall)
     report.frames_replayed = len(controller)
     report.speed = speed
     report.duration = frames[-1].timestamp
@@ -490,10 +492,12 @@ def _position(data: bytes) -> int | None:
 
 
 def compare(recorded: Sequence[TraceFrame], replayed: Sequence[TraceFrame], nodes: Sequence[int],
-            on_wall_clock: bool = True) -> ReplayReport:
+            on_wall_clock: bool = True, drive_stall: float = 0.0) -> ReplayReport:
     """Compare a replay's sequence (the controller's frames with the answers in between) with the
     recorded trace, by the rules of the module; ``on_wall_clock``: the drives' time was the trace's
-    (False: a lockstep run's virtual time, see :func:`heartbeat_tolerance`)."""
+    (False: a lockstep run's virtual time, see :func:`heartbeat_tolerance`). ``drive_stall``: the
+    longest the emulated drives' thread went unscheduled [s]; a heartbeat state that lasted less
+    than that may have had no beat of its own (noted, not a mismatch)."""
     rec, rep = _group(recorded), _group(replayed)
     notes: list[str] = []
     if not any(key[0] == -1 for key in rec.windows):
@@ -542,7 +546,12 @@ def compare(recorded: Sequence[TraceFrame], replayed: Sequence[TraceFrame], node
         expected_beats, got_beats = rec.heartbeats.get(node, []), rep.heartbeats.get(node, [])
         compared += len(expected_beats)
         want, have = _states(expected_beats), _states(got_beats)
-        if not _same_states(want, have, expected_beats, got_beats):
+        if (not _same_states(want, have, expected_beats, got_beats) and on_wall_clock
+                and _within_a_stall(want, have, expected_beats, drive_stall)):
+            notes.append(f"node {node}: heartbeat states {_state_names(have)} for {_state_names(want)}: the drives' "
+                         f"thread went {1e3 * drive_stall:.0f} ms unscheduled (a loaded machine), longer than a "
+                         "period: a state that short may send no beat; not compared")
+        elif not _same_states(want, have, expected_beats, got_beats):
             t = expected_beats[0].timestamp if expected_beats else 0.0
             mismatches.append(Mismatch(
                 t, None, expected_beats[0] if expected_beats else None, got_beats[0] if got_beats else None,
@@ -623,6 +632,16 @@ def _beat_bringing(beats: Sequence[TraceFrame], count: int) -> TraceFrame | None
             if seen == count:
                 return beat
     return None
+
+
+def _within_a_stall(want: list[int], have: list[int], expected: Sequence[TraceFrame], stall: float) -> bool:
+    """The replayed states are the recorded ones with some left out, and the drives' thread stalled
+    for at least one recorded heartbeat period."""
+    if len(expected) < 2 or not have:
+        return False
+    period = (expected[-1].timestamp - expected[0].timestamp) / (len(expected) - 1)
+    remaining = iter(want)
+    return stall >= period and all(state in remaining for state in have)
 
 
 def _same_states(want: list[int], have: list[int], expected: Sequence[TraceFrame], got: Sequence[TraceFrame]) -> bool:

@@ -219,3 +219,24 @@ def test_malformed_frames_never_stop_the_drives(can_rig) -> None:
     assert struct.unpack_from("<I", aborts[0], 4)[0] == 0x0504_0001  # 0xFF: no such command specifier
     assert replies[-1] == b"\x43\x00\x10\x00" + struct.pack("<I", 0x00020192)
     assert can_rig.nodes[1].sdo["Device type"].raw == 0x00020192
+
+
+def test_a_late_tick_sends_the_heartbeats_that_fell_due_and_a_long_gap_starts_over() -> None:
+    """The producer heartbeat keeps its period when the drive's thread is scheduled late (a loaded
+    machine): their number over a second is the period's, not one per late tick."""
+    from snake_hil.emulator.canopen.drive import HEARTBEAT_BASE, DriveConfig, EmulatedDrive
+    from snake_hil.emulator.dynamixel.device import IdealServo
+
+    sent: list[tuple[int, bytes]] = []
+    drive = EmulatedDrive(DriveConfig(3), IdealServo(), lambda cob_id, data: sent.append((cob_id, data)))
+    drive.values[(0x1017, 0)] = 50  # producer heartbeat time [ms]
+    sent.clear()  # the boot-up message
+    for now in (0.0, 0.001, 0.2, 0.2005, 0.26, 0.5):  # ticks 200 ms and 240 ms apart
+        drive.tick(now)
+    beats = [data for cob_id, data in sent if cob_id == HEARTBEAT_BASE + 3]
+    assert len(beats) == 11  # t = 0, 0.05, ..., 0.5: every one that fell due, none twice
+    sent.clear()
+    drive.tick(5.0)  # a gap past HEARTBEAT_CATCH_UP: one heartbeat, then the period from there
+    drive.tick(5.04)
+    drive.tick(5.05)
+    assert [cob_id for cob_id, _ in sent].count(HEARTBEAT_BASE + 3) == 2

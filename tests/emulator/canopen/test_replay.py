@@ -443,3 +443,22 @@ def test_a_trace_without_controller_frames_is_refused(tmp_path: Path) -> None:
     writer.stop()
     with pytest.raises(TraceError, match=r"drives-only\.asc: no frame sent by the controller"):
         read_trace(path)
+
+
+def test_a_heartbeat_state_lost_in_a_stall_of_the_drives_thread_is_noted_not_a_mismatch() -> None:
+    """A drive pre-operational for less than a heartbeat period while its thread was unscheduled
+    (a loaded machine) sends no pre-operational beat: noted when the replay measured such a stall,
+    a mismatch when it did not."""
+    from snake_hil.emulator.canopen.replay import compare
+
+    def beats(states: list[int], start: float) -> list[TraceFrame]:
+        return [TraceFrame(start + 0.05 * k, 0x701, bytes([state]), is_rx=True) for k, state in enumerate(states)]
+
+    recorded = beats([0x7F] + [0x05] * 9, 0.0)  # pre-operational once, then operational
+    replayed = beats([0x05] * 10, 0.0)
+    assert not compare(recorded, replayed, [1], drive_stall=0.001).conformant
+    stalled = compare(recorded, replayed, [1], drive_stall=0.12)
+    assert stalled.conformant
+    assert any("unscheduled" in note for note in stalled.notes)
+    wrong = beats([0x04] * 10, 0.0)  # stopped: no stall explains a state the recording never had
+    assert not compare(recorded, wrong, [1], drive_stall=0.12).conformant
