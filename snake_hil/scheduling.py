@@ -11,8 +11,10 @@ Guards, because on this machine class RT throttling is off (``sched_rt_runtime_u
 
 - a moderate priority (:data:`CONTROLLER_PRIORITY`, the plant one above it: it answers the
   controller), far below the kernel's own threads;
-- no CPU pinning: on a two-core machine the controller and the plant would share the one core
-  and the plant (one step above) would starve the controller; the scheduler places them;
+- with three or more CPUs the real-time threads are kept off CPU 0 (:func:`realtime_cpus`), left
+  to normal tasks. With two they are not pinned: on one core the plant (one step above) starved
+  the controller (a CAN run missed its heartbeat by 100 ms and every drive stopped); there the
+  guard is that neither side ever busy-waits, so together they use well under a core;
 - ``RLIMIT_RTTIME``: a real-time thread that runs :data:`RTTIME_SOFT_S` without blocking gets
   ``SIGXCPU``, on which the whole process goes back to the normal policy (logged, and counted as
   ``demoted``); past :data:`RTTIME_HARD_S` the kernel kills it;
@@ -60,6 +62,8 @@ class Scheduling:
 
     policy: str
     priority: int = 0
+    #: the CPUs the real-time thread may run on (None: not pinned)
+    cpus: list[int] | None = None
     #: why it is not SCHED_FIFO (not permitted, turned off, unsupported)
     reason: str | None = None
     #: demoted to the normal policy by SIGXCPU (a real-time thread ran too long without blocking)
@@ -71,7 +75,8 @@ class Scheduling:
         return self.policy == FIFO and not self.demoted
 
     def as_dict(self) -> dict[str, Any]:
-        return {"policy": self.policy, "priority": self.priority, "reason": self.reason, "demoted": self.demoted}
+        return {"policy": self.policy, "priority": self.priority, "cpus": self.cpus, "reason": self.reason,
+                "demoted": self.demoted}
 
     @classmethod
     def parse(cls, token: str) -> Scheduling:
@@ -129,10 +134,16 @@ def request_realtime(priority: int, who: str, soft_s: float = RTTIME_SOFT_S,
         log.warning("%s: SCHED_FIFO %s (%s): it runs at the normal policy, so other work on this machine can "
                     "delay it", who, why, "needs root or CAP_SYS_NICE" if isinstance(err, PermissionError) else err)
         return Scheduling(NORMAL, reason=why)
-    granted = Scheduling(FIFO, priority, _previous=previous)
+    cpus = realtime_cpus()
+    if cpus is not None:
+        with contextlib.suppress(OSError):
+            previous["affinity"] = os.sched_getaffinity(0)
+            os.sched_setaffinity(0, cpus)
+    granted = Scheduling(FIFO, priority, cpus, _previous=previous)
     with _lock:
         _active = granted
-    log.info("%s: SCHED_FIFO priority %d (RLIMIT_RTTIME %.2f/%.2f s)", who, priority, soft_s, hard_s)
+    log.info("%s: SCHED_FIFO priority %d on CPU %s (RLIMIT_RTTIME %.2f/%.2f s)", who, priority,
+             "any" if cpus is None else ",".join(map(str, cpus)), soft_s, hard_s)
     return granted
 
 
@@ -144,10 +155,22 @@ def release(granted: Scheduling) -> None:
     previous = granted._previous
     with contextlib.suppress(OSError):
         os.sched_setscheduler(0, previous["policy"], previous["param"])
+    if "affinity" in previous:
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, previous["affinity"])
     _restore_limits(previous)
     with _lock:
         if _active is granted:
             _active = None
+
+
+def realtime_cpus() -> list[int] | None:
+    """Every CPU this process may use but the first, with three or more; else None (not pinned)."""
+    try:
+        allowed = sorted(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return None
+    return allowed[1:] if len(allowed) >= 3 else None
 
 
 def _restore_limits(previous: dict[str, Any]) -> None:
@@ -159,17 +182,21 @@ def _restore_limits(previous: dict[str, Any]) -> None:
 
 
 def demote_process() -> int:
-    """Every thread of this process back to the normal policy; how many were changed."""
+    """Every thread of this process back to the normal policy, on every CPU it had; how many were changed."""
     changed = 0
     try:
         tasks = [int(tid) for tid in os.listdir("/proc/self/task")]
     except OSError:
         tasks = [0]
+    active = _active
+    everywhere = active._previous.get("affinity") if active is not None else None
     for tid in tasks:
         try:
             if os.sched_getscheduler(tid) & ~getattr(os, "SCHED_RESET_ON_FORK", 0) != os.SCHED_OTHER:
                 os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
                 changed += 1
+            if everywhere is not None:
+                os.sched_setaffinity(tid, everywhere)
         except OSError:
             continue
     return changed

@@ -70,3 +70,4 @@ def test_a_real_time_thread_that_never_blocks_is_demoted_not_left_spinning() -> 
     assert out["policy_after"] == os.SCHED_OTHER
     assert out["limit_after"] != 50_000  # released: the limit there was before
     assert "RLIMIT_RTTIME" in done.stderr  # the demotion is logged
+

@@ -113,3 +113,20 @@ def test_startup_retry_spreads_its_tries_and_stops_at_other_errors() -> None:
     assert retry.retries == {"ping": 2}  # an error that is not a miss is never tried again
     with pytest.raises(ValueError, match="attempts >= 1"):
         StartupRetry(attempts=0)
+
+
+def test_a_plant_whose_first_answer_comes_late_still_starts_on_a_pty() -> None:
+    """Through the SDK on a real pty: the first status of the chain leaves 0.3 s late (a plant the
+    machine had not scheduled yet); the PING is tried again and the check passes."""
+    bus = EmulatedBus(default_wiring(6))
+    late = [0.3]
+    bus.chain.reply_delay = lambda _servo_id: late.pop() if late else 0.0
+    with bus:
+        chain = ChainClient(bus.wiring, bus.port, 6)
+        chain.open()
+        try:
+            assert chain.check() == {i: 311 for i in range(1, 11)}  # before: "servo ID 1 (yaw1) does not answer"
+            assert chain.startup.retries.get("ping", 0) >= 1
+            assert chain.first_reading().ok
+        finally:
+            chain.close()
