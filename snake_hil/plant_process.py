@@ -219,14 +219,18 @@ def serve_plant(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, link: st
             remaining = start + steps * dt - clock.now()
             if remaining > 0:
                 time.sleep(remaining)
+            # fault times count from the plant's start on the wall clock, as the drives' and the
+            # chain's time: a plant catching up after a stall steps faster than that, and a 0.4 s
+            # bus-off counted in its steps lasted 0.1 s
+            elapsed = clock.now() - start
             with lock:
                 plant.step()
                 if drives is None:
-                    injector.tick(steps * dt)  # fault times count from the plant's start
+                    injector.tick(elapsed)
                 if recorder is not None and steps % per_record == 0:
                     recorder.record(clock.now())
             if drives is not None:  # outside the physics lock: the drives' thread takes it inside theirs
-                injector.tick(steps * dt)
+                injector.tick(elapsed)
             steps += 1
     finally:
         if scheduling is not None:

@@ -10,25 +10,28 @@ Every command that talks to a bus opens it here, by one string:
                                   process holds is refused as busy
 ``spy:<url>``                    any other port, with every byte written and read logged as hex
                                   (logger ``snake_hil.port.spy``, level INFO; ``snake-hil -v``)
-``<scheme>:<rest>``              a scheme registered with :func:`register_scheme`; the
-                                  emulators register ``emulated:<wiring.toml>`` (a chain in
-                                  this process) and ``inproc:<name>`` (a live in-process chain)
+``<scheme>:<rest>``              a scheme of :data:`SCHEME_HANDLERS` (``emulated:<wiring.toml>``:
+                                  a chain in this process; ``inproc:<name>``: a live in-process
+                                  chain), or one registered with :func:`register_scheme`
 ==============================  ==========================================================
 
 A path (anything starting with ``/`` or ``.``, or without a ``scheme:`` prefix) is a device.
-Shared by both sides, like the clock: the controller's chain client opens ports here, and the
-emulators register their transports here when they are loaded -- neither imports the other.
+Shared by both sides, like the clock: the controller's chain client opens ports here. The
+emulators' schemes are names of their modules, imported when a URL of theirs is opened (as
+pyserial's URL handlers are), so a controller on a real port never loads emulator code.
 """
 
 from __future__ import annotations
 
 import contextlib
 import fcntl
+import importlib
 import logging
 import os
 import re
 import termios
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 log = logging.getLogger(__name__)
@@ -37,6 +40,16 @@ spy_log = logging.getLogger("snake_hil.port.spy")
 
 class PortError(RuntimeError):
     """A port cannot be opened or used; the message names the port."""
+
+
+class LinkPathError(ValueError):
+    """The path asked for an emulated port's symlink holds something that must not be replaced
+    (here, not in the emulator, so the command line can name it without loading emulator code)."""
+
+    def __init__(self, path: Path, reason: str) -> None:
+        super().__init__(f"{path}: {reason} (choose another link path)")
+        self.path = path
+        self.reason = reason
 
 
 class PortBusyError(PortError):
@@ -50,6 +63,11 @@ PORT_FAILURES: tuple[type[BaseException], ...] = (OSError, termios.error)
 #: ``factory(rest of the URL, baud) -> an unopened port`` (a dynamixel_sdk PortHandler or alike)
 PortFactory = Callable[[str, int], Any]
 _SCHEMES: dict[str, PortFactory] = {}
+#: scheme -> ``"module:factory"``, imported on first use: the one place a transport is named
+SCHEME_HANDLERS: dict[str, str] = {
+    "emulated": "snake_hil.emulator.dynamixel.ports:emulated_port",
+    "inproc": "snake_hil.emulator.dynamixel.ports:in_process_port",
+}
 _SCHEME = re.compile(r"([a-z][a-z0-9+.-]*):(.*)", re.DOTALL)
 
 
@@ -61,7 +79,7 @@ def register_scheme(scheme: str, factory: PortFactory) -> None:
 
 
 def schemes() -> list[str]:
-    return sorted(["spy", *_SCHEMES])
+    return sorted({"spy", *_SCHEMES, *SCHEME_HANDLERS})
 
 
 def port_name(port: Any) -> str:
@@ -79,11 +97,21 @@ def port_for_url(url: str, baud: int) -> Any:
     scheme, rest = match.groups()
     if scheme == "spy":
         return SpyPort(port_for_url(rest, baud), rest)
-    factory = _SCHEMES.get(scheme)
+    factory = _SCHEMES.get(scheme) or _handler(scheme)
     if factory is None:
         raise PortError(f"port {url!r}: unknown scheme {scheme!r} (known: {', '.join(schemes())}; "
                         "a device is given by its path)")
     return factory(rest, baud)
+
+
+def _handler(scheme: str) -> PortFactory | None:
+    """The factory :data:`SCHEME_HANDLERS` names for ``scheme``, imported now (None: no such scheme)."""
+    target = SCHEME_HANDLERS.get(scheme)
+    if target is None:
+        return None
+    module, _, name = target.partition(":")
+    factory: PortFactory = getattr(importlib.import_module(module), name)
+    return factory
 
 
 def open_port(url: str, baud: int) -> Any:

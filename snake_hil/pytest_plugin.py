@@ -45,7 +45,6 @@ from typing import Any
 
 import pytest
 
-import snake_hil.emulator.dynamixel  # noqa: F401  (registers the emulated: and inproc: port schemes)
 from snake_hil.emulator.dynamixel.bus import EmulatedBus
 from snake_hil.emulator.dynamixel.chain import TimingModel
 from snake_hil.wire.wiring import BusWiring, default_wiring, load_wiring

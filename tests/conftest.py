@@ -4,6 +4,7 @@
   starts), so no test sees another's -- or another program's -- temporary files.
 - Ray puts its Unix sockets under ``RAY_TMPDIR``: one short directory of this session's own (a
   socket path is limited to 107 bytes, more than a pytest temp path leaves).
+- The interpreter lock changes hands every 0.5 ms (:func:`quick_interpreter_lock_handoff`).
 - numba's kernels are compiled (or loaded from their on-disk cache) once, before the first test,
   rather than inside whichever test comes first.
 """
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -45,6 +47,18 @@ def short_ray_temp_dir() -> Iterator[Path]:
         else:
             os.environ["RAY_TMPDIR"] = kept
         shutil.rmtree(path, ignore_errors=True)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def quick_interpreter_lock_handoff() -> Iterator[None]:
+    """The interpreter lock handed over every 0.5 ms, not 5 ms: the SDK's ``PortHandler`` polls its
+    port holding the lock, and an emulated chain served by a thread of the same test process waited
+    for it -- on a loaded machine past the SDK's packet timeout (-3001). Separate processes, as in
+    a real HIL run, do not share it."""
+    kept = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)
+    yield
+    sys.setswitchinterval(kept)
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -158,12 +158,14 @@ def test_the_check_finds_a_deliberate_violation(tmp_path: Path) -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("module", ["snake_hil.robot.io", "snake_hil.loop", "snake_hil.cli"])
 def test_a_controller_process_loads_no_physics(module: str) -> None:
-    """A robot-mode process (its command line parsed, every run mode registered) loads no simulator."""
+    """A robot-mode process (its command line parsed, every run mode registered) loads no simulator
+    and no emulator (before: the CLI imported the emulated chain to register its port schemes)."""
     import subprocess
     import sys
 
     code = (f"import sys, {module}, snake_hil.cli; snake_hil.cli.parser(); "
-            "bad = sorted(m for m in sys.modules if m.startswith(('pybullet', 'snake_hil.sim')))\n"
+            "bad = sorted(m for m in sys.modules\n"
+            "             if m.startswith(('pybullet', 'snake_hil.sim', 'snake_hil.emulator')))\n"
             "assert not bad, bad")
     result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
     assert result.returncode == 0, result.stderr

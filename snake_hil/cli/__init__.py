@@ -18,7 +18,6 @@ import os
 import sys
 from collections.abc import Sequence
 
-import snake_hil.emulator.dynamixel  # noqa: F401  (registers the emulated: and inproc: port schemes)
 from snake_hil.cli import drive, emulators, run, sweep, tools
 from snake_hil.cli.common import (
     EXIT_CODES,

@@ -14,10 +14,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from snake_hil.emulator.dynamixel.link import LinkPathError
 from snake_hil.loop import RunFolderError, Terminated
 from snake_hil.plots import FiguresUnavailableError
-from snake_hil.ports import PortError
+from snake_hil.ports import LinkPathError, PortError
 from snake_hil.reference.placement import PlacementError
 from snake_hil.robot.dynamixel import ChainError
 from snake_hil.robot.mocap import MocapConnectError

@@ -1,8 +1,10 @@
 """The ways to run a scenario, by name: kinematic, direct, lockstep, realtime, robot.
 
-Each mode is one module of this package that defines a :class:`RunMode` and registers it with
-:func:`register`; the modules are found when the registry is first read (:func:`modes`), so a new
-mode is one new module. The command line's ``--mode`` and the help text come from here. A mode
+Each mode is one module of this package with a ``run(scenario, setup, options)`` function, and
+one line of :data:`_MODES` naming it (``"module:function"``), imported only when the mode runs --
+as pyserial's URL handlers and python-can's ``BACKENDS`` are -- so a controller process on the
+robot loads no emulator or simulator code by listing the modes. The command line's ``--mode``
+and the help text come from here; :func:`register` adds one at run time (a test's own). A mode
 builds the robot the run loop talks to (a :class:`~snake_hil.loop.ControlIO`) and runs the loop.
 
 This is the top layer: a mode may compose anything -- the controller and the robot I/O on one
@@ -12,7 +14,6 @@ side, the emulators and the simulator on the other.
 from __future__ import annotations
 
 import importlib
-import pkgutil
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,7 +58,8 @@ class RunMode:
     name: str
     #: one line for ``snake-hil run --help``
     summary: str
-    run: Callable[[Scenario, RunSetup, RunOptions], RunResult]
+    #: ``run(scenario, setup, options)``, or ``"module:function"`` naming it (imported on use)
+    target: Callable[[Scenario, RunSetup, RunOptions], RunResult] | str
     #: needs ``--port`` and ``--mocap`` (a robot on the wire, emulated in another process or real)
     on_the_wire: bool = False
     #: simulates the robot with PyBullet in this process (a GUI plant needs a display here)
@@ -66,7 +68,28 @@ class RunMode:
     order: int = 100
 
 
-_MODES: dict[str, RunMode] = {}
+    def run(self, scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunResult:
+        """Run ``scenario`` in this mode (its module imported now, if named)."""
+        target = self.target
+        if isinstance(target, str):
+            module, _, function = target.partition(":")
+            target = getattr(importlib.import_module(module), function)
+        assert callable(target)
+        return target(scenario, setup, options)
+
+
+_MODES: dict[str, RunMode] = {mode.name: mode for mode in (
+    RunMode("kinematic", "the paper's kinematic model as the plant, virtual clock",
+            "snake_hil.modes.kinematic:run", order=0),
+    RunMode("direct", "PyBullet with the controller on its servo model (ground-truth head pose), virtual clock",
+            "snake_hil.modes.direct:run", physics=True, order=10),
+    RunMode("lockstep", "PyBullet + emulated chain (real SDK packet code) + NatNet datagrams, one process, "
+            "virtual clock", "snake_hil.modes.lockstep:run", physics=True, order=20),
+    RunMode("realtime", "against --port and --mocap (the plant process of `hil`), wall clock",
+            "snake_hil.modes.realtime:run", on_the_wire=True, order=30),
+    RunMode("robot", "the physical robot at --port with the Motive host at --mocap, wall clock",
+            "snake_hil.modes.robot:run", on_the_wire=True, order=40),
+)}
 
 
 def register(mode: RunMode) -> RunMode:
@@ -77,9 +100,7 @@ def register(mode: RunMode) -> RunMode:
 
 
 def modes() -> dict[str, RunMode]:
-    """Every run mode, by name, in their listing order (importing every module of this package once)."""
-    for module in pkgutil.iter_modules([str(Path(__file__).parent)]):
-        importlib.import_module(f"{__name__}.{module.name}")
+    """Every run mode, by name, in their listing order (none of their modules imported)."""
     return dict(sorted(_MODES.items(), key=lambda item: (item[1].order, item[0])))
 
 

@@ -20,7 +20,7 @@ from snake_hil.control.pitch import PitchController, PitchSchedule
 from snake_hil.ground_truth import add_ground_truth
 from snake_hil.loop import ProgressCallback, RunResult, run_loop
 from snake_hil.model.geometry import FloatArray
-from snake_hil.modes import RunMode, plant_truth, register
+from snake_hil.modes import RunOptions, plant_truth
 from snake_hil.recording.mcap_run import PlantTruth
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.runs import GROUND_TRUTH_NAME
@@ -115,7 +115,6 @@ def run_direct(scenario: Scenario, out_root: str | Path, progress: ProgressCallb
     return result
 
 
-register(RunMode(
-    "direct", "PyBullet with the controller on its servo model (ground-truth head pose), virtual clock",
-    lambda scenario, setup, options: run_direct(scenario, options.out, options.progress, setup, options.record),
-    physics=True, order=10))
+def run(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunResult:
+    """The ``direct`` run mode (see :mod:`snake_hil.modes`)."""
+    return run_direct(scenario, options.out, options.progress, setup, options.record)

@@ -11,7 +11,7 @@ from snake_hil.control.controller import ControlOutput
 from snake_hil.loop import ProgressCallback, RunResult, run_loop
 from snake_hil.model.geometry import FloatArray
 from snake_hil.model.kernels import TickKernels
-from snake_hil.modes import RunMode, register
+from snake_hil.modes import RunOptions
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.scenario import Scenario
 
@@ -55,7 +55,6 @@ def run_kinematic(scenario: Scenario, out_root: str | Path, progress: ProgressCa
     return run_loop(scenario, setup, plant, out_root, progress, record)
 
 
-register(RunMode(
-    "kinematic", "the paper's kinematic model as the plant, virtual clock",
-    lambda scenario, setup, options: run_kinematic(scenario, options.out, options.progress, setup, options.record),
-    order=0))
+def run(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunResult:
+    """The ``kinematic`` run mode (see :mod:`snake_hil.modes`)."""
+    return run_kinematic(scenario, options.out, options.progress, setup, options.record)

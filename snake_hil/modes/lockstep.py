@@ -24,7 +24,7 @@ from snake_hil.emulator.natnet.server import MocapConfig
 from snake_hil.emulator.natnet.sources import ScriptedPointer
 from snake_hil.ground_truth import add_ground_truth
 from snake_hil.loop import ProgressCallback, RunResult, run_loop
-from snake_hil.modes import RunMode, plant_truth, register
+from snake_hil.modes import RunOptions, plant_truth
 from snake_hil.recording.mcap_run import PlantTruth
 from snake_hil.robot.io import InstantPacer, Pacer, RobotIO, chain_for, check_wiring
 from snake_hil.robot.mocap import MocapClientConfig, MocapSource
@@ -185,8 +185,7 @@ def run_lockstep(scenario: Scenario, out_root: str | Path, wiring: AnyWiring, pr
     return result
 
 
-register(RunMode(
-    "lockstep", "PyBullet + emulated chain (real SDK packet code) + NatNet datagrams, one process, virtual clock",
-    lambda scenario, setup, options: run_lockstep(scenario, options.out, options.wiring, options.progress, setup,
-                                                  options.can_trace, options.record),
-    physics=True, order=20))
+def run(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunResult:
+    """The ``lockstep`` run mode (see :mod:`snake_hil.modes`)."""
+    return run_lockstep(scenario, options.out, options.wiring, options.progress, setup, options.can_trace,
+                        options.record)

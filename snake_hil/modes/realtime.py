@@ -9,7 +9,7 @@ from pathlib import Path
 
 from snake_hil.loop import ProgressCallback, RunResult, run_loop
 from snake_hil.model.geometry import PAPER_L_B, PAPER_L_F, PAPER_L_G, PAPER_L_W
-from snake_hil.modes import RunMode, RunOptions, register
+from snake_hil.modes import RunOptions
 from snake_hil.robot.io import on_the_wire
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.scenario import Scenario
@@ -50,5 +50,5 @@ def run_mode(name: str) -> Callable[[Scenario, RunSetup, RunOptions], RunResult]
     return run
 
 
-register(RunMode("realtime", "against --port and --mocap (the plant process of `hil`), wall clock",
-                 run_mode("realtime"), on_the_wire=True, order=30))
+#: the ``realtime`` run mode (see :mod:`snake_hil.modes`)
+run = run_mode("realtime")

@@ -25,3 +25,21 @@ def test_a_registered_mode_is_offered_by_the_command_line(capsys: pytest.Capture
         assert "probe-test: a mode of this test's own" in " ".join(capsys.readouterr().out.split())
     finally:
         modes._MODES.pop(mode.name)
+
+
+def test_every_mode_names_a_run_function_of_its_own_module_imported_only_on_use() -> None:
+    """The table is the one place a mode is named: each entry's ``module:function`` exists, and
+    every module of the package with a ``run`` is in the table."""
+    import importlib
+    import pkgutil
+    from pathlib import Path
+
+    targets = {mode.target for mode in modes.modes().values()}
+    for target in targets:
+        assert isinstance(target, str)
+        module, _, function = target.partition(":")
+        assert callable(getattr(importlib.import_module(module), function))
+    package = Path(modes.__file__).parent
+    with_run = {f"snake_hil.modes.{m.name}:run" for m in pkgutil.iter_modules([str(package)])
+                if hasattr(importlib.import_module(f"snake_hil.modes.{m.name}"), "run")}
+    assert with_run == targets

@@ -31,6 +31,7 @@ from typing import Any
 
 from snake_hil.clock import Clock, VirtualClock, WallClock
 from snake_hil.emulator.dynamixel.chain import ChainEmulator, Reply
+from snake_hil.ports import LinkPathError
 
 log = logging.getLogger(__name__)
 
@@ -42,15 +43,6 @@ _PTY_DEVICE = re.compile(r"/dev/(pts/\d+|ttys\d+)")
 
 
 _REFUSE = "refusing to replace it with the pty link"
-
-
-class LinkPathError(ValueError):
-    """The path asked for the pty's symlink holds something that must not be replaced."""
-
-    def __init__(self, path: Path, reason: str) -> None:
-        super().__init__(f"{path}: {reason} (choose another link path)")
-        self.path = path
-        self.reason = reason
 
 
 def check_link_path(path: Path) -> bool:

@@ -1,7 +1,7 @@
 """Emulated chains as ports by URL, for :func:`snake_hil.ports.open_port`.
 
-Loading this module registers two schemes (the controller side never imports it; the run modes,
-the command line and the pytest plugin do)::
+:data:`snake_hil.ports.SCHEME_HANDLERS` names the two factories here, imported when a URL of
+theirs is opened (the controller side never imports this module on its own)::
 
     emulated:<wiring.toml>     a new emulated chain of ideal servos in this process, on its own
                                virtual clock (protocol work without a pty or physics)
@@ -18,7 +18,7 @@ from snake_hil.clock import VirtualClock
 from snake_hil.emulator.dynamixel.bus import EmulatedBus
 from snake_hil.emulator.dynamixel.chain import ChainEmulator
 from snake_hil.emulator.dynamixel.link import InProcessPort
-from snake_hil.ports import PortError, register_scheme
+from snake_hil.ports import PortError
 from snake_hil.wire.wiring import WiringError, load_wiring
 
 _LIVE: dict[str, Callable[[], InProcessPort]] = {}
@@ -32,20 +32,19 @@ def in_process_url(chain: ChainEmulator, clock: VirtualClock, baudrate: int, nam
     return f"inproc:{key}"
 
 
-def _inproc(rest: str, baud: int) -> InProcessPort:
+def in_process_port(rest: str, baud: int) -> InProcessPort:
+    """The port of ``inproc:<rest>`` (opened once)."""
     factory = _LIVE.pop(rest, None)
     if factory is None:
         raise PortError(f"port inproc:{rest}: no such in-process chain (each in-process URL is opened once)")
     return factory()
 
 
-def _emulated(rest: str, baud: int) -> InProcessPort:
+def emulated_port(rest: str, baud: int) -> InProcessPort:
+    """The port of ``emulated:<wiring.toml>``: a new chain of ideal servos on its own virtual clock."""
     try:
         bus = EmulatedBus(load_wiring(rest))
     except WiringError as err:
         raise PortError(f"port emulated:{rest}: {err}") from None
     return InProcessPort(bus.chain, VirtualClock(), baudrate=baud)
 
-
-register_scheme("emulated", _emulated)
-register_scheme("inproc", _inproc)

@@ -1,0 +1,45 @@
+"""The controller's process, as on the robot PC: no emulator, simulator or PyBullet code in it."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from tests.paths import ROOT, SCENARIOS
+from tests.reliability.conftest import HANG_GUARD_S, cli, stop_all
+from tests.reliability.test_process_faults import first_line
+
+pytestmark = pytest.mark.slow
+
+#: runs ``snake-hil ARGS`` in this interpreter, then says which modules it had loaded
+PROBE = """
+import json, sys
+from snake_hil.cli import main
+code = main(sys.argv[1:])
+loaded = sorted(m for m in sys.modules if m.startswith(("snake_hil.emulator", "snake_hil.sim", "pybullet")))
+print(json.dumps({"code": code, "loaded": loaded}))
+"""
+
+
+@pytest.mark.parametrize("how", [["--dry-run"], ["--duration", "1", "--no-plots"]], ids=["dry-run", "run"])
+def test_a_robot_run_loads_no_emulator_or_simulator_code(tmp_path, how: list[str]) -> None:
+    """``snake-hil run --mode robot`` against a chain and a mocap host another process serves:
+    changing the port and the mocap address is all it takes to drive the real robot, and the
+    controller's process holds nothing of the testbed (before: the CLI loaded the emulated chain)."""
+    scenario = str(SCENARIOS / "paper_n6_case2.toml")
+    plant = cli("plant", "--scenario", scenario, "--mocap-port", "0")
+    try:
+        line = first_line(plant, "plant ready")
+        port = line.split("port ", 1)[1].split(" mocap ", 1)[0]
+        mocap = line.split("mocap ", 1)[1].strip()
+        done = subprocess.run([sys.executable, "-c", PROBE, "run", scenario, "--mode", "robot", "--port", port,
+                               "--mocap", mocap, "--out", str(tmp_path / "runs"), *how],
+                              cwd=ROOT, capture_output=True, text=True, timeout=HANG_GUARD_S)
+    finally:
+        stop_all(plant)
+    assert done.returncode == 0, done.stderr[-2000:]
+    report = json.loads(done.stdout.strip().splitlines()[-1])
+    assert report == {"code": 0, "loaded": []}
