@@ -215,7 +215,8 @@ class EmulatedDrive:
     def tick(self, now: float) -> None:
         """Time passes: the heartbeat, and the drive's own transitions (a finished quick stop or
         fault reaction, a reached target)."""
-        if self.silent:
+        if self.silent:  # off the bus (bus-off, a dead node): its heartbeats meanwhile are lost, not late
+            self._last_heartbeat = -math.inf
             return
         self._now = now
         self._watch_heartbeat(now)
