@@ -219,11 +219,7 @@ class RunFolder:
         self._log.flush()
 
     def write_summary(self, summary: dict[str, Any]) -> Path:
-        path = self.path / SUMMARY_NAME
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(_dumps(summary, indent=2) + "\n", encoding="utf-8")
-        tmp.replace(path)
-        return path
+        return _write_summary(self.path, summary)
 
     def close(self) -> None:
         for handle in (self._log, self._events):
@@ -267,14 +263,21 @@ def read_events(run_dir: str | Path) -> list[dict[str, Any]]:
 HELD_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
+def _write_summary(run_dir: Path, summary: dict[str, Any]) -> Path:
+    """``summary.json`` written whole, atomically (a reader never sees half of it)."""
+    path = run_dir / SUMMARY_NAME
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(_dumps(summary, indent=2) + "\n", encoding="utf-8")
+    tmp.replace(path)
+    return path
+
+
 def update_summary(run_dir: str | Path, keys: dict[str, Any]) -> None:
     """Add ``keys`` to a finished run's ``summary.json`` (written whole again, atomically)."""
     path = Path(run_dir) / SUMMARY_NAME
     summary = json.loads(path.read_text(encoding="utf-8")) if path.exists() else {}
     summary.update(keys)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(_dumps(summary, indent=2) + "\n", encoding="utf-8")
-    tmp.replace(path)
+    _write_summary(Path(run_dir), summary)
 
 
 @contextlib.contextmanager

@@ -259,7 +259,7 @@ class CanopenChainClient:
             try:
                 device_type = self.startup.run("sdo", f"node {drive.id}'s device type", device_type_of)
             except TransientMissError as miss:
-                raise ChainError(f"{miss} ({self.startup.attempts} tries within {self.startup.within:g} s)") from None
+                raise ChainError(f"{miss} ({self.startup.describe()})") from None
             if device_type & 0xFFFF != 402:
                 raise ChainError(f"{self.wiring.source}: node {drive.id} ({drive.joint}) is device type "
                                  f"0x{device_type:08X}, not a CiA 402 drive")

@@ -286,7 +286,7 @@ class ChainClient:
                 model = self.startup.run("ping", f"PING of servo ID {servo.id}", ping)
             except TransientMissError as miss:
                 raise ChainError(f"{self.wiring.source}: servo ID {servo.id} ({servo.joint}) does not answer "
-                                 f"({miss}; {self.startup.attempts} tries within {self.startup.within:g} s)") from None
+                                 f"({miss}; {self.startup.describe()})") from None
             if model != servo.model:
                 raise ChainError(f"{self.wiring.source}: servo ID {servo.id} ({servo.joint}) is model {model}, "
                                  f"the wiring says {servo.model}")
@@ -306,12 +306,15 @@ class ChainClient:
                 raise TransientMissError(self.handler.getTxRxResult(result))
             return int(result), int(error)
 
-        try:
-            result, error = self.startup.run("write", f"servo ID {servo.id}: writing {value} to address {address}",
-                                             write)
-        except TransientMissError as miss:
-            raise ChainError(f"servo ID {servo.id} ({servo.joint}): writing {value} to address {address} failed "
-                             f"({miss}; {self.startup.attempts} tries within {self.startup.within:g} s)") from None
+        if not retried:
+            result, error = write()
+        else:
+            try:
+                result, error = self.startup.run("write", f"servo ID {servo.id}: writing {value} to address "
+                                                 f"{address}", write)
+            except TransientMissError as miss:
+                raise ChainError(f"servo ID {servo.id} ({servo.joint}): writing {value} to address {address} failed "
+                                 f"({miss}; {self.startup.describe()})") from None
         if result != COMM_SUCCESS or self._refused(error):
             raise ChainError(f"servo ID {servo.id} ({servo.joint}): writing {value} to address {address} failed "
                              f"({self.handler.getTxRxResult(result)}, error {error})")
@@ -673,7 +676,6 @@ def first_reading(chain: Any) -> JointReading:
     try:
         return retry.run("read", "the first read of the joint positions", attempt)
     except TransientMissError as miss:
-        raise ChainError(f"cannot read the joint positions during start-up ({miss}; {retry.attempts} tries "
-                         f"within {retry.within:g} s)") from None
+        raise ChainError(f"cannot read the joint positions during start-up ({miss}; {retry.describe()})") from None
     finally:
         chain.read_failures = failures_before

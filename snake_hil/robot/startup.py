@@ -47,6 +47,10 @@ class StartupRetry:
     def total(self) -> int:
         return sum(self.retries.values())
 
+    def describe(self) -> str:
+        """``3 tries within 1 s``, for the message of an exchange that missed every try."""
+        return f"{self.attempts} tries within {self.within:g} s"
+
     def run(self, kind: str, what: str, attempt: Callable[[], T]) -> T:
         """``attempt()`` until it returns; it raises :class:`TransientMissError` for a miss worth
         another try (any other exception ends it at once). The last miss is raised again."""
