@@ -94,18 +94,15 @@ class Scheduling:
         return NORMAL
 
 
+#: the grant SIGXCPU's handler marks demoted (one assignment: no lock, a handler must not take one)
 _active: Scheduling | None = None
-_lock = threading.Lock()
-
-
 
 
 def request_realtime(priority: int, who: str, soft_s: float = RTTIME_SOFT_S,
                      hard_s: float = RTTIME_HARD_S) -> Scheduling:
     """SCHED_FIFO at ``priority`` for the calling thread (and the threads it starts later), with
-    ``RLIMIT_RTTIME`` armed; or the current policy, logged once, where
-    that is not permitted, or outside the main thread (where SIGXCPU's handler is installed).
-    Undo it with :func:`release`."""
+    ``RLIMIT_RTTIME`` armed; or the current policy, logged once, where that is not permitted, or
+    outside the main thread (where SIGXCPU's handler is installed). Undo it with :func:`release`."""
     global _active
     if os.environ.get(ENVIRONMENT_VARIABLE, "").strip().lower() in ("0", "off", "no", "false"):
         log.info("%s: real-time priority turned off (%s=off): the normal policy", who, ENVIRONMENT_VARIABLE)
@@ -140,8 +137,7 @@ def request_realtime(priority: int, who: str, soft_s: float = RTTIME_SOFT_S,
             previous["affinity"] = os.sched_getaffinity(0)
             os.sched_setaffinity(0, cpus)
     granted = Scheduling(FIFO, priority, cpus, _previous=previous)
-    with _lock:
-        _active = granted
+    _active = granted
     log.info("%s: SCHED_FIFO priority %d on CPU %s (RLIMIT_RTTIME %.2f/%.2f s)", who, priority,
              "any" if cpus is None else ",".join(map(str, cpus)), soft_s, hard_s)
     return granted
@@ -159,9 +155,8 @@ def release(granted: Scheduling) -> None:
         with contextlib.suppress(OSError):
             os.sched_setaffinity(0, previous["affinity"])
     _restore_limits(previous)
-    with _lock:
-        if _active is granted:
-            _active = None
+    if _active is granted:
+        _active = None
 
 
 def realtime_cpus() -> list[int] | None:
@@ -206,7 +201,7 @@ def _on_sigxcpu(_number: int, _frame: Any) -> None:
     """RLIMIT_RTTIME's soft limit: a real-time thread ran too long without blocking. Never crash the
     run: the process goes on at the normal policy."""
     changed = demote_process()
-    active = _active  # no lock in a handler: the main thread may hold it
+    active = _active
     if active is not None:
         active.demoted = True
     log.warning("a real-time thread ran %.2f s without blocking (RLIMIT_RTTIME): %d thread(s) back to the "
