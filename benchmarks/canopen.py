@@ -38,7 +38,8 @@ from snake_hil.emulator.canopen.chain import CanDriveChain  # noqa: E402
 from snake_hil.emulator.canopen.drive import DriveConfig  # noqa: E402
 from snake_hil.emulator.dynamixel.device import IdealServo  # noqa: E402
 from snake_hil.ports import CAN_MULTICAST_GROUP, can_url, open_can_bus  # noqa: E402
-from snake_hil.robot.canopen_chain import CanopenChainClient  # noqa: E402
+from snake_hil.robot.canopen_chain import CanopenChain  # noqa: E402
+from snake_hil.robot.chain import JointCommand  # noqa: E402
 from snake_hil.wire.canopen.timing import worst_case_bits  # noqa: E402
 from snake_hil.wire.canopen.wiring import default_can_wiring  # noqa: E402
 
@@ -72,7 +73,7 @@ def measure(drives: int, interface: str, seconds: float, bitrate: int | None) ->
     servos = {d.id: IdealServo() for d in wiring.servos}
     chain = CanDriveChain(device_bus, [DriveConfig(d.id) for d in wiring.servos], servos,
                           bitrate=bitrate or 1_000_000, paced=bitrate is not None).start()  # unpaced: accounted only
-    client = CanopenChainClient(wiring, n, bus=client_bus, url=url, tpdo_timeout=0.5)
+    client = CanopenChain(wiring, n, bus=client_bus, url=url, tpdo_timeout=0.5)
     try:
         client.open()
         client.start()
@@ -82,7 +83,7 @@ def measure(drives: int, interface: str, seconds: float, bitrate: int | None) ->
         start, busy = time.perf_counter(), chain.meter.busy
         while time.perf_counter() - start < seconds:
             client.read()
-            client.write(yaw, pitch)
+            client.write(JointCommand(yaw, pitch, client.last_reading.phi))
             cycles += 1
         rate = cycles / (time.perf_counter() - start)
         bits = (chain.meter.busy - busy) * chain.meter.bitrate / cycles

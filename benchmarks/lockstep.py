@@ -33,7 +33,7 @@ and its start-up, and the run's and the recorder's CPU time together against loc
 sweep that keeps both cores busy pays).
 
 Then the floor: what the packet path costs with no emulator at all -- the unmodified SDK and the
-controller's client code (ChainClient, the hardware poll, MocapSource and the natnet decoder) on
+controller's client code (DynamixelChain, the hardware poll, MocapSource and the natnet decoder) on
 replayed bytes: each request answered at once with the bytes the emulated chain sent for it. No
 emulator can make lockstep cheaper than direct plus that, so it bounds the reachable ratio.
 
@@ -228,13 +228,14 @@ def floor_ms(n: int, scenario: Scenario, ticks: int = 3000) -> float:
     from snake_hil.emulator.dynamixel.bus import EmulatedBus
     from snake_hil.emulator.natnet.feed import InProcessFrameFeed
     from snake_hil.emulator.natnet.server import MocapConfig
-    from snake_hil.robot.dynamixel import ChainClient
+    from snake_hil.robot.chain import JointCommand
+    from snake_hil.robot.dynamixel import DynamixelChain
     from snake_hil.robot.mocap import IN_PROCESS, MocapClientConfig, MocapSource
 
     wiring = default_wiring(n)
     clock = VirtualClock()
     bus = EmulatedBus(wiring)
-    chain = ChainClient(wiring, "unused", n, scenario.run.yaw_command, dt=scenario.run.control_period)
+    chain = DynamixelChain(wiring, "unused", n, scenario.run.yaw_command, dt=scenario.run.control_period)
     recording, replaying = replaying_port(bus.chain, clock, wiring.baud)
     poll_every = round(scenario.safety.hardware_poll / scenario.run.control_period)
     u, pitch = np.full(n - 1, 0.1), np.zeros(n - 1)
@@ -245,7 +246,7 @@ def floor_ms(n: int, scenario: Scenario, ticks: int = 3000) -> float:
             chain.hardware_errors()
         elif tick % poll_every == poll_every // 2:
             chain.expired_watchdogs()
-        chain.write(u, pitch, scenario.run.control_period)
+        chain.write(JointCommand(u, pitch, chain.last_reading.phi, scenario.run.control_period))
 
     chain.port, chain._opened = recording, True
     chain.start()

@@ -14,7 +14,7 @@ from snake_hil.clock import VirtualClock
 from snake_hil.emulator.dynamixel.bus import EmulatedBus
 from snake_hil.emulator.dynamixel.ports import in_process_url
 from snake_hil.ports import PortError, SpyPort, open_port, port_for_url, register_scheme, schemes
-from snake_hil.robot.dynamixel import ChainClient
+from snake_hil.robot.dynamixel import DynamixelChain
 from snake_hil.wire.wiring import default_wiring
 from tests.paths import ROOT
 
@@ -42,7 +42,7 @@ def test_an_emulated_chain_from_a_wiring_file_answers_the_sdk(capsys: pytest.Cap
 
 def test_the_spy_logs_every_byte_both_ways(caplog: pytest.LogCaptureFixture) -> None:
     bus = EmulatedBus(default_wiring(6))
-    chain = ChainClient(bus.wiring, "spy:" + in_process_url(bus.chain, VirtualClock(), 1_000_000), 6)
+    chain = DynamixelChain(bus.wiring, "spy:" + in_process_url(bus.chain, VirtualClock(), 1_000_000), 6)
     with caplog.at_level(logging.INFO, logger="snake_hil.port.spy"):
         chain.open()
         models = chain.check()
@@ -76,7 +76,7 @@ def test_a_new_transport_is_one_registration() -> None:
     register_scheme("loopback-test", lambda rest, baud: port_for_url(
         in_process_url(bus.chain, VirtualClock(), baud), baud))
     assert "loopback-test" in schemes()
-    chain = ChainClient(bus.wiring, "loopback-test:anything", 6)
+    chain = DynamixelChain(bus.wiring, "loopback-test:anything", 6)
     chain.open()
     try:
         assert len(chain.check()) == 10

@@ -18,7 +18,7 @@ from snake_hil.loop import RunFolderError, Terminated
 from snake_hil.plots import FiguresUnavailableError
 from snake_hil.ports import LinkPathError, PortError
 from snake_hil.reference.placement import PlacementError
-from snake_hil.robot.dynamixel import ChainError
+from snake_hil.robot.chain import ChainError
 from snake_hil.robot.mocap import MocapConnectError
 from snake_hil.scenario import MAX_LINKS, MIN_LINKS, Scenario, ScenarioError
 from snake_hil.wire.wiring import AnyWiring, WiringError, default_wiring, load_any_wiring

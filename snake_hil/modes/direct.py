@@ -16,12 +16,12 @@ from typing import Any
 import numpy as np
 
 from snake_hil.control.controller import ControlOutput
-from snake_hil.control.pitch import PitchController, PitchSchedule
 from snake_hil.ground_truth import add_ground_truth
 from snake_hil.loop import ProgressCallback, RunResult, run_loop
 from snake_hil.model.geometry import FloatArray
 from snake_hil.modes import RunOptions, plant_truth
 from snake_hil.recording.mcap_run import PlantTruth
+from snake_hil.robot.actuation import ActuationStage
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.runs import GROUND_TRUTH_NAME
 from snake_hil.scenario import Scenario
@@ -43,21 +43,22 @@ class DirectIO:
         self.plant = plant_for(scenario, self.draw, setup.obstacle_solids())
         #: the plant's URDF, for the run's recording
         self.urdf: str | None = None
-        self.pitch = PitchController(self.n, scenario.pitch)
-        self.schedule = PitchSchedule(self.pitch, setup.geom)
+        self.actuation = ActuationStage(scenario, setup.geom)
         q0, psi0, grounded = setup.start_posture()
         q0 = q0 + np.asarray(self.draw.start_offset)  # where this run puts the robot down
         self.plant.put_down(q0, psi0)
-        self.schedule.start(grounded, psi0)
+        self.actuation.schedule.start(grounded, psi0)
         bank = self.plant.servos
         self._yaw_by_position = scenario.run.yaw_command == "position"
         bank.set_mode(slice(None), OperatingMode.VELOCITY)
         if self._yaw_by_position:
             bank.set_mode(slice(0, self.n - 1), OperatingMode.POSITION)
-        self._yaw_goal = bank.present_position[: self.n - 1]  # goals = where the joints are, as at torque on
-        bank.set_goal_position(slice(0, self.n - 1), self._yaw_goal)
+        start = bank.present_position[: self.n - 1]  # goals = where the joints are, as at torque on
+        self.actuation.restart_goals(start)
+        bank.set_goal_position(slice(0, self.n - 1), start)
         bank.set_torque(slice(None), True)
         self.recorder: Any = None
+        self._measured: tuple[FloatArray, FloatArray, FloatArray] | None = None
 
     def open_records(self, run_dir: Path) -> None:
         """Called by the run loop once the folder exists: the plant's ground truth goes to plant.csv."""
@@ -67,20 +68,19 @@ class DirectIO:
 
     def measure(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         positions = self.plant.servos.present_position
-        return self.plant.head_pose(), positions[: self.n - 1], positions[self.n - 1 :]
+        self._measured = (self.plant.head_pose(), positions[: self.n - 1], positions[self.n - 1 :])
+        return self._measured
 
     def apply(self, t: float, dt: float, out: ControlOutput) -> None:
         bank = self.plant.servos
         n = self.n
+        assert self._measured is not None, "measure() before apply()"
+        command = self.actuation.command(t, dt, *self._measured, out)
         if self._yaw_by_position:
-            self._yaw_goal += out.u * dt
-            bank.set_goal_position(slice(0, n - 1), self._yaw_goal)
+            bank.set_goal_position(slice(0, n - 1), command.yaw_goal)
         else:
-            bank.set_goal_velocity(slice(0, n - 1), out.u)
-        psi = bank.present_position[n - 1 :]
-        q = np.concatenate([self.plant.head_pose(), bank.present_position[: n - 1]])
-        psi_d = self.schedule.update(t, q, out.grounded)
-        bank.set_goal_velocity(slice(n - 1, None), self.pitch.step(dt, psi, psi_d))
+            bank.set_goal_velocity(slice(0, n - 1), command.yaw_rate)
+        bank.set_goal_velocity(slice(n - 1, None), command.pitch_rate)
         if self.recorder is not None:
             self.recorder.record(t)  # the state the controller measured at t
         self.plant.advance(dt)
@@ -92,8 +92,8 @@ class DirectIO:
     def summary(self) -> dict[str, Any]:
         return {
             "physics_time_step_s": self.plant.physics.time_step,
-            "pitch_pattern": self.pitch.config.pattern,
-            "pitch_setpoint_updates": self.schedule.updates,
+            "pitch_pattern": self.actuation.pitch.config.pattern,
+            "pitch_setpoint_updates": self.actuation.schedule.updates,
             "yaw_command": "position" if self._yaw_by_position else "velocity",
             "draw": self.draw.as_dict(),
         }

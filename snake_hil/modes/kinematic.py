@@ -12,6 +12,7 @@ from snake_hil.loop import ProgressCallback, RunResult, run_loop
 from snake_hil.model.geometry import FloatArray
 from snake_hil.model.kernels import TickKernels
 from snake_hil.modes import RunOptions
+from snake_hil.robot.actuation import ActuationStage
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.scenario import Scenario
 
@@ -27,6 +28,9 @@ class KinematicPlant:
         self._kernels = TickKernels(setup.geom)
         self.q = setup.reference.sample(0.0).q_d.copy()
         self._psi = np.zeros(self.geom.n - 1)
+        #: the same limits as every mode; the model has no pitch joints
+        self.actuation = ActuationStage(setup.scenario, setup.geom, pitch_joints=False)
+        self.actuation.restart_goals(self.q[3:])
         #: the robot's URDF, for the run's recording
         self.urdf: str | None = None
 
@@ -34,7 +38,8 @@ class KinematicPlant:
         return self.q[:3], self.q[3:], self._psi
 
     def apply(self, t: float, dt: float, out: ControlOutput) -> None:
-        self.q = self._kernels.step_zoh(self.q, out.u, out.mask, dt)
+        command = self.actuation.command(t, dt, self.q[:3], self.q[3:], self._psi, out)
+        self.q = self._kernels.step_zoh(self.q, command.yaw_rate, out.mask, dt)
 
     def summary(self) -> dict[str, Any]:
         return {}

@@ -127,7 +127,7 @@ def _canopen_lockstep_io(scenario: Scenario, setup: RunSetup, wiring: CanWiring,
         configs = [DriveConfig.of(d) for d in wiring.servos]
         handles = {d.id: plant.servos.handle(d.joint) for d in wiring.servos}
         drives = CanDriveChain(device_bus, configs, handles, clock, tick_in_thread=False).start()
-        chain = chain_for(scenario, wiring, "", can_bus=controller_bus)
+        chain = chain_for(scenario, wiring, "", transport=controller_bus)
         source, feed = _mocap(scenario, run, plant, clock)
     except BaseException:
         _close_can(drives, device_bus, controller_bus)

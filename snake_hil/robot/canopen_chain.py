@@ -44,11 +44,9 @@ from typing import Any
 
 import numpy as np
 
-from snake_hil.config import ConfigError
-from snake_hil.model.geometry import FloatArray
 from snake_hil.ports import can_url, open_can_bus, parse_can_url
-from snake_hil.robot.dynamixel import ChainError, ChainLimits, JointReading, StopReport, first_reading, limited_rates
-from snake_hil.robot.startup import StartupRetry, TransientMissError
+from snake_hil.robot.chain import ChainError, ChainLimits, JointChain, JointCommand, RawReading
+from snake_hil.robot.startup import TransientMissError
 from snake_hil.wire.canopen import cia402
 from snake_hil.wire.canopen.cia402 import Mode, State
 from snake_hil.wire.canopen.timing import BusLoadMeter
@@ -56,7 +54,7 @@ from snake_hil.wire.canopen.wiring import CanWiring, DriveWiring
 
 log = logging.getLogger(__name__)
 
-__all__ = ["HEARTBEAT_FAULT", "CanopenChainClient"]
+__all__ = ["HEARTBEAT_FAULT", "CanopenChain"]
 
 #: the error code of a drive that lost the controller's heartbeat (CiA 301: life guard / heartbeat error)
 HEARTBEAT_FAULT = 0x8130
@@ -77,8 +75,12 @@ def drive_eds() -> str:
     return str(resources.files("snake_hil.wire.canopen").joinpath("drive.eds"))
 
 
-class CanopenChainClient:
+class CanopenChain(JointChain):
     """Yaw and pitch drives of one robot on one CAN bus (the wiring's python-can interface and channel)."""
+
+    bus = "canopen"
+    fault_target = "can"
+    trace_formats = ("asc", "blf")
 
     def __init__(self, wiring: CanWiring, n: int, yaw_command: str = "velocity", limits: ChainLimits | None = None,
                  dt: float = 0.02, tpdo_timeout: float | None = None, bus: Any = None, url: str | None = None) -> None:
@@ -87,13 +89,8 @@ class CanopenChainClient:
         (a plant process's udp_multicast group). ``tpdo_timeout`` [s]: how long a read waits for
         the TPDOs (default: 0.6 control periods; 0.5 s on a given bus, which a lockstep loop
         drives: its ticks take no wall time)."""
-        if yaw_command not in ("velocity", "position"):
-            raise ConfigError("yaw_command", yaw_command, "must be 'velocity' or 'position'")
-        self.wiring = wiring
-        self.n = n
-        self.yaw_command = yaw_command
-        self.limits = limits or ChainLimits()
-        self.dt = dt
+        super().__init__(wiring, n, yaw_command, limits, dt)
+        self.wiring: CanWiring = wiring
         self.tpdo_timeout = tpdo_timeout if tpdo_timeout is not None else (0.5 if bus is not None else 0.6 * dt)
         self._given_bus = bus
         #: how long the safe stop lets a quick stop ramp down before it disables the voltage [s]
@@ -105,27 +102,15 @@ class CanopenChainClient:
             self._interface, self._channel, self._udp_port = parse_can_url(url)
         else:
             self._interface, self._channel, self._udp_port = wiring.interface, wiring.channel, None
-        self.yaw = [wiring.by_joint(f"yaw{i}") for i in range(1, n)]
-        self.pitch = [wiring.by_joint(f"pitch{i}") for i in range(2, n + 1)]
-        self.servos = self.yaw + self.pitch
         self.network: Any = None
         self.nodes: dict[int, Any] = {}
         self._received: dict[int, tuple[int, int]] = {}
         self._tpdo_of: dict[int, int] = {}  # TPDO1 COB-ID -> node
         self._rpdo_cob: dict[int, tuple[int, int]] = {}  # node -> (RPDO1, RPDO2) COB-IDs
         self._cycle = threading.Condition()
-        self._yaw_goal = np.zeros(n - 1)
-        self._last = JointReading(np.zeros(n - 1), np.zeros(n - 1), False, 0)
         self._statusword: dict[int, int] = {}
-        self._torque = False
         self._configured = False  # PDOs set up by start()
         self._heartbeat_ms = 0
-        self.read_failures = 0
-        self.write_failures = 0
-        self._send_errors = 0
-        #: the exchanges before torque are tried again when they miss (counted in its ``retries``)
-        self.startup = StartupRetry()
-        self.last_port_error: str | None = None
         self.meter = BusLoadMeter(wiring.bitrate)
         self._loads: list[float] = []  # wire time / the period it came in (at least a control period), per read
         self._last_take = 0.0  # monotonic time of the last read's take
@@ -137,22 +122,17 @@ class CanopenChainClient:
         #: EMCYs of communication errors (0x81xx but the heartbeat fault) received
         self.communication_emergencies = 0
 
-    PORT_LOST_AFTER = 3
-
-    @property
-    def port_lost(self) -> str | None:
-        return self.last_port_error if self._send_errors >= self.PORT_LOST_AFTER else None
-
-    @property
-    def torque_enabled(self) -> bool:
-        return self._torque
+    @classmethod
+    def for_wiring(cls, wiring: Any, n: int, url: str = "", *, yaw_command: str = "velocity",
+                   limits: ChainLimits | None = None, dt: float = 0.02, transport: Any = None) -> CanopenChain:
+        return cls(wiring, n, yaw_command, limits=limits, dt=dt, bus=transport, url=url or None)
 
     @property
     def url(self) -> str:
         return can_url(self._interface, self._channel, self._udp_port)
 
     # --- connection --------------------------------------------------------------------------
-    def open(self) -> None:
+    def open(self, keep_startup: bool = False) -> None:
         import canopen
 
         network = canopen.Network()
@@ -267,7 +247,7 @@ class CanopenChainClient:
         return types
 
     # --- start / stop ----------------------------------------------------------------------------
-    def _configure(self, drive: DriveWiring) -> None:
+    def _configure_drive(self, drive: DriveWiring) -> None:
         node = self.nodes[drive.id]
         node.nmt.state = "PRE-OPERATIONAL"
         position = drive in self.yaw and self.yaw_command == "position"
@@ -326,16 +306,14 @@ class CanopenChainClient:
                 raise ChainError(f"drive node {drive.id} ({drive.joint}): controlword 0x{controlword:02X} left it "
                                  f"in {cia402.state_of(word)} (statusword 0x{word:04X}), not {state.value}")
 
-    def start(self) -> JointReading:
+    def _configure(self) -> None:
         for drive in self.servos:
-            self._configure(drive)
+            self._configure_drive(drive)
         for drive in self.servos:
             self.nodes[drive.id].nmt.state = "OPERATIONAL"
         self._configured = True
-        reading = first_reading(self)
-        self._yaw_goal = reading.phi.copy()
-        self.write(np.zeros(self.n - 1), np.zeros(self.n - 1))
-        self._torque = True  # from the first enable: a failure half-way still needs the stop
+
+    def _activate(self) -> None:
         for drive in self.servos:
             self._enable(drive)
         self.meter.take()  # the bus load counts the run's control periods, not the set-up
@@ -343,43 +321,21 @@ class CanopenChainClient:
         self._last_take = time.monotonic()
         with self._emcy_lock:  # a fault during the set-up failed the enable sequence already
             self._emergencies.clear()
-        return reading
 
-    def stop(self, attempts: int = 3) -> StopReport:
-        """Safe stop: target velocity 0, then per drive quick stop and disable voltage, confirmed
-        by the statusword (switch on disabled). Never raises."""
-        if not self._torque:
-            return StopReport((), ())
-        try:
-            self._yaw_goal = self._last.phi.copy()
-            self.write(np.zeros(self.n - 1), np.zeros(self.n - 1))
-        except Exception:
-            log.exception("canopen chain: the hold command of the safe stop failed")
-        stopped: list[int] = []
-        failed: list[int] = []
-        for drive in self.servos:
-            done = False
-            for _ in range(attempts):
-                self._transmit(self._heartbeat)  # the other drives' watchdogs keep hearing us meanwhile
-                try:
-                    done = self._stop_drive(drive)
-                except Exception:
-                    done = False
-                if done:
-                    break
-            (stopped if done else failed).append(drive.id)
-            if done and self._heartbeat_ms:
-                try:
-                    self._sdo_write(drive, "Consumer heartbeat time", 0, sub=1)
-                except Exception:
-                    log.warning("canopen chain: node %d is off, but its heartbeat consumer could not be cleared",
-                                drive.id)
-        self._torque = bool(failed)
-        detail = f"drive(s) {failed} could not be confirmed disabled" if failed else ""
-        if failed:
-            log.error("canopen chain: safe stop incomplete: %s", detail)
-        return StopReport(tuple(stopped), tuple(failed), detail)
+    def _stop_servo(self, drive: DriveWiring) -> bool:
+        self._transmit(self._heartbeat)  # the other drives' watchdogs keep hearing us meanwhile
+        return self._stop_drive(drive)
 
+    def _after_stop(self, drive: DriveWiring) -> None:
+        if self._heartbeat_ms:
+            try:
+                self._sdo_write(drive, "Consumer heartbeat time", 0, sub=1)
+            except Exception:
+                log.warning("canopen chain: node %d is off, but its heartbeat consumer could not be cleared",
+                            drive.id)
+
+    def _incomplete_stop(self, failed: list[int]) -> str:
+        return f"drive(s) {failed} could not be confirmed disabled"
 
     def _stop_drive(self, drive: DriveWiring) -> bool:
         """Quick stop (the drive ramps down on its quick stop deceleration and, by its option code,
@@ -469,7 +425,6 @@ class CanopenChainClient:
                 self._sdo_write(drive, "Target velocity", 0)
                 self._sdo_write(drive, "Target position", self._sdo_read(drive, "Position actual value"))
                 self._enable(drive)
-        self._yaw_goal = self._last.phi.copy()
 
     # --- per tick ------------------------------------------------------------------------------
     def _angle(self, drive: DriveWiring, counts: int) -> float:
@@ -485,7 +440,7 @@ class CanopenChainClient:
         try:
             send()
         except Exception as err:
-            self._send_errors += 1
+            self._port_errors += 1
             self.last_port_error = f"{type(err).__name__}: {err}"
             log.warning("canopen chain: sending on %s failed: %s", self.url, self.last_port_error)
             notifier = getattr(self.network, "notifier", None)
@@ -494,23 +449,18 @@ class CanopenChainClient:
                 log.warning("canopen chain: receiving on %s failed: %s", self.url, notifier.exception)
                 notifier.exception = None
             return False
-        self._send_errors = 0
+        self._port_errors = 0
         return True
 
-    def first_reading(self) -> JointReading:
-        """The joint positions before torque, the read tried again while it misses (:attr:`startup`)."""
-        return first_reading(self)
-
-    def read(self) -> JointReading:
-        """One SYNC and the TPDO1 of every drive -> (phi, psi); on a missing TPDO the last values.
-        Before :meth:`start` has set the PDOs up, each position is read by SDO."""
+    def _read_joints(self) -> RawReading:
+        """One SYNC and the TPDO1 of every drive; before :meth:`start` has set the PDOs up, each
+        position by SDO."""
         if not self._configured:
             return self._read_by_sdo()
         with self._cycle:
             self._received.clear()
         if self.network is None or not self._transmit(self.network.sync.transmit):
-            self.read_failures += 1
-            return JointReading(self._last.phi, self._last.psi, False, len(self.servos))
+            return RawReading(None, len(self.servos))
         wanted = {d.id for d in self.servos}
         deadline = time.monotonic() + self.tpdo_timeout
         with self._cycle:
@@ -532,53 +482,47 @@ class CanopenChainClient:
             self._statusword[node_id] = word
         missing = wanted - set(received)
         if missing:
-            self.read_failures += 1
-            return JointReading(self._last.phi, self._last.psi, False, len(missing))
-        phi = np.array([self._angle(d, received[d.id][1]) for d in self.yaw])
-        psi = np.array([self._angle(d, received[d.id][1]) for d in self.pitch])
-        self._last = JointReading(phi, psi, True, 0)
-        return self._last
+            return RawReading(None, len(missing))
+        return RawReading(np.array([self._angle(d, received[d.id][1]) for d in self.servos]))
 
-    def _read_by_sdo(self) -> JointReading:
+    def _read_by_sdo(self) -> RawReading:
         try:
             counts = {d.id: self._sdo_read(d, "Position actual value") for d in self.servos}
         except ChainError as err:
             log.warning("canopen chain: %s", err)
-            self.read_failures += 1
-            return JointReading(self._last.phi, self._last.psi, False, len(self.servos))
-        phi = np.array([self._angle(d, counts[d.id]) for d in self.yaw])
-        psi = np.array([self._angle(d, counts[d.id]) for d in self.pitch])
-        self._last = JointReading(phi, psi, True, 0)
-        return self._last
+            return RawReading(None, len(self.servos))
+        return RawReading(np.array([self._angle(d, counts[d.id]) for d in self.servos]))
 
-    def _limited(self, rates: FloatArray, angles: FloatArray, limit: float) -> FloatArray:
-        return limited_rates(rates, angles, limit, self.limits.max_speed)
-
-    def write(self, yaw_rate: FloatArray, pitch_rate: FloatArray, dt: float = 0.0) -> bool:
+    def _send(self, command: JointCommand) -> bool:
         """RPDOs with every drive's target (velocity, or position for position-commanded yaw joints),
         then the controller's heartbeat."""
-        yaw_rate = self._limited(yaw_rate, self._last.phi, self.limits.yaw_limit)
-        pitch_rate = self._limited(pitch_rate, self._last.psi, self.limits.pitch_limit)
-        if self.yaw_command == "position":
-            self._yaw_goal = np.clip(self._yaw_goal + yaw_rate * dt, -self.limits.yaw_limit, self.limits.yaw_limit)
+        self.yaw_goal_sent = command.yaw_goal
         if self.network is None or not self._configured:  # no PDOs before start()
-            self.write_failures += 1
             return False
         ok = True
-        rates = list(zip(self.yaw, yaw_rate, strict=True)) + list(zip(self.pitch, pitch_rate, strict=True))
+        rates = (list(zip(self.yaw, command.yaw_rate, strict=True))
+                 + list(zip(self.pitch, command.pitch_rate, strict=True)))
         for k, (drive, rate) in enumerate(rates):
             velocity_cob, position_cob = self._rpdo_cob[drive.id]
             if k < len(self.yaw) and self.yaw_command == "position":
-                target = _clamp_i32(self._counts(drive, float(self._yaw_goal[k])))
+                target = _clamp_i32(self._counts(drive, float(command.yaw_goal[k])))
                 ok &= self._transmit(lambda c=position_cob, t=target: self.network.send_message(c, _RPDO2.pack(t)))
             controlword = 0x0F if self._torque else 0x00
             velocity = _clamp_i32(self._counts_per_second(drive, float(rate)))
             ok &= self._transmit(lambda c=velocity_cob, w=controlword, v=velocity:
                                  self.network.send_message(c, _RPDO1.pack(w, v)))
         ok &= self._transmit(self._heartbeat)
-        if not ok:
-            self.write_failures += 1
         return ok
+
+    def describe(self) -> list[str]:
+        """Every drive's device type and position by SDO, torque untouched."""
+        types = self.check()
+        lines = [f"{len(types)} CiA 402 drives answer on {self.url} ({self.wiring.source})"]
+        for drive in self.servos:
+            counts = self._sdo_read(drive, "Position actual value")
+            lines.append(f"  node {drive.id:>3} {drive.joint:<7} device type 0x{types[drive.id]:08X}  "
+                         f"angle {self._angle(drive, counts):+.4f} rad")
+        return lines
 
     def _heartbeat(self) -> None:
         self.network.send_message(0x700 + self.wiring.controller_node, bytes([_OPERATIONAL]))

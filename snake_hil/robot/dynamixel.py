@@ -20,7 +20,7 @@ How a dead controller leaves the robot, per protocol:
   tick.
 
 A port that raises (device unplugged, plant process gone) marks the chain :attr:`port_lost`;
-every later exchange fails fast. The safe stop (:meth:`ChainClient.stop`) treats every servo
+every later exchange fails fast. The safe stop (:meth:`DynamixelChain.stop`) treats every servo
 on its own, retries each, and reports the servos it could not confirm as stopped.
 """
 
@@ -29,17 +29,16 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from snake_hil.config import ConfigError, require_positive
 from snake_hil.model.geometry import FloatArray
 from snake_hil.ports import PORT_FAILURES, open_port
-from snake_hil.robot.startup import StartupRetry, TransientMissError
+from snake_hil.robot.chain import ChainError, ChainLimits, JointChain, JointCommand, JointReading, RawReading
+from snake_hil.robot.startup import TransientMissError
 from snake_hil.wire.dynamixel.control_table import MODELS, ModelSpec, OperatingMode
-from snake_hil.wire.wiring import AnyWiring, BusWiring, ServoWiring
+from snake_hil.wire.wiring import BusWiring, ServoWiring
 
 log = logging.getLogger(__name__)
 
@@ -74,62 +73,18 @@ def chain_table(wiring: BusWiring) -> ModelSpec:
     return table
 
 
-def limited_rates(rates: FloatArray, angles: FloatArray, limit: float, max_speed: float) -> FloatArray:
-    """Joint rates clipped to +/-max_speed, and 0 for a joint at its angle limit pushing outwards
-    (both buses' clients apply it to every command)."""
-    rates = np.clip(np.asarray(rates, dtype=float), -max_speed, max_speed)
-    pushing_out = ((angles >= limit) & (rates > 0)) | ((angles <= -limit) & (rates < 0))
-    out: FloatArray = np.where(pushing_out, 0.0, rates)
-    return out
-
-
-class ChainError(RuntimeError):
-    """The chain does not match its wiring or does not answer; the message names the servo."""
-
-
-@dataclass(frozen=True)
-class ChainLimits:
-    """Safety limits applied to every command, on the emulator and on the robot."""
-
-    max_speed: float = 3.0  # rad/s, any joint
-    yaw_limit: float = 1.9  # rad, |phi|
-    pitch_limit: float = 0.3  # rad, |psi|
-
-    def __post_init__(self) -> None:
-        require_positive(self, "max_speed", "yaw_limit", "pitch_limit")
-
-
-@dataclass(frozen=True)
-class JointReading:
-    phi: FloatArray
-    psi: FloatArray
-    ok: bool
-    failures: int
-
-
-@dataclass(frozen=True)
-class StopReport:
-    """What the safe stop achieved: servos confirmed torque off, and those it could not reach."""
-
-    stopped: tuple[int, ...]
-    not_stopped: tuple[int, ...]
-    detail: str = ""
-
-    @property
-    def complete(self) -> bool:
-        return not self.not_stopped
-
-
-class ChainClient:
+class DynamixelChain(JointChain):
     """Yaw and pitch servos of one robot behind one port, opened by URL (see :mod:`snake_hil.ports`)."""
+
+    bus = "dynamixel"
+    fault_target = "bus"
 
     def __init__(self, wiring: BusWiring, url: str, n: int, yaw_command: str = "velocity",
                  limits: ChainLimits | None = None, return_delay_units: int = 0, dt: float = 0.02) -> None:
         from dynamixel_sdk import PacketHandler
 
-        if yaw_command not in ("velocity", "position"):
-            raise ConfigError("yaw_command", yaw_command, "must be 'velocity' or 'position'")
-        self.wiring = wiring
+        super().__init__(wiring, n, yaw_command, limits, dt)
+        self.wiring: BusWiring = wiring
         self.url = url
         self.port: Any = None  # opened by open()
         self.handler = PacketHandler(float(wiring.protocol))
@@ -137,19 +92,8 @@ class ChainClient:
         self.reg = {key: self.table.address(name) for key, name in REGISTERS[wiring.protocol].items()}
         self._position_unit = self.table.scale("Present Position")
         self._velocity_unit = self.table.scale("Goal Velocity" if wiring.protocol == 2 else "Moving Speed")
-        self.n = n
-        self.yaw_command = yaw_command
-        self.limits = limits or ChainLimits()
         self.return_delay_units = return_delay_units
-        #: the control period: on 1.0 a goal is never more than one period at max speed ahead
-        self.dt = dt
-        self.yaw = [wiring.by_joint(f"yaw{i}") for i in range(1, n)]
-        self.pitch = [wiring.by_joint(f"pitch{i}") for i in range(2, n + 1)]
-        self.servos = self.yaw + self.pitch
-        self._yaw_goal = np.zeros(n - 1)
         self._goal = np.zeros(2 * (n - 1))  # 1.0: every joint's goal (yaw, then pitch)
-        self._last = JointReading(np.zeros(n - 1), np.zeros(n - 1), False, 0)
-        self._torque = False
         self._opened = False
         self._untapped: tuple[Any, Any] = (None, None)  # the port's own writePort and readPort
         self._startup: list[tuple[str, bytes]] | None = None  # the bytes kept since open (keep_startup)
@@ -157,13 +101,13 @@ class ChainClient:
         self._byte_readers: dict[str, Any] = {}
         self._wiring_arrays: dict[int, tuple[list[ServoWiring], FloatArray, FloatArray]] = {}
         self._watchdog_units = 0
-        self.read_failures = 0
-        self.write_failures = 0
-        #: exchanges in a row whose port raised, and the last such error
-        self._port_errors = 0
-        self.last_port_error: str | None = None
-        #: the exchanges before torque are tried again when they miss (counted in its ``retries``)
-        self.startup = StartupRetry()
+
+    @classmethod
+    def for_wiring(cls, wiring: Any, n: int, url: str = "", *, yaw_command: str = "velocity",
+                   limits: ChainLimits | None = None, dt: float = 0.02, transport: Any = None) -> DynamixelChain:
+        if transport is not None:
+            raise ChainError("a Dynamixel chain opens its port by URL (snake_hil.ports), not on a given transport")
+        return cls(wiring, url, n, yaw_command, limits=limits, dt=dt)
 
     @property
     def p2(self) -> bool:
@@ -174,19 +118,9 @@ class ChainClient:
         """Each wired servo's model by its ID (for the recording's register names)."""
         return {servo.id: MODELS[servo.model] for servo in self.wiring.servos if servo.model in MODELS}
 
-    #: this many exchanges in a row raising from the port: the device is gone (unplugged, plant exited)
-    PORT_LOST_AFTER = 3
-
     @property
-    def port_lost(self) -> str | None:
-        """Why the port counts as gone, or None. One exception (another process touched the port)
-        is an ordinary failed exchange; several in a row are a vanished device."""
-        return self.last_port_error if self._port_errors >= self.PORT_LOST_AFTER else None
-
-    @property
-    def torque_enabled(self) -> bool:
-        """Torque was enabled by :meth:`start` and not yet turned off by :meth:`stop`."""
-        return self._torque
+    def protocol(self) -> int:
+        return self.wiring.protocol
 
     # --- connection --------------------------------------------------------------------------
     def open(self, keep_startup: bool = False) -> None:
@@ -378,27 +312,13 @@ class ChainClient:
         suspects = [i for i, v in (values or {}).items() if v == 255]
         return [i for i in suspects if (check := self._confirm(i, "watchdog")) is not None and check[0] == 255]
 
-    def emergencies(self) -> dict[int, int]:
-        """Errors the bus reported by itself: none -- a Dynamixel speaks only when asked (its
-        errors come with :meth:`hardware_errors`)."""
-        return {}
-
-    def lost_nodes(self) -> list[int]:
-        """Servos the bus itself shows gone: none -- a silent Dynamixel is a failed read."""
-        return []
-
-    def bus_summary(self) -> dict[str, object]:
-        """The wire's figures for the run summary (the CAN client's bus load; nothing here)."""
-        return {}
-
     def rearm_watchdog(self, ids: list[int]) -> None:
-        """Clear an expired Bus Watchdog (write 0, then the period again) and restart the yaw
-        goals from where the joints stopped."""
+        """Clear an expired Bus Watchdog (write 0, then the period again); the actuation stage
+        restarts the yaw goals from where the joints stopped."""
         for servo in self.servos:
             if servo.id in ids:
                 self._write(servo, self.reg["watchdog"], 0)
                 self._write(servo, self.reg["watchdog"], self._watchdog_units)
-        self._yaw_goal = self._last.phi.copy()
 
     def _raw_limits(self, servo: ServoWiring, limit: float) -> tuple[int, int]:
         """(CW, CCW) Angle Limit registers (1.0) for a joint limited to |angle| <= limit."""
@@ -409,8 +329,9 @@ class ChainClient:
                              f"{servo.zero_offset}, outside the servo's 0..4095")
         return ends[0], ends[1]
 
-    def start(self) -> JointReading:
-        """Torque off, operating modes and Return Delay Time, goals = present positions, torque on."""
+    def _configure(self) -> None:
+        """Torque off, operating modes and Return Delay Time (2.0); joint mode with the joint limits
+        as the servos' own angle limits (1.0)."""
         for servo in self.servos:
             is_yaw = servo in self.yaw
             if self.p2:
@@ -433,67 +354,42 @@ class ChainClient:
             if self.yaw_command == "velocity":
                 log.info("Protocol 1.0: yaw joints are driven by stepped Goal Position (velocity mode would be "
                          "wheel mode, which never stops by itself)")
-        reading = self.first_reading()
-        self._yaw_goal = reading.phi.copy()
+
+    def _prepare_hold(self, reading: JointReading) -> None:
         self._goal = np.concatenate([reading.phi, reading.psi])
-        self.write(np.zeros(self.n - 1), np.zeros(self.n - 1))
-        self._torque = True  # from the first torque-on write: a failure half-way still needs the stop
+
+    def _activate(self) -> None:
         for servo in self.servos:
             self._write(servo, self.reg["torque"], 1, retried=True)
-        return reading
 
-    def stop(self, attempts: int = 3) -> StopReport:
-        """Safe stop: hold (zero velocity), then torque off servo by servo. Never raises.
-
-        Each servo is turned off on its own, retried up to ``attempts`` times, and counts as
-        stopped only when its status confirms the write. On 2.0 the Bus Watchdog of a stopped
-        servo is then disarmed; a servo that could not be turned off keeps its watchdog armed, so
-        it stops by itself once this controller falls silent.
-        """
+    def _stop_servo(self, servo: ServoWiring) -> bool:
         from dynamixel_sdk import COMM_SUCCESS
 
-        if not self._torque:  # never enabled (or already stopped): nothing to stop
-            return StopReport((), ())
-        if self.port_lost is None:
+        result, error = self._guard(self.handler.write1ByteTxRx, self.port, servo.id, self.reg["torque"], 0,
+                                    even_if_lost=True)
+        return bool(result == COMM_SUCCESS and not self._refused(error))
+
+    def _after_stop(self, servo: ServoWiring) -> None:
+        if self.p2 and self._watchdog_units:  # a stopped controller must not leave the "-1" state
             try:
-                self._yaw_goal = self._last.phi.copy()
-                self._goal = np.concatenate([self._last.phi, self._last.psi])
-                self.write(np.zeros(self.n - 1), np.zeros(self.n - 1))
-            except Exception:  # the bus may be the problem; every servo is still tried below
-                log.exception("chain: the hold command of the safe stop failed")
-        stopped: list[int] = []
-        failed: list[int] = []
-        torque = self.reg["torque"]
-        for servo in self.servos:
-            done = False
-            for _ in range(1 if self.port_lost else attempts):  # a gone port fails at once: one try each
-                try:
-                    result, error = self._guard(self.handler.write1ByteTxRx, self.port, servo.id, torque, 0,
-                                                even_if_lost=True)
-                except Exception:
-                    continue
-                if result == COMM_SUCCESS and not self._refused(error):
-                    done = True
-                    break
-            if not done:
-                failed.append(servo.id)
-                continue
-            stopped.append(servo.id)
-            if self.p2 and self._watchdog_units:  # a stopped controller must not leave the "-1" state
-                try:
-                    self._guard(self.handler.write1ByteTxRx, self.port, servo.id, self.reg["watchdog"], 0)
-                except Exception:
-                    log.warning("chain: servo %d is off, but its Bus Watchdog could not be disarmed", servo.id)
-        self._torque = bool(failed)
-        detail = ""
-        if failed:
-            why = f"port lost ({self.port_lost})" if self.port_lost else "no confirmed reply"
-            period_ms = round(self._watchdog_units * 1e3 * self.table.scale("Bus Watchdog"))
-            backup = (f"; their Bus Watchdog ({period_ms} ms) stops them once this controller "
-                      "is silent") if self.p2 and self._watchdog_units else ""
-            detail = f"servo(s) {failed} could not be confirmed torque off: {why}{backup}"
-            log.error("chain: safe stop incomplete: %s", detail)
-        return StopReport(tuple(stopped), tuple(failed), detail)
+                self._guard(self.handler.write1ByteTxRx, self.port, servo.id, self.reg["watchdog"], 0)
+            except Exception:
+                log.warning("chain: servo %d is off, but its Bus Watchdog could not be disarmed", servo.id)
+
+    def _incomplete_stop(self, failed: list[int]) -> str:
+        why = f"port lost ({self.port_lost})" if self.port_lost else "no confirmed reply"
+        period_ms = round(self._watchdog_units * 1e3 * self.table.scale("Bus Watchdog"))
+        backup = (f"; their Bus Watchdog ({period_ms} ms) stops them once this controller "
+                  "is silent") if self.p2 and self._watchdog_units else ""
+        return f"servo(s) {failed} could not be confirmed torque off: {why}{backup}"
+
+    def describe(self) -> list[str]:
+        models = self.check()
+        reading = self.read()
+        lines = [f"{len(models)} servos answer with the models of {self.wiring.source}"]
+        for servo, angle in zip(self.servos, [*reading.phi, *reading.psi], strict=True):
+            lines.append(f"  ID {servo.id:>3} {servo.joint:<7} model {models[servo.id]}  angle {angle:+.4f} rad")
+        return lines
 
     def close(self) -> None:
         """Release the port (and its lock)."""
@@ -512,13 +408,8 @@ class ChainClient:
     def _to_raw_position(self, servo: ServoWiring, angle: float) -> int:
         return round(servo.zero_offset + servo.direction * angle / self._position_unit)
 
-    def first_reading(self) -> JointReading:
-        """The joint positions before torque: the read tried again while it misses (:attr:`startup`;
-        the misses count as start-up retries, not as the run's read failures); ChainError if none came."""
-        return first_reading(self)
-
-    def read(self) -> JointReading:
-        """Present Position of every servo -> (phi, psi); on a failed exchange the last values."""
+    def _read_joints(self) -> RawReading:
+        """Present Position of every servo: one GroupSyncRead (2.0), one read per servo (1.0)."""
         from dynamixel_sdk import COMM_SUCCESS, GroupSyncRead
 
         raw: dict[int, int] = {}
@@ -550,35 +441,23 @@ class ChainClient:
         except ChainError:  # the port is gone
             failures = len(self.servos)
         if failures:
-            self.read_failures += 1
-            return JointReading(self._last.phi, self._last.psi, False, failures)
-        phi = np.array([self._to_angle(s, raw[s.id]) for s in self.yaw])
-        psi = np.array([self._to_angle(s, raw[s.id]) for s in self.pitch])
-        self._last = JointReading(phi, psi, True, 0)
-        return self._last
+            return RawReading(None, failures)
+        return RawReading(np.array([self._to_angle(s, raw[s.id]) for s in self.servos]))
 
-    def _limited(self, rates: FloatArray, angles: FloatArray, limit: float) -> FloatArray:
-        return limited_rates(rates, angles, limit, self.limits.max_speed)
+    def _send(self, command: JointCommand) -> bool:
+        """Yaw rates as Goal Velocity or the yaw goals as Goal Position, pitch rates as Goal Velocity
+        (2.0); stepped Goal Positions with a Moving Speed (1.0)."""
+        if self.p2:
+            self.yaw_goal_sent = command.yaw_goal
+            return self._write_p2(command)
+        return self._write_p1(command)
 
-    def write(self, yaw_rate: FloatArray, pitch_rate: FloatArray, dt: float = 0.0) -> bool:
-        """Command yaw rates (as Goal Velocity or integrated into Goal Position) and pitch rates."""
-        yaw_rate = self._limited(yaw_rate, self._last.phi, self.limits.yaw_limit)
-        pitch_rate = self._limited(pitch_rate, self._last.psi, self.limits.pitch_limit)
-        if self.yaw_command == "position":
-            self._yaw_goal = np.clip(self._yaw_goal + yaw_rate * dt, -self.limits.yaw_limit, self.limits.yaw_limit)
-        try:
-            ok = self._write_p2(yaw_rate, pitch_rate) if self.p2 else self._write_p1(yaw_rate, pitch_rate, dt)
-        except ChainError:  # the port is gone
-            ok = False
-        if not ok:
-            self.write_failures += 1
-        return ok
-
-    def _write_p2(self, yaw_rate: FloatArray, pitch_rate: FloatArray) -> bool:
+    def _write_p2(self, command: JointCommand) -> bool:
         from dynamixel_sdk import COMM_SUCCESS, GroupBulkWrite
 
+        yaw_rate, pitch_rate = command.yaw_rate, command.pitch_rate
         if self.yaw_command == "position":
-            yaw_raw = self._raw_positions(self.yaw, self._yaw_goal)
+            yaw_raw = self._raw_positions(self.yaw, command.yaw_goal)
             yaw_address = self.reg["goal_position"]
         else:
             yaw_raw = self._raw_velocities(self.yaw, yaw_rate)
@@ -618,23 +497,23 @@ class ChainClient:
         directions, _ = self._signs(servos)
         return [int(v) for v in np.rint(directions * rates / self._velocity_unit)]
 
-    def _write_p1(self, yaw_rate: FloatArray, pitch_rate: FloatArray, dt: float) -> bool:
+    def _write_p1(self, command: JointCommand) -> bool:
         """Goal Position stepped by rate x dt (at most one period at max speed ahead of the joint)
         and a Moving Speed that reaches it within the period, for every joint in one sync write."""
         from dynamixel_sdk import COMM_SUCCESS, GroupSyncWrite
 
+        yaw_rate, pitch_rate, dt = command.yaw_rate, command.pitch_rate, command.dt
         rates = np.concatenate([yaw_rate, pitch_rate])
         present = np.concatenate([self._last.phi, self._last.psi])
         if self.yaw_command == "position":
-            self._goal[: self.n - 1] = self._yaw_goal
+            self._goal[: self.n - 1] = command.yaw_goal
         else:
             self._goal[: self.n - 1] += yaw_rate * dt
         self._goal[self.n - 1 :] += pitch_rate * dt
         lead = self.limits.max_speed * self.dt
         limits = np.array([self.limits.yaw_limit] * (self.n - 1) + [self.limits.pitch_limit] * (self.n - 1))
         self._goal = np.clip(np.clip(self._goal, present - lead, present + lead), -limits, limits)
-        if self.yaw_command == "position":
-            self._yaw_goal = self._goal[: self.n - 1].copy()
+        self.yaw_goal_sent = self._goal[: self.n - 1].copy() if self.yaw_command == "position" else command.yaw_goal
         needed = np.maximum(np.abs(rates), np.abs(self._goal - present) / max(self.dt, 1e-6)) * 1.1
         speed_cap = min(P1_MAX_SPEED_RAW, math.floor(self.limits.max_speed / self._velocity_unit))
         group = GroupSyncWrite(self.port, self.handler, self.reg["goal_position"], 4)
@@ -649,33 +528,3 @@ class ChainClient:
 
 def _le(value: int, size: int) -> list[int]:
     return list(int(value).to_bytes(size, "little", signed=True))
-
-
-def wiring_for(scenario_n: int, wiring: AnyWiring) -> None:
-    """Check that a wiring drives every joint of an n-link robot (raises ChainError)."""
-    joints = {s.joint for s in wiring.servos}
-    missing = [j for j in [f"yaw{i}" for i in range(1, scenario_n)] + [f"pitch{i}" for i in range(2, scenario_n + 1)]
-               if j not in joints]
-    if missing:
-        raise ChainError(f"{wiring.source}: no servo for joint(s) {', '.join(missing)} of the n = {scenario_n} robot")
-
-
-def first_reading(chain: Any) -> JointReading:
-    """A chain's joint positions before torque (either bus's client): its ``read()`` tried again
-    while it misses, by the chain's ``startup`` retry. The misses count as start-up retries, not as
-    the run's ``read_failures``; ChainError if no try succeeded."""
-    failures_before = chain.read_failures
-
-    def attempt() -> JointReading:
-        reading: JointReading = chain.read()
-        if not reading.ok:
-            raise TransientMissError(f"{reading.failures} joint(s) without an answer")
-        return reading
-
-    retry: StartupRetry = chain.startup
-    try:
-        return retry.run("read", "the first read of the joint positions", attempt)
-    except TransientMissError as miss:
-        raise ChainError(f"cannot read the joint positions during start-up ({miss}; {retry.describe()})") from None
-    finally:
-        chain.read_failures = failures_before

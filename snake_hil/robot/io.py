@@ -25,24 +25,19 @@ import numpy as np
 from snake_hil.clock import Clock, WallClock
 from snake_hil.config import ConfigError
 from snake_hil.control.controller import ControlOutput
-from snake_hil.control.pitch import PitchController, PitchSchedule
 from snake_hil.control.safety import SafetySupervisor
 from snake_hil.model.geometry import FloatArray
-from snake_hil.robot.canopen_chain import CanopenChainClient
-from snake_hil.robot.dynamixel import ChainClient, ChainError, ChainLimits, StopReport, wiring_for
+from snake_hil.robot.actuation import ActuationStage, chain_limits
+from snake_hil.robot.chain import ChainError, JointChain, StopReport, chain_class, check_wiring_covers
 from snake_hil.robot.mocap import MocapClientConfig, MocapSource
 from snake_hil.run_setup import RunSetup
 from snake_hil.scenario import Scenario, ScenarioError
 from snake_hil.scenario.faults import FAULT_KINDS, check_fault_servos
 from snake_hil.scheduling import CONTROLLER_PRIORITY, Scheduling, release, request_realtime
-from snake_hil.wire.canopen.wiring import CanWiring
 from snake_hil.wire.wiring import AnyWiring
 
-#: the run folder's trace of every CAN frame (python-can's ASC log format)
 #: the python-can log formats a run can record its CAN frames in (``bus.asc`` or ``bus.blf``)
 CAN_TRACE_FORMATS = ("asc", "blf")
-#: a chain client of either bus (the run loop cannot tell them apart)
-Chain = ChainClient | CanopenChainClient
 
 log = logging.getLogger(__name__)
 
@@ -126,20 +121,16 @@ class TickPhases:
                 (("read", self.read), ("poll", self.poll), ("control", self.control), ("write", self.write))}
 
 
-def chain_limits(scenario: Scenario) -> ChainLimits:
-    safety = scenario.safety
-    return ChainLimits(safety.max_joint_speed, safety.yaw_limit, safety.pitch_limit)
-
-
 def check_wiring(scenario: Scenario, wiring: AnyWiring) -> None:
     """The wiring drives every joint, every fault that names a servo names one of its IDs, and the
     faults act on the wiring's bus (Dynamixel bus faults on a Dynamixel chain, CAN faults on a
     CANopen chain)."""
-    wiring_for(scenario.robot.n, wiring)
-    bus, other = ("can", "bus") if isinstance(wiring, CanWiring) else ("bus", "can")
-    misplaced = sorted({f.kind for f in scenario.faults if FAULT_KINDS[f.kind].target == other})
+    check_wiring_covers(scenario.robot.n, wiring)
+    bus = chain_class(wiring.bus).fault_target
+    chains = {"bus": "a Dynamixel chain", "can": "a CANopen chain"}
+    misplaced = sorted({f.kind for f in scenario.faults if FAULT_KINDS[f.kind].target in chains.keys() - {bus}})
     if misplaced:
-        chains = {"bus": "a Dynamixel chain", "can": "a CANopen chain"}
+        other = FAULT_KINDS[misplaced[0]].target
         fitting = ", ".join(kind for kind, info in FAULT_KINDS.items() if info.target == bus)
         raise ScenarioError(f"{scenario.source}: faults {misplaced} act on {chains[other]}, but {wiring.source} "
                             f"wires {chains[bus]} (its faults: {fitting})")
@@ -149,23 +140,17 @@ def check_wiring(scenario: Scenario, wiring: AnyWiring) -> None:
         raise ScenarioError(f"{scenario.source}: [{err.field}] = {err.value!r}: {err.problem}") from None
 
 
-def chain_for(scenario: Scenario, wiring: AnyWiring, url: str, can_bus: Any = None) -> Chain:
-    """The scenario's chain client on ``url``, opened (locked) and checked -- torque still off.
+def chain_for(scenario: Scenario, wiring: AnyWiring, url: str, transport: Any = None) -> JointChain:
+    """The scenario's chain client for the wiring's bus (:data:`snake_hil.robot.chain.CHAIN_CLIENTS`)
+    on ``url``, opened (locked) and checked -- torque still off.
 
     A CANopen wiring's client opens ``url`` (``interface:channel``, see
-    :func:`snake_hil.ports.can_url`; empty: the wiring's own), or runs on ``can_bus``, an open
+    :func:`snake_hil.ports.can_url`; empty: the wiring's own), or runs on ``transport``, an open
     python-can bus (lockstep). The wiring must have passed :func:`check_wiring`."""
-    chain: Chain
-    if isinstance(wiring, CanWiring):
-        chain = CanopenChainClient(wiring, scenario.robot.n, scenario.run.yaw_command, limits=chain_limits(scenario),
-                                   dt=scenario.run.control_period, bus=can_bus, url=url or None)
-    else:
-        chain = ChainClient(wiring, url, scenario.robot.n, scenario.run.yaw_command, limits=chain_limits(scenario),
-                            dt=scenario.run.control_period)
-    if isinstance(chain, ChainClient):
-        chain.open(keep_startup=True)  # the model check's PINGs for the run's recording, which opens later
-    else:
-        chain.open()
+    chain = chain_class(wiring.bus).for_wiring(wiring, scenario.robot.n, url, yaw_command=scenario.run.yaw_command,
+                                               limits=chain_limits(scenario), dt=scenario.run.control_period,
+                                               transport=transport)
+    chain.open(keep_startup=True)  # the model check's exchanges for the run's recording, which opens later
     try:
         chain.check()
     except BaseException:
@@ -177,7 +162,7 @@ def chain_for(scenario: Scenario, wiring: AnyWiring, url: str, can_bus: Any = No
 class RobotIO:
     """The controller's I/O on the wire for the shared run loop (see :func:`snake_hil.loop.run_loop`)."""
 
-    def __init__(self, mode: str, scenario: Scenario, setup: RunSetup, chain: Chain, mocap: PoseInput,
+    def __init__(self, mode: str, scenario: Scenario, setup: RunSetup, chain: JointChain, mocap: PoseInput,
                  pacer: Pacer, advance: Callable[[float], None] | None = None, wall: Clock | None = None,
                  on_close: Callable[[], None] | None = None, extra_summary: dict[str, Any] | None = None) -> None:
         self.mode = mode
@@ -189,8 +174,7 @@ class RobotIO:
         self._advance = advance  # lockstep: steps the in-process plant to t
         self._on_close = on_close  # lockstep: closes the in-process plant after the chain
         self._extra_summary = extra_summary or {}  # lockstep: what the run drew
-        self.pitch = PitchController(setup.geom.n, scenario.pitch)
-        self.schedule = PitchSchedule(self.pitch, setup.geom)
+        self.actuation = ActuationStage(scenario, setup.geom)
         self.counters = LoopCounters()
         self._last_w: FloatArray | None = None
         self._wall = wall or WallClock()
@@ -236,17 +220,17 @@ class RobotIO:
     def open_records(self, run_dir: Path) -> None:
         """Called by the run loop with the run folder: a CAN chain records its frames there
         (``bus.asc`` or ``bus.blf``: :attr:`can_trace`)."""
-        if isinstance(self.chain, CanopenChainClient):
-            if self.can_trace not in CAN_TRACE_FORMATS:
-                raise ValueError(f"CAN trace format {self.can_trace!r}: choose one of {', '.join(CAN_TRACE_FORMATS)}")
+        formats = self.chain.trace_formats
+        if formats:
+            if self.can_trace not in formats:
+                raise ValueError(f"CAN trace format {self.can_trace!r}: choose one of {', '.join(formats)}")
             self.chain.record_trace(run_dir / f"bus.{self.can_trace}")
 
     def record_packets(self, sink: Callable[[tuple[str, bytes]], None] | None) -> None:
         """Called by the run loop with its recording's sink, or None without one: a Dynamixel chain
         hands it every byte of its port from its opening on (the model check's PINGs included), or
         stops keeping them. A CANopen chain records its frames in its own trace."""
-        if isinstance(self.chain, ChainClient):
-            self.chain.tap(sink)
+        self.chain.tap(sink)
 
     def event(self, kind: str, **data: Any) -> None:
         """Log an event at the current tick (also for the emulators' fault injection in lockstep)."""
@@ -263,6 +247,7 @@ class RobotIO:
         if self.wall_clock:  # the loop thread, from torque on to the end of the safe stop
             self.scheduling = request_realtime(CONTROLLER_PRIORITY, "control loop")
         self._reading = self.chain.start()
+        self.actuation.restart_goals(self._reading.phi)
         self.chain.arm_watchdog(self.safety.bus_watchdog)
         self._check_start_posture(self._reading.phi)
         restart = getattr(self.pacer, "restart", None)
@@ -353,6 +338,7 @@ class RobotIO:
             self._observe("watchdog_expired", True, servos=expired)
             try:
                 self.chain.rearm_watchdog(expired)
+                self.actuation.restart_goals(self.chain.last_reading.phi)  # goals from where they stopped
                 self._observe("watchdog_expired", False)
             except ChainError as err:  # still expired: the bound ends the run
                 log.warning("re-arming the Bus Watchdog failed: %s", err)
@@ -361,13 +347,11 @@ class RobotIO:
         phases = self._phases
         applying = time.perf_counter()
         phases.control = applying - phases.measured
-        q = np.concatenate([self._last_w if self._last_w is not None else np.zeros(3), self._reading.phi])
-        psi_d = self.schedule.update(t, q, out.grounded)
-        pitch_rate = self.pitch.step(dt, self._reading.psi, psi_d)
-        if self.supervisor.holding:  # hold: do not act on stale data
-            self.chain.write(np.zeros_like(out.u), np.zeros_like(pitch_rate), dt)
-        else:
-            self.chain.write(out.u, pitch_rate, dt)
+        w = self._last_w if self._last_w is not None else np.zeros(3)
+        command = self.actuation.command(t, dt, w, self._reading.phi, self._reading.psi, out,
+                                         holding=self.supervisor.holding)
+        self.chain.write(command)
+        self.actuation.sent(self.chain.yaw_goal_sent)
         phases.write = time.perf_counter() - applying
         self.counters.ticks += 1
         self._t = t + dt
@@ -407,7 +391,8 @@ class RobotIO:
             "bus_write_failures": self.chain.write_failures,
             "yaw_command": self.chain.yaw_command,
             "protocol": self.chain.wiring.protocol,
-            "pitch_setpoint_updates": self.schedule.updates,
+            "implausible_readings": self.chain.implausible_readings,
+            "pitch_setpoint_updates": self.actuation.schedule.updates,
             "faults_detected": [{"t": round(t, 6), "fault": name} for t, name in self.detected],
             "servos_stopped": list(report.stopped) if report else [],
             "servos_not_stopped": list(report.not_stopped) if report else [],
@@ -484,33 +469,10 @@ def on_the_wire(mode: str, scenario: Scenario, setup: RunSetup, wiring: AnyWirin
 
 def dry_run(port: str, wiring: AnyWiring, n: int) -> list[str]:
     """Connect, check every servo's model and read positions without enabling torque."""
-    wiring_for(n, wiring)
-    if isinstance(wiring, CanWiring):
-        return _can_dry_run(wiring, n, port)
-    chain = ChainClient(wiring, port, n)
+    check_wiring_covers(n, wiring)
+    chain = chain_class(wiring.bus).for_wiring(wiring, n, port)
     chain.open()
     try:
-        models = chain.check()
-        reading = chain.read()
-        lines = [f"{len(models)} servos answer with the models of {wiring.source}"]
-        for servo, angle in zip(chain.yaw + chain.pitch, [*reading.phi, *reading.psi], strict=True):
-            lines.append(f"  ID {servo.id:>3} {servo.joint:<7} model {models[servo.id]}  angle {angle:+.4f} rad")
-        return lines
-    finally:
-        chain.close()
-
-
-def _can_dry_run(wiring: CanWiring, n: int, url: str) -> list[str]:
-    """The CANopen dry run: every drive's device type and position by SDO, torque untouched."""
-    chain = CanopenChainClient(wiring, n, url=url or None)
-    chain.open()
-    try:
-        types = chain.check()
-        lines = [f"{len(types)} CiA 402 drives answer on {chain.url} ({wiring.source})"]
-        for drive in chain.servos:
-            counts = chain._sdo_read(drive, "Position actual value")
-            lines.append(f"  node {drive.id:>3} {drive.joint:<7} device type 0x{types[drive.id]:08X}  "
-                         f"angle {chain._angle(drive, counts):+.4f} rad")
-        return lines
+        return chain.describe()
     finally:
         chain.close()

@@ -56,6 +56,11 @@ class BusWiring:
     servos: tuple[ServoWiring, ...]
     source: str = ""
 
+    @property
+    def bus(self) -> str:
+        """The wiring file's ``bus`` value: which chain client drives it."""
+        return "dynamixel"
+
     def by_joint(self, joint: str) -> ServoWiring:
         for servo in self.servos:
             if servo.joint == joint:

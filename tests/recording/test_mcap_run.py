@@ -19,7 +19,8 @@ from snake_hil.modes.lockstep import run_lockstep
 from snake_hil.recording.mcap_run import RECORDING_NAME, RunRecording, read_packets
 from snake_hil.recording.packets import PacketStream
 from snake_hil.recording.recorder import RecorderProcess
-from snake_hil.robot.dynamixel import ChainClient
+from snake_hil.robot.chain import JointCommand
+from snake_hil.robot.dynamixel import DynamixelChain
 from snake_hil.runs import read_events, read_log
 from snake_hil.scenario import load_scenario
 from snake_hil.wire.dynamixel.protocol import encode_instruction1, encode_instruction2, encode_status1
@@ -239,7 +240,7 @@ def test_every_packet_is_recorded_byte_for_byte_and_decoded(tmp_path: Path, tran
         url = bus.port
     else:
         url = in_process_url(bus.chain, VirtualClock(), 1_000_000)
-    chain = ChainClient(bus.wiring, url, 6)
+    chain = DynamixelChain(bus.wiring, url, 6)
     path = tmp_path / "packets.mcap"
     recording = RunRecording(path, ChainGeometry(6))
     try:
@@ -248,7 +249,7 @@ def test_every_packet_is_recorded_byte_for_byte_and_decoded(tmp_path: Path, tran
         chain.tap(recording.pieces.append)  # the kept bytes first, then the rest as they cross
         reading = chain.start()  # set-up writes, torque on, a sync read
         assert reading.ok
-        chain.write(np.full(5, 0.1), np.zeros(5), 0.02)  # sync write of goals
+        chain.write(JointCommand(np.full(5, 0.1), np.zeros(5), chain.last_reading.phi, 0.02))  # sync write of goals
         chain.stop()
         chain.hardware_errors()  # sync read of one byte
     finally:
@@ -364,14 +365,14 @@ def test_a_recording_that_fails_costs_the_run_nothing(tmp_path: Path, monkeypatc
         real(self, t, *args)
 
     monkeypatch.setattr(kind, step, full_disk)
-    tapped: list[ChainClient] = []
-    real_tap = ChainClient.tap
+    tapped: list[DynamixelChain] = []
+    real_tap = DynamixelChain.tap
 
-    def tap(self: ChainClient, sink: object) -> None:
+    def tap(self: DynamixelChain, sink: object) -> None:
         tapped.append(self)
         real_tap(self, sink)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(ChainClient, "tap", tap)
+    monkeypatch.setattr(DynamixelChain, "tap", tap)
     scenario = load_scenario(SCENARIOS / "paper_n6_case2.toml").with_duration(1.0)
     result = run_lockstep(scenario, tmp_path, default_wiring(6))
     assert result.summary["completed"]

@@ -7,14 +7,14 @@ import pytest
 from snake_hil.cli import main
 from snake_hil.emulator.dynamixel.bus import EmulatedBus
 from snake_hil.ports import PortBusyError, open_port
-from snake_hil.robot.dynamixel import ChainClient
+from snake_hil.robot.dynamixel import DynamixelChain
 from snake_hil.wire.wiring import default_wiring
 from tests.reliability.conftest import SCENARIO, cli, finish
 
 
 def test_scan_refuses_a_port_a_controller_holds(capsys: pytest.CaptureFixture[str]) -> None:
     with EmulatedBus(default_wiring(6)) as bus:
-        controller = ChainClient(bus.wiring, bus.port, 6)
+        controller = DynamixelChain(bus.wiring, bus.port, 6)
         controller.open()
         try:
             assert main(["scan", "--port", bus.port]) == 2  # today: the scan ran and disturbed the run
@@ -35,7 +35,7 @@ def test_a_scan_holds_the_port_against_a_second_scan_and_a_controller() -> None:
             assert "is busy" in err
             assert "servo(s)" not in out
             with pytest.raises(PortBusyError):
-                ChainClient(bus.wiring, bus.port, 6).open()
+                DynamixelChain(bus.wiring, bus.port, 6).open()
         finally:
             first.closePort()
 

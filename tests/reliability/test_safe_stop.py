@@ -13,7 +13,7 @@ from snake_hil.emulator.dynamixel.bus import EmulatedBus
 from snake_hil.emulator.dynamixel.chain import TimingModel
 from snake_hil.emulator.dynamixel.link import InProcessPort
 from snake_hil.ports import register_scheme
-from snake_hil.robot.dynamixel import ChainClient
+from snake_hil.robot.dynamixel import DynamixelChain
 from snake_hil.runs import read_events
 from snake_hil.wire.dynamixel.protocol import Decoder
 from snake_hil.wire.wiring import default_wiring
@@ -41,11 +41,11 @@ _PREPARED: list[FlakyPort] = []
 register_scheme("flaky", lambda _rest, _baud: _PREPARED.pop())  # a transport of this test's own
 
 
-def started_chain(failing: dict[int, int] | None = None) -> tuple[EmulatedBus, ChainClient, FlakyPort]:
+def started_chain(failing: dict[int, int] | None = None) -> tuple[EmulatedBus, DynamixelChain, FlakyPort]:
     bus = EmulatedBus(default_wiring(6), timing=TimingModel(enabled=False))
     port = FlakyPort(bus.chain, VirtualClock(), failing={})
     _PREPARED.append(port)
-    chain = ChainClient(bus.wiring, "flaky:disturbed-adapter", 6, yaw_command="position")
+    chain = DynamixelChain(bus.wiring, "flaky:disturbed-adapter", 6, yaw_command="position")
     chain.open()
     chain.start()
     chain.arm_watchdog(0.1)

@@ -14,8 +14,8 @@ import pytest
 from snake_hil.emulator.canopen.chain import CanDriveChain
 from snake_hil.emulator.canopen.drive import DriveConfig
 from snake_hil.emulator.dynamixel.device import IdealServo
-from snake_hil.robot.canopen_chain import HEARTBEAT_FAULT, CanopenChainClient
-from snake_hil.robot.dynamixel import ChainError
+from snake_hil.robot.canopen_chain import HEARTBEAT_FAULT, CanopenChain
+from snake_hil.robot.chain import ChainError, JointCommand
 from snake_hil.wire.wiring import load_any_wiring
 from tests.paths import ROOT
 
@@ -23,7 +23,7 @@ WIRING = load_any_wiring(ROOT / "bus" / "sim6_canopen.toml")
 
 
 @pytest.fixture
-def rig() -> Iterator[tuple[CanopenChainClient, CanDriveChain, dict[int, IdealServo]]]:
+def rig() -> Iterator[tuple[CanopenChain, CanDriveChain, dict[int, IdealServo]]]:
     """The n = 6 robot's ten drives on ideal servos and the client, each on its own bus instance."""
     import can
 
@@ -32,7 +32,7 @@ def rig() -> Iterator[tuple[CanopenChainClient, CanDriveChain, dict[int, IdealSe
     client_bus = can.Bus(interface="virtual", channel=channel)
     servos = {d.id: IdealServo() for d in WIRING.servos}
     drives = CanDriveChain(device_bus, [DriveConfig.of(d) for d in WIRING.servos], servos).start()
-    client = CanopenChainClient(WIRING, 6, bus=client_bus)
+    client = CanopenChain(WIRING, 6, bus=client_bus)
     client.open()
     try:
         yield client, drives, servos
@@ -55,7 +55,7 @@ def test_start_read_write_and_a_confirmed_safe_stop(rig) -> None:
     assert reading.ok
     assert all(servo.torque_enabled for servo in servos.values())
     assert all(drive.state.value == "operation enabled" for drive in drives.drives.values())
-    assert client.write(np.full(5, 0.5), np.full(5, -0.2))
+    assert client.write(JointCommand(np.full(5, 0.5), np.full(5, -0.2), client.last_reading.phi))
     drives.settle()
     assert servos[1].goal_velocity == pytest.approx(0.5, abs=2 * math.pi / 4096)
     assert servos[6].goal_velocity == pytest.approx(-0.2, abs=2 * math.pi / 4096)
@@ -76,7 +76,7 @@ def test_a_silent_controller_trips_every_drives_heartbeat_watchdog(rig) -> None:
     client, drives, servos = rig
     client.start()
     client.arm_watchdog(0.1)
-    client.write(np.full(5, 0.3), np.zeros(5))  # its heartbeat goes with every write
+    client.write(JointCommand(np.full(5, 0.3), np.zeros(5), client.last_reading.phi))  # with its heartbeat
     drives.settle()
     time.sleep(0.3)  # the controller falls silent
     client.read()
@@ -87,7 +87,7 @@ def test_a_silent_controller_trips_every_drives_heartbeat_watchdog(rig) -> None:
     client.rearm_watchdog(client.expired_watchdogs())
     assert all(drive.state.value == "operation enabled" for drive in drives.drives.values())
     assert all(servo.goal_velocity == 0.0 for servo in servos.values())  # not the goal from before the fault
-    client.write(np.zeros(5), np.zeros(5))
+    client.write(JointCommand(np.zeros(5), np.zeros(5), client.last_reading.phi))
     assert client.read().ok
     assert client.expired_watchdogs() == []
 

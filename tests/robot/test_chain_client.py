@@ -7,12 +7,13 @@ from snake_hil.clock import VirtualClock
 from snake_hil.emulator.dynamixel.bus import EmulatedBus
 from snake_hil.emulator.dynamixel.chain import TimingModel
 from snake_hil.emulator.dynamixel.ports import in_process_url
-from snake_hil.robot.dynamixel import ChainClient, ChainError, ChainLimits
+from snake_hil.robot.chain import ChainError, ChainLimits, JointCommand
+from snake_hil.robot.dynamixel import DynamixelChain
 from snake_hil.wire.wiring import BusWiring, ServoWiring, default_wiring
 
 
-def chain_on(bus: EmulatedBus, **kwargs) -> ChainClient:
-    chain = ChainClient(bus.wiring, in_process_url(bus.chain, VirtualClock(), bus.wiring.baud), 6, **kwargs)
+def chain_on(bus: EmulatedBus, **kwargs) -> DynamixelChain:
+    chain = DynamixelChain(bus.wiring, in_process_url(bus.chain, VirtualClock(), bus.wiring.baud), 6, **kwargs)
     chain.open()
     return chain
 
@@ -29,21 +30,41 @@ def test_start_sets_modes_and_torque_and_stop_turns_it_off() -> None:
     assert all(bus.read_register(i, "Torque Enable") == 0 for i in range(1, 11))
 
 
-def test_speed_and_angle_limits_apply_to_every_command() -> None:
+def test_the_chain_sends_what_the_actuation_stage_limited() -> None:
+    """The limits live in the actuation stage (every mode); the chain encodes its commands."""
+    from dataclasses import replace
+
+    from snake_hil.control.controller import ControlOutput
+    from snake_hil.model.geometry import ChainGeometry
+    from snake_hil.robot.actuation import ActuationStage
+    from snake_hil.scenario import load_scenario
+    from tests.paths import ROOT
+
+    scenario = load_scenario(ROOT / "scenarios" / "paper_n6_case2.toml")
+    scenario = replace(scenario, safety=replace(scenario.safety, max_joint_speed=1.0, yaw_limit=0.5, pitch_limit=0.2))
+    stage = ActuationStage(scenario, ChainGeometry(6), pitch_joints=False)
     bus = EmulatedBus(default_wiring(6), timing=TimingModel(enabled=False))
-    chain = chain_on(bus, yaw_command="velocity", limits=ChainLimits(max_speed=1.0, yaw_limit=0.5, pitch_limit=0.2))
-    chain.start()
-    chain.write(np.full(5, 10.0), np.full(5, -10.0))
+    chain = chain_on(bus, yaw_command="velocity", limits=stage.limits)
+    reading = chain.start()
+
+    def send(u: float) -> None:
+        out = ControlOutput(u=np.full(5, u), sigma=1, grounded=(2, 3, 4, 5, 6), mask=np.ones(5, dtype=bool),
+                            phi_d=np.zeros(5), w_d=np.zeros(3), f=np.zeros(6), d=0.0, k=0.0)
+        last = chain.last_reading
+        chain.write(stage.command(0.0, 0.02, np.zeros(3), last.phi, last.psi, out))
+
+    send(10.0)
     unit = 0.229 * 2 * np.pi / 60
     assert bus.read_register(1, "Goal Velocity") == round(1.0 / unit)  # clamped to 1 rad/s
-    assert bus.read_register(6, "Goal Velocity") == -round(1.0 / unit)
+    assert reading.ok
     bus.ideal[2].set_goal_position(0.6)  # joint 2 beyond its 0.5 rad limit
     bus.ideal[2]._position = 0.6
+    chain.feedback.reset()  # the joint was moved by hand, not by the chain
     chain.read()
-    chain.write(np.full(5, 0.5), np.zeros(5))
+    send(0.5)
     assert bus.read_register(2, "Goal Velocity") == 0  # would push further out: refused
     assert bus.read_register(3, "Goal Velocity") != 0
-    chain.write(np.full(5, -0.5), np.zeros(5))
+    send(-0.5)
     assert bus.read_register(2, "Goal Velocity") < 0  # moving back in is allowed
 
 
@@ -51,7 +72,7 @@ def test_missing_servo_and_wrong_model_are_named() -> None:
     bus = EmulatedBus(default_wiring(6), timing=TimingModel(enabled=False))
     servos = (*default_wiring(6).servos, ServoWiring(42, 311, "pitch7"))
     wiring = BusWiring("sim", 1_000_000, 2, servos, "extra.toml")
-    chain = ChainClient(wiring, in_process_url(bus.chain, VirtualClock(), wiring.baud), 6)
+    chain = DynamixelChain(wiring, in_process_url(bus.chain, VirtualClock(), wiring.baud), 6)
     chain.servos.append(servos[-1])
     chain.open()
     with pytest.raises(ChainError, match="servo ID 42 \\(pitch7\\) does not answer"):
@@ -83,7 +104,7 @@ def test_a_port_that_does_not_exist_is_one_clear_line(capsys) -> None:
 def test_protocol1_chain_falls_back_to_what_the_sdk_has(yaw_command: str) -> None:
     bus = EmulatedBus(default_wiring(6, protocol=1), timing=TimingModel(enabled=False))
     clock = VirtualClock()
-    chain = ChainClient(bus.wiring, in_process_url(bus.chain, clock, bus.wiring.baud), 6, yaw_command=yaw_command)
+    chain = DynamixelChain(bus.wiring, in_process_url(bus.chain, clock, bus.wiring.baud), 6, yaw_command=yaw_command)
     chain.open()
     assert chain.check() == {i: 310 for i in range(1, 11)}
     start = chain.start()
@@ -94,8 +115,8 @@ def test_protocol1_chain_falls_back_to_what_the_sdk_has(yaw_command: str) -> Non
     assert bus.read_register(1, "CCW Angle Limit") == round(2048 + 1.9 / unit)
     assert bus.read_register(6, "CW Angle Limit") == round(2048 - 0.3 / unit)
     assert bus.read_register(6, "CCW Angle Limit") == round(2048 + 0.3 / unit)
-    for _ in range(10):
-        chain.write(np.full(5, 0.2), np.full(5, -0.1), dt=0.02)
+    for k in range(10):  # the goals of position-commanded yaw joints move at 0.2 rad/s as well
+        chain.write(JointCommand(np.full(5, 0.2), np.full(5, -0.1), start.phi + 0.2 * 0.02 * (k + 1), 0.02))
         clock.advance(0.02)
         bus.chain.tick(clock.now())
     reading = chain.read()
@@ -110,7 +131,7 @@ def test_a_busy_port_is_one_clear_line(capsys) -> None:
     from snake_hil.cli import main
 
     with EmulatedBus(default_wiring(6)) as bus:
-        holder = ChainClient(bus.wiring, bus.port, 6)
+        holder = DynamixelChain(bus.wiring, bus.port, 6)
         holder.open()
         try:
             assert main(["run", "scenarios/paper_n6_case2.toml", "--port", bus.port, "--dry-run"]) == 2

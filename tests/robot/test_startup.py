@@ -8,7 +8,8 @@ from snake_hil.clock import VirtualClock
 from snake_hil.emulator.dynamixel.bus import EmulatedBus
 from snake_hil.emulator.dynamixel.chain import TimingModel
 from snake_hil.emulator.dynamixel.ports import in_process_url
-from snake_hil.robot.dynamixel import ChainClient, ChainError
+from snake_hil.robot.chain import ChainError
+from snake_hil.robot.dynamixel import DynamixelChain
 from snake_hil.robot.startup import StartupRetry, TransientMissError
 from snake_hil.wire.wiring import default_wiring
 
@@ -29,8 +30,8 @@ class DropFirst:
         return status
 
 
-def client_on(bus: EmulatedBus, clock: VirtualClock) -> ChainClient:
-    chain = ChainClient(bus.wiring, in_process_url(bus.chain, clock, bus.wiring.baud), 6)
+def client_on(bus: EmulatedBus, clock: VirtualClock) -> DynamixelChain:
+    chain = DynamixelChain(bus.wiring, in_process_url(bus.chain, clock, bus.wiring.baud), 6)
     # the retries' pauses on the port's virtual clock: no wall-clock wait in the test
     chain.startup = StartupRetry(clock=clock, sleep=clock.advance)
     chain.open()
@@ -122,7 +123,7 @@ def test_a_plant_whose_first_answer_comes_late_still_starts_on_a_pty() -> None:
     late = [0.3]
     bus.chain.reply_delay = lambda _servo_id: late.pop() if late else 0.0
     with bus:
-        chain = ChainClient(bus.wiring, bus.port, 6)
+        chain = DynamixelChain(bus.wiring, bus.port, 6)
         chain.open()
         try:
             assert chain.check() == {i: 311 for i in range(1, 11)}  # before: "servo ID 1 (yaw1) does not answer"

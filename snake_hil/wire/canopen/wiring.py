@@ -60,6 +60,11 @@ class CanWiring:
     def protocol(self) -> str:
         return "canopen"
 
+    @property
+    def bus(self) -> str:
+        """The wiring file's ``bus`` value: which chain client drives it."""
+        return "canopen"
+
     def by_joint(self, joint: str) -> DriveWiring:
         for drive in self.servos:
             if drive.joint == joint:
