@@ -79,8 +79,9 @@ class InjectedFault:
         """Extra seconds before this servo's status starts."""
         return 0.0
 
-    def on_frame(self, node_id: int, cob_id: int, data: bytes) -> str:
-        """A frame a CAN drive sends: "send", "drop", or "error" (an error frame in its place)."""
+    def on_frame(self, node_id: int, cob_id: int, data: bytes) -> str | bytes:
+        """A frame a CAN drive sends: "send", "drop", "error" (an error frame in its place), or the
+        data to send in its place."""
         return "send"
 
 
@@ -116,6 +117,38 @@ class BusCorrupt(InjectedFault):
         corrupted = bytearray(status)
         corrupted[self.rng.randrange(len(corrupted))] ^= 0x5A
         return bytes(corrupted)
+
+
+@fault_class
+class BusPositionForged(InjectedFault):
+    """Replies to a Present Position read carry the servo's position plus ``value`` rad, with a valid
+    CRC (a glitching encoder, a second servo answering with one ID): only a plausibility check on
+    the controller's side can tell. A reply of Present Position's size is taken for one (4 bytes in
+    2.0, 2 in 1.0: the only reads of that size the controller makes)."""
+
+    kind = "bus_position_forged"
+
+    def on_status(self, servo_id: int, status: bytes) -> bytes | None:
+        from snake_hil.wire.dynamixel import protocol
+
+        if not self.hits(servo_id):
+            return status
+        p2 = status[:4] == protocol.HEADER2
+        packet = protocol.decode_frame2(status) if p2 else protocol.decode_frame1(status)
+        size = 4 if p2 else 2
+        if not isinstance(packet, protocol.Packet) or len(packet.params) != size:
+            return status
+        device = next((d for d in self.devices() if d.id == servo_id), None)
+        if device is None:
+            return status
+        counts = round(self.spec.value / device.spec.scale("Present Position"))
+        raw = int.from_bytes(packet.params, "little", signed=p2) + counts
+        raw = raw % (1 << 32) if p2 else max(0, min(4095, raw))
+        params = raw.to_bytes(size, "little")
+        error = packet.error if p2 else packet.instruction
+        assert error is not None
+        return protocol.encode_status2(servo_id, error, params) if p2 else protocol.encode_status1(servo_id, error,
+                                                                                                     params)
 
 
 @fault_class
@@ -179,6 +212,24 @@ class CanFrameDrop(InjectedFault):
 
     def on_frame(self, node_id: int, cob_id: int, data: bytes) -> str:
         return "drop" if self.hits(node_id) else "send"
+
+
+@fault_class
+class CanPositionForged(InjectedFault):
+    """A drive's TPDO1 (statusword, position actual value) carries its position plus ``value`` rad:
+    a frame the controller's CAN stack accepts, which only a plausibility check can refuse."""
+
+    kind = "can_position_forged"
+
+    def on_frame(self, node_id: int, cob_id: int, data: bytes) -> str | bytes:
+        import struct
+
+        if cob_id != 0x180 + node_id or len(data) != 6 or not self.hits(node_id) or self.drives is None:
+            return "send"
+        config = self.drives.drives[node_id].config
+        statusword, position = struct.unpack("<Hi", data)
+        forged = position + round(config.direction * self.spec.value * config.counts_per_radian)
+        return struct.pack("<Hi", statusword, max(-(1 << 31), min((1 << 31) - 1, forged)))
 
 
 @fault_class
@@ -344,13 +395,16 @@ class FaultInjector:
         if drives is not None and self.faults:
             drives.frame_filter = self._on_frame
 
-    def _on_frame(self, node_id: int, cob_id: int, data: bytes) -> str:
+    def _on_frame(self, node_id: int, cob_id: int, data: bytes) -> str | bytes:
+        forged: bytes | None = None
         for fault in self.faults:
             if fault.active:
                 verdict = fault.on_frame(node_id, cob_id, data)
-                if verdict != "send":
+                if isinstance(verdict, bytes):
+                    data = forged = verdict
+                elif verdict != "send":
                     return verdict
-        return "send"
+        return "send" if forged is None else forged
 
     def _on_status(self, servo_id: int, status: bytes) -> bytes | None:
         for fault in self.faults:

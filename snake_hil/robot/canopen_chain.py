@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from snake_hil.ports import can_url, open_can_bus, parse_can_url
-from snake_hil.robot.chain import ChainError, ChainLimits, JointChain, JointCommand, RawReading
+from snake_hil.robot.chain import ChainError, ChainLimits, JointChain, JointCommand, RawReading, speed_cap
 from snake_hil.robot.startup import TransientMissError
 from snake_hil.wire.canopen import cia402
 from snake_hil.wire.canopen.cia402 import Mode, State
@@ -434,7 +434,9 @@ class CanopenChain(JointChain):
         return round(drive.zero + drive.direction * angle * drive.counts_per_rev * drive.gear_ratio / (2.0 * math.pi))
 
     def _counts_per_second(self, drive: DriveWiring, rate: float) -> int:
-        return round(drive.direction * rate * drive.counts_per_rev * drive.gear_ratio / (2.0 * math.pi))
+        cap = speed_cap(self.limits.max_speed, 2.0 * math.pi / (drive.counts_per_rev * drive.gear_ratio))
+        counts = round(drive.direction * rate * drive.counts_per_rev * drive.gear_ratio / (2.0 * math.pi))
+        return max(-cap, min(cap, counts))
 
     def _transmit(self, send: Any) -> bool:
         try:

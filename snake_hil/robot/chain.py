@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import importlib
 import logging
+import math
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
@@ -40,8 +41,19 @@ from snake_hil.robot.startup import StartupRetry, TransientMissError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["CHAIN_CLIENTS", "ChainError", "ChainLimits", "FeedbackCheck", "JointChain", "JointCommand",
-           "JointReading", "StopReport", "chain_class", "check_wiring_covers"]
+__all__ = [
+    "CHAIN_CLIENTS",
+    "ChainError",
+    "ChainLimits",
+    "FeedbackCheck",
+    "JointChain",
+    "JointCommand",
+    "JointReading",
+    "StopReport",
+    "chain_class",
+    "check_wiring_covers",
+    "speed_cap",
+]
 
 #: the wiring file's ``bus`` value -> its chain client, ``"module:class"`` (imported on use)
 CHAIN_CLIENTS: dict[str, str] = {
@@ -434,6 +446,13 @@ class JointChain(ABC):
     @abstractmethod
     def describe(self) -> list[str]:
         """The dry run: one line for the chain, one per servo with its model and angle (torque untouched)."""
+
+
+def speed_cap(max_speed: float, unit: float) -> int:
+    """The largest whole number of a bus's velocity ``unit`` within ``max_speed``: a limited rate
+    rounded to the wire's resolution must not round above the limit (0.04 rad/s is 1.67 units of
+    0.229 rpm; to the nearest, 2 units would be 0.048 rad/s)."""
+    return max(0, math.floor(max_speed / unit + 1e-9))
 
 
 def chain_class(bus: str) -> type[JointChain]:

@@ -35,7 +35,15 @@ import numpy as np
 
 from snake_hil.model.geometry import FloatArray
 from snake_hil.ports import PORT_FAILURES, open_port
-from snake_hil.robot.chain import ChainError, ChainLimits, JointChain, JointCommand, JointReading, RawReading
+from snake_hil.robot.chain import (
+    ChainError,
+    ChainLimits,
+    JointChain,
+    JointCommand,
+    JointReading,
+    RawReading,
+    speed_cap,
+)
 from snake_hil.robot.startup import TransientMissError
 from snake_hil.wire.dynamixel.control_table import MODELS, ModelSpec, OperatingMode
 from snake_hil.wire.wiring import BusWiring, ServoWiring
@@ -495,7 +503,8 @@ class DynamixelChain(JointChain):
         if not np.isfinite(rates).all():
             return [self._raw_velocity(s, r) for s, r in zip(servos, rates, strict=True)]
         directions, _ = self._signs(servos)
-        return [int(v) for v in np.rint(directions * rates / self._velocity_unit)]
+        cap = speed_cap(self.limits.max_speed, self._velocity_unit)
+        return [int(v) for v in np.clip(np.rint(directions * rates / self._velocity_unit), -cap, cap)]
 
     def _write_p1(self, command: JointCommand) -> bool:
         """Goal Position stepped by rate x dt (at most one period at max speed ahead of the joint)
@@ -523,7 +532,8 @@ class DynamixelChain(JointChain):
         return bool(self._guard(group.txPacket) == COMM_SUCCESS)
 
     def _raw_velocity(self, servo: ServoWiring, rate: float) -> int:
-        return round(servo.direction * rate / self._velocity_unit)
+        cap = speed_cap(self.limits.max_speed, self._velocity_unit)
+        return max(-cap, min(cap, round(servo.direction * rate / self._velocity_unit)))
 
 
 def _le(value: int, size: int) -> list[int]:

@@ -305,7 +305,10 @@ class RobotIO:
         step = float(np.hypot(*(w[:2] - self._previous_w[:2]))) if self._previous_w is not None else 0.0
         self._previous_w = w
         self._observe("mocap_jump", step > self.safety.mocap_jump)
-        self._observe("bus_read", not self._reading.ok, failed=self._reading.failures)
+        implausible = self._reading.implausible
+        self._observe("bus_read", not self._reading.ok and not implausible, failed=self._reading.failures)
+        # a reading the joints cannot have made: held (the last good one), reported, never driven from
+        self._observe("feedback_implausible", bool(implausible), reason=implausible)
         lost = self.chain.lost_nodes()
         self._observe("node_lost", bool(lost), nodes=lost)
         emergencies = self.chain.emergencies()

@@ -45,6 +45,9 @@ FAULT_KINDS: dict[str, FaultKind] = {
     "bus_truncate": FaultKind("bus", "status packets arrive cut in half"),
     "bus_corrupt": FaultKind("bus", "one byte of each status packet is flipped (bad CRC)"),
     "bus_latency": FaultKind("bus", "status packets start late", value="extra delay [s]"),
+    "bus_position_forged": FaultKind("bus", "replies to Present Position carry the position plus value, with a "
+                                            "valid CRC (a glitching encoder): refused as implausible feedback",
+                                     value="offset [rad]"),
     "bus_blackout": FaultKind("bus", "no byte gets through either way (loose cable, hung adapter): the "
                                      "servos' Bus Watchdog expires and they refuse goals until re-armed"),
     "servo_silent": FaultKind("bus", "the servo stops answering (and silences the servos after it in a "
@@ -52,6 +55,9 @@ FAULT_KINDS: dict[str, FaultKind] = {
     "servo_overload": FaultKind("bus", "Overload Error: Alert set, torque off until REBOOT", open_ended=True),
     "can_frame_drop": FaultKind("can", "frames a drive sends never reach the controller (its receive queue "
                                        "overran): a missing TPDO is a failed read"),
+    "can_position_forged": FaultKind("can", "a drive's TPDO1 carries its position plus value (a forged or "
+                                            "glitching frame): refused as implausible feedback",
+                                     value="offset [rad]"),
     "can_corrupt": FaultKind("can", "a drive's frames are destroyed on the wire (an error frame; the drive sends "
                                     "again, its error counter climbing to bus-off, back when the fault ends)"),
     "can_node_silent": FaultKind("can", "the drive sends nothing, its heartbeat included (node lost), and hears "

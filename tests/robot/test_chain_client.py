@@ -7,7 +7,7 @@ from snake_hil.clock import VirtualClock
 from snake_hil.emulator.dynamixel.bus import EmulatedBus
 from snake_hil.emulator.dynamixel.chain import TimingModel
 from snake_hil.emulator.dynamixel.ports import in_process_url
-from snake_hil.robot.chain import ChainError, ChainLimits, JointCommand
+from snake_hil.robot.chain import ChainError, JointCommand
 from snake_hil.robot.dynamixel import DynamixelChain
 from snake_hil.wire.wiring import BusWiring, ServoWiring, default_wiring
 
@@ -55,7 +55,7 @@ def test_the_chain_sends_what_the_actuation_stage_limited() -> None:
 
     send(10.0)
     unit = 0.229 * 2 * np.pi / 60
-    assert bus.read_register(1, "Goal Velocity") == round(1.0 / unit)  # clamped to 1 rad/s
+    assert bus.read_register(1, "Goal Velocity") == int(1.0 / unit)  # clamped to 1 rad/s, never rounded above
     assert reading.ok
     bus.ideal[2].set_goal_position(0.6)  # joint 2 beyond its 0.5 rad limit
     bus.ideal[2]._position = 0.6

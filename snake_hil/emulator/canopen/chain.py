@@ -52,7 +52,7 @@ TICK = 0.001
 PACING_SLACK = 0.002
 
 #: what a fault does to one of a drive's frames: "send", "drop", or "error" (destroyed on the wire)
-FrameFilter = Callable[[int, int, bytes], str]
+FrameFilter = Callable[[int, int, bytes], str | bytes]
 #: ISO 11898-1 fault confinement: a transmit error adds 8 to the node's transmit error counter, a
 #: frame sent takes 1 off; past 255 the node is bus-off
 TEC_ERROR, TEC_BUS_OFF = 8, 255
@@ -97,7 +97,8 @@ class CanDriveChain:
         self._paced = bool(bitrate) and (tick_in_thread if paced is None else paced)
         self._wire_free = 0.0  # perf_counter time the wire is free again
         self._answering_since: float | None = None  # perf_counter time the frame being handled came in
-        #: fault hook: (node, COB-ID, data) of a drive's frame -> "send", "drop" or "error"
+        #: fault hook: (node, COB-ID, data) of a drive's frame -> "send", "drop", "error" or the data
+        #: to send in its place
         self.frame_filter: FrameFilter | None = None
         #: nodes cut off the bus (bus-off)
         self.off_bus: set[int] = set()
@@ -122,6 +123,8 @@ class CanDriveChain:
         if self._cut_off(node_id):
             return
         verdict = self.frame_filter(node_id, cob_id, data) if self.frame_filter is not None else "send"
+        if isinstance(verdict, bytes):  # forged on the way
+            data, verdict = verdict, "send"
         while verdict == "error":  # destroyed: every node flags it, and the sender tries again at once
             self._put(can.Message(is_error_frame=True, arbitration_id=0, data=b"", is_extended_id=False))
             self.transmit_errors[node_id] = self.transmit_errors.get(node_id, 0) + TEC_ERROR
@@ -131,6 +134,8 @@ class CanDriveChain:
                 self.off_bus.add(node_id)
                 return
             verdict = self.frame_filter(node_id, cob_id, data) if self.frame_filter is not None else "send"
+            if isinstance(verdict, bytes):
+                data, verdict = verdict, "send"
         if verdict == "drop":
             return
         if self.transmit_errors.get(node_id):
