@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
@@ -31,6 +31,7 @@ from snake_hil.model.geometry import FloatArray
 from snake_hil.model.modes import ModeSet
 from snake_hil.recording.mcap_run import RECORDING_NAME, PlantTruth, RunRecording
 from snake_hil.recording.recorder import RecorderProcess, RecorderUnavailableError
+from snake_hil.robot.interface import RobotInterface
 from snake_hil.robot.live import LiveFeed, open_feed
 from snake_hil.run_setup import RunSetup
 from snake_hil.runs import RunFolder, RunStats, encode_fields, signals_deferred
@@ -120,36 +121,8 @@ Recording = RunRecording | RecorderProcess
 STOP_REASONS = ("completed", "interrupted", "terminated", "safe_stop", "diverged", "error")
 
 
-class ControlIO(Protocol):
-    """The robot as the run loop sees it: measure, apply one control period, report, close.
-
-    Implemented by each run mode: the kinematic model, the PyBullet servo interface (direct),
-    or :class:`~snake_hil.robot.io.RobotIO` on the wire. It may also have ``attach(events,
-    controller)``, ``open_records(run_dir)`` (a simulated robot writes its ground truth there)
-    ``start()`` (called once the run folder exists: on the wire, torque is enabled here),
-    ``truth()`` (a plant in this process: its ground truth at the tick just applied, for the
-    recording's robot frames, wheel loads and slip),
-    and ``wall_clock = True`` when the loop is paced by the wall clock (then mode decisions are
-    computed ahead in a worker, see :mod:`snake_hil.control.controller`).
-    """
-
-    mode: str
-
-    def measure(self) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """(w, phi, psi) as the controller sees them."""
-        ...
-
-    def apply(self, t: float, dt: float, out: ControlOutput) -> None:
-        """Apply the controller's output and advance the plant by one control period ``dt``."""
-        ...
-
-    def summary(self) -> dict[str, Any]:
-        """Plant-specific figures for summary.json (called after close)."""
-        ...
-
-    def close(self) -> None:
-        """Stop the plant (on the wire: the safe stop). Must not raise."""
-        ...
+#: the robot as the loop sees it (kept under its old name for the modes' type hints)
+ControlIO = RobotInterface
 
 
 def run_loop(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | Path,
@@ -165,7 +138,7 @@ def run_loop(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: st
     """
     wall_start = time.perf_counter()
     controller = setup.controller()
-    wall_clock = bool(getattr(plant, "wall_clock", False))
+    wall_clock = plant.wall_clock
     with _short_gil_slices(wall_clock):
         return _run(scenario, setup, plant, out_root, progress, controller, wall_clock, wall_start, record)
 
@@ -218,32 +191,23 @@ def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | 
         try:
             event(0.0, "run_start", mode=plant.mode, scenario=scenario.name, ticks=ticks,
                   control_rate_hz=scenario.run.control_rate, modes=len(controller.modes))
-            attach = getattr(plant, "attach", None)
-            if attach is not None:
-                attach(event, controller)
-            open_records = getattr(plant, "open_records", None)
-            if open_records is not None:  # a simulated robot's ground truth, beside the log
-                open_records(folder.path)
-            record_packets = getattr(plant, "record_packets", None)
-            if record_packets is not None:  # the wire's bytes beside the motion (or none kept)
-                record_packets(None if recording is None else recording.pieces.append)
+            plant.configure(event, controller)
+            plant.open_records(folder.path)  # a simulated robot's ground truth, a CAN trace, beside the log
+            plant.record_packets(None if recording is None else recording.pieces.append)  # or none kept
             live = open_feed(setup, plant)  # before anything moves: a port in use fails the run here
             if live is not None:
                 event(0.0, "live_path", **live.describe())
             # the faults of a live path go to the robot's safety supervisor (on the wire), else to one of the loop's
-            supervisor = getattr(plant, "supervisor", None)
+            supervisor = plant.supervisor
             holds_itself = supervisor is not None
             if supervisor is None and live is not None:
                 supervisor = SafetySupervisor(scenario.safety, event)
-            start = getattr(plant, "start", None)
-            if start is not None:
-                start()
-            truth = getattr(plant, "truth", None)  # a plant in this process: its ground truth for the recording
+            plant.activate()
             for tick in range(ticks):
                 t = tick * dt
                 if recording is not None and not _recorded(recording, t, recording.at, t):
                     recording = None
-                    _without_recording(event, record_packets)
+                    _without_recording(event, plant)
                 w, phi, psi = plant.measure()
                 if live is not None:
                     _feed_live(live, t, event, supervisor, controller)
@@ -269,9 +233,9 @@ def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | 
                 # after the tick is done (a signal inside the recording must not leave a row whose
                 # tick never counted); on the wall clock this is the next period's, not this one's
                 if recording is not None and not _recorded(recording, t, _record_tick, recording, t, w, phi, psi, out,
-                                                           truth):
+                                                           plant):
                     recording = None
-                    _without_recording(event, record_packets)
+                    _without_recording(event, plant)
         except Terminated:
             reason, detail = "terminated", "terminated by a signal (SIGTERM)"
         except KeyboardInterrupt:
@@ -338,17 +302,17 @@ def _recorded(recording: Recording, t: float, step: Callable[..., None], *args: 
 
 
 def _record_tick(recording: Recording, t: float, w: FloatArray, phi: FloatArray, psi: FloatArray,
-                 out: ControlOutput, truth: Callable[[], PlantTruth | None] | None) -> None:
-    """The tick into the recording, with the plant's truth when the robot has ``truth()``."""
-    recording.tick(t, w, phi, psi, out, None if truth is None else truth())
+                 out: ControlOutput, plant: RobotInterface) -> None:
+    """The tick into the recording, with the plant's truth where it has one (a plant in this process)."""
+    truth: PlantTruth | None = plant.truth()
+    recording.tick(t, w, phi, psi, out, truth)
 
 
-def _without_recording(event: _Events, record_packets: Callable[[Any], None] | None) -> None:
+def _without_recording(event: _Events, plant: RobotInterface) -> None:
     """The run goes on without its recording (its log complete); nothing keeps the port's bytes."""
     event.recording = None
-    if record_packets is not None:
-        with contextlib.suppress(Exception):
-            record_packets(None)
+    with contextlib.suppress(Exception):
+        plant.record_packets(None)
 
 
 @contextlib.contextmanager
@@ -370,9 +334,8 @@ def _open_recording(run_dir: Path, setup: RunSetup, plant: ControlIO) -> Recordi
     process if :data:`RECORD_IN_PROCESS`, or if the recorder cannot start); None, logged, if it
     cannot be written: the run goes on without it."""
     path = run_dir / RECORDING_NAME
-    options: dict[str, Any] = {"urdf": getattr(plant, "urdf", None), "reference_xy": setup.reference_curve(),
-                               "protocol": _protocol_of(plant),
-                               "models": getattr(getattr(plant, "chain", None), "servo_models", None)}
+    options: dict[str, Any] = {"urdf": plant.urdf, "reference_xy": setup.reference_curve(),
+                               "protocol": plant.protocol, "models": plant.servo_models}
     try:
         if not RECORD_IN_PROCESS:
             try:
@@ -383,12 +346,6 @@ def _open_recording(run_dir: Path, setup: RunSetup, plant: ControlIO) -> Recordi
     except Exception:
         log.exception("run.mcap cannot be written: the run goes on without its recording")
         return None
-
-
-def _protocol_of(plant: ControlIO) -> int:
-    chain = getattr(plant, "chain", None)
-    protocol = getattr(getattr(chain, "wiring", None), "protocol", 2)
-    return protocol if protocol in (1, 2) else 2
 
 
 def _feed_live(live: LiveFeed, t: float, events: Callable[..., None], supervisor: Any, controller: Any) -> None:
@@ -415,7 +372,7 @@ def _close_live(live: LiveFeed) -> None:
 
 def _close(plant: ControlIO) -> None:
     try:
-        plant.close()
+        plant.deactivate()
     except Exception:  # closing must never keep the summary from being written
         log.exception("%s plant: error while closing", plant.mode)
 

@@ -22,6 +22,7 @@ from snake_hil.model.geometry import FloatArray
 from snake_hil.modes import RunOptions, plant_truth
 from snake_hil.recording.mcap_run import PlantTruth
 from snake_hil.robot.actuation import ActuationStage
+from snake_hil.robot.interface import RobotInterface
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.runs import GROUND_TRUTH_NAME
 from snake_hil.scenario import Scenario
@@ -29,8 +30,8 @@ from snake_hil.scenario.draw import draw
 from snake_hil.wire.dynamixel.control_table import OperatingMode
 
 
-class DirectIO:
-    """The run loop's view of the PyBullet plant: its servo bank, ground truth, pitch PI law (16)."""
+class DirectIO(RobotInterface):
+    """The run loop's view of the PyBullet plant: its servo bank and ground truth."""
 
     mode = "direct"
 
@@ -41,8 +42,6 @@ class DirectIO:
         self.n = setup.geom.n
         self.draw = draw(scenario)
         self.plant = plant_for(scenario, self.draw, setup.obstacle_solids())
-        #: the plant's URDF, for the run's recording
-        self.urdf: str | None = None
         self.actuation = ActuationStage(scenario, setup.geom)
         q0, psi0, grounded = setup.start_posture()
         q0 = q0 + np.asarray(self.draw.start_offset)  # where this run puts the robot down
@@ -98,7 +97,7 @@ class DirectIO:
             "draw": self.draw.as_dict(),
         }
 
-    def close(self) -> None:
+    def deactivate(self) -> None:
         if self.recorder is not None:
             self.recorder.close()
         self.plant.close()

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -13,11 +12,12 @@ from snake_hil.model.geometry import FloatArray
 from snake_hil.model.kernels import TickKernels
 from snake_hil.modes import RunOptions
 from snake_hil.robot.actuation import ActuationStage
+from snake_hil.robot.interface import RobotInterface
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.scenario import Scenario
 
 
-class KinematicPlant:
+class KinematicPlant(RobotInterface):
     """The paper's model as a simulated robot: the no-sideslip constraints of the mode in force
     integrated over each control period (zero-order hold). psi is 0: the model has no pitch."""
 
@@ -31,8 +31,6 @@ class KinematicPlant:
         #: the same limits as every mode; the model has no pitch joints
         self.actuation = ActuationStage(setup.scenario, setup.geom, pitch_joints=False)
         self.actuation.restart_goals(self.q[3:])
-        #: the robot's URDF, for the run's recording
-        self.urdf: str | None = None
 
     def measure(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         return self.q[:3], self.q[3:], self._psi
@@ -41,11 +39,6 @@ class KinematicPlant:
         command = self.actuation.command(t, dt, self.q[:3], self.q[3:], self._psi, out)
         self.q = self._kernels.step_zoh(self.q, command.yaw_rate, out.mask, dt)
 
-    def summary(self) -> dict[str, Any]:
-        return {}
-
-    def close(self) -> None:
-        pass
 
 
 def run_kinematic(scenario: Scenario, out_root: str | Path, progress: ProgressCallback | None = None,

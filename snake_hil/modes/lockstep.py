@@ -54,8 +54,8 @@ class LockstepIO(RobotIO):
         """The plant's state the controller measured this tick, for the run's recording."""
         return plant_truth(self.recorder)
 
-    def close(self) -> None:
-        super().close()
+    def deactivate(self) -> None:
+        super().deactivate()
         if self.recorder is not None:
             self.recorder.close()
 

@@ -24,11 +24,12 @@ import numpy as np
 
 from snake_hil.clock import Clock, WallClock
 from snake_hil.config import ConfigError
-from snake_hil.control.controller import ControlOutput
+from snake_hil.control.controller import ControlOutput, PathTrackingController
 from snake_hil.control.safety import SafetySupervisor
 from snake_hil.model.geometry import FloatArray
 from snake_hil.robot.actuation import ActuationStage, chain_limits
 from snake_hil.robot.chain import ChainError, JointChain, StopReport, chain_class, check_wiring_covers
+from snake_hil.robot.interface import RobotInterface
 from snake_hil.robot.mocap import MocapClientConfig, MocapSource
 from snake_hil.run_setup import RunSetup
 from snake_hil.scenario import Scenario, ScenarioError
@@ -52,6 +53,11 @@ class PoseInput(Protocol):
 
 class Pacer(Protocol):
     """Waits until the next tick; returns True if the tick's deadline was already missed."""
+
+    #: how far past its deadline the last tick ended [s] (negative: early)
+    lateness: float
+
+    def restart(self) -> None: ...
 
     def wait_until(self, t: float) -> bool: ...
 
@@ -81,6 +87,8 @@ class WallPacer:
 
 class InstantPacer:
     """No waiting: the far side runs on the same virtual clock (lockstep)."""
+
+    lateness = 0.0
 
     def restart(self) -> None:
         pass
@@ -159,8 +167,10 @@ def chain_for(scenario: Scenario, wiring: AnyWiring, url: str, transport: Any = 
     return chain
 
 
-class RobotIO:
+class RobotIO(RobotInterface):
     """The controller's I/O on the wire for the shared run loop (see :func:`snake_hil.loop.run_loop`)."""
+
+    supervisor: SafetySupervisor
 
     def __init__(self, mode: str, scenario: Scenario, setup: RunSetup, chain: JointChain, mocap: PoseInput,
                  pacer: Pacer, advance: Callable[[float], None] | None = None, wall: Clock | None = None,
@@ -188,7 +198,7 @@ class RobotIO:
         self._next_hw_poll = 0.0
         self._next_watchdog_poll = 0.5 * scenario.safety.hardware_poll
         self._events: Any = None
-        self._controller: Any = None
+        self._controller: PathTrackingController | None = None
         self._previous_w: FloatArray | None = None
         self.stop_report: StopReport | None = None
         self._closed = False
@@ -197,8 +207,6 @@ class RobotIO:
         self._submitted_at_start = 0
         #: the CAN trace's format (CAN_TRACE_FORMATS)
         self.can_trace = "asc"
-        #: the robot's URDF for the run's recording (set by the mode that knows it)
-        self.urdf: str | None = None
         #: the loop thread's scheduling on the wall clock (:mod:`snake_hil.scheduling`); None in lockstep
         self.scheduling: Scheduling | None = None
 
@@ -211,7 +219,20 @@ class RobotIO:
     def detected(self) -> list[tuple[float, str]]:
         return self.supervisor.detected
 
-    def attach(self, events: Any, controller: Any) -> None:
+    @property
+    def mocap_source(self) -> PoseInput:
+        return self.mocap
+
+    @property
+    def protocol(self) -> int:
+        protocol = self.chain.protocol
+        return protocol if protocol in (1, 2) else 2
+
+    @property
+    def servo_models(self) -> dict[int, Any]:
+        return self.chain.servo_models
+
+    def configure(self, events: Any, controller: PathTrackingController) -> None:
         """Called by the run loop: where to log events, and the controller to degrade."""
         self._events = events
         self.supervisor.events = events
@@ -237,22 +258,19 @@ class RobotIO:
         if self._events is not None:
             self._events(self._t, kind, **data)
 
-    def start(self) -> None:
+    def activate(self) -> None:
         """The first mode decision (robot at rest), then torque on (the run folder exists by now),
         Bus Watchdog armed, start posture checked, and the clock starts."""
         w = self.mocap.latest().w
-        begin = getattr(self._controller, "begin", None)
-        if begin is not None and w is not None:  # the decision for t = 0, before torque and the clock
-            begin(w, self.chain.first_reading().phi)
+        if self._controller is not None and w is not None:  # the decision for t = 0, before torque and the clock
+            self._controller.begin(w, self.chain.first_reading().phi)
         if self.wall_clock:  # the loop thread, from torque on to the end of the safe stop
             self.scheduling = request_realtime(CONTROLLER_PRIORITY, "control loop")
         self._reading = self.chain.start()
         self.actuation.restart_goals(self._reading.phi)
         self.chain.arm_watchdog(self.safety.bus_watchdog)
         self._check_start_posture(self._reading.phi)
-        restart = getattr(self.pacer, "restart", None)
-        if restart is not None:
-            restart()
+        self.pacer.restart()
         self._wall_start = self._wall.now()
 
     def _check_start_posture(self, phi: FloatArray) -> None:
@@ -279,8 +297,9 @@ class RobotIO:
         phases = self._phases
         phases.started = time.perf_counter()
         phases.poll = 0.0
-        self._deciding_at_start = bool(getattr(self._controller, "deciding", False))
-        self._submitted_at_start = int(getattr(self._controller, "decisions_submitted", 0))
+        controller = self._controller
+        self._deciding_at_start = controller is not None and controller.deciding
+        self._submitted_at_start = controller.decisions_submitted if controller is not None else 0
         sample = self.mocap.latest()
         stale = sample.stale or sample.w is None
         if stale:
@@ -363,10 +382,10 @@ class RobotIO:
         # a decision that ran during any part of the tick: computing when it began or ends, or
         # handed out (and maybe finished) in between
         controller = self._controller
-        deciding = (self._deciding_at_start or bool(getattr(controller, "deciding", False))
-                    or int(getattr(controller, "decisions_submitted", 0)) != self._submitted_at_start)
+        deciding = self._deciding_at_start or (controller is not None and (
+            controller.deciding or controller.decisions_submitted != self._submitted_at_start))
         if self.pacer.wait_until(t + dt):
-            self._deadline_missed(t, float(getattr(self.pacer, "lateness", 0.0)), deciding)
+            self._deadline_missed(t, self.pacer.lateness, deciding)
 
     def _deadline_missed(self, t: float, lateness: float, deciding: bool) -> None:
         """Count a tick that ended past its deadline; the first ones are events with its phases."""
@@ -406,7 +425,7 @@ class RobotIO:
             **self._extra_summary,
         }
 
-    def close(self) -> None:
+    def deactivate(self) -> None:
         """The safe stop (every servo on its own), then the port and the mocap source; never raises."""
         if self._closed:
             return

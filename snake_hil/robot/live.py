@@ -317,7 +317,7 @@ def open_feed(setup: RunSetup, robot: Any = None) -> LiveFeed | None:
         host, _, port = ref.live_listen.rpartition(":")
         source = UdpTargetSource(host, int(port))
     elif ref.live_source == "natnet":
-        mocap = getattr(robot, "mocap", None)
+        mocap = None if robot is None else robot.mocap_source
         if mocap is None:
             raise ValueError(
                 f'{setup.scenario.source}: [reference] live_source = "natnet" reads a pointer from the mocap stream: '
