@@ -24,21 +24,16 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from snake_hil.clock import WallClock
-from snake_hil.emulator.dynamixel.bus import EmulatedBus
-from snake_hil.emulator.faults import FaultInjector
+from snake_hil.emulator.devices import EmulatedDevices
 from snake_hil.emulator.natnet.server import MocapConfig, NatNetServer
 from snake_hil.emulator.natnet.sources import PlantHeadSource, ScriptedPointer
+from snake_hil.emulator.robot import EmulatedRobot
 from snake_hil.run_setup import RunSetup
 from snake_hil.runs import GROUND_TRUTH_NAME
 from snake_hil.scenario import Scenario
-from snake_hil.scenario.draw import draw
 from snake_hil.scheduling import PLANT_PRIORITY, Scheduling, release, request_realtime
 from snake_hil.sim.ground_truth import GroundTruthRecorder
-from snake_hil.sim.world import plant_for
-from snake_hil.wire.canopen.wiring import CanWiring
 from snake_hil.wire.wiring import AnyWiring
 
 log = logging.getLogger(__name__)
@@ -164,7 +159,8 @@ def watch_parent(stop: threading.Event, stream: Any) -> threading.Thread:
 def serve_plant(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, link: str | None, mocap_port: int,
                 ready: Callable[[str, int, Scheduling], None] | None = None, stop: threading.Event | None = None,
                 ground_truth: Path | None = None) -> None:
-    """PyBullet + emulated chain on a pty + NatNet server, paced to the wall clock, until stopped.
+    """The emulated robot (:class:`~snake_hil.emulator.robot.EmulatedRobot`, served to another
+    process: a pty or a loopback CAN group) + NatNet server, paced to the wall clock, until stopped.
 
     Once the plant is loaded the process asks for real-time priority
     (:func:`snake_hil.scheduling.request_realtime`): its bus and NatNet threads, started after,
@@ -172,25 +168,21 @@ def serve_plant(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, link: st
     outside (:func:`answered_from_inside`). ``ground_truth``: record the plant's truth there once
     per control period, stamped with the wall clock (``time.monotonic``, the clock the
     controller's run also reads)."""
-    run = draw(scenario)
-    plant = plant_for(scenario, run, setup.obstacle_solids())
     server: NatNetServer | None = None
-    bus: EmulatedBus | None = None
-    drives: Any = None
-    can_bus: Any = None
     recorder: GroundTruthRecorder | None = None
-    scheduling: Scheduling | None = None
+    granted: list[Scheduling] = []
+    lock = threading.Lock()
+
+    def prioritise() -> None:  # after the loading (seconds of work without blocking), before the threads that serve
+        granted.append(request_realtime(PLANT_PRIORITY, "plant process"))
+
+    emulated: EmulatedRobot | None = None
     try:
-        q0, psi0, _ = setup.start_posture()
-        plant.put_down(q0 + np.asarray(run.start_offset), psi0)
-        # after the loading (seconds of work without blocking), before the threads that serve
-        scheduling = request_realtime(PLANT_PRIORITY, "plant process")
-        lock = threading.Lock()
-        backends = {name: _Locked(plant.servos.handle(name), lock) for name in plant.servos.names}
-        if isinstance(wiring, CanWiring):  # CiA 402 drives on a loopback udp_multicast group of this run's own
-            drives, can_bus, port = _serve_drives(wiring, backends)
-        else:
-            bus = EmulatedBus(wiring, backends=backends)
+        emulated = EmulatedRobot(scenario, setup, wiring, "served", lock=lock, before_serving=prioritise,
+                                 symlink=link)
+        plant, devices, run = emulated.plant, emulated.devices, emulated.run
+        assert devices is not None
+        scheduling = granted[0]
         source = PlantHeadSource(plant, lock)  # sampled under the same lock as the physics step
         server = NatNetServer(MocapConfig(command_port=mocap_port, data_port=0, seed=run.mocap_seed,
                                           position_noise=run.mocap_position_noise,
@@ -200,20 +192,18 @@ def serve_plant(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, link: st
         def injected(t: float, kind: str, **data: Any) -> None:
             log.warning("plant t=%.3f s: %s %s", t, kind, data)
 
-        injector = FaultInjector(scenario.faults, bus, server.maker, events=injected, seeds=run.fault_seeds,
-                                 drives=drives)
+        injector = emulated.fault_injector(server.maker, events=injected)
         stop = stop or threading.Event()
-        if bus is not None:
-            port = bus.start(symlink=link)
         server.start()
         if ready is not None:  # only once the chain answers from the outside of its transport
-            answered_from_inside(wiring, port)
-            ready(port, server.command_port, scheduling)
+            answered_from_inside(devices, wiring.servos[0].id)
+            ready(devices.url, server.command_port, scheduling)
         recorder = GroundTruthRecorder(plant, ground_truth) if ground_truth is not None else None
         clock = WallClock()
         start = clock.now()
         dt = plant.physics.time_step
         per_record = max(1, round(scenario.run.control_period / dt))
+        outside_lock = devices.faults_outside_physics_lock
         steps = 0
         while not stop.is_set():
             remaining = start + steps * dt - clock.now()
@@ -225,119 +215,37 @@ def serve_plant(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, link: st
             elapsed = clock.now() - start
             with lock:
                 plant.step()
-                if drives is None:
+                if not outside_lock:
                     injector.tick(elapsed)
                 if recorder is not None and steps % per_record == 0:
                     recorder.record(clock.now())
-            if drives is not None:  # outside the physics lock: the drives' thread takes it inside theirs
+            if outside_lock:  # the devices' thread takes the physics lock inside theirs
                 injector.tick(elapsed)
             steps += 1
     finally:
-        if scheduling is not None:
-            release(scheduling)
+        for grant in granted:
+            release(grant)
         if recorder is not None:
             recorder.close()
         if server is not None:
             server.stop()
-        if bus is not None:
-            bus.stop()
-        if drives is not None:
-            drives.stop()
-        if can_bus is not None:
-            can_bus.shutdown()
-        plant.close()
+        if emulated is not None:
+            emulated.close()
 
 
 #: how long the plant's own check of its chain may take before it gives up [s]
 SELF_CHECK_TIMEOUT = 60.0
 
 
-def answered_from_inside(wiring: AnyWiring, port: str, timeout: float = SELF_CHECK_TIMEOUT) -> None:
-    """Ask the chain just served, through its own transport, until its first servo or drive answers:
-    a PING on the pty (Dynamixel), an SDO upload of the device type over the CAN bus (CANopen).
-    The ready line is printed only after that, so a controller that starts then finds a chain that
-    is serving. PlantStartError if nothing answered within ``timeout``."""
+def answered_from_inside(devices: EmulatedDevices, servo_id: int, timeout: float = SELF_CHECK_TIMEOUT) -> None:
+    """Ask the devices just served, through their own transport, until ``servo_id`` answers (a PING
+    on the pty, an SDO upload of the device type over the CAN bus). The ready line is printed only
+    after that, so a controller that starts then finds a chain that is serving. PlantStartError if
+    nothing answered within ``timeout``."""
     deadline = time.monotonic() + timeout
-    first = wiring.servos[0].id
-    ask = _ping_on_the_pty if not isinstance(wiring, CanWiring) else _sdo_on_the_can_bus
-    while not ask(wiring, port, first):
+    while not devices.answers(servo_id):
         if time.monotonic() > deadline:
             raise PlantStartError(f"the plant's own chain did not answer within {timeout:g} s")
         time.sleep(0.05)
 
 
-def _ping_on_the_pty(wiring: AnyWiring, port: str, servo_id: int) -> bool:
-    from dynamixel_sdk import COMM_SUCCESS, PacketHandler
-
-    from snake_hil.ports import open_port
-
-    assert not isinstance(wiring, CanWiring)
-    handler = open_port(port, wiring.baud)
-    try:
-        return bool(PacketHandler(float(wiring.protocol)).ping(handler, servo_id)[1] == COMM_SUCCESS)
-    finally:
-        handler.closePort()
-
-
-def _sdo_on_the_can_bus(wiring: AnyWiring, url: str, node: int) -> bool:
-    import can
-
-    from snake_hil.ports import open_can_bus, parse_can_url
-
-    interface, channel, udp_port = parse_can_url(url)
-    bus = open_can_bus(interface, channel, getattr(wiring, "bitrate", 1_000_000), udp_port)
-    try:  # SDO expedited upload of 0x1000:00 (device type); the answer on 0x580 + node
-        bus.send(can.Message(arbitration_id=0x600 + node, data=[0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0],
-                             is_extended_id=False))
-        deadline = time.monotonic() + 0.5
-        while (left := deadline - time.monotonic()) > 0:
-            message = bus.recv(left)
-            if (message is not None and message.arbitration_id == 0x580 + node and len(message.data) == 8
-                    and message.data[0] & 0xE0 == 0x40 and bytes(message.data[1:4]) == b"\x00\x10\x00"):
-                return True
-        return False
-    finally:
-        bus.shutdown()
-
-
-def _serve_drives(wiring: CanWiring, backends: dict[str, Any]) -> tuple[Any, Any, str]:
-    """The wiring's CiA 402 drives, served on a udp_multicast group on loopback at a free UDP port
-    (the run's own); (the drive chain, its bus, the bus's URL for the controller)."""
-    import socket
-
-    from snake_hil.emulator.canopen.chain import CanDriveChain
-    from snake_hil.emulator.canopen.drive import DriveConfig
-    from snake_hil.ports import CAN_MULTICAST_GROUP, can_url, open_can_bus
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:  # a UDP port nobody uses now
-        probe.bind(("127.0.0.1", 0))
-        udp_port = int(probe.getsockname()[1])
-    bus = open_can_bus("udp_multicast", CAN_MULTICAST_GROUP, wiring.bitrate, udp_port)
-    try:
-        configs = [DriveConfig.of(d) for d in wiring.servos]
-        drives = CanDriveChain(bus, configs, {d.id: backends[d.joint] for d in wiring.servos},
-                               bitrate=wiring.bitrate).start()
-    except BaseException:
-        bus.shutdown()
-        raise
-    return drives, bus, can_url("udp_multicast", CAN_MULTICAST_GROUP, udp_port)
-
-
-class _Locked:
-    """A servo handle whose calls hold the plant's lock (the bus thread vs the physics loop)."""
-
-    def __init__(self, handle: Any, lock: threading.Lock) -> None:
-        self._handle = handle
-        self._lock = lock
-
-    def __getattr__(self, name: str) -> Any:
-        attribute = getattr(self._handle, name)
-        if not callable(attribute):
-            with self._lock:
-                return getattr(self._handle, name)
-
-        def locked(*args: Any, **kwargs: Any) -> Any:
-            with self._lock:
-                return attribute(*args, **kwargs)
-
-        return locked

@@ -200,6 +200,15 @@ class SpyPort(TapPort):
 CAN_MULTICAST_GROUP = "239.74.163.2"
 
 
+def free_udp_port(host: str = "127.0.0.1") -> int:
+    """A UDP port on ``host`` that nobody uses now (the kernel's pick; a loopback CAN group's own)."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind((host, 0))
+        return int(probe.getsockname()[1])
+
+
 def can_url(interface: str, channel: str, port: int | None = None) -> str:
     """``interface:channel`` (``udp_multicast:GROUP:PORT``): a CAN bus by one string, like a port."""
     return f"{interface}:{channel}" + (f":{port}" if port is not None else "")

@@ -39,7 +39,8 @@ ALLOWED: dict[str, set[str]] = {
     "run_setup": {"config", "model", "reference", "scenario", "control"},
     "robot": {"config", "clock", "model", "reference", "wire", "ports", "scenario", "control", "run_setup",
               "scheduling"},
-    "emulator": {"config", "clock", "model", "reference", "wire", "ports", "scenario"},
+    # the emulated-robot builder sits above the plant (DESIGN.md): emulator.robot composes the two
+    "emulator": {"config", "clock", "model", "reference", "wire", "ports", "scenario", "sim", "run_setup"},
     "loop": {"config", "model", "reference", "scenario", "control", "run_setup", "runs", "robot", "recording"},
     "ground_truth": {"model", "runs"},
 }

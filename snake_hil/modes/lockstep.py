@@ -13,12 +13,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from snake_hil.clock import VirtualClock
-from snake_hil.emulator.dynamixel.bus import EmulatedBus
-from snake_hil.emulator.dynamixel.ports import in_process_url
-from snake_hil.emulator.faults import FaultInjector
 from snake_hil.emulator.natnet.feed import InProcessFrameFeed
 from snake_hil.emulator.natnet.server import MocapConfig
 from snake_hil.emulator.natnet.sources import ScriptedPointer
@@ -31,8 +26,6 @@ from snake_hil.robot.mocap import MocapClientConfig, MocapSource
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.runs import GROUND_TRUTH_NAME
 from snake_hil.scenario import Scenario
-from snake_hil.scenario.draw import draw
-from snake_hil.wire.canopen.wiring import CanWiring
 from snake_hil.wire.wiring import AnyWiring
 
 
@@ -61,97 +54,43 @@ class LockstepIO(RobotIO):
 
 
 def lockstep_io(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, pacer: Pacer | None = None) -> LockstepIO:
-    """The emulated robot and the controller's RobotIO on it, sharing one virtual clock.
+    """The emulated robot (:class:`~snake_hil.emulator.robot.EmulatedRobot`, in process) and the
+    controller's RobotIO on it, sharing one virtual clock.
 
-    ``pacer``: as fast as it goes by default; a :class:`~snake_hil.robot.io.WallPacer` paces the
-    ticks to the wall clock (``snake-hil drive``: a person steers it)."""
-    from snake_hil.sim.world import plant_for  # the simulator only where a mode simulates
+    On CiA 402 drives each tick's RPDOs are handled before the physics steps
+    (:meth:`~snake_hil.emulator.devices.EmulatedDevices.settle`), so a run is as repeatable as on the
+    Dynamixel chain. ``pacer``: as fast as it goes by default; a
+    :class:`~snake_hil.robot.io.WallPacer` paces the ticks to the wall clock (``snake-hil drive``: a
+    person steers it)."""
+    from snake_hil.emulator.robot import EmulatedRobot  # the emulator only where a mode emulates
 
     check_wiring(scenario, wiring)
-    if isinstance(wiring, CanWiring):
-        return _canopen_lockstep_io(scenario, setup, wiring, pacer)
-    run = draw(scenario)
-    plant = plant_for(scenario, run, setup.obstacle_solids())
+    clock = VirtualClock()
+    emulated = EmulatedRobot(scenario, setup, wiring, "in_process", clock)
+    plant, devices, run = emulated.plant, emulated.devices, emulated.run
+    assert devices is not None
     try:
-        q0, psi0, _ = setup.start_posture()
-        plant.put_down(q0 + np.asarray(run.start_offset), psi0)
-        clock = VirtualClock()
-        backends = {name: plant.servos.handle(name) for name in plant.servos.names}
-        bus = EmulatedBus(wiring, backends=backends)
-        chain = chain_for(scenario, wiring, in_process_url(bus.chain, clock, wiring.baud, "lockstep"))
+        chain = chain_for(scenario, wiring, devices.url, transport=devices.controller_transport)
         source, feed = _mocap(scenario, run, plant, clock)
     except BaseException:
-        plant.close()
+        emulated.close()
         raise
-    injector = FaultInjector(scenario.faults, bus, feed.maker, seeds=run.fault_seeds)
+    injector = emulated.fault_injector(feed.maker)
 
     def advance(t: float) -> None:
         if robot.recorder is not None:
             robot.recorder.record(plant.time)  # the state the controller measured, before the step
+        if not devices.settle():  # this tick's commands are in force before the physics steps
+            raise RuntimeError("lockstep: the emulated devices did not take the tick's frames within 1 s")
         injector.tick(t)
         plant.advance(t - plant.time)
         clock.advance_to(t)
-        bus.chain.tick(t)
+        devices.tick(t)  # the devices' own time (watchdogs, heartbeats), the physics at rest
         feed.capture()
 
+    extra = {"draw": run.as_dict(), **({"bus": wiring.bus} if wiring.bus != "dynamixel" else {})}
     robot = LockstepIO("lockstep", scenario, setup, chain, source, pacer or InstantPacer(), advance=advance,
-                       on_close=plant.close, extra_summary={"draw": run.as_dict()}, plant=plant)
-    injector.events = lambda t, kind, **data: robot.event(kind, **data)
-    return robot
-
-
-def _canopen_lockstep_io(scenario: Scenario, setup: RunSetup, wiring: CanWiring, pacer: Pacer | None) -> LockstepIO:
-    """The lockstep robot on CiA 402 drives: the emulated drives and the controller's canopen client
-    on one python-can virtual bus of this run's own, the drives' thread on the virtual clock. Each
-    tick's RPDOs are handled before the physics steps (:meth:`CanDriveChain.settle`), so a run is
-    as repeatable as on the Dynamixel chain."""
-    import uuid
-
-    import can
-
-    from snake_hil.emulator.canopen.chain import CanDriveChain
-    from snake_hil.emulator.canopen.drive import DriveConfig
-    from snake_hil.sim.world import plant_for
-
-    run = draw(scenario)
-    plant = plant_for(scenario, run, setup.obstacle_solids())
-    channel = f"snake_hil-lockstep-{uuid.uuid4().hex[:12]}"
-    device_bus = controller_bus = None
-    drives: CanDriveChain | None = None
-    try:
-        q0, psi0, _ = setup.start_posture()
-        plant.put_down(q0 + np.asarray(run.start_offset), psi0)
-        clock = VirtualClock()
-        device_bus = can.Bus(interface="virtual", channel=channel)
-        controller_bus = can.Bus(interface="virtual", channel=channel)
-        configs = [DriveConfig.of(d) for d in wiring.servos]
-        handles = {d.id: plant.servos.handle(d.joint) for d in wiring.servos}
-        drives = CanDriveChain(device_bus, configs, handles, clock, tick_in_thread=False).start()
-        chain = chain_for(scenario, wiring, "", transport=controller_bus)
-        source, feed = _mocap(scenario, run, plant, clock)
-    except BaseException:
-        _close_can(drives, device_bus, controller_bus)
-        plant.close()
-        raise
-    injector = FaultInjector(scenario.faults, None, feed.maker, seeds=run.fault_seeds, drives=drives)
-
-    def advance(t: float) -> None:
-        if robot.recorder is not None:
-            robot.recorder.record(plant.time)
-        if not drives.settle():  # this tick's RPDOs are in force before the physics steps
-            raise RuntimeError("lockstep: the emulated drives did not take the tick's frames within 1 s")
-        injector.tick(t)
-        plant.advance(t - plant.time)
-        clock.advance_to(t)
-        drives.tick(t)  # the drives' own transitions on the virtual clock, the physics at rest
-        feed.capture()
-
-    def close() -> None:
-        _close_can(drives, device_bus, controller_bus)
-        plant.close()
-
-    robot = LockstepIO("lockstep", scenario, setup, chain, source, pacer or InstantPacer(), advance=advance,
-                       on_close=close, extra_summary={"draw": run.as_dict(), "bus": "canopen"}, plant=plant)
+                       on_close=emulated.close, extra_summary=extra, plant=plant)
     injector.events = lambda t, kind, **data: robot.event(kind, **data)
     return robot
 
@@ -164,14 +103,6 @@ def _mocap(scenario: Scenario, run: Any, plant: Any, clock: VirtualClock) -> tup
                               pointer=ScriptedPointer.for_scenario(scenario))
     feed.capture()
     return source, feed
-
-
-def _close_can(drives: Any, *buses: Any) -> None:
-    if drives is not None:
-        drives.stop()
-    for bus in buses:
-        if bus is not None:
-            bus.shutdown()
 
 
 def run_lockstep(scenario: Scenario, out_root: str | Path, wiring: AnyWiring, progress: ProgressCallback | None = None,

@@ -31,12 +31,32 @@ def strict_json(path: Path) -> dict:
     return json.loads(path.read_text(), parse_constant=refuse)
 
 
-def test_a_diverging_run_stops_as_diverged_with_valid_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]
-                                                           ) -> None:
-    scenario = tmp_path / "unstable.toml"
-    scenario.write_text((SCENARIOS / "paper_n6_case1.toml").read_text().replace("K = 2.0", "K = 1e6"))
-    assert "K = 1e6" in scenario.read_text()
-    code = main(["run", str(scenario), "--duration", "20", "--out", str(tmp_path / "runs")])
+def test_a_diverging_run_stops_as_diverged_with_valid_json(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    """A plant whose state goes non-finite (the kinematic model, its head pose NaN from t = 1 s: the
+    limits of the actuation stage keep even an unstable gain from running away, so the run mode of
+    this test makes the divergence)."""
+    from snake_hil import modes
+    from snake_hil.loop import run_loop
+    from snake_hil.modes.kinematic import KinematicPlant
+
+    class DivergingPlant(KinematicPlant):
+        def measure(self):  # type: ignore[no-untyped-def]
+            w, phi, psi = super().measure()
+            return (w * np.nan if self.ticks > 50 else w), phi, psi
+
+        def apply(self, t, dt, out):  # type: ignore[no-untyped-def]
+            self.ticks += 1
+            super().apply(t, dt, out)
+
+    def run(scenario, setup, options):  # type: ignore[no-untyped-def]
+        plant = DivergingPlant(setup)
+        plant.ticks = 0
+        return run_loop(scenario, setup, plant, options.out, options.progress, options.record)
+
+    monkeypatch.setitem(modes._MODES, "diverging", modes.RunMode("diverging", "a test's plant that diverges", run))
+    code = main(["run", str(SCENARIOS / "paper_n6_case1.toml"), "--mode", "diverging", "--duration", "20",
+                 "--out", str(tmp_path / "runs")])
     assert code == EXIT_CODES["diverged"] == 4  # today: "completed": true, then a TypeError in the report
     out = capsys.readouterr().out
     assert "stopped early (diverged: non-finite or runaway state" in out
@@ -46,6 +66,25 @@ def test_a_diverging_run_stops_as_diverged_with_valid_json(tmp_path: Path, capsy
     assert summary["stop_reason"] == "diverged"
     assert summary["ticks"] < 20 * 50
     assert read_events(folder)[-1]["event"] == "run_end"
+
+
+def test_an_unstable_gain_is_held_by_the_joint_limits(tmp_path: Path) -> None:
+    """K = 1e6 diverged before the limits applied in the kinematic mode; now every joint rate is
+    clipped to the speed limit and the run completes, the error bounded."""
+    scenario = tmp_path / "unstable.toml"
+    scenario.write_text((SCENARIOS / "paper_n6_case1.toml").read_text().replace("K = 2.0", "K = 1e6"))
+    assert "K = 1e6" in scenario.read_text()
+    code = main(["run", str(scenario), "--duration", "20", "--out", str(tmp_path / "runs"), "--no-plots"])
+    assert code == 0
+    (folder,) = list((tmp_path / "runs").iterdir())
+    summary = strict_json(folder / "summary.json")
+    assert summary["completed"] is True
+    assert max(summary["max_f"]) < 1.0
+    from snake_hil.runs import read_log
+
+    columns, data = read_log(folder)
+    phi = data[:, [columns.index(f"phi_{i}") for i in range(1, 6)]]
+    assert np.abs(np.diff(phi, axis=0)).max() <= 3.0 * 0.02 + 1e-8  # 3 rad/s x 20 ms (the log has 9 digits)
 
 
 def test_a_safe_stop_has_its_own_exit_status(tmp_path: Path) -> None:
