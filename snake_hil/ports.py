@@ -209,6 +209,10 @@ def free_udp_port(host: str = "127.0.0.1") -> int:
         return int(probe.getsockname()[1])
 
 
+#: the python-can interface a ``udp_multicast`` URL opens (snake_hil.can_loopback, by entry point)
+LOOPBACK_INTERFACE = "snake_hil_loopback"
+
+
 def can_url(interface: str, channel: str, port: int | None = None) -> str:
     """``interface:channel`` (``udp_multicast:GROUP:PORT``): a CAN bus by one string, like a port."""
     return f"{interface}:{channel}" + (f":{port}" if port is not None else "")
@@ -228,8 +232,9 @@ def parse_can_url(url: str) -> tuple[str, str, int | None]:
 
 
 def open_can_bus(interface: str, channel: str, bitrate: int = 1_000_000, port: int | None = None) -> Any:
-    """A python-can bus. ``udp_multicast`` stays on this machine: an IPv4 group, sent and joined on
-    the loopback interface only (python-can's own joins every interface, with TTL 1 onto the LAN);
+    """A python-can bus. ``udp_multicast`` stays on this machine: it is the ``snake_hil_loopback``
+    interface (:mod:`snake_hil.can_loopback`, registered through python-can's ``can.interface``
+    entry point: an IPv4 group on the loopback interface only, in udp_multicast's encoding);
     ``virtual`` is in-process; any other interface is hardware (``socketcan`` can0, ``pcan``...)."""
     import socket
 
@@ -245,79 +250,6 @@ def open_can_bus(interface: str, channel: str, bitrate: int = 1_000_000, port: i
         except OSError:
             raise PortError(f"CAN bus udp_multicast:{channel}: needs an IPv4 multicast group "
                             f"(e.g. {CAN_MULTICAST_GROUP}), loopback only") from None
-        bus = can.Bus(interface="udp_multicast", channel=channel, port=port or 43113)
-        multicast = getattr(bus, "_multicast", None)
-        if not isinstance(getattr(multicast, "_socket", None), socket.socket):
-            bus.shutdown()
-            raise PortError("python-can's udp_multicast bus hides its socket: cannot keep it on loopback")
-        try:  # its socket, replaced by one that sends and takes datagrams on loopback only
-            multicast._socket = _loopback_multicast_socket(channel, port or 43113, multicast._socket)  # type: ignore[union-attr]
-        except OSError as err:
-            bus.shutdown()
-            raise PortError(f"CAN bus {can_url(interface, channel, port)}: cannot keep it on loopback: {err}") from None
-        _without_own_echo(bus)
-        return bus
+        return can.Bus(interface=LOOPBACK_INTERFACE, channel=channel, port=port or 43113)
     except can.CanError as err:
         raise PortError(f"CAN bus {can_url(interface, channel, port)}: {err}") from None
-
-
-def _without_own_echo(bus: Any) -> None:
-    """Make a udp_multicast bus behave like a CAN controller: it does not receive the frames it
-    sent itself (multicast loops them back to every socket of the group). Each frame it sends
-    carries this bus's token in its ``channel`` field (packed with the frame; other python-can
-    buses ignore it); frames that come back with the token are dropped."""
-    import copy
-    import uuid
-
-    token = f"snake_hil:{uuid.uuid4().hex[:12]}"
-    send, receive = bus.send, bus._recv_internal
-
-    def send_tagged(message: Any, timeout: float | None = None) -> None:
-        tagged = copy.copy(message)
-        tagged.channel = token
-        send(tagged, timeout)
-
-    def receive_others(timeout: float | None) -> tuple[Any, bool]:
-        message, filtered = receive(timeout)
-        if message is not None and isinstance(message.channel, str) and message.channel.startswith("snake_hil:"):
-            if message.channel == token:
-                return None, False  # our own: python-can's recv() waits on for the next one
-            message.channel = None
-        return message, filtered
-
-    bus.send = send_tagged
-    bus._recv_internal = receive_others
-
-
-#: Linux's IP_MULTICAST_ALL (not in the socket module): 0 = take only the groups this socket joined
-_IP_MULTICAST_ALL = 49
-
-
-def _loopback_multicast_socket(group: str, port: int, replaced: Any) -> Any:
-    """A UDP socket for ``group:port`` that python-can's udp_multicast bus can use in place of its
-    own (``replaced``, closed here): bound to the group address (no unicast datagram from the LAN
-    reaches it), joined on 127.0.0.1 only, sending on loopback with TTL 1, and the same
-    reuse and timestamp options as python-can's."""
-    import socket
-    import struct
-
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, struct.pack("@I", 1))
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        if hasattr(socket, "SO_REUSEPORT"):
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
-        timestamps = replaced.getsockopt(socket.SOL_SOCKET, 35)  # SO_TIMESTAMPNS, as python-can set it
-        sock.setsockopt(socket.SOL_SOCKET, 35, timestamps)
-        loopback = socket.inet_aton("127.0.0.1")
-        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, loopback)
-        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
-        with contextlib.suppress(OSError):  # Linux only
-            sock.setsockopt(socket.IPPROTO_IP, _IP_MULTICAST_ALL, 0)
-        sock.bind((group, port))
-        sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, socket.inet_aton(group) + loopback)
-    except OSError:
-        sock.close()
-        raise
-    replaced.close()
-    return sock

@@ -28,6 +28,7 @@ ALLOWED: dict[str, set[str]] = {
     "scheduling": set(),
     "serial_port": set(),
     "ports": {"serial_port"},
+    "can_loopback": set(),
     "model": {"config"},
     "reference": {"config", "model"},
     "wire": {"config"},

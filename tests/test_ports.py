@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import struct
 
 import pytest
@@ -104,7 +105,10 @@ def test_can_bus_urls_and_a_udp_multicast_bus_that_stays_on_loopback() -> None:
     first = open_can_bus("udp_multicast", CAN_MULTICAST_GROUP, port=port)
     second = open_can_bus("udp_multicast", CAN_MULTICAST_GROUP, port=port)
     try:
-        sock = first._multicast._socket
+        from snake_hil.can_loopback import LoopbackMulticastBus
+
+        assert isinstance(first, LoopbackMulticastBus)  # python-can found it by its entry point
+        sock = socket.socket(fileno=os.dup(first.fileno()))
         assert sock.getsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF) == struct.unpack(
             "<I", socket.inet_aton("127.0.0.1"))[0]  # sends on loopback
         assert sock.getsockname() == (CAN_MULTICAST_GROUP, port)  # bound to the group: no unicast from the LAN
@@ -124,6 +128,32 @@ def test_can_bus_urls_and_a_udp_multicast_bus_that_stays_on_loopback() -> None:
         assert error.is_error_frame
         assert first.recv(timeout=0.2) is None
         assert second.recv(timeout=0.2) is None
+        # a datagram on the group that is not a frame: counted and skipped, the next frame still read
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger:
+            stranger.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
+            stranger.sendto(b"not a CAN frame", (CAN_MULTICAST_GROUP, port))
+        first.send(can.Message(arbitration_id=0x182, data=b"\x03", is_extended_id=False))
+        received = second.recv(timeout=2.0)
+        assert received is not None
+        assert received.arbitration_id == 0x182
+        assert second.rejected_datagrams == 1
     finally:
+        sock.close()
         first.shutdown()
         second.shutdown()
+
+
+def test_any_python_can_tool_can_open_the_loopback_interface_by_name() -> None:
+    import can
+
+    from snake_hil.ports import CAN_MULTICAST_GROUP, free_udp_port
+
+    port = free_udp_port()
+    with can.Bus(interface="snake_hil_loopback", channel=CAN_MULTICAST_GROUP, port=port) as a, \
+            can.Bus(interface="snake_hil_loopback", channel=CAN_MULTICAST_GROUP, port=port) as b:
+        a.send(can.Message(arbitration_id=0x701, data=b"\x05", is_extended_id=False))
+        heard = b.recv(timeout=2.0)
+        assert heard is not None
+        assert heard.arbitration_id == 0x701
+    with pytest.raises(can.CanInitializationError, match="IPv4 multicast group"):
+        can.Bus(interface="snake_hil_loopback", channel="can0")

@@ -30,6 +30,7 @@ from snake_hil.run_setup import prepare
 from snake_hil.runs import GROUND_TRUTH_NAME, update_summary
 from snake_hil.scenario import load_scenario
 from snake_hil.wire.canopen.wiring import CanWiring
+from snake_hil.wire.wiring import BusWiring
 
 
 def register(sub: Any) -> None:
@@ -68,6 +69,10 @@ def cmd_run(args: argparse.Namespace) -> int:
             raise CommandError(f"{wiring.source}: a udp_multicast bus needs --port udp_multicast:GROUP:PORT "
                                "(snake-hil hil serves one and passes it on)")
         args.port = f"{wiring.interface}:{wiring.channel}"  # a CAN robot's bus is in its wiring
+    elif isinstance(wiring, BusWiring) and not args.port and (args.dry_run or mode.name == "robot") \
+            and wiring.port not in ("", "sim"):
+        args.port = wiring.port  # the robot's port, as its wiring file names it
+        print(f"port {args.port} (from {wiring.source})", flush=True)
     if args.dry_run:
         if not args.port:
             raise CommandError("--dry-run needs --port")

@@ -112,7 +112,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     print(f"sweep: {len(plan.scenarios)} scenario(s) x {len(plan.variants) // len(plan.scenarios)} combination(s) "
           f"x {plan.seeds} seed(s) = {runs} runs, mode {plan.mode}"
           + (f", {plan.duration:g} s each" if plan.duration else ""), flush=True)
-    from snake_hil.sweep import engine  # Ray is loaded only by this command
+    try:
+        from snake_hil.sweep import engine  # Ray is loaded only by this command
+    except ModuleNotFoundError as err:
+        if err.name != "ray" and not (err.name or "").startswith("ray."):
+            raise
+        raise CommandError("snake-hil sweep needs Ray, an optional extra: pip install 'snake-hil[sweep]'") from None
 
     try:
         with engine.ray_session(args.workers, args.address) as cluster:

@@ -99,12 +99,6 @@ class TimedPoints:
             self.times.append(t)
             self.arcs.append(s)
 
-    @property
-    def last_speed(self) -> float:
-        if len(self.times) < 2:
-            return 0.0
-        return (self.arcs[-1] - self.arcs[-2]) / (self.times[-1] - self.times[-2])
-
     def at(self, t: float) -> tuple[float, float]:
         times = self.times
         if t <= times[0]:

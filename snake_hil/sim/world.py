@@ -339,10 +339,6 @@ class SnakePlant:
         """True pitch angles psi of links 2..n [rad]."""
         return self.servos.position[self.robot.n - 1 :].copy()
 
-    def planar_state(self) -> FloatArray:
-        """q = [w, phi] from ground truth."""
-        return np.concatenate([self.head_pose(), self.joint_angles()])
-
     def floor_contacts(self) -> tuple[FloatArray, int]:
         """One contact query: normal force on every wheel (n - 1, 2) as (right, left), and the
         number of loaded contact points between the floor and anything but a wheel."""
@@ -427,10 +423,6 @@ class SnakePlant:
         sideways: FloatArray = np.einsum("ij,ij->i", contact, axis).reshape(-1, 2)
         forward: FloatArray = np.einsum("ij,ij->i", centre, rolling).reshape(-1, 2)
         return sideways, forward
-
-    def wheel_sideways_velocity(self) -> FloatArray:
-        """Velocity of every wheel centre along its axle projected on the floor [m/s], (n - 1, 2)."""
-        return self.wheel_velocities()[0]
 
     def head_velocity(self) -> FloatArray:
         """Velocity of the head tip on the floor plane [m/s], (2,)."""

@@ -3,7 +3,8 @@
 ::
 
     spec = 1
-    port = "/dev/ttyUSB0"       # or a pty path; the emulator ignores it
+    port = "/dev/ttyUSB0"       # optional: the robot's port, --port's default for --mode robot and
+                                # --dry-run ("sim" or absent: none); the emulator ignores it
     baud = 1000000
     protocol = 2
     [[servo]]
@@ -100,7 +101,7 @@ def wiring_from_dict(data: dict[str, Any], file: str = "<wiring>") -> BusWiring:
         _typed(file, "", key, value, _TOP[key])
     if data.get("spec") != SPEC_VERSION:
         raise WiringError(f"{file}: spec = {data.get('spec')!r}: this version reads spec = {SPEC_VERSION}")
-    for key in ("port", "baud", "protocol", "servo"):
+    for key in ("baud", "protocol", "servo"):
         if key not in data:
             raise WiringError(f"{file}: missing key {key!r}")
     protocol = data["protocol"]
@@ -145,7 +146,7 @@ def wiring_from_dict(data: dict[str, Any], file: str = "<wiring>") -> BusWiring:
     joints = [s.joint for s in servos]
     if len(set(joints)) != len(joints):
         raise WiringError(f"{file}: joints {joints}: every joint must appear once")
-    return BusWiring(data["port"], data["baud"], protocol, tuple(servos), file)
+    return BusWiring(data.get("port", ""), data["baud"], protocol, tuple(servos), file)
 
 
 def load_wiring(path: str | Path) -> BusWiring:

@@ -43,7 +43,7 @@ from typing import Protocol
 
 from snake_hil.emulator.backend import JointBackend
 from snake_hil.wire.dynamixel.control_table import MX64_P2, Memory, ModelSpec, OperatingMode, Register, baud_of
-from snake_hil.wire.dynamixel.protocol import BROADCAST_ID, Instruction, encode_status1, encode_status2
+from snake_hil.wire.dynamixel.protocol import Instruction, encode_status1, encode_status2
 
 #: an ideal servo counts as moving above ten Goal Velocity units
 _MOVING_THRESHOLD = 10 * MX64_P2.scale("Goal Velocity")
@@ -953,5 +953,3 @@ def _p1_signed(value: int) -> int:
     return magnitude | (0x400 if value < 0 else 0)
 
 
-def is_broadcast(packet_id: int) -> bool:
-    return packet_id == BROADCAST_ID

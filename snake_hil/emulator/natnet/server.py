@@ -605,6 +605,3 @@ def _replace(config: MocapConfig, **changes: object) -> MocapConfig:
     return dataclasses.replace(config, **changes)  # type: ignore[arg-type]
 
 
-def frame_number_of(packet: bytes) -> int:
-    """The frame number of a NAT_FRAMEOFDATA datagram (for diagnostics)."""
-    return int(struct.unpack_from("<i", packet, 4)[0])
