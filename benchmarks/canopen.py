@@ -34,9 +34,9 @@ import uuid  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from snake_hil.emulator.backend import IdealServo  # noqa: E402
 from snake_hil.emulator.canopen.chain import CanDriveChain  # noqa: E402
 from snake_hil.emulator.canopen.drive import DriveConfig  # noqa: E402
-from snake_hil.emulator.dynamixel.device import IdealServo  # noqa: E402
 from snake_hil.ports import CAN_MULTICAST_GROUP, can_url, open_can_bus  # noqa: E402
 from snake_hil.robot.canopen_chain import CanopenChain  # noqa: E402
 from snake_hil.robot.chain import JointCommand  # noqa: E402

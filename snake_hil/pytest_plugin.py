@@ -175,9 +175,9 @@ def canopen_bus(request: pytest.FixtureRequest) -> Iterator[EmulatedCanopenBus]:
 
     import can
 
+    from snake_hil.emulator.backend import IdealServo
     from snake_hil.emulator.canopen.chain import CanDriveChain
     from snake_hil.emulator.canopen.drive import DriveConfig
-    from snake_hil.emulator.dynamixel.device import IdealServo
     from snake_hil.wire.canopen.wiring import CanWiring, default_can_wiring
     from snake_hil.wire.wiring import load_any_wiring
 

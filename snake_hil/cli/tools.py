@@ -2,9 +2,9 @@
 looking at buses, scenarios, mode numbers, robot descriptions and run folders; ``replay`` sends a
 run's recorded Dynamixel instruction packets (its ``run.mcap``) to a chain, emulated or real, on
 their recorded schedule and reports every status packet that differs from the recorded ones
-(:mod:`snake_hil.robot.packet_replay`); ``replay-can`` sends a CANopen run's recorded controller
+(:mod:`snake_hil.conformance.dynamixel`); ``replay-can`` sends a CANopen run's recorded controller
 frames to the emulated drives again and checks their answers against the recorded ones
-(:mod:`snake_hil.emulator.canopen.replay`)."""
+(:mod:`snake_hil.conformance.canopen`)."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ from snake_hil.run_setup import prepare
 from snake_hil.scenario import load_scenario
 
 if TYPE_CHECKING:
-    from snake_hil.emulator.canopen.replay import LockstepTiming
+    from snake_hil.conformance.canopen import LockstepTiming
 
 
 def register(sub: Any) -> None:
@@ -212,7 +212,7 @@ def _lockstep_timing(trace: Path, run_folder: bool) -> tuple[LockstepTiming | No
     unreadable or malformed: a lockstep run's trace then gives spurious mismatches)."""
     import json
 
-    from snake_hil.emulator.canopen.replay import LockstepTiming
+    from snake_hil.conformance.canopen import LockstepTiming
 
     path = trace.parent / "summary.json"
     try:
@@ -231,8 +231,8 @@ def _lockstep_timing(trace: Path, run_folder: bool) -> tuple[LockstepTiming | No
 
 
 def cmd_replay_can(args: argparse.Namespace) -> int:
+    from snake_hil.conformance.canopen import LockstepTiming, TraceError, read_trace, replay
     from snake_hil.emulator.canopen.drive import DriveConfig
-    from snake_hil.emulator.canopen.replay import LockstepTiming, TraceError, read_trace, replay
     from snake_hil.wire.canopen.wiring import CanWiring
     from snake_hil.wire.wiring import load_any_wiring
 
@@ -285,7 +285,7 @@ def _packets_of(run: Path) -> tuple[Path, list[dict[str, Any]]]:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from snake_hil.robot.packet_replay import recorded_protocol, replay_run
+    from snake_hil.conformance.dynamixel import recorded_protocol, replay_run
     from snake_hil.wire.canopen.wiring import CanWiring
     from snake_hil.wire.wiring import BusWiring, default_wiring, load_any_wiring
 

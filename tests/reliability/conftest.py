@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
+from snake_hil.emulator.backend import IdealServo
 from snake_hil.emulator.dynamixel.bus import EmulatedBus
-from snake_hil.emulator.dynamixel.device import IdealServo
 from snake_hil.emulator.natnet.server import MocapConfig, NatNetServer
 from snake_hil.emulator.natnet.sources import ScriptedPose
 from snake_hil.run_setup import prepare

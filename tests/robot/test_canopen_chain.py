@@ -11,9 +11,9 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
+from snake_hil.emulator.backend import IdealServo
 from snake_hil.emulator.canopen.chain import CanDriveChain
 from snake_hil.emulator.canopen.drive import DriveConfig
-from snake_hil.emulator.dynamixel.device import IdealServo
 from snake_hil.robot.canopen_chain import HEARTBEAT_FAULT, CanopenChain
 from snake_hil.robot.chain import ChainError, JointCommand
 from snake_hil.wire.wiring import load_any_wiring

@@ -11,8 +11,9 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from snake_hil.clock import Clock
+from snake_hil.emulator.backend import IdealServo
 from snake_hil.emulator.dynamixel.chain import ChainEmulator, ReplyFilter, TimingModel
-from snake_hil.emulator.dynamixel.device import DeviceConfig, IdealServo, Mx64Device, ServoBackend
+from snake_hil.emulator.dynamixel.device import DeviceConfig, Mx64Device, ServoBackend
 from snake_hil.emulator.dynamixel.link import PtyLink
 from snake_hil.wire.dynamixel.control_table import MODELS
 from snake_hil.wire.wiring import BusWiring

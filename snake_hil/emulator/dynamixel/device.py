@@ -42,11 +42,9 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from snake_hil.emulator.backend import JointBackend
-from snake_hil.wire.dynamixel.control_table import MX64_P2, Memory, ModelSpec, OperatingMode, Register, baud_of
+from snake_hil.wire.dynamixel.control_table import Memory, ModelSpec, OperatingMode, Register, baud_of
 from snake_hil.wire.dynamixel.protocol import Instruction, encode_status1, encode_status2
 
-#: an ideal servo counts as moving above ten Goal Velocity units
-_MOVING_THRESHOLD = 10 * MX64_P2.scale("Goal Velocity")
 _POSITION_MODES = (OperatingMode.POSITION, OperatingMode.EXTENDED_POSITION, OperatingMode.CURRENT_BASED_POSITION)
 #: Operating Mode register values -> what the backend simulates
 _MODE_OF = {int(mode): mode for mode in OperatingMode}
@@ -77,104 +75,6 @@ class ServoBackend(JointBackend, Protocol):
     def present_pwm(self) -> float: ...
     @property
     def moving(self) -> bool: ...
-
-
-class IdealServo:
-    """A servo with no dynamics, for protocol work without physics.
-
-    Position modes reach the goal at once (or at Profile Velocity); velocity mode integrates the
-    goal velocity over the time given to :meth:`advance`; with no load, PWM mode turns at the
-    no-load speed of its duty, and current mode (any current, no inertia) at the top speed the duty
-    limit leaves, in the current's direction. Torque is always 0.
-    """
-
-    def __init__(self) -> None:
-        self.torque_enabled = False
-        self.mode = OperatingMode.POSITION
-        self.goal_velocity = 0.0
-        self.goal_position = 0.0
-        self.profile_velocity = 0.0
-        self.goal_current = 0.0
-        self.goal_pwm = 1.0
-        self.no_load_speed = MX64_P2.no_load_speed
-        self.rated_voltage = self.supply_voltage = MX64_P2.rated_voltage
-        self._position = 0.0
-        self._velocity = 0.0
-
-    def set_goal_current(self, current: float) -> None:
-        self.goal_current = current
-
-    def set_goal_pwm(self, duty: float) -> None:
-        self.goal_pwm = duty
-
-    def set_supply(self, voltage: float) -> None:
-        self.supply_voltage = voltage
-
-    def set_motor(self, stall_torque: float, no_load_speed: float, stall_current: float,
-                  rated_voltage: float) -> None:
-        self.no_load_speed = no_load_speed
-        self.rated_voltage = self.supply_voltage = rated_voltage
-
-    def set_torque(self, enabled: bool) -> None:
-        self.torque_enabled = enabled
-
-    def set_mode(self, mode: OperatingMode) -> None:
-        self.mode = mode
-
-    def set_goal_velocity(self, velocity: float) -> None:
-        self.goal_velocity = velocity
-
-    def set_goal_position(self, position: float) -> None:
-        self.goal_position = position
-        if self.torque_enabled and self.mode in _POSITION_MODES and self.profile_velocity == 0:
-            self._position = position
-
-    def set_profile(self, acceleration: float, velocity: float) -> None:
-        self.profile_velocity = velocity
-
-    def advance(self, dt: float) -> None:
-        if not self.torque_enabled:
-            self._velocity = 0.0
-            return
-        if self.mode in (OperatingMode.VELOCITY, OperatingMode.PWM, OperatingMode.CURRENT):
-            self._velocity = self._free_speed()
-            self._position += self._velocity * dt
-        elif self.profile_velocity > 0:
-            step = math.copysign(min(abs(self.goal_position - self._position), self.profile_velocity * dt),
-                                 self.goal_position - self._position)
-            self._velocity = step / dt if dt > 0 else 0.0
-            self._position += step
-        else:
-            self._position = self.goal_position
-            self._velocity = 0.0
-
-    @property
-    def present_position(self) -> float:
-        return self._position
-
-    @property
-    def present_velocity(self) -> float:
-        return self._velocity
-
-    def _free_speed(self) -> float:
-        if self.mode == OperatingMode.VELOCITY:
-            return self.goal_velocity
-        top = self.supply_voltage / self.rated_voltage * self.no_load_speed
-        if self.mode == OperatingMode.PWM:
-            return self.goal_pwm * top
-        return math.copysign(abs(self.goal_pwm) * top, self.goal_current) if self.goal_current else 0.0
-
-    @property
-    def present_torque(self) -> float:
-        return 0.0
-
-    @property
-    def present_pwm(self) -> float:
-        return self.goal_pwm if self.torque_enabled and self.mode == OperatingMode.PWM else 0.0
-
-    @property
-    def moving(self) -> bool:
-        return abs(self._velocity) > _MOVING_THRESHOLD
 
 
 @dataclass

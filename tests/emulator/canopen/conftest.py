@@ -11,9 +11,9 @@ from importlib import resources
 
 import pytest
 
+from snake_hil.emulator.backend import IdealServo
 from snake_hil.emulator.canopen.chain import CanDriveChain
 from snake_hil.emulator.canopen.drive import DriveConfig
-from snake_hil.emulator.dynamixel.device import IdealServo
 
 EDS = str(resources.files("snake_hil.wire.canopen").joinpath("drive.eds"))
 NODES = (1, 2, 3)

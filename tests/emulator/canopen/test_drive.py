@@ -224,8 +224,8 @@ def test_malformed_frames_never_stop_the_drives(can_rig) -> None:
 def test_a_late_tick_sends_the_heartbeats_that_fell_due_and_a_long_gap_starts_over() -> None:
     """The producer heartbeat keeps its period when the drive's thread is scheduled late (a loaded
     machine): their number over a second is the period's, not one per late tick."""
+    from snake_hil.emulator.backend import IdealServo
     from snake_hil.emulator.canopen.drive import HEARTBEAT_BASE, DriveConfig, EmulatedDrive
-    from snake_hil.emulator.dynamixel.device import IdealServo
 
     sent: list[tuple[int, bytes]] = []
     drive = EmulatedDrive(DriveConfig(3), IdealServo(), lambda cob_id, data: sent.append((cob_id, data)))

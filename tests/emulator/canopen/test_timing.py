@@ -8,9 +8,9 @@ import uuid
 
 import pytest
 
+from snake_hil.emulator.backend import IdealServo
 from snake_hil.emulator.canopen.chain import CanDriveChain
 from snake_hil.emulator.canopen.drive import DriveConfig
-from snake_hil.emulator.dynamixel.device import IdealServo
 from snake_hil.wire.canopen.timing import frame_bits
 from tests.emulator.canopen.conftest import EDS
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from snake_hil.cli import main
-from snake_hil.emulator.canopen.replay import (
+from snake_hil.conformance.canopen import (
     LockstepTiming,
     TraceError,
     TraceFrame,
@@ -225,9 +225,9 @@ def session_trace(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
     import can
 
+    from snake_hil.emulator.backend import IdealServo
     from snake_hil.emulator.canopen.chain import CanDriveChain
     from snake_hil.emulator.canopen.drive import DriveConfig
-    from snake_hil.emulator.dynamixel.device import IdealServo
 
     channel = f"snake-rec-{uuid.uuid4().hex[:8]}"
     host = can.Bus(interface="virtual", channel=channel)
@@ -372,7 +372,7 @@ def test_a_run_folder_without_a_readable_summary_is_noted(run_folder: Path, tmp_
 
 def test_the_lockstep_timing_is_what_a_lockstep_trace_needs() -> None:
     """A lockstep run's set-up SYNCs are at time 0; the drives tick k periods before tick k's SYNC."""
-    from snake_hil.emulator.canopen.replay import _lockstep_ticks
+    from snake_hil.conformance.canopen import _lockstep_ticks
 
     sync = TraceFrame(0.0, 0x080, b"", is_rx=False)
     other = TraceFrame(0.0, 0x601, bytes(8), is_rx=False)
@@ -449,7 +449,7 @@ def test_a_heartbeat_state_lost_in_a_stall_of_the_drives_thread_is_noted_not_a_m
     """A drive pre-operational for less than a heartbeat period while its thread was unscheduled
     (a loaded machine) sends no pre-operational beat: noted when the replay measured such a stall,
     a mismatch when it did not."""
-    from snake_hil.emulator.canopen.replay import compare
+    from snake_hil.conformance.canopen import compare
 
     def beats(states: list[int], start: float) -> list[TraceFrame]:
         return [TraceFrame(start + 0.05 * k, 0x701, bytes([state]), is_rx=True) for k, state in enumerate(states)]

@@ -16,11 +16,11 @@ import pytest
 
 from snake_hil.cli import main
 from snake_hil.clock import VirtualClock
+from snake_hil.conformance.dynamixel import PacketReplayReport, replay_packets, replay_run
 from snake_hil.emulator.dynamixel.bus import EmulatedBus
 from snake_hil.emulator.dynamixel.ports import in_process_url
 from snake_hil.recording.mcap_run import read_packets
 from snake_hil.recording.packets import PacketStream
-from snake_hil.robot.packet_replay import PacketReplayReport, replay_packets, replay_run
 from snake_hil.wire.dynamixel.control_table import MODELS
 from snake_hil.wire.wiring import BusWiring, load_wiring
 from tests.paths import ROOT, SCENARIOS

@@ -44,9 +44,10 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from snake_hil.clock import Clock, WallClock
+from snake_hil.conformance import ConformanceReport, Finding, id_ranges
+from snake_hil.emulator.backend import IdealServo
 from snake_hil.emulator.canopen.chain import CanDriveChain
 from snake_hil.emulator.canopen.drive import DriveConfig
-from snake_hil.emulator.dynamixel.device import IdealServo
 from snake_hil.wire.canopen import cia402
 from snake_hil.wire.canopen.cia402 import State
 from snake_hil.wire.canopen.protocol import (
@@ -151,7 +152,9 @@ class Mismatch(NamedTuple):
 
 
 @dataclass
-class ReplayReport:
+class ReplayReport(ConformanceReport):
+    """What the CAN replay sent to the emulated drives and every answer that differs from the trace."""
+
     frames_replayed: int
     answers_compared: int
     mismatches: list[Mismatch]
@@ -166,16 +169,15 @@ class ReplayReport:
     lockstep: LockstepTiming | None = None
     notes: list[str] = field(default_factory=list)
 
-    @property
-    def conformant(self) -> bool:
-        return not self.mismatches
+    def findings(self) -> list[Finding]:
+        return [Finding(m.t, "mismatch", _node_of(m), m.description) for m in self.mismatches]
 
     def lines(self, limit: int = 10) -> list[str]:
         """A short human report: what was replayed, the verdict, the first ``limit`` mismatches."""
         clock = ("the trace's" if self.lockstep is None
                  else f"lockstep, {self.lockstep.period:g} s per control tick (SYNC)")
         out = [f"replayed {self.frames_replayed} controller frames ({self.duration:.2f} s of trace at "
-               f"{self.speed:g}x) to {len(self.nodes)} emulated drive(s) ({_ranges(self.nodes)}); "
+               f"{self.speed:g}x) to {len(self.nodes)} emulated drive(s) ({_nodes(self.nodes)}); "
                f"drives' time: {clock}",
                f"  {self.answers_compared} recorded answers compared: "
                + ("conformant" if self.conformant else f"NOT conformant, {len(self.mismatches)} mismatch(es)")]
@@ -351,10 +353,10 @@ def _wiring_note(seen: Sequence[int], given: Sequence[int]) -> str | None:
         return None
     parts = []
     if only_trace:
-        parts.append(f"{_ranges(only_trace)} in the trace but not in the drives given (the wiring): their "
+        parts.append(f"{_nodes(only_trace)} in the trace but not in the drives given (the wiring): their "
                      "recorded answers have no drive to come from")
     if only_given:
-        parts.append(f"{_ranges(only_given)} in the drives given (the wiring) but not seen in the trace")
+        parts.append(f"{_nodes(only_given)} in the drives given (the wiring) but not seen in the trace")
     return "the wiring does not match the trace's nodes: " + "; ".join(parts)
 
 
@@ -714,15 +716,12 @@ def _show(frame: TraceFrame | None) -> str:
     return f"{frame}{note}"
 
 
-def _ranges(nodes: Sequence[int]) -> str:
+def _node_of(mismatch: Mismatch) -> int | None:
+    """The node a mismatch is about: its recorded answer's, else its replayed one's."""
+    frame = mismatch.expected or mismatch.got
+    return None if frame is None else frame.cob_id & 0x7F
+
+
+def _nodes(nodes: Sequence[int]) -> str:
     """"nodes 1-5, 7" for [1, 2, 3, 4, 5, 7]."""
-    parts: list[str] = []
-    ordered = sorted(nodes)
-    i = 0
-    while i < len(ordered):
-        j = i
-        while j + 1 < len(ordered) and ordered[j + 1] == ordered[j] + 1:
-            j += 1
-        parts.append(str(ordered[i]) if i == j else f"{ordered[i]}-{ordered[j]}")
-        i = j + 1
-    return ("node " if len(ordered) == 1 else "nodes ") + ", ".join(parts)
+    return ("node " if len(set(nodes)) == 1 else "nodes ") + id_ranges(nodes)

@@ -43,11 +43,12 @@ from __future__ import annotations
 import contextlib
 import math
 import time
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 from snake_hil.clock import Clock
+from snake_hil.conformance import ConformanceReport, Finding, id_ranges
 from snake_hil.ports import PORT_FAILURES, PortError, open_port, port_name
 from snake_hil.wire.dynamixel.control_table import MODELS, MX64_P1, MX64_P2, ModelSpec
 from snake_hil.wire.dynamixel.protocol import BROADCAST_ID, BadPacket, Decoder, Instruction, Packet
@@ -109,7 +110,7 @@ class Difference:
 
 
 @dataclass
-class PacketReplayReport:
+class PacketReplayReport(ConformanceReport):
     """What a replay sent, what came back, and every difference from the recording."""
 
     requests: int = 0  # instruction packets sent
@@ -126,16 +127,8 @@ class PacketReplayReport:
     max_lag: float = 0.0
     port: str = ""
 
-    @property
-    def conformant(self) -> bool:
-        return not self.differences
-
-    def counts(self) -> dict[str, int]:
-        """Differences by kind."""
-        out: dict[str, int] = {}
-        for difference in self.differences:
-            out[difference.kind] = out.get(difference.kind, 0) + 1
-        return out
+    def findings(self) -> list[Finding]:
+        return [Finding(d.t, d.kind, d.servo_id, d.line()) for d in self.differences]
 
     def lines(self, limit: int = SHOWN_DIFFERENCES) -> list[str]:
         """A short human report: what was sent, the verdict, the first ``limit`` differences."""
@@ -181,23 +174,12 @@ def _grouped(differences: list[Difference]) -> list[str]:
             ids = [d.servo_id for d in differences[at:end] if d.servo_id is not None]
             what = "missing answers (recorded, not received)" if first.kind == "missing" else \
                 "extra answers (received, not recorded)"
-            lines.append(f"{first.t:9.3f} {first.request}: IDs {_ranges(ids)} {what}")
+            lines.append(f"{first.t:9.3f} {first.request}: IDs {id_ranges(ids)} {what}")
         at = end
     return lines
 
 
 # --- what a request asks ---------------------------------------------------------------------------
-
-def _ranges(ids: Iterable[int]) -> str:
-    """"1-3, 5" for [1, 2, 3, 5]."""
-    runs: list[list[int]] = []
-    for value in sorted(set(ids)):
-        if runs and value == runs[-1][1] + 1:
-            runs[-1][1] = value
-        else:
-            runs.append([value, value])
-    return ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs)
-
 
 @dataclass(frozen=True)
 class _Request:
@@ -291,12 +273,12 @@ def _describe(request: _Request, models: Mapping[int, ModelSpec]) -> str:
         distinct = set(request.spans.values())
         if len(distinct) == 1:
             address, length = next(iter(distinct))
-            whom = f"ID {ids[0]}" if len(ids) == 1 and packet.id != BROADCAST_ID else f"IDs {_ranges(ids)}"
+            whom = f"ID {ids[0]}" if len(ids) == 1 and packet.id != BROADCAST_ID else f"IDs {id_ranges(ids)}"
             return f"{name} {_span_name(spec, address, length)} of {whom}"
         parts = [f"ID {i}: {_span_name(models.get(i, default), *request.spans[i])}" for i in ids]
         return f"{name} " + "; ".join(parts)
     if request.opaque:
-        return f"{name} of IDs {_ranges(packet.params[4:] if name == 'FAST_SYNC_READ' else packet.params[::5])}"
+        return f"{name} of IDs {id_ranges(packet.params[4:] if name == 'FAST_SYNC_READ' else packet.params[::5])}"
     if name in ("WRITE", "REG_WRITE") and len(params) > step:
         address, data = _number(params, 0, step), params[step:]
         spec = models.get(packet.id, default)
@@ -317,8 +299,8 @@ def _describe_write(packet: Packet, name: str, models: Mapping[int, ModelSpec], 
     spans = {(address, len(data)) for _, address, data in writes}
     if len(spans) == 1:
         address, length = next(iter(spans))
-        return f"{name} {_span_name(models.get(ids[0], default), address, length)} to IDs {_ranges(ids)}"
-    return f"{name} to IDs {_ranges(ids)}"
+        return f"{name} {_span_name(models.get(ids[0], default), address, length)} to IDs {id_ranges(ids)}"
+    return f"{name} to IDs {id_ranges(ids)}"
 
 
 def _writes(packet: Packet) -> list[tuple[int, int, bytes]]:
