@@ -29,7 +29,8 @@ from snake_hil.conformance.canopen import (
 
 pytestmark = pytest.mark.slow  # physics runs and processes: not in the fast tier (make check)
 
-ROOT = Path(__file__).resolve().parents[3]
+from tests.paths import ROOT  # noqa: E402
+
 #: lockstep drives' time does not depend on the pace: replay fast
 SPEED = "4"
 
