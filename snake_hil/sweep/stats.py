@@ -1,18 +1,21 @@
 """The statistics of a sweep (pure): mean, standard deviation and bootstrap confidence intervals.
 
-The confidence interval of a mean is the percentile bootstrap: draw ``resamples`` samples of the
-same size with replacement from the values, take each one's mean, and report the
-``(1 - level) / 2`` and ``(1 + level) / 2`` quantiles of those means. The ratio of two groups'
-means resamples each group independently (they are different runs) and takes the quantiles of
-the ratio of the resampled means. Every bootstrap is seeded, so a sweep's table is reproducible.
+The confidence interval of a mean is scipy's bootstrap (:func:`scipy.stats.bootstrap`) with the
+bias-corrected and accelerated (BCa) interval, which keeps its coverage better than the plain
+percentile interval on the small groups a sweep has (tens of seeds): ``resamples`` samples of the
+same size drawn with replacement, each one's mean, the interval at ``level``. The ratio of two
+groups' means resamples each group independently (they are different runs). Every bootstrap is
+seeded, so a sweep's table is reproducible.
 
-A group needs at least two values for an interval; with fewer the interval is ``None``.
+A group needs at least two values for an interval; with fewer the interval is ``None``. A group
+whose values are all equal has the interval (mean, mean): no resample can differ.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import warnings
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,8 +28,6 @@ LEVEL = 0.95
 SEED = 0
 #: a group's values: a sequence or a 1-D array of finite floats
 Values = Sequence[float] | FloatArray
-#: values drawn per chunk of resamples (bounds memory for large groups)
-_CHUNK_VALUES = 2**21
 
 
 def _values(values: Values, what: str = "values") -> FloatArray:
@@ -43,50 +44,56 @@ def _check(resamples: int, level: float) -> None:
         raise ValueError("level must be in (0, 1)")
 
 
-def resampled_means(values: Values, rng: np.random.Generator, resamples: int = RESAMPLES) -> FloatArray:
-    """The means of ``resamples`` bootstrap samples of ``values`` (each of len(values), with replacement)."""
-    x = _values(values)
-    if len(x) == 0:
-        raise ValueError("no values to resample")
-    out = np.empty(resamples)
-    rows = max(1, _CHUNK_VALUES // len(x))
-    for start in range(0, resamples, rows):
-        k = min(rows, resamples - start)
-        out[start:start + k] = x[rng.integers(0, len(x), size=(k, len(x)))].mean(axis=1)
+def _interval(samples: tuple[FloatArray, ...], statistic: Callable[..., FloatArray], seed: int, resamples: int,
+              level: float) -> tuple[float, float] | None:
+    """scipy's BCa bootstrap interval of ``statistic`` over independent ``samples``; None if it is
+    not finite (a resampled denominator of 0)."""
+    from scipy.stats import bootstrap
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a resampled denominator of 0: the interval is None
+        result = bootstrap(samples, statistic, n_resamples=resamples, confidence_level=level, method="BCa",
+                           vectorized=True, paired=False, rng=np.random.default_rng(seed))
+    low, high = float(result.confidence_interval.low), float(result.confidence_interval.high)
+    return (low, high) if math.isfinite(low) and math.isfinite(high) else None
+
+
+def _mean(x: FloatArray, axis: int = -1) -> FloatArray:
+    out: FloatArray = np.mean(x, axis=axis)
     return out
-
-
-def _percentiles(samples: FloatArray, level: float) -> tuple[float, float]:
-    tail = (1.0 - level) / 2.0
-    low, high = np.quantile(samples, [tail, 1.0 - tail])
-    return float(low), float(high)
 
 
 def bootstrap_ci(values: Values, seed: int = SEED, resamples: int = RESAMPLES,
                  level: float = LEVEL) -> tuple[float, float] | None:
-    """Percentile bootstrap confidence interval of the mean of ``values`` (None for fewer than 2)."""
+    """BCa bootstrap confidence interval of the mean of ``values`` (None for fewer than 2)."""
     _check(resamples, level)
     x = _values(values)
     if len(x) < 2:
         return None
-    return _percentiles(resampled_means(x, np.random.default_rng(seed), resamples), level)
+    if np.ptp(x) == 0:
+        return float(x[0]), float(x[0])
+    return _interval((x,), _mean, seed, resamples, level)
 
 
 def ratio_ci(numerator: Values, denominator: Values, seed: int = SEED,
              resamples: int = RESAMPLES, level: float = LEVEL) -> tuple[float, float] | None:
-    """Bootstrap confidence interval of mean(numerator) / mean(denominator), each group resampled
-    independently (None when either group has fewer than 2 values, or when a resampled mean of the
-    denominator is not > 0)."""
+    """BCa bootstrap confidence interval of mean(numerator) / mean(denominator), each group resampled
+    independently (None when either group has fewer than 2 values, or when the denominator's mean
+    can be resampled to 0 or below)."""
     _check(resamples, level)
     x, y = _values(numerator, "numerator"), _values(denominator, "denominator")
     if len(x) < 2 or len(y) < 2:
         return None
-    rng_x, rng_y = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
-    mean_x = resampled_means(x, rng_x, resamples)
-    mean_y = resampled_means(y, rng_y, resamples)
-    if not np.all(mean_y > 0):
+    if y.min() <= 0:  # some resample's mean of y is then <= 0 (all of the smallest value)
         return None
-    return _percentiles(mean_x / mean_y, level)
+    if np.ptp(x) == 0 and np.ptp(y) == 0:
+        return float(x[0] / y[0]), float(x[0] / y[0])
+
+    def ratio(a: FloatArray, b: FloatArray, axis: int = -1) -> FloatArray:
+        out: FloatArray = np.mean(a, axis=axis) / np.mean(b, axis=axis)
+        return out
+
+    return _interval((x, y), ratio, seed, resamples, level)
 
 
 @dataclass(frozen=True)
@@ -130,4 +137,4 @@ def ratio_of_means(numerator: Values, denominator: Values, seed: int = SEED,
 
 
 __all__ = ["LEVEL", "RESAMPLES", "SEED", "Described", "Ratio", "bootstrap_ci", "describe", "ratio_ci",
-           "ratio_of_means", "resampled_means"]
+           "ratio_of_means"]

@@ -48,7 +48,7 @@ def test_the_drive_eds_declares_the_objects_of_the_issue() -> None:
 def test_a_bad_eds_is_refused_naming_the_section(tmp_path: Path) -> None:
     eds = tmp_path / "bad.eds"
     eds.write_text("[1000]\nParameterName=x\nObjectType=0x7\nDataType=0x0042\nAccessType=ro\n")
-    with pytest.raises(EdsError, match=r"bad.eds \[1000\]: DataType 0x0042"):
+    with pytest.raises(EdsError, match=r"bad.eds \[1000\]: DataType 0x000F \(DOMAIN: what canopen makes of a type"):
         load_eds(1, eds)
     eds.write_text("[1000]\nParameterName=x\nObjectType=0x7\nDataType=0x0005\nAccessType=ro\nDefaultValue=300\n")
     with pytest.raises(EdsError, match="DefaultValue 300 does not fit UNSIGNED8"):

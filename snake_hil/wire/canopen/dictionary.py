@@ -2,18 +2,18 @@
 their data type, access, default (``$NODEID`` resolved), limits and PDO mappability, and the codec
 of their values on the wire (little-endian, CiA 301 basic types).
 
-For the emulated drives' side; the controller's canopen client reads the same EDS with the canopen
-package's own importer. Not modelled: DOMAIN objects, compact sub-object notation, object links.
+For the emulated drives' side, read with the canopen package's importer as the controller's
+client reads it. Not modelled: DOMAIN objects, object links.
 """
 
 from __future__ import annotations
 
-import configparser
-import re
 import struct
+import warnings
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 __all__ = ["DRIVE_EDS", "DataType", "EdsError", "Entry", "ObjectDictionary", "load_eds"]
 
@@ -109,70 +109,53 @@ class ObjectDictionary:
         return any(key[0] == index for key in self.entries)
 
 
-def _number(text: str, node_id: int, where: str) -> int:
-    text = text.strip()
-    match = re.fullmatch(r"\$NODEID\s*\+\s*(\S+)|(\S+)\s*\+\s*\$NODEID", text, flags=re.IGNORECASE)
-    try:
-        if match:
-            return node_id + int(match.group(1) or match.group(2), 0)
-        return int(text, 0)
-    except ValueError:
-        raise EdsError(f"{where}: {text!r} is not a number") from None
-
-
 def load_eds(node_id: int, source: str | Path | None = None) -> ObjectDictionary:
-    """The dictionary of node ``node_id`` from an EDS file (default: the emulated drive's)."""
+    """The dictionary of node ``node_id`` from an EDS file (default: the emulated drive's).
+
+    The file is read by the canopen package's own importer (:func:`canopen.objectdictionary.import_od`,
+    the one the controller's client uses, ``$NODEID`` resolved there); this adds what the emulated
+    drive needs and checks that canopen does not: every data type one of :data:`_TYPES`, every
+    access type known, every default within its type."""
+    from canopen.objectdictionary import ODVariable, import_od
+
     if not 1 <= node_id <= 127:
         raise EdsError(f"node ID {node_id} must be 1..127")
-    if source is None:
-        text = resources.files(__package__).joinpath(DRIVE_EDS).read_text(encoding="utf-8")
-        name = DRIVE_EDS
-    else:
-        text = Path(source).read_text(encoding="utf-8")
-        name = str(source)
-    parser = configparser.RawConfigParser(inline_comment_prefixes=(";",), comment_prefixes=(";", "#"))
-    parser.optionxform = str  # type: ignore[assignment,method-assign]
+    path = str(resources.files(__package__).joinpath(DRIVE_EDS)) if source is None else str(source)
+    name = DRIVE_EDS if source is None else str(source)
     try:
-        parser.read_string(text, source=name)
-    except configparser.Error as err:
-        raise EdsError(f"{name}: {err}") from None
+        with warnings.catch_warnings():  # canopen 2.4 logs an unknown data type with the deprecated Logger.warn
+            warnings.simplefilter("ignore", DeprecationWarning)
+            od = import_od(path, node_id)
+    except Exception as err:  # canopen raises what its parser meets: configparser, KeyError, ValueError
+        raise EdsError(f"{name}: {type(err).__name__}: {err}") from None
+    variables: list[Any] = []
+    for obj in od.values():
+        variables.extend([obj] if isinstance(obj, ODVariable) else obj.values())
     entries: dict[tuple[int, int], Entry] = {}
-    for section in parser.sections():
-        match = re.fullmatch(r"([0-9A-Fa-f]{4})(?:sub([0-9A-Fa-f]+))?", section)
-        if not match:
-            continue
-        values = parser[section]
+    for variable in variables:
+        index, subindex = variable.index, variable.subindex
+        section = f"{index:04X}" + (f"sub{subindex:X}" if not isinstance(od.get(index), ODVariable) else "")
         where = f"{name} [{section}]"
-        object_type = _number(values.get("ObjectType", "0x7"), node_id, f"{where} ObjectType")
-        if object_type != 0x7:  # a record or array: its sub-sections hold the values
-            continue
-        index = int(match.group(1), 16)
-        subindex = int(match.group(2), 16) if match.group(2) else 0
-        for key in ("ParameterName", "DataType", "AccessType"):
-            if key not in values:
-                raise EdsError(f"{where}: missing {key}")
-        code = _number(values["DataType"], node_id, f"{where} DataType")
+        code = variable.data_type
         if code not in _TYPES:
-            raise EdsError(f"{where}: DataType 0x{code:04X} is not one this code knows "
+            known_to_canopen = "" if code != 0x0F else " (DOMAIN: what canopen makes of a type it does not know)"
+            raise EdsError(f"{where}: DataType 0x{code or 0:04X}{known_to_canopen} is not one this code knows "
                            f"({', '.join(f'0x{c:04X} {n}' for c, (n, _) in _TYPES.items())})")
         kind = DataType(code, *_TYPES[code])
-        access = values["AccessType"].strip().lower()
+        access = str(variable.access_type).strip().lower()
         if access not in _ACCESS:
             raise EdsError(f"{where}: AccessType {access!r} must be one of {', '.join(sorted(_ACCESS))}")
-        raw = values.get("DefaultValue", "0" if kind.fmt else "")
         default: int | float | str
+        raw = variable.default
         if not kind.fmt:
-            default = raw
+            default = "" if raw is None else str(raw)
         elif kind.fmt[-1] == "f":
-            default = float(raw)
+            default = float(raw or 0.0)
         else:
-            default = _number(raw, node_id, f"{where} DefaultValue") if raw.strip() else 0
+            default = int(raw or 0)
             bounds = kind.bounds
             if bounds is not None and not bounds[0] <= default <= bounds[1]:
                 raise EdsError(f"{where}: DefaultValue {default} does not fit {kind.name}")
-        low = _number(values["LowLimit"], node_id, f"{where} LowLimit") if "LowLimit" in values else None
-        high = _number(values["HighLimit"], node_id, f"{where} HighLimit") if "HighLimit" in values else None
-        mappable = _number(values.get("PDOMapping", "0"), node_id, f"{where} PDOMapping") != 0
-        entries[(index, subindex)] = Entry(index, subindex, values["ParameterName"], kind, access, default,
-                                           mappable, low, high)
+        entries[(index, subindex)] = Entry(index, subindex, variable.name, kind, access, default,
+                                           bool(variable.pdo_mappable), variable.min, variable.max)
     return ObjectDictionary(node_id, entries)
