@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -24,10 +23,8 @@ from snake_hil.cli.common import (
     wiring_for_run,
     with_duration,
 )
-from snake_hil.loop import signals_deferred
 from snake_hil.robot.io import check_wiring, dry_run
 from snake_hil.run_setup import prepare
-from snake_hil.runs import GROUND_TRUTH_NAME, update_summary
 from snake_hil.scenario import load_scenario
 from snake_hil.wire.canopen.wiring import CanWiring
 from snake_hil.wire.wiring import BusWiring
@@ -48,7 +45,7 @@ def register(sub: Any) -> None:
 
     hil = sub.add_parser("hil", help="start the plant process and the controller together (real-time HIL)")
     hil.add_argument("scenario", type=Path)
-    local = [name for name, mode in known.items() if not mode.on_the_wire]
+    local = [name for name, mode in known.items() if not mode.on_the_wire and not mode.plant_process]
     hil.add_argument("--mode", choices=["realtime", *local], default="realtime",
                      help="realtime: the plant in its own process on a pty and UDP; the others run in this process")
     add_run_flags(hil)
@@ -88,6 +85,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     return execute(scenario, mode, args, wiring, args.port, args.mocap, args.mocap_interface)
 
 
+def _announce(line: str) -> None:
+    print(line, flush=True)
+
+
 def execute(scenario: Any, mode: modes.RunMode, args: argparse.Namespace, wiring: Any, port: str | None = None,
             mocap: str | None = None, interface: str | None = None,
             after: Callable[[Any], None] | None = None) -> int:
@@ -98,7 +99,7 @@ def execute(scenario: Any, mode: modes.RunMode, args: argparse.Namespace, wiring
     progress = Progress(scenario.run.duration)
     options = modes.RunOptions(args.out, wiring, port, mocap, interface, progress,
                                getattr(args, "mocap_frame_port", "announced"), getattr(args, "can_trace", "asc"),
-                               not getattr(args, "no_recording", False))
+                               not getattr(args, "no_recording", False), announce=_announce)
     try:
         result = mode.run(scenario, setup, options)
     finally:
@@ -109,44 +110,21 @@ def execute(scenario: Any, mode: modes.RunMode, args: argparse.Namespace, wiring
 
 
 def cmd_hil(args: argparse.Namespace) -> int:
-    from snake_hil.plant_process import PlantProcess, PlantStartError
+    from snake_hil.plant_process import PlantStartError
 
     scenario = with_duration(load_scenario(args.scenario), args.duration)  # refused here, before any process
     wiring = wiring_for_run(scenario, args.bus)
     check_live_source(scenario, "hil" if args.mode == "realtime" else args.mode)
-    if args.mode != "realtime":
-        mode = modes.get(args.mode)
-        preflight(scenario, mode.physics, not args.no_plots)
-        stop_runs_on_sigterm()
-        return execute(scenario, mode, args, wiring)
-    check_wiring(scenario, wiring)  # before the plant process starts
-    preflight(scenario, True, not args.no_plots)
+    mode = modes.get("hil" if args.mode == "realtime" else args.mode)  # realtime: the hil mode's plant process
+    if mode.plant_process:
+        check_wiring(scenario, wiring)  # before the plant process starts
+    preflight(scenario, mode.physics, not args.no_plots)
     stop_runs_on_sigterm()
-    # the plant ignores SIGINT and stops when this process closes its stdin (or dies): Ctrl-C to the
-    # whole process group reaches the controller, whose safe stop still has a robot to talk to
-    with tempfile.TemporaryDirectory(prefix="snake_hil_plant_") as scratch:
-        plant = PlantProcess(args.scenario, args.bus, ground_truth=Path(scratch) / GROUND_TRUTH_NAME)
-
-        def ground_truth(result: Any) -> None:  # the plant stops first, so its record is complete
-            with signals_deferred():
-                plant.stop()
-            scheduling = {**result.summary.get("scheduling", {}),
-                          "plant": plant.scheduling.as_dict() if plant.scheduling is not None else None}
-            result.summary["scheduling"] = scheduling
-            update_summary(result.run_dir, {"scheduling": scheduling})
-            plant.hand_over_ground_truth(result, scenario)
-
-        try:
-            try:
-                port, mocap = plant.start()
-            except PlantStartError as err:
-                print(f"snake-hil: error: {err}", file=sys.stderr)
-                return 1
-            print(f"plant process {plant.pid}: {plant.ready_line}", flush=True)
-            return execute(scenario, modes.get("realtime"), args, wiring, port, mocap, after=ground_truth)
-        finally:
-            with signals_deferred():
-                plant.stop()
+    try:
+        return execute(scenario, mode, args, wiring)
+    except PlantStartError as err:
+        print(f"snake-hil: error: {err}", file=sys.stderr)
+        return 1
 
 
 def cmd_compare(args: argparse.Namespace) -> int:

@@ -49,6 +49,8 @@ class RunOptions:
     can_trace: str = "asc"
     #: write run.mcap (snake_hil.recording)
     record: bool = True
+    #: where a mode says what it started (hil: the plant process's ready line); None: the log only
+    announce: Callable[[str], None] | None = None
 
 
 @dataclass(frozen=True)
@@ -66,6 +68,8 @@ class RunMode:
     physics: bool = False
     #: the order modes are listed in
     order: int = 100
+    #: runs its plant in a process of its own (``snake-hil hil``; not a ``run --mode``)
+    plant_process: bool = False
 
 
     def run(self, scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunResult:
@@ -89,6 +93,9 @@ _MODES: dict[str, RunMode] = {mode.name: mode for mode in (
             "snake_hil.modes.realtime:run", on_the_wire=True, order=30),
     RunMode("robot", "the physical robot at --port with the Motive host at --mocap, wall clock",
             "snake_hil.modes.robot:run", on_the_wire=True, order=40),
+    RunMode("hil", "the plant in a process of its own (a pty or a loopback CAN group, NatNet on loopback) and "
+            "the controller in real time against it, wall clock", "snake_hil.modes.hil:run", physics=True,
+            order=50, plant_process=True),
 )}
 
 

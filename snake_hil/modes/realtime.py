@@ -4,7 +4,6 @@ pty, the NatNet server on loopback), but any port URL and mocap host will do."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
 
 from snake_hil.loop import ProgressCallback, RunResult, run_loop
@@ -16,16 +15,26 @@ from snake_hil.scenario import Scenario
 from snake_hil.wire.wiring import AnyWiring
 
 
-def run_on_wire(scenario: Scenario, out_root: str | Path, port: str, mocap: str, wiring: AnyWiring,
+def run_on_wire(scenario: Scenario, out_root: str | Path, port: str, mocap: str, wiring: AnyWiring, *,
                 mode: str = "realtime", progress: ProgressCallback | None = None, setup: RunSetup | None = None,
                 mocap_interface: str | None = None, mocap_frame_port: str = "announced",
                 can_trace: str = "asc", record: bool = True) -> RunResult:
     """Everything that can fail before torque is checked first; then the run loop on the wall clock."""
-    setup = setup or prepare(scenario)
-    robot = on_the_wire(mode, scenario, setup, wiring, port, mocap, mocap_interface, mocap_frame_port)
-    robot.can_trace = can_trace
+    options = RunOptions(Path(out_root), wiring, port, mocap, mocap_interface, progress, mocap_frame_port,
+                         can_trace, record)
+    return run_with(scenario, setup or prepare(scenario), options, mode)
+
+
+def run_with(scenario: Scenario, setup: RunSetup, options: RunOptions, mode: str = "realtime") -> RunResult:
+    """The run loop on the wall clock against ``options.port`` and ``options.mocap`` (``mode``: the
+    name the run folder records)."""
+    if options.port is None:
+        raise ValueError(f"the {mode} mode needs a port (--port)")
+    robot = on_the_wire(mode, scenario, setup, options.wiring, options.port, options.mocap or "127.0.0.1",
+                        options.mocap_interface, options.mocap_frame_port)
+    robot.can_trace = options.can_trace
     robot.urdf = committed_urdf(scenario)  # the model the recording shows the robot with
-    return run_loop(scenario, setup, robot, out_root, progress, record)
+    return run_loop(scenario, setup, robot, options.out, options.progress, options.record)
 
 
 def committed_urdf(scenario: Scenario) -> str | None:
@@ -40,15 +49,6 @@ def committed_urdf(scenario: Scenario) -> str | None:
     return path.read_text(encoding="utf-8") if path.is_file() else None
 
 
-def run_mode(name: str) -> Callable[[Scenario, RunSetup, RunOptions], RunResult]:
-    def run(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunResult:
-        assert options.port is not None
-        return run_on_wire(scenario, options.out, options.port, options.mocap or "127.0.0.1", options.wiring, name,
-                           options.progress, setup, options.mocap_interface, options.mocap_frame_port,
-                           options.can_trace, options.record)
-
-    return run
-
-
-#: the ``realtime`` run mode (see :mod:`snake_hil.modes`)
-run = run_mode("realtime")
+def run(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunResult:
+    """The ``realtime`` run mode (see :mod:`snake_hil.modes`)."""
+    return run_with(scenario, setup, options, "realtime")

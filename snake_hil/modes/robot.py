@@ -1,9 +1,15 @@
 """``robot``: the physical robot -- ``/dev/ttyUSB0`` (or any port) and a Motive host -- on the
-wall clock. The same code as ``realtime``; the mode's name is what the run folder records."""
+wall clock: the real-time mode pointed at hardware; the mode's name is what the run folder records."""
 
 from __future__ import annotations
 
-from snake_hil.modes.realtime import run_mode
+from snake_hil.loop import RunResult
+from snake_hil.modes import RunOptions
+from snake_hil.modes.realtime import run_with
+from snake_hil.run_setup import RunSetup
+from snake_hil.scenario import Scenario
 
-#: the ``robot`` run mode (see :mod:`snake_hil.modes`)
-run = run_mode("robot")
+
+def run(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunResult:
+    """The ``robot`` run mode (see :mod:`snake_hil.modes`)."""
+    return run_with(scenario, setup, options, "robot")

@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from snake_hil import modes
 from snake_hil.cli import main
 
 
-def test_the_five_modes_are_registered_in_order() -> None:
-    assert list(modes.modes()) == ["kinematic", "direct", "lockstep", "realtime", "robot"]
+def test_the_six_modes_are_registered_in_order() -> None:
+    assert list(modes.modes()) == ["kinematic", "direct", "lockstep", "realtime", "robot", "hil"]
     assert [name for name, mode in modes.modes().items() if mode.on_the_wire] == ["realtime", "robot"]
     with pytest.raises(KeyError, match="no run mode 'fast'"):
         modes.get("fast")
@@ -22,7 +24,8 @@ def test_a_registered_mode_is_offered_by_the_command_line(capsys: pytest.Capture
     try:
         with pytest.raises(SystemExit):
             main(["run", "--help"])
-        assert "probe-test: a mode of this test's own" in " ".join(capsys.readouterr().out.split())
+        text = re.sub(r"-\s+", "-", " ".join(capsys.readouterr().out.split()))  # argparse wraps at hyphens
+        assert "probe-test: a mode of this test's own" in text
     finally:
         modes._MODES.pop(mode.name)
 
