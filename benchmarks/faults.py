@@ -30,7 +30,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from snake_hil.modes import lockstep
+from snake_hil.run_modes import lockstep
 from snake_hil.runs import read_events, read_log
 from snake_hil.scenario import Scenario, load_scenario
 from snake_hil.scenario.faults import FAULT_KINDS, FaultSpec

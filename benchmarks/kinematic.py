@@ -29,7 +29,7 @@ from snake_hil.model.geometry import ChainPose, FloatArray
 from snake_hil.model.kernels import TickKernels
 from snake_hil.model.kinematics import step_zoh
 from snake_hil.model.support import margin_of_pose
-from snake_hil.modes.kinematic import KinematicPlant
+from snake_hil.run_modes.kinematic import KinematicRobot
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.scenario import load_scenario
 
@@ -79,7 +79,7 @@ def _run(path: Path, reference_kernels: bool, out: str) -> tuple[float, float, f
     start = time.perf_counter()
     setup = prepare(scenario)
     prepared = time.perf_counter()
-    plant = KinematicPlant(setup)
+    plant = KinematicRobot(setup)
     if reference_kernels:
         setup = NumpySetup(setup.scenario, setup.geom, setup.path, setup.head_start, setup.reference)
         plant._kernels = NumpyTickKernels(setup.geom)

@@ -4,8 +4,8 @@ For n = 6 and n = 8 (the paper's Case 2 scenarios, same duration and seed), in o
 
 - ``bare``: the scenario's PyBullet plant (same URDF, time step and drawn physics) stepped for the
   same simulated time, one control period at a time, with the servos idle (torque off);
-- ``direct``: :func:`snake_hil.modes.direct.run_direct` (plant + servo model + controller, no packets);
-- ``lockstep``: :func:`snake_hil.modes.lockstep.run_lockstep` on the default wiring (the same plus the
+- ``direct``: :func:`snake_hil.run_modes.direct.run_direct` (plant + servo model + controller, no packets);
+- ``lockstep``: :func:`snake_hil.run_modes.lockstep.run_lockstep` on the default wiring (the same plus the
   emulated Dynamixel chain behind the in-process port, the SDK's packet code, and NatNet datagrams
   through the client's decoders);
 - ``recorded``: ``lockstep`` writing ``run.mcap`` (:mod:`snake_hil.recording`, by its recorder process),
@@ -53,9 +53,9 @@ from typing import Any
 import numpy as np
 
 from snake_hil.loop import recording_in_process
-from snake_hil.modes.direct import run_direct
-from snake_hil.modes.lockstep import run_lockstep
 from snake_hil.recording.mcap_run import RECORDING_NAME
+from snake_hil.run_modes.direct import run_direct
+from snake_hil.run_modes.lockstep import run_lockstep
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.scenario import Scenario, load_scenario
 from snake_hil.scenario.draw import draw
@@ -240,7 +240,7 @@ def floor_ms(n: int, scenario: Scenario, ticks: int = 3000) -> float:
     poll_every = round(scenario.safety.hardware_poll / scenario.run.control_period)
     u, pitch = np.full(n - 1, 0.1), np.zeros(n - 1)
 
-    def cycle(tick: int) -> None:  # what RobotIO does on the bus in one tick
+    def cycle(tick: int) -> None:  # what WiredRobot does on the bus in one tick
         chain.read()
         if tick % poll_every == 0:
             chain.hardware_errors()

@@ -53,8 +53,8 @@ from snake_hil.model.constraints import a_rows_from_headings, masked_k
 from snake_hil.model.geometry import ChainGeometry, ChainPose, FloatArray
 from snake_hil.model.modes import ModeSet, grounded_mask
 from snake_hil.model.support import inside_support_batch
-from snake_hil.modes.kinematic import run_kinematic
 from snake_hil.reference.placement import Reference
+from snake_hil.run_modes.kinematic import run_kinematic
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.scenario import load_scenario
 from snake_hil.scenario.sections import PitchConfig

@@ -20,8 +20,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from snake_hil.modes.direct import run_direct
-from snake_hil.modes.kinematic import run_kinematic
+from snake_hil.run_modes.direct import run_direct
+from snake_hil.run_modes.kinematic import run_kinematic
 from snake_hil.scenario import Scenario, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]

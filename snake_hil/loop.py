@@ -2,7 +2,7 @@
 
 The controller sees only (t, w, phi) and returns u and sigma; the loop talks to the robot --
 simulated or physical -- through a :class:`ControlIO` that a run mode supplies
-(:mod:`snake_hil.modes`), and records every tick to the run folder. However a run ends -- completed, Ctrl-C, SIGTERM
+(:mod:`snake_hil.run_modes`), and records every tick to the run folder. However a run ends -- completed, Ctrl-C, SIGTERM
 (:class:`Terminated`), a fault (:class:`SafeStopError`), divergence (:class:`DivergedError`) or an
 error -- the plant is closed (on the wire: the safe stop) and the folder is complete: the log up to
 the last tick, an event saying why it stopped, ``run_end``, and a summary whose ``stop_reason`` is
@@ -189,7 +189,7 @@ def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | 
     event = _Events(folder, recording)
     with folder:
         try:
-            event(0.0, "run_start", mode=plant.mode, scenario=scenario.name, ticks=ticks,
+            event(0.0, "run_start", mode=plant.run_mode, scenario=scenario.name, ticks=ticks,
                   control_rate_hz=scenario.run.control_rate, modes=len(controller.modes))
             plant.configure(event, controller)
             plant.open_records(folder.path)  # a simulated robot's ground truth, a CAN trace, beside the log
@@ -246,7 +246,7 @@ def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | 
             reason, detail = "diverged", f"diverged: {err}"
         except Exception as err:  # a run that fails still leaves its folder and stops the robot
             reason, detail = "error", f"error: {type(err).__name__}: {err}"
-            log.exception("%s run failed at t=%.3f s", plant.mode, t)
+            log.exception("%s run failed at t=%.3f s", plant.run_mode, t)
         with signals_deferred():
             if reason != "completed":
                 _quietly(event, t, "run_stopped", reason=detail)
@@ -374,7 +374,7 @@ def _close(plant: ControlIO) -> None:
     try:
         plant.deactivate()
     except Exception:  # closing must never keep the summary from being written
-        log.exception("%s plant: error while closing", plant.mode)
+        log.exception("%s plant: error while closing", plant.run_mode)
 
 
 def _quietly(call: Callable[..., Any], *args: Any, **kwargs: Any) -> None:
@@ -391,7 +391,7 @@ def _summary(scenario: Scenario, stats: RunStats, plant: ControlIO, reason: str,
     simulated = stats.ticks * scenario.run.control_period
     return {
         "scenario": scenario.name,
-        "mode": plant.mode,
+        "mode": plant.run_mode,
         "case": scenario.controller.case,
         "n": scenario.robot.n,
         "mode_count": len(controller.modes),

@@ -45,7 +45,7 @@ ALLOWED: dict[str, set[str]] = {
     "loop": {"config", "model", "reference", "scenario", "control", "run_setup", "runs", "robot", "recording"},
     "ground_truth": {"model", "runs"},
 }
-TOP = {"modes", "cli", "plant_process", "plots", "pytest_plugin", "sweep", "conformance", "__init__"}
+TOP = {"run_modes", "cli", "plant_process", "plots", "pytest_plugin", "sweep", "conformance", "__init__"}
 
 
 def module_name(root: Path, path: Path) -> str:

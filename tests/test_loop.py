@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from snake_hil.modes.kinematic import run_kinematic
+from snake_hil.run_modes.kinematic import run_kinematic
 from snake_hil.runs import log_columns, read_events, read_log
 from snake_hil.scenario import load_scenario
 from tests.paths import SCENARIOS

@@ -108,8 +108,8 @@ def drive(scenario: Scenario, wiring: Any, out: Path, no_plots: bool, keys: KeyR
     :class:`~snake_hil.robot.live.ScriptedKeys` and the lockstep pacer)."""
     from snake_hil.ground_truth import add_ground_truth
     from snake_hil.loop import run_loop
-    from snake_hil.modes.lockstep import lockstep_io
     from snake_hil.robot.io import WallPacer
+    from snake_hil.run_modes.lockstep import lockstep_io
 
     setup = prepare(scenario)
     robot = lockstep_io(scenario, setup, wiring, pacer=pacer or WallPacer())

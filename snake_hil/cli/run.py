@@ -9,7 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from snake_hil import modes
+from snake_hil import run_modes
 from snake_hil.cli.common import (
     EXIT_USAGE,
     CommandError,
@@ -31,7 +31,7 @@ from snake_hil.wire.wiring import BusWiring
 
 
 def register(sub: Any) -> None:
-    known = modes.modes()
+    known = run_modes.modes()
     mode_help = "; ".join(f"{name}: {mode.summary}" for name, mode in known.items())
     run = sub.add_parser("run", help="run a scenario and write a run folder")
     run.add_argument("scenario", type=Path, help="scenario TOML file (see scenarios/)")
@@ -59,7 +59,7 @@ def register(sub: Any) -> None:
 
 def cmd_run(args: argparse.Namespace) -> int:
     scenario = with_duration(load_scenario(args.scenario), args.duration)
-    mode = modes.get(args.mode or ("realtime" if args.port else "kinematic"))
+    mode = run_modes.get(args.mode or ("realtime" if args.port else "kinematic"))
     wiring = wiring_for_run(scenario, args.bus)
     if isinstance(wiring, CanWiring) and not args.port:
         if wiring.interface == "udp_multicast":
@@ -89,7 +89,7 @@ def _announce(line: str) -> None:
     print(line, flush=True)
 
 
-def execute(scenario: Any, mode: modes.RunMode, args: argparse.Namespace, wiring: Any, port: str | None = None,
+def execute(scenario: Any, mode: run_modes.RunMode, args: argparse.Namespace, wiring: Any, port: str | None = None,
             mocap: str | None = None, interface: str | None = None,
             after: Callable[[Any], None] | None = None) -> int:
     """Run ``scenario`` in ``mode`` with a progress line, then ``after(result)``, then the report."""
@@ -97,7 +97,7 @@ def execute(scenario: Any, mode: modes.RunMode, args: argparse.Namespace, wiring
     print(f"{scenario.name}: n={scenario.robot.n}, case {scenario.controller.case}, "
           f"{scenario.run.duration:g} s at {scenario.run.control_rate:g} Hz, mode {mode.name}", flush=True)
     progress = Progress(scenario.run.duration)
-    options = modes.RunOptions(args.out, wiring, port, mocap, interface, progress,
+    options = run_modes.RunOptions(args.out, wiring, port, mocap, interface, progress,
                                getattr(args, "mocap_frame_port", "announced"), getattr(args, "can_trace", "asc"),
                                not getattr(args, "no_recording", False), announce=_announce)
     try:
@@ -115,7 +115,7 @@ def cmd_hil(args: argparse.Namespace) -> int:
     scenario = with_duration(load_scenario(args.scenario), args.duration)  # refused here, before any process
     wiring = wiring_for_run(scenario, args.bus)
     check_live_source(scenario, "hil" if args.mode == "realtime" else args.mode)
-    mode = modes.get("hil" if args.mode == "realtime" else args.mode)  # realtime: the hil mode's plant process
+    mode = run_modes.get("hil" if args.mode == "realtime" else args.mode)  # realtime: the hil mode's plant process
     if mode.plant_process:
         check_wiring(scenario, wiring)  # before the plant process starts
     preflight(scenario, mode.physics, not args.no_plots)

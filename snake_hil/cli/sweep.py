@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from snake_hil import modes
+from snake_hil import run_modes
 from snake_hil.cli.common import EXIT_CODES, CommandError, stop_runs_on_sigterm
 
 if TYPE_CHECKING:
@@ -41,7 +41,7 @@ exit status: 0 every run completed, 1 a run failed or stopped early, 2 bad input
 
 
 def register(sub: Any) -> None:
-    local = [name for name, mode in modes.modes().items() if not mode.on_the_wire]
+    local = [name for name, mode in run_modes.modes().items() if not mode.on_the_wire and not mode.plant_process]
     sweep = sub.add_parser(
         "sweep", help="run scenarios x seeds x parameter values on Ray; statistics with confidence intervals",
         description="Run every scenario x seed x --set combination as independent Ray tasks and write "

@@ -197,7 +197,7 @@ class JointChain(ABC):
     """Yaw and pitch servos of one n-link robot behind one port or CAN bus (see the module docstring).
 
     Subclasses set :attr:`bus` and implement the ``_``-prefixed hooks; the public methods are the
-    contract the robot I/O relies on (:class:`snake_hil.robot.io.RobotIO`)."""
+    contract the robot I/O relies on (:class:`snake_hil.robot.io.WiredRobot`)."""
 
     #: the wiring file's ``bus`` value this client serves
     bus: ClassVar[str] = ""

@@ -8,7 +8,7 @@ folder exists: on the wire, torque on) -> per tick ``measure()`` and ``apply(t, 
 
 Every step but measure and apply has a default that does nothing, so a mode implements only what
 it has: the kinematic model, the PyBullet servo interface (direct), or
-:class:`~snake_hil.robot.io.RobotIO` on the wire. The loop calls each step explicitly
+:class:`~snake_hil.robot.io.WiredRobot` on the wire. The loop calls each step explicitly
 (:func:`snake_hil.loop.run_loop`); nothing is probed for.
 """
 
@@ -32,7 +32,7 @@ class RobotInterface(ABC):
     """One run's robot, simulated or physical (module docstring)."""
 
     #: the run mode's name, for the summary and the events
-    mode: str = ""
+    run_mode: str = ""
     #: the robot's URDF for the run's recording (set by the mode that knows it)
     urdf: str | None = None
 

@@ -1,14 +1,14 @@
-"""RobotIO: the run loop's view of a robot on the wire -- emulated or physical, the same code.
+"""WiredRobot: the run loop's view of a robot on the wire -- emulated or physical, the same code.
 
 It measures w from a mocap source and (phi, psi) from the Dynamixel chain client, detects faults
 from what the SDK and the NatNet client show, lets the safety supervisor decide (hold, degrade,
 safe stop), and applies the controller's output -- yaw rates (Goal Velocity or integrated Goal
 Position) and the pitch PI law (16) towards the set-points of the mode in force -- as one group
 write per tick. The far side (emulator in process, plant process on a pty, the robot) and the
-clock (virtual or wall) are the run mode's choice; see :mod:`snake_hil.modes`.
+clock (virtual or wall) are the run mode's choice; see :mod:`snake_hil.run_modes`.
 
-Torque is enabled by :meth:`RobotIO.start`, which the run loop calls once the run folder exists,
-and every way out of the loop ends in :meth:`RobotIO.close`, the safe stop.
+Torque is enabled by :meth:`WiredRobot.start`, which the run loop calls once the run folder exists,
+and every way out of the loop ends in :meth:`WiredRobot.close`, the safe stop.
 """
 
 from __future__ import annotations
@@ -167,7 +167,7 @@ def chain_for(scenario: Scenario, wiring: AnyWiring, url: str, transport: Any = 
     return chain
 
 
-class RobotIO(RobotInterface):
+class WiredRobot(RobotInterface):
     """The controller's I/O on the wire for the shared run loop (see :func:`snake_hil.loop.run_loop`)."""
 
     supervisor: SafetySupervisor
@@ -175,7 +175,7 @@ class RobotIO(RobotInterface):
     def __init__(self, mode: str, scenario: Scenario, setup: RunSetup, chain: JointChain, mocap: PoseInput,
                  pacer: Pacer, advance: Callable[[float], None] | None = None, wall: Clock | None = None,
                  on_close: Callable[[], None] | None = None, extra_summary: dict[str, Any] | None = None) -> None:
-        self.mode = mode
+        self.run_mode = mode
         self.scenario = scenario
         self.setup = setup
         self.chain = chain
@@ -476,8 +476,8 @@ def connect_mocap(address: str, interface: str | None = None, pose_timeout: floa
 
 
 def on_the_wire(mode: str, scenario: Scenario, setup: RunSetup, wiring: AnyWiring, port: str, mocap: str,
-                interface: str | None = None, frame_port: str = "announced") -> RobotIO:
-    """RobotIO against any port URL and mocap host, on the wall clock; everything that can fail
+                interface: str | None = None, frame_port: str = "announced") -> WiredRobot:
+    """WiredRobot against any port URL and mocap host, on the wall clock; everything that can fail
     before torque is checked here (wiring, port and its lock, servo models, mocap pose)."""
     check_wiring(scenario, wiring)
     chain = chain_for(scenario, wiring, port)
@@ -486,7 +486,7 @@ def on_the_wire(mode: str, scenario: Scenario, setup: RunSetup, wiring: AnyWirin
     except BaseException:
         chain.close()
         raise
-    return RobotIO(mode, scenario, setup, chain, source, WallPacer())
+    return WiredRobot(mode, scenario, setup, chain, source, WallPacer())
 
 
 def dry_run(port: str, wiring: AnyWiring, n: int) -> list[str]:

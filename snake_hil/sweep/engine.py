@@ -37,7 +37,7 @@ from typing import Any
 import ray
 import ray.exceptions
 
-from snake_hil import modes
+from snake_hil import run_modes
 from snake_hil.loop import RunFolderError, RunResult, Terminated, recording_in_process, signals_deferred
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.scenario import Scenario, scenario_from_dict
@@ -68,7 +68,7 @@ SETTLE_S = 5.0
 #: how often the dispatch loop wakes up while waiting for a task [s]
 _POLL_S = 0.5
 
-Runner = Callable[[Scenario, RunSetup, modes.RunOptions], RunResult]
+Runner = Callable[[Scenario, RunSetup, run_modes.RunOptions], RunResult]
 
 
 # --- the worker's side ---------------------------------------------------------------------------
@@ -95,9 +95,9 @@ def execute(task: RunTask) -> Outcome:
     try:
         scenario = scenario_from_dict(spec.variant.run_data(spec.seed), spec.variant.source)
         setup = prepare(scenario)
-        run = task.runner or modes.get(task.mode).run
+        run = task.runner or run_modes.get(task.mode).run
         with recording_in_process():  # the sweep's workers keep the cores busy: no recorder beside them
-            result = run(scenario, setup, modes.RunOptions(Path(task.out), default_wiring(scenario.robot.n),
+            result = run(scenario, setup, run_modes.RunOptions(Path(task.out), default_wiring(scenario.robot.n),
                                                            record=task.record))
     except Exception as err:
         log.exception("sweep run %d (%s, seed %d) failed", spec.index, spec.variant.label, spec.seed)

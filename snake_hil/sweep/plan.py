@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from snake_hil import modes
+from snake_hil import run_modes
 from snake_hil.config import read_toml_file
 from snake_hil.reference.paths import PlacementError
 from snake_hil.run_setup import prepare
@@ -196,14 +196,15 @@ class SweepPlan:
         }
 
 
-def _check_mode(name: str) -> modes.RunMode:
+def _check_mode(name: str) -> run_modes.RunMode:
     try:
-        mode = modes.get(name)
+        mode = run_modes.get(name)
     except KeyError as err:
         raise SweepError(f"--mode {name}: {err.args[0]}") from None
-    if mode.on_the_wire:
-        local = ", ".join(m.name for m in modes.modes().values() if not m.on_the_wire)
-        raise SweepError(f"--mode {name}: runs against a robot on the wire; a sweep runs {local}")
+    if mode.on_the_wire or mode.plant_process:
+        local = ", ".join(m.name for m in run_modes.modes().values() if not m.on_the_wire and not m.plant_process)
+        what = "runs against a robot on the wire" if mode.on_the_wire else "starts a plant process of its own"
+        raise SweepError(f"--mode {name}: {what}; a sweep runs {local}")
     return mode
 
 
@@ -269,7 +270,7 @@ def plan_sweep(scenarios: Sequence[str | Path], seeds: int, mode: str, duration:
 
 
 def _variant(index: int, path: Path, base: dict[str, Any], settings: list[tuple[Parameter, Any]], given: str,
-             duration: float | None, run_mode: modes.RunMode) -> Variant:
+             duration: float | None, run_mode: run_modes.RunMode) -> Variant:
     data = _with_settings(base, settings)
     origin = f" ({given})" if given else ""
     try:

@@ -12,7 +12,7 @@ import pytest
 from snake_hil.config import ConfigError
 from snake_hil.control.controller import DECISION_NICENESS, PathTrackingController
 from snake_hil.model.kernels import TickKernels
-from snake_hil.modes.kinematic import run_kinematic
+from snake_hil.run_modes.kinematic import run_kinematic
 from snake_hil.run_setup import RunSetup
 from snake_hil.runs import read_events
 from snake_hil.scenario.sections import ControllerConfig

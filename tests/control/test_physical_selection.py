@@ -149,7 +149,7 @@ def test_physical_scenarios_use_the_physical_selection_with_every_condition(n: i
 
 
 def test_events_name_the_modes_each_physical_condition_rejected(tmp_path) -> None:
-    from snake_hil.modes.kinematic import run_kinematic
+    from snake_hil.run_modes.kinematic import run_kinematic
     from snake_hil.runs import read_events
 
     scenario = load_scenario(SCENARIOS / "physical_n8_case2.toml").with_duration(10.0)

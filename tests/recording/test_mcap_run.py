@@ -15,12 +15,12 @@ from snake_hil.clock import VirtualClock
 from snake_hil.emulator.dynamixel.bus import EmulatedBus
 from snake_hil.emulator.dynamixel.ports import in_process_url
 from snake_hil.model.geometry import ChainGeometry
-from snake_hil.modes.lockstep import run_lockstep
 from snake_hil.recording.mcap_run import RECORDING_NAME, RunRecording, read_packets
 from snake_hil.recording.packets import PacketStream
 from snake_hil.recording.recorder import RecorderProcess
 from snake_hil.robot.chain import JointCommand
 from snake_hil.robot.dynamixel import DynamixelChain
+from snake_hil.run_modes.lockstep import run_lockstep
 from snake_hil.runs import read_events, read_log
 from snake_hil.scenario import load_scenario
 from snake_hil.wire.dynamixel.protocol import encode_instruction1, encode_instruction2, encode_status1
@@ -196,7 +196,7 @@ def test_tracking_has_the_ground_truths_wheel_loads_and_slip(lockstep_run) -> No
 def test_a_run_without_a_plant_records_the_measured_state(tmp_path: Path) -> None:
     import math
 
-    from snake_hil.modes.kinematic import run_kinematic
+    from snake_hil.run_modes.kinematic import run_kinematic
 
     scenario = load_scenario(SCENARIOS / "paper_n6_case2.toml").with_duration(0.5)
     result = run_kinematic(scenario, tmp_path)
@@ -391,7 +391,7 @@ def test_a_recording_that_fails_costs_the_run_nothing(tmp_path: Path, monkeypatc
 
 def test_a_direct_run_records_its_plants_truth(tmp_path: Path) -> None:
     from snake_hil.ground_truth import read_ground_truth
-    from snake_hil.modes.direct import run_direct
+    from snake_hil.run_modes.direct import run_direct
 
     scenario = load_scenario(SCENARIOS / "paper_n6_case2.toml").with_duration(0.5)
     result = run_direct(scenario, tmp_path)

@@ -144,7 +144,7 @@ def test_a_recorder_that_fails_in_the_run_says_why_and_its_file_stays_readable(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture) -> None:
     """The recorder's disk fills in the middle of a lockstep run: the run hears why at its next
     write, goes on to its end without the recording, and the file has every tick up to the failure."""
-    from snake_hil.modes.lockstep import run_lockstep
+    from snake_hil.run_modes.lockstep import run_lockstep
     from snake_hil.runs import read_log
     from snake_hil.scenario import load_scenario
     from snake_hil.wire.wiring import default_wiring
@@ -272,7 +272,7 @@ def test_a_ctrl_c_at_the_terminal_reaches_the_run_and_not_its_recorder(tmp_path:
 @pytest.mark.parametrize("why", ["no python", "the recorder fails"])
 def test_a_run_whose_recorder_cannot_start_records_by_itself(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                               caplog: pytest.LogCaptureFixture, why: str) -> None:
-    from snake_hil.modes.lockstep import run_lockstep
+    from snake_hil.run_modes.lockstep import run_lockstep
     from snake_hil.scenario import load_scenario
     from snake_hil.wire.wiring import default_wiring
     from tests.paths import SCENARIOS

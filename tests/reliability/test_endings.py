@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from snake_hil.cli import EXIT_CODES, main
-from snake_hil.modes.lockstep import run_lockstep
-from snake_hil.modes.realtime import run_on_wire
+from snake_hil.run_modes.lockstep import run_lockstep
+from snake_hil.run_modes.realtime import run_on_wire
 from snake_hil.run_setup import prepare
 from snake_hil.runs import read_events
 from snake_hil.scenario import ScenarioError, load_scenario
@@ -36,11 +36,11 @@ def test_a_diverging_run_stops_as_diverged_with_valid_json(tmp_path: Path, capsy
     """A plant whose state goes non-finite (the kinematic model, its head pose NaN from t = 1 s: the
     limits of the actuation stage keep even an unstable gain from running away, so the run mode of
     this test makes the divergence)."""
-    from snake_hil import modes
+    from snake_hil import run_modes
     from snake_hil.loop import run_loop
-    from snake_hil.modes.kinematic import KinematicPlant
+    from snake_hil.run_modes.kinematic import KinematicRobot
 
-    class DivergingPlant(KinematicPlant):
+    class DivergingPlant(KinematicRobot):
         def measure(self):  # type: ignore[no-untyped-def]
             w, phi, psi = super().measure()
             return (w * np.nan if self.ticks > 50 else w), phi, psi
@@ -54,7 +54,8 @@ def test_a_diverging_run_stops_as_diverged_with_valid_json(tmp_path: Path, capsy
         plant.ticks = 0
         return run_loop(scenario, setup, plant, options.out, options.progress, options.record)
 
-    monkeypatch.setitem(modes._MODES, "diverging", modes.RunMode("diverging", "a test's plant that diverges", run))
+    mode = run_modes.RunMode("diverging", "a test's plant that diverges", run)
+    monkeypatch.setitem(run_modes._MODES, "diverging", mode)
     code = main(["run", str(SCENARIOS / "paper_n6_case1.toml"), "--mode", "diverging", "--duration", "20",
                  "--out", str(tmp_path / "runs")])
     assert code == EXIT_CODES["diverged"] == 4  # today: "completed": true, then a TypeError in the report

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from snake_hil.modes.lockstep import run_lockstep
+from snake_hil.run_modes.lockstep import run_lockstep
 from snake_hil.runs import read_events, read_log
 from snake_hil.scenario import load_scenario
 from snake_hil.scenario.faults import FaultSpec

@@ -1,4 +1,4 @@
-"""Real-time bookkeeping of RobotIO: deadline misses are counted, and the first ones are events
+"""Real-time bookkeeping of WiredRobot: deadline misses are counted, and the first ones are events
 that say where their tick's time went; the hardware poll spreads its two reads over two ticks."""
 
 from pathlib import Path
@@ -6,9 +6,9 @@ from pathlib import Path
 import pytest
 
 from snake_hil.loop import run_loop
-from snake_hil.modes.lockstep import lockstep_io
 from snake_hil.robot import io
 from snake_hil.robot.io import WallPacer
+from snake_hil.run_modes.lockstep import lockstep_io
 from snake_hil.run_setup import prepare
 from snake_hil.runs import read_events
 from snake_hil.scenario import load_scenario

@@ -9,7 +9,7 @@ from snake_hil.control.pitch import geometric_setpoints, table1_setpoints
 from snake_hil.model.geometry import ChainGeometry, ChainPose
 from snake_hil.model.modes import enumerate_modes
 from snake_hil.model.support import support_margin
-from snake_hil.modes.direct import run_direct
+from snake_hil.run_modes.direct import run_direct
 from snake_hil.run_setup import prepare
 from snake_hil.scenario import load_scenario
 from snake_hil.sim.servo import Mx64Params, OperatingMode

@@ -7,17 +7,17 @@ mode unless its seed picks a failure.
 import os
 import time
 
-from snake_hil import modes
+from snake_hil import run_modes
 from snake_hil.loop import RunResult
 from snake_hil.run_setup import RunSetup
 from snake_hil.scenario import Scenario
 
 
-def _kinematic(scenario: Scenario, setup: RunSetup, options: modes.RunOptions) -> RunResult:
-    return modes.get("kinematic").run(scenario, setup, options)
+def _kinematic(scenario: Scenario, setup: RunSetup, options: run_modes.RunOptions) -> RunResult:
+    return run_modes.get("kinematic").run(scenario, setup, options)
 
 
-def raise_or_crash(scenario: Scenario, setup: RunSetup, options: modes.RunOptions) -> RunResult:
+def raise_or_crash(scenario: Scenario, setup: RunSetup, options: run_modes.RunOptions) -> RunResult:
     """Seed 1 raises inside the task; seed 2 kills its worker process; the others run."""
     if scenario.run.seed == 1:
         raise RuntimeError(f"injected failure of {scenario.name} seed 1")
@@ -26,7 +26,7 @@ def raise_or_crash(scenario: Scenario, setup: RunSetup, options: modes.RunOption
     return _kinematic(scenario, setup, options)
 
 
-def slow_after_seed_0(scenario: Scenario, setup: RunSetup, options: modes.RunOptions) -> RunResult:
+def slow_after_seed_0(scenario: Scenario, setup: RunSetup, options: run_modes.RunOptions) -> RunResult:
     """Seed 0 runs at once; every other seed first waits 20 s (long enough to be cancelled), in
     Python code as a run is (a cancelled task's KeyboardInterrupt arrives between bytecodes)."""
     if scenario.run.seed != 0:

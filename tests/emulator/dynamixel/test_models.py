@@ -149,7 +149,7 @@ def test_scan_prints_each_models_name_and_firmware(capsys) -> None:
 def test_the_robot_runs_on_x_series_servos(tmp_path: Path) -> None:
     """bus/xm430_n6.toml: the n = 6 robot on XM430-W350s; the chain client takes every address from
     their table, and a lockstep run behind the real SDK packet code completes."""
-    from snake_hil.modes.lockstep import run_lockstep
+    from snake_hil.run_modes.lockstep import run_lockstep
     from snake_hil.scenario import load_scenario
 
     wiring = load_wiring(ROOT / "bus" / "xm430_n6.toml")

@@ -10,18 +10,18 @@ from snake_hil.control.controller import ControlOutput
 from snake_hil.loop import ProgressCallback, RunResult, run_loop
 from snake_hil.model.geometry import FloatArray
 from snake_hil.model.kernels import TickKernels
-from snake_hil.modes import RunOptions
 from snake_hil.robot.actuation import ActuationStage
 from snake_hil.robot.interface import RobotInterface
+from snake_hil.run_modes import RunOptions
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.scenario import Scenario
 
 
-class KinematicPlant(RobotInterface):
+class KinematicRobot(RobotInterface):
     """The paper's model as a simulated robot: the no-sideslip constraints of the mode in force
     integrated over each control period (zero-order hold). psi is 0: the model has no pitch."""
 
-    mode = "kinematic"
+    run_mode = "kinematic"
 
     def __init__(self, setup: RunSetup) -> None:
         self.geom = setup.geom
@@ -47,12 +47,12 @@ def run_kinematic(scenario: Scenario, out_root: str | Path, progress: ProgressCa
     from snake_hil.sim.urdf import urdf_of  # text only, and not in a robot-mode process
 
     setup = setup or prepare(scenario)
-    plant = KinematicPlant(setup)
+    plant = KinematicRobot(setup)
     r = scenario.robot
     plant.urdf = urdf_of(r.n, r.l_f, r.l_b, r.l_g, r.l_w)  # the model run.mcap shows the robot with
     return run_loop(scenario, setup, plant, out_root, progress, record)
 
 
 def run(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunResult:
-    """The ``kinematic`` run mode (see :mod:`snake_hil.modes`)."""
+    """The ``kinematic`` run mode (see :mod:`snake_hil.run_modes`)."""
     return run_kinematic(scenario, options.out, options.progress, setup, options.record)

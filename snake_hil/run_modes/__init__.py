@@ -84,17 +84,17 @@ class RunMode:
 
 _MODES: dict[str, RunMode] = {mode.name: mode for mode in (
     RunMode("kinematic", "the paper's kinematic model as the plant, virtual clock",
-            "snake_hil.modes.kinematic:run", order=0),
+            "snake_hil.run_modes.kinematic:run", order=0),
     RunMode("direct", "PyBullet with the controller on its servo model (ground-truth head pose), virtual clock",
-            "snake_hil.modes.direct:run", physics=True, order=10),
+            "snake_hil.run_modes.direct:run", physics=True, order=10),
     RunMode("lockstep", "PyBullet + emulated chain (real SDK packet code) + NatNet datagrams, one process, "
-            "virtual clock", "snake_hil.modes.lockstep:run", physics=True, order=20),
+            "virtual clock", "snake_hil.run_modes.lockstep:run", physics=True, order=20),
     RunMode("realtime", "against --port and --mocap (the plant process of `hil`), wall clock",
-            "snake_hil.modes.realtime:run", on_the_wire=True, order=30),
+            "snake_hil.run_modes.realtime:run", on_the_wire=True, order=30),
     RunMode("robot", "the physical robot at --port with the Motive host at --mocap, wall clock",
-            "snake_hil.modes.robot:run", on_the_wire=True, order=40),
+            "snake_hil.run_modes.robot:run", on_the_wire=True, order=40),
     RunMode("hil", "the plant in a process of its own (a pty or a loopback CAN group, NatNet on loopback) and "
-            "the controller in real time against it, wall clock", "snake_hil.modes.hil:run", physics=True,
+            "the controller in real time against it, wall clock", "snake_hil.run_modes.hil:run", physics=True,
             order=50, plant_process=True),
 )}
 

@@ -8,8 +8,8 @@ from pathlib import Path
 
 from snake_hil.loop import ProgressCallback, RunResult, run_loop
 from snake_hil.model.geometry import PAPER_L_B, PAPER_L_F, PAPER_L_G, PAPER_L_W
-from snake_hil.modes import RunOptions
 from snake_hil.robot.io import on_the_wire
+from snake_hil.run_modes import RunOptions
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.scenario import Scenario
 from snake_hil.wire.wiring import AnyWiring
@@ -50,5 +50,5 @@ def committed_urdf(scenario: Scenario) -> str | None:
 
 
 def run(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunResult:
-    """The ``realtime`` run mode (see :mod:`snake_hil.modes`)."""
+    """The ``realtime`` run mode (see :mod:`snake_hil.run_modes`)."""
     return run_with(scenario, setup, options, "realtime")

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from snake_hil.modes.lockstep import run_lockstep
+from snake_hil.run_modes.lockstep import run_lockstep
 from snake_hil.scenario import load_scenario
 from snake_hil.sim.world import plant_for
 from snake_hil.wire.wiring import default_wiring

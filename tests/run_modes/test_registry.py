@@ -6,20 +6,20 @@ import re
 
 import pytest
 
-from snake_hil import modes
+from snake_hil import run_modes
 from snake_hil.cli import main
 
 
 def test_the_six_modes_are_registered_in_order() -> None:
-    assert list(modes.modes()) == ["kinematic", "direct", "lockstep", "realtime", "robot", "hil"]
-    assert [name for name, mode in modes.modes().items() if mode.on_the_wire] == ["realtime", "robot"]
+    assert list(run_modes.modes()) == ["kinematic", "direct", "lockstep", "realtime", "robot", "hil"]
+    assert [name for name, mode in run_modes.modes().items() if mode.on_the_wire] == ["realtime", "robot"]
     with pytest.raises(KeyError, match="no run mode 'fast'"):
-        modes.get("fast")
+        run_modes.get("fast")
 
 
 def test_a_registered_mode_is_offered_by_the_command_line(capsys: pytest.CaptureFixture[str]) -> None:
     calls = []
-    mode = modes.register(modes.RunMode("probe-test", "a mode of this test's own",
+    mode = run_modes.register(run_modes.RunMode("probe-test", "a mode of this test's own",
                                         lambda scenario, setup, options: calls.append(scenario) or None))
     try:
         with pytest.raises(SystemExit):
@@ -27,7 +27,7 @@ def test_a_registered_mode_is_offered_by_the_command_line(capsys: pytest.Capture
         text = re.sub(r"-\s+", "-", " ".join(capsys.readouterr().out.split()))  # argparse wraps at hyphens
         assert "probe-test: a mode of this test's own" in text
     finally:
-        modes._MODES.pop(mode.name)
+        run_modes._MODES.pop(mode.name)
 
 
 def test_every_mode_names_a_run_function_of_its_own_module_imported_only_on_use() -> None:
@@ -37,12 +37,12 @@ def test_every_mode_names_a_run_function_of_its_own_module_imported_only_on_use(
     import pkgutil
     from pathlib import Path
 
-    targets = {mode.target for mode in modes.modes().values()}
+    targets = {mode.target for mode in run_modes.modes().values()}
     for target in targets:
         assert isinstance(target, str)
         module, _, function = target.partition(":")
         assert callable(getattr(importlib.import_module(module), function))
-    package = Path(modes.__file__).parent
-    with_run = {f"snake_hil.modes.{m.name}:run" for m in pkgutil.iter_modules([str(package)])
-                if hasattr(importlib.import_module(f"snake_hil.modes.{m.name}"), "run")}
+    package = Path(run_modes.__file__).parent
+    with_run = {f"snake_hil.run_modes.{m.name}:run" for m in pkgutil.iter_modules([str(package)])
+                if hasattr(importlib.import_module(f"snake_hil.run_modes.{m.name}"), "run")}
     assert with_run == targets

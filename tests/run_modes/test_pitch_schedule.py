@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from snake_hil.modes.direct import run_direct
-from snake_hil.modes.lockstep import run_lockstep
+from snake_hil.run_modes.direct import run_direct
+from snake_hil.run_modes.lockstep import run_lockstep
 from snake_hil.scenario import load_scenario
 from snake_hil.wire.wiring import default_wiring
 from tests.paths import SCENARIOS

@@ -4,7 +4,7 @@ The PyBullet plant's servos answer the Dynamixel protocol from an emulated chain
 in-process port (the unmodified SDK's packet code runs over it), and NatNet datagrams of the
 plant's head, made by the emulator's frame maker, are handed to the controller's mocap source
 (:class:`~snake_hil.emulator.natnet.feed.InProcessFrameFeed`). The controller side is
-:class:`~snake_hil.robot.io.RobotIO` exactly as against the robot; declared faults act on the
+:class:`~snake_hil.robot.io.WiredRobot` exactly as against the robot; declared faults act on the
 emulated transports.
 """
 
@@ -19,18 +19,18 @@ from snake_hil.emulator.natnet.server import MocapConfig
 from snake_hil.emulator.natnet.sources import ScriptedPointer
 from snake_hil.ground_truth import add_ground_truth
 from snake_hil.loop import ProgressCallback, RunResult, run_loop
-from snake_hil.modes import RunOptions, plant_truth
 from snake_hil.recording.mcap_run import PlantTruth
-from snake_hil.robot.io import InstantPacer, Pacer, RobotIO, chain_for, check_wiring
+from snake_hil.robot.io import InstantPacer, Pacer, WiredRobot, chain_for, check_wiring
 from snake_hil.robot.mocap import MocapClientConfig, MocapSource
+from snake_hil.run_modes import RunOptions, plant_truth
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.runs import GROUND_TRUTH_NAME
 from snake_hil.scenario import Scenario
 from snake_hil.wire.wiring import AnyWiring
 
 
-class LockstepIO(RobotIO):
-    """RobotIO on the in-process emulated robot, which also records the plant's ground truth."""
+class LockstepRobot(WiredRobot):
+    """WiredRobot on the in-process emulated robot, which also records the plant's ground truth."""
 
     def __init__(self, *args: Any, plant: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -53,9 +53,9 @@ class LockstepIO(RobotIO):
             self.recorder.close()
 
 
-def lockstep_io(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, pacer: Pacer | None = None) -> LockstepIO:
+def lockstep_io(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, pacer: Pacer | None = None) -> LockstepRobot:
     """The emulated robot (:class:`~snake_hil.emulator.robot.EmulatedRobot`, in process) and the
-    controller's RobotIO on it, sharing one virtual clock.
+    controller's WiredRobot on it, sharing one virtual clock.
 
     On CiA 402 drives each tick's RPDOs are handled before the physics steps
     (:meth:`~snake_hil.emulator.devices.EmulatedDevices.settle`), so a run is as repeatable as on the
@@ -89,7 +89,7 @@ def lockstep_io(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, pacer: P
         feed.capture()
 
     extra = {"draw": run.as_dict(), **({"bus": wiring.bus} if wiring.bus != "dynamixel" else {})}
-    robot = LockstepIO("lockstep", scenario, setup, chain, source, pacer or InstantPacer(), advance=advance,
+    robot = LockstepRobot("lockstep", scenario, setup, chain, source, pacer or InstantPacer(), advance=advance,
                        on_close=emulated.close, extra_summary=extra, plant=plant)
     injector.events = lambda t, kind, **data: robot.event(kind, **data)
     return robot
@@ -117,6 +117,6 @@ def run_lockstep(scenario: Scenario, out_root: str | Path, wiring: AnyWiring, pr
 
 
 def run(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunResult:
-    """The ``lockstep`` run mode (see :mod:`snake_hil.modes`)."""
+    """The ``lockstep`` run mode (see :mod:`snake_hil.run_modes`)."""
     return run_lockstep(scenario, options.out, options.wiring, options.progress, setup, options.can_trace,
                         options.record)

@@ -15,9 +15,9 @@ import tempfile
 from pathlib import Path
 
 from snake_hil.loop import RunResult, signals_deferred
-from snake_hil.modes import RunOptions
-from snake_hil.modes.realtime import run_with
 from snake_hil.robot.io import check_wiring
+from snake_hil.run_modes import RunOptions
+from snake_hil.run_modes.realtime import run_with
 from snake_hil.run_setup import RunSetup
 from snake_hil.runs import GROUND_TRUTH_NAME, update_summary
 from snake_hil.scenario import Scenario, scenario_to_toml
@@ -26,7 +26,7 @@ log = logging.getLogger(__name__)
 
 
 def run(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunResult:
-    """The ``hil`` run mode (see :mod:`snake_hil.modes`); PlantStartError if the plant does not start."""
+    """The ``hil`` run mode (see :mod:`snake_hil.run_modes`); PlantStartError if the plant does not start."""
     from snake_hil.plant_process import PlantProcess
 
     check_wiring(scenario, options.wiring)  # before the plant process starts

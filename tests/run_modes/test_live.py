@@ -13,9 +13,9 @@ import pytest
 
 from snake_hil.cli import main
 from snake_hil.cli.drive import drive, keyboard_scenario
-from snake_hil.modes.kinematic import run_kinematic
 from snake_hil.robot.io import InstantPacer
 from snake_hil.robot.live import ScriptedKeys
+from snake_hil.run_modes.kinematic import run_kinematic
 from snake_hil.run_setup import prepare
 from snake_hil.runs import read_events, read_log
 from snake_hil.scenario import load_scenario, scenario_from_dict
@@ -201,7 +201,7 @@ def test_drive_without_a_display_says_it_needs_one(monkeypatch, capsys) -> None:
 def test_a_pointer_in_the_mocap_stream_leads_the_head_in_lockstep(tmp_path) -> None:
     """The emulated NatNet stream carries a second rigid body moved along a gentle curve; the
     controller's NatNet client decodes it and the head follows it live_delay behind."""
-    from snake_hil.modes.lockstep import run_lockstep
+    from snake_hil.run_modes.lockstep import run_lockstep
 
     heading = 1.0  # the serpenoid start's heading (nu(0) = alpha)
     s = np.linspace(0.0, 0.3, 31)

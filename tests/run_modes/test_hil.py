@@ -118,7 +118,7 @@ def test_ctrl_c_stops_the_robot_and_leaves_a_complete_folder(tmp_path: Path) -> 
     from snake_hil.emulator.dynamixel.bus import EmulatedBus
     from snake_hil.emulator.natnet.server import MocapConfig, NatNetServer
     from snake_hil.emulator.natnet.sources import ScriptedPose
-    from snake_hil.modes.realtime import run_on_wire
+    from snake_hil.run_modes.realtime import run_on_wire
     from snake_hil.run_setup import prepare
     from snake_hil.scenario import load_scenario
     from snake_hil.wire.wiring import default_wiring

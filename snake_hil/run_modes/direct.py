@@ -19,10 +19,10 @@ from snake_hil.control.controller import ControlOutput
 from snake_hil.ground_truth import add_ground_truth
 from snake_hil.loop import ProgressCallback, RunResult, run_loop
 from snake_hil.model.geometry import FloatArray
-from snake_hil.modes import RunOptions, plant_truth
 from snake_hil.recording.mcap_run import PlantTruth
 from snake_hil.robot.actuation import ActuationStage
 from snake_hil.robot.interface import RobotInterface
+from snake_hil.run_modes import RunOptions, plant_truth
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.runs import GROUND_TRUTH_NAME
 from snake_hil.scenario import Scenario
@@ -30,10 +30,10 @@ from snake_hil.scenario.draw import draw
 from snake_hil.wire.dynamixel.control_table import OperatingMode
 
 
-class DirectIO(RobotInterface):
+class DirectRobot(RobotInterface):
     """The run loop's view of the PyBullet plant: its servo bank and ground truth."""
 
-    mode = "direct"
+    run_mode = "direct"
 
     def __init__(self, scenario: Scenario, setup: RunSetup) -> None:
         from snake_hil.sim.world import plant_for  # the simulator only where a mode simulates
@@ -107,7 +107,7 @@ def run_direct(scenario: Scenario, out_root: str | Path, progress: ProgressCallb
                setup: RunSetup | None = None, record: bool = True) -> RunResult:
     """The controller on the PyBullet plant's servo interface, w from ground truth."""
     setup = setup or prepare(scenario)
-    robot = DirectIO(scenario, setup)
+    robot = DirectRobot(scenario, setup)
     robot.urdf = robot.plant.urdf_path.read_text(encoding="utf-8")
     result = run_loop(scenario, setup, robot, out_root, progress, record)
     add_ground_truth(result, scenario)
@@ -115,5 +115,5 @@ def run_direct(scenario: Scenario, out_root: str | Path, progress: ProgressCallb
 
 
 def run(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunResult:
-    """The ``direct`` run mode (see :mod:`snake_hil.modes`)."""
+    """The ``direct`` run mode (see :mod:`snake_hil.run_modes`)."""
     return run_direct(scenario, options.out, options.progress, setup, options.record)
