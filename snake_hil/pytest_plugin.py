@@ -72,24 +72,26 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.hardware)
 
 
-def _bus_for(request: pytest.FixtureRequest) -> EmulatedBus:
+def _devices_for(request: pytest.FixtureRequest) -> Any:
+    """The marked (or default) chain's devices on ideal servos, served on a pty (the devices' builder)."""
+    from snake_hil.emulator.devices import devices_for
+
     marker = request.node.get_closest_marker("snake_hil_bus")
     options = dict(marker.kwargs) if marker else {}
     wiring_path = options.pop("wiring", None)
     timing = options.pop("timing", True)
     wiring = load_wiring(wiring_path) if wiring_path else default_wiring(**options)
-    return EmulatedBus(wiring, timing=TimingModel(enabled=bool(timing)))
+    return devices_for(wiring, {}, "local", timing=TimingModel(enabled=bool(timing)))
 
 
 @pytest.fixture
 def dxl_bus(request: pytest.FixtureRequest) -> Iterator[EmulatedBus]:
     """An emulated chain on a pty; stopped (thread joined, fds closed) after the test."""
-    bus = _bus_for(request)
-    bus.start()
+    devices = _devices_for(request)
     try:
-        yield bus
+        yield devices.emulated
     finally:
-        bus.stop()
+        devices.stop()
 
 
 @pytest.fixture
@@ -101,12 +103,11 @@ def _robot_or_emulated_chain(request: pytest.FixtureRequest) -> Iterator[tuple[s
             pytest.fail(f"{PORT_VARIABLE}={real} needs {BUS_VARIABLE}=<wiring file> to know which servos to expect")
         yield real, load_wiring(wiring_file)
         return
-    bus = _bus_for(request)
-    bus.start()
+    devices = _devices_for(request)
     try:
-        yield bus.port, bus.wiring
+        yield devices.url, devices.wiring
     finally:
-        bus.stop()
+        devices.stop()
 
 
 @pytest.fixture
@@ -170,14 +171,11 @@ class EmulatedCanopenBus:
 def canopen_bus(request: pytest.FixtureRequest) -> Iterator[EmulatedCanopenBus]:
     """Emulated CiA 402 drives on ideal servos, on a python-can virtual bus of this test's own."""
     import dataclasses
-    import uuid
     from importlib import resources
 
-    import can
-
     from snake_hil.emulator.backend import IdealServo
-    from snake_hil.emulator.canopen.chain import CanDriveChain
-    from snake_hil.emulator.canopen.drive import DriveConfig
+    from snake_hil.emulator.devices import devices_for
+    from snake_hil.ports import parse_can_url
     from snake_hil.wire.canopen.wiring import CanWiring, default_can_wiring
     from snake_hil.wire.wiring import load_any_wiring
 
@@ -186,18 +184,15 @@ def canopen_bus(request: pytest.FixtureRequest) -> Iterator[EmulatedCanopenBus]:
     wiring = load_any_wiring(path) if path else default_can_wiring(6)
     if not isinstance(wiring, CanWiring):
         pytest.fail(f"snake_hil_can(wiring={path!r}) is not a CANopen wiring (bus = \"canopen\")")
-    channel = f"snake_hil-test-{uuid.uuid4().hex[:10]}"
-    wiring = dataclasses.replace(wiring, interface="virtual", channel=channel)
-    bus = can.Bus(interface="virtual", channel=channel)
     servos = {d.id: IdealServo() for d in wiring.servos}
-    drives = CanDriveChain(bus, [DriveConfig.of(d) for d in wiring.servos], servos)
-    eds = str(resources.files("snake_hil.wire.canopen").joinpath("drive.eds"))
+    devices = devices_for(wiring, {d.joint: servos[d.id] for d in wiring.servos}, "local")
     try:
-        drives.start()
-        yield EmulatedCanopenBus(channel, wiring, drives, servos, eds)
+        _, channel, _ = parse_can_url(devices.url)
+        wiring = dataclasses.replace(wiring, interface="virtual", channel=channel)
+        eds = str(resources.files("snake_hil.wire.canopen").joinpath("drive.eds"))
+        yield EmulatedCanopenBus(channel, wiring, devices.injector_targets()["drives"], servos, eds)
     finally:
-        drives.stop()
-        bus.shutdown()
+        devices.stop()
 
 
 @pytest.fixture

@@ -7,7 +7,9 @@ given -- the plant's joint handles, or ideal servos -- and serves them on a tran
 - ``in_process``: this process, on a virtual clock the caller advances (lockstep): the
   controller opens :attr:`EmulatedDevices.url` or runs on :attr:`EmulatedDevices.controller_transport`;
 - ``served``: for another process, on the wall clock (the plant process): a pty (Dynamixel) or a
-  loopback udp_multicast group of the run's own (CANopen), at :attr:`EmulatedDevices.url`.
+  loopback udp_multicast group of the run's own (CANopen), at :attr:`EmulatedDevices.url`;
+- ``local``: for a client in this process, on the wall clock in the devices' own thread (the
+  pytest plugin's fixtures): a pty (Dynamixel) or a python-can virtual channel of its own (CANopen).
 
 The emulated robot (:mod:`snake_hil.emulator.robot`) and the pytest plugin build devices only here.
 """
@@ -28,7 +30,7 @@ DEVICE_SIDES: dict[str, str] = {
     "dynamixel": "snake_hil.emulator.dynamixel.devices:DynamixelDevices",
     "canopen": "snake_hil.emulator.canopen.devices:CanopenDevices",
 }
-TRANSPORTS = ("in_process", "served")
+TRANSPORTS = ("in_process", "served", "local")
 
 
 class EmulatedDevices(ABC):

@@ -17,15 +17,21 @@ from tests.reliability.conftest import HANG_GUARD_S, SCENARIO, alive, cli, finis
 pytestmark = pytest.mark.slow  # physics runs and processes: not in the fast tier (make check)
 
 
-def first_line(process: subprocess.Popen[str], prefix: str, timeout: float = HANG_GUARD_S) -> str:
-    """The process's first line of output (it starts with ``prefix``); readline returns at its end too."""
+def first_line(process: subprocess.Popen[str], prefix: str, timeout: float = HANG_GUARD_S, within: int = 3) -> str:
+    """The first of the process's first ``within`` lines of output that starts with ``prefix`` (the
+    run's header line may come before it); readline returns at the output's end too."""
     assert process.stdout is not None
-    ready, _, _ = select.select([process.stdout], [], [], timeout)
-    line = process.stdout.readline() if ready else ""
-    if not line.startswith(prefix):
-        err = stop_all(process)
-        pytest.fail(f"expected a line starting {prefix!r}, got {line!r}; stderr:\n{err[-2000:]}")
-    return line
+    seen = []
+    for _ in range(within):
+        ready, _, _ = select.select([process.stdout], [], [], timeout)
+        line = process.stdout.readline() if ready else ""
+        if line.startswith(prefix):
+            return line
+        seen.append(line)
+        if not line:
+            break
+    err = stop_all(process)
+    pytest.fail(f"expected a line starting {prefix!r}, got {seen!r}; stderr:\n{err[-2000:]}")
 
 
 def finished_run(out: Path) -> tuple[dict, list[dict]]:

@@ -43,6 +43,12 @@ class CanopenDevices(EmulatedDevices):
                 self.controller_transport = can.Bus(interface="virtual", channel=channel)
                 self._buses.append(self.controller_transport)
                 self.drives = CanDriveChain(device_bus, configs, handles, clock, tick_in_thread=False).start()
+            elif transport == "local":
+                channel = f"snake_hil-test-{uuid.uuid4().hex[:10]}"
+                device_bus = can.Bus(interface="virtual", channel=channel)
+                self._buses.append(device_bus)
+                self.drives = CanDriveChain(device_bus, configs, handles).start()
+                self.url = can_url("virtual", channel)
             else:
                 udp_port = free_udp_port()
                 device_bus = open_can_bus("udp_multicast", CAN_MULTICAST_GROUP, wiring.bitrate, udp_port)

@@ -13,14 +13,15 @@ from snake_hil.emulator.dynamixel.ports import in_process_url
 
 
 class DynamixelDevices(EmulatedDevices):
-    """``options``: ``symlink`` (served: a stable path to the pty), ``name`` (in process: the port's name)."""
+    """``options``: ``symlink`` (served: a stable path to the pty), ``name`` (in process: the port's
+    name), ``timing`` (a :class:`~snake_hil.emulator.dynamixel.chain.TimingModel`: the bus's timing)."""
 
     bus = "dynamixel"
 
     def __init__(self, wiring: Any, backends: Mapping[str, Any], transport: str, clock: Clock | None = None,
                  **options: Any) -> None:
         super().__init__(wiring, backends, transport, clock)
-        self.emulated = EmulatedBus(wiring, backends=backends)
+        self.emulated = EmulatedBus(wiring, backends=backends or None, timing=options.get("timing"))
         if transport == "in_process":
             assert isinstance(clock, VirtualClock), "an in-process chain runs on the caller's virtual clock"
             self.url = in_process_url(self.emulated.chain, clock, wiring.baud, options.get("name", "lockstep"))
