@@ -13,20 +13,20 @@ from pathlib import Path
 from snake_hil.clock import Clock
 from snake_hil.emulator.backend import IdealServo
 from snake_hil.emulator.dynamixel.chain import ChainEmulator, ReplyFilter, TimingModel
-from snake_hil.emulator.dynamixel.device import DeviceConfig, Mx64Device, ServoBackend
+from snake_hil.emulator.dynamixel.device import DeviceConfig, DynamixelDevice, ServoBackend
 from snake_hil.emulator.dynamixel.link import PtyLink
 from snake_hil.wire.dynamixel.control_table import MODELS
 from snake_hil.wire.wiring import BusWiring
 
 
 class EmulatedBus:
-    """An emulated MX-64 chain for a wiring, with access to every device."""
+    """An emulated Dynamixel chain for a wiring (each servo its own model), with access to every device."""
 
     def __init__(self, wiring: BusWiring, backends: Mapping[str, ServoBackend] | None = None,
                  timing: TimingModel | None = None, clock: Clock | None = None,
                  fast_read: bool = False) -> None:
         self.wiring = wiring
-        self.devices: list[Mx64Device] = []
+        self.devices: list[DynamixelDevice] = []
         self.ideal: dict[int, IdealServo] = {}
         for servo in wiring.servos:
             backend: ServoBackend
@@ -37,7 +37,7 @@ class EmulatedBus:
                 self.ideal[servo.id] = ideal
                 backend = ideal
             config = DeviceConfig(direction=servo.direction, zero_offset=servo.zero_offset, fast_read=fast_read)
-            self.devices.append(Mx64Device(MODELS[servo.model], backend, config, servo.id, wiring.baud))
+            self.devices.append(DynamixelDevice(MODELS[servo.model], backend, config, servo.id, wiring.baud))
         self.chain = ChainEmulator(self.devices, wiring.protocol, timing or TimingModel(), port_baud=wiring.baud)
         self._clock = clock
         self.link: PtyLink | None = None
@@ -68,7 +68,7 @@ class EmulatedBus:
         return self.link.path
 
     # --- inspection and faults -----------------------------------------------------------------
-    def device(self, servo_id: int) -> Mx64Device:
+    def device(self, servo_id: int) -> DynamixelDevice:
         for device in self.devices:
             if device.id == servo_id:
                 return device

@@ -24,7 +24,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
-from snake_hil.emulator.dynamixel.device import Mx64Device
+from snake_hil.emulator.dynamixel.device import DynamixelDevice
 from snake_hil.wire.dynamixel.protocol import BROADCAST_ID, BadPacket, Decoder, Instruction, Packet
 
 log = logging.getLogger(__name__)
@@ -75,7 +75,7 @@ _WATCHDOG_NEUTRAL = frozenset((Instruction.PING, Instruction.READ, Instruction.S
 class ChainEmulator:
     """Every servo on one link, all speaking the same protocol."""
 
-    devices: list[Mx64Device]
+    devices: list[DynamixelDevice]
     protocol: int = 2
     timing: TimingModel = field(default_factory=TimingModel)
     #: the link's speed in bits per second (the pty's termios setting, or the in-process port's)
@@ -104,22 +104,22 @@ class ChainEmulator:
         #: :meth:`tick`); -inf: check them at the next tick
         self._watch_from = -math.inf
         #: the backends that move by themselves (``advance(dt)``), looked up once per device list
-        self._advancing: tuple[list[Mx64Device], int, list[Callable[[float], None]]] | None = None
+        self._advancing: tuple[list[DynamixelDevice], int, list[Callable[[float], None]]] | None = None
 
     # --- topology ----------------------------------------------------------------------------
-    def by_id(self, servo_id: int) -> list[Mx64Device]:
+    def by_id(self, servo_id: int) -> list[DynamixelDevice]:
         return [d for d in self.devices if d.id == servo_id]
 
-    def _ids(self) -> dict[int, list[Mx64Device]]:
+    def _ids(self) -> dict[int, list[DynamixelDevice]]:
         """Every device by its current ID (in chain order): ``by_id`` for all IDs at once.
 
         Valid until an ID changes (a write covering the ID register, a factory reset)."""
-        index: dict[int, list[Mx64Device]] = {}
+        index: dict[int, list[DynamixelDevice]] = {}
         for device in self.devices:
             index.setdefault(device.id, []).append(device)
         return index
 
-    def _hears(self, device: Mx64Device) -> bool:
+    def _hears(self, device: DynamixelDevice) -> bool:
         return abs(device.baud - self.port_baud) <= 0.03 * self.port_baud
 
     def _advancers(self) -> list[Callable[[float], None]]:
@@ -138,7 +138,7 @@ class ChainEmulator:
         ticks at most once a millisecond; the watchdog's resolution is 20 ms).
 
         The watchdogs are checked servo by servo only from shortly before the earliest time one of
-        them could run out (:meth:`Mx64Device.watchdog_deadline`; the in-process port ticks on every
+        them could run out (:meth:`DynamixelDevice.watchdog_deadline`; the in-process port ticks on every
         poll of the SDK). Only an instruction that may arm a watchdog or turn torque on moves that
         time earlier (a contact only moves it later; a fault can only turn torque off):
         :meth:`receive` then has every servo checked at the next tick. Code that changes a servo's
@@ -217,7 +217,7 @@ class ChainEmulator:
         self._last_activity = max(cursor, now + self.timing.wire_time(len(data), self.port_baud))
         return replies
 
-    def _send(self, device: Mx64Device, status: bytes, cursor: float, replies: list[Reply]) -> tuple[float, bool]:
+    def _send(self, device: DynamixelDevice, status: bytes, cursor: float, replies: list[Reply]) -> tuple[float, bool]:
         """Queue one servo's status after ``cursor``; returns (new cursor, sent)."""
         timing = self.timing
         servo_id = device.id
@@ -356,7 +356,7 @@ class ChainEmulator:
         return cursor
 
     def _silent_write(self, servo_id: int, address: int, data: bytes, cursor: float,
-                      index: dict[int, list[Mx64Device]]) -> dict[int, list[Mx64Device]]:
+                      index: dict[int, list[DynamixelDevice]]) -> dict[int, list[DynamixelDevice]]:
         """One servo's part of a SYNC_WRITE / BULK_WRITE; returns ``index`` (renewed if an ID changed)."""
         targets = index.get(servo_id)
         if not targets:
