@@ -21,8 +21,8 @@ DEFAULT_PLANT_SCENARIO = "scenarios/paper_n6_case2.toml"
 def register(sub: Any) -> None:
     bus = sub.add_parser("bus", help="emulated Dynamixel chains")
     bus_sub = bus.add_subparsers(dest="bus_command", required=True)
-    serve = bus_sub.add_parser("serve", help="serve the emulated Dynamixel chain of a wiring file (any of its models) on a "
-                                             "pty until Ctrl-C")
+    serve = bus_sub.add_parser("serve", help="serve the emulated Dynamixel chain of a wiring file (any of its "
+                                             "models) on a pty until Ctrl-C")
     serve.add_argument("--bus", type=Path, required=True, help="wiring file, e.g. bus/sim6.toml")
     serve.add_argument("--link", type=Path, help="also publish the pty under this path (a symlink)")
     serve.add_argument("--no-timing", action="store_true", help="answer instantly (no bus timing model)")
