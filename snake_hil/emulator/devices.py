@@ -16,20 +16,17 @@ The emulated robot (:mod:`snake_hil.emulator.robot`) and the pytest plugin build
 
 from __future__ import annotations
 
-import importlib
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
+from snake_hil.buses import BUS_TYPES, imported
 from snake_hil.clock import Clock
 
 __all__ = ["DEVICE_SIDES", "TRANSPORTS", "EmulatedDevices", "devices_for"]
 
-#: the wiring file's ``bus`` value -> its device side
-DEVICE_SIDES: dict[str, str] = {
-    "dynamixel": "snake_hil.emulator.dynamixel.devices:DynamixelDevices",
-    "canopen": "snake_hil.emulator.canopen.devices:CanopenDevices",
-}
+#: the wiring file's ``bus`` value -> its device side (one line per bus in :data:`snake_hil.buses.BUS_TYPES`)
+DEVICE_SIDES: dict[str, str] = {name: bus.devices for name, bus in BUS_TYPES.items()}
 TRANSPORTS = ("in_process", "served", "local")
 
 
@@ -78,6 +75,5 @@ def devices_for(wiring: Any, backends: Mapping[str, Any], transport: str, clock:
     target = DEVICE_SIDES.get(wiring.bus)
     if target is None:
         raise ValueError(f"no emulated devices for bus {wiring.bus!r} (known: {', '.join(DEVICE_SIDES)})")
-    module, _, name = target.partition(":")
-    cls: type[EmulatedDevices] = getattr(importlib.import_module(module), name)
+    cls: type[EmulatedDevices] = imported(target)
     return cls(wiring, backends, transport, clock, **options)

@@ -23,7 +23,6 @@ Buses are found by the wiring file's ``bus`` value in :data:`CHAIN_CLIENTS`, nam
 
 from __future__ import annotations
 
-import importlib
 import logging
 import math
 import time
@@ -35,6 +34,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from snake_hil.buses import BUS_TYPES, imported
 from snake_hil.config import ConfigError, require_positive
 from snake_hil.model.geometry import FloatArray
 from snake_hil.robot.startup import StartupRetry, TransientMissError
@@ -55,11 +55,9 @@ __all__ = [
     "speed_cap",
 ]
 
-#: the wiring file's ``bus`` value -> its chain client, ``"module:class"`` (imported on use)
-CHAIN_CLIENTS: dict[str, str] = {
-    "dynamixel": "snake_hil.robot.dynamixel:DynamixelChain",
-    "canopen": "snake_hil.robot.canopen_chain:CanopenChain",
-}
+#: the wiring file's ``bus`` value -> its chain client, ``"module:class"`` (imported on use; one
+#: line per bus in :data:`snake_hil.buses.BUS_TYPES`)
+CHAIN_CLIENTS: dict[str, str] = {name: bus.client for name, bus in BUS_TYPES.items()}
 
 
 class ChainError(RuntimeError):
@@ -460,8 +458,7 @@ def chain_class(bus: str) -> type[JointChain]:
     target = CHAIN_CLIENTS.get(bus)
     if target is None:
         raise ChainError(f"no chain client for bus {bus!r} (known: {', '.join(CHAIN_CLIENTS)})")
-    module, _, name = target.partition(":")
-    cls: type[JointChain] = getattr(importlib.import_module(module), name)
+    cls: type[JointChain] = imported(target)
     return cls
 
 

@@ -26,8 +26,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from snake_hil.buses import bus_type, imported
 from snake_hil.config import read_toml_file
-from snake_hil.wire.canopen.wiring import CanWiring, can_wiring_from_dict
+from snake_hil.wire.canopen.wiring import CanWiring
 from snake_hil.wire.dynamixel.control_table import MODELS
 
 SPEC_VERSION = 1
@@ -160,13 +161,20 @@ AnyWiring = BusWiring | CanWiring
 
 
 def load_any_wiring(path: str | Path) -> AnyWiring:
-    """A wiring file of either bus: ``bus = "dynamixel"`` (the default) or ``"canopen"``."""
+    """A wiring file of any bus type (:data:`snake_hil.buses.BUS_TYPES`: ``bus = "dynamixel"``, the
+    default, or ``"canopen"``), read by its bus's reader."""
     data = read_toml_file(path, "wiring file", MAX_FILE_BYTES, WiringError)
-    if data.get("bus", "dynamixel") == "canopen":
-        return can_wiring_from_dict(data, str(path), WiringError)
-    if data.get("bus", "dynamixel") != "dynamixel":
-        raise WiringError(f"{path}: bus = {data['bus']!r}: must be \"dynamixel\" or \"canopen\"")
-    return wiring_from_dict(data, str(path))
+    try:
+        kind = bus_type(str(data.get("bus", "dynamixel")))
+    except KeyError as err:
+        raise WiringError(f"{path}: {err.args[0]}") from None
+    wiring: AnyWiring = imported(kind.wiring)(data, str(path), WiringError)
+    return wiring
+
+
+def dynamixel_wiring(data: dict[str, Any], source: str, error: type[Exception] = ValueError) -> BusWiring:
+    """The Dynamixel bus's reader (:data:`snake_hil.buses.BUS_TYPES`): raises WiringError itself."""
+    return wiring_from_dict(data, source)
 
 
 def default_wiring(n: int = 6, protocol: int = 2, baud: int = 1_000_000) -> BusWiring:

@@ -156,7 +156,18 @@ def test_failed_reads_return_the_last_good_values_and_count() -> None:
 
 
 def test_buses_are_found_by_the_wirings_bus_value() -> None:
-    assert set(CHAIN_CLIENTS) == {"dynamixel", "canopen"}
+    """One line per bus type (snake_hil.buses) gives its wiring reader, client and devices."""
+    from snake_hil.buses import BUS_TYPES, imported
+    from snake_hil.emulator.devices import DEVICE_SIDES, EmulatedDevices
+
+    assert set(CHAIN_CLIENTS) == set(DEVICE_SIDES) == set(BUS_TYPES) == {"dynamixel", "canopen"}
+    for name, bus in BUS_TYPES.items():
+        assert callable(imported(bus.wiring))
+        assert issubclass(chain_class(name), JointChain)
+        assert chain_class(name).bus == name
+        devices = imported(bus.devices)
+        assert issubclass(devices, EmulatedDevices)
+        assert devices.bus == name
     assert chain_class("dynamixel").bus == "dynamixel"
     assert chain_class("canopen").bus == "canopen"
     with pytest.raises(ChainError, match="no chain client for bus 'profibus'"):
