@@ -23,11 +23,10 @@ from snake_hil.cli.common import (
     wiring_for_run,
     with_duration,
 )
+from snake_hil.robot.chain import chain_class
 from snake_hil.robot.io import check_wiring, dry_run
 from snake_hil.run_setup import prepare
 from snake_hil.scenario import load_scenario
-from snake_hil.wire.canopen.wiring import CanWiring
-from snake_hil.wire.wiring import BusWiring
 
 
 def register(sub: Any) -> None:
@@ -61,15 +60,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     scenario = with_duration(load_scenario(args.scenario), args.duration)
     mode = run_modes.get(args.mode or ("realtime" if args.port else "kinematic"))
     wiring = wiring_for_run(scenario, args.bus)
-    if isinstance(wiring, CanWiring) and not args.port:
-        if wiring.interface == "udp_multicast":
-            raise CommandError(f"{wiring.source}: a udp_multicast bus needs --port udp_multicast:GROUP:PORT "
-                               "(snake-hil hil serves one and passes it on)")
-        args.port = f"{wiring.interface}:{wiring.channel}"  # a CAN robot's bus is in its wiring
-    elif isinstance(wiring, BusWiring) and not args.port and (args.dry_run or mode.name == "robot") \
-            and wiring.port not in ("", "sim"):
-        args.port = wiring.port  # the robot's port, as its wiring file names it
-        print(f"port {args.port} (from {wiring.source})", flush=True)
+    if not args.port:  # the robot's port or bus, as its wiring file names it
+        args.port = chain_class(wiring.bus).url_in_wiring(wiring) or None
+        if args.port and (args.dry_run or mode.on_the_wire):
+            print(f"port {args.port} (from {wiring.source})", flush=True)
     if args.dry_run:
         if not args.port:
             raise CommandError("--dry-run needs --port")

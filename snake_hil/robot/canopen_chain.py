@@ -127,6 +127,14 @@ class CanopenChain(JointChain):
                    limits: ChainLimits | None = None, dt: float = 0.02, transport: Any = None) -> CanopenChain:
         return cls(wiring, n, yaw_command, limits=limits, dt=dt, bus=transport, url=url or None)
 
+    @classmethod
+    def url_in_wiring(cls, wiring: Any) -> str:
+        """``interface:channel`` of the wiring; a udp_multicast group needs its port from outside."""
+        if wiring.interface == "udp_multicast":
+            raise ChainError(f"{wiring.source}: a udp_multicast bus needs --port udp_multicast:GROUP:PORT "
+                             "(snake-hil hil serves one and passes it on)")
+        return f"{wiring.interface}:{wiring.channel}"
+
     @property
     def url(self) -> str:
         return can_url(self._interface, self._channel, self._udp_port)

@@ -268,6 +268,12 @@ class JointChain(ABC):
         """The client of ``wiring`` on ``url`` (the bus's own URL form; empty: the wiring's own), or
         on ``transport``, an open bus object the caller owns (lockstep's in-process CAN bus)."""
 
+    @classmethod
+    def url_in_wiring(cls, wiring: Any) -> str:
+        """The robot's port or bus as its wiring file names it (--port's default), "" if none; ChainError
+        if the wiring's bus cannot be opened by name alone."""
+        return ""
+
     # --- lifecycle ---------------------------------------------------------------------------
     @abstractmethod
     def open(self, keep_startup: bool = False) -> None:

@@ -117,6 +117,11 @@ class DynamixelChain(JointChain):
             raise ChainError("a Dynamixel chain opens its port by URL (snake_hil.ports), not on a given transport")
         return cls(wiring, url, n, yaw_command, limits=limits, dt=dt)
 
+    @classmethod
+    def url_in_wiring(cls, wiring: Any) -> str:
+        """The wiring's ``port`` ("sim" or absent: none)."""
+        return "" if wiring.port in ("", "sim") else str(wiring.port)
+
     @property
     def p2(self) -> bool:
         return self.wiring.protocol == 2
