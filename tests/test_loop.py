@@ -75,3 +75,49 @@ def test_case2_reduces_the_tracking_error_of_case1(tmp_path: Path) -> None:
     assert len(case2["modes_used"]) > 2
     assert case2["min_d"] > 0  # statically stable throughout
     assert case2["min_k"] > load_scenario(SCENARIOS / "paper_n6_case2.toml").controller.c_s
+
+
+def test_the_loop_walks_a_robot_through_its_lifecycle_in_order(tmp_path: Path) -> None:
+    """configure -> open_records -> record_packets -> activate -> (measure, apply) per tick ->
+    deactivate -> summary, each called explicitly (snake_hil.robot.interface), nothing probed for."""
+    from snake_hil.loop import run_loop
+    from snake_hil.run_modes.kinematic import KinematicRobot
+    from snake_hil.run_setup import prepare
+
+    calls: list[str] = []
+
+    class Recorded(KinematicRobot):
+        def configure(self, events, controller):  # type: ignore[no-untyped-def]
+            calls.append("configure")
+
+        def open_records(self, run_dir):  # type: ignore[no-untyped-def]
+            assert run_dir.is_dir()
+            calls.append("open_records")
+
+        def record_packets(self, sink):  # type: ignore[no-untyped-def]
+            calls.append("record_packets" if sink is None else "record_packets(sink)")
+
+        def activate(self):  # type: ignore[no-untyped-def]
+            calls.append("activate")
+
+        def measure(self):  # type: ignore[no-untyped-def]
+            calls.append("measure")
+            return super().measure()
+
+        def apply(self, t, dt, out):  # type: ignore[no-untyped-def]
+            calls.append("apply")
+            super().apply(t, dt, out)
+
+        def deactivate(self):  # type: ignore[no-untyped-def]
+            calls.append("deactivate")
+
+        def summary(self):  # type: ignore[no-untyped-def]
+            calls.append("summary")
+            return {}
+
+    scenario = load_scenario(SCENARIOS / "paper_n6_case1.toml").with_duration(0.06)
+    setup = prepare(scenario)
+    result = run_loop(scenario, setup, Recorded(setup), tmp_path, record=False)
+    assert result.summary["completed"]
+    assert calls == ["configure", "open_records", "record_packets", "activate",
+                     "measure", "apply", "measure", "apply", "measure", "apply", "deactivate", "summary"]
