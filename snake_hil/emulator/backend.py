@@ -4,8 +4,8 @@ every bus's devices.
 The plant's :class:`snake_hil.sim.servo.ServoHandle` and :class:`IdealServo` both fit; the
 Dynamixel device needs a little more (:class:`~snake_hil.emulator.dynamixel.device.ServoBackend`),
 the CiA 402 drive this much. The actuator modes are the servo motor's (current, velocity,
-position, PWM): :class:`~snake_hil.wire.dynamixel.control_table.OperatingMode` names them, a
-CiA 402 drive maps its modes of operation onto them.
+position, PWM) are :class:`~snake_hil.model.actuator.ActuatorMode`'s, onto which each bus maps its own
+(a Dynamixel's Operating Mode register, a CiA 402 drive's modes of operation).
 """
 
 from __future__ import annotations
@@ -13,20 +13,20 @@ from __future__ import annotations
 import math
 from typing import Protocol
 
-from snake_hil.wire.dynamixel.control_table import MX64_P2, OperatingMode
+from snake_hil.model.actuator import POSITION_MODES, ActuatorMode
+from snake_hil.wire.dynamixel.control_table import MX64_P2
 
 __all__ = ["IdealServo", "JointBackend"]
 
 #: an ideal servo counts as moving above ten Goal Velocity units of the MX-64 (0.229 rpm)
 _MOVING_THRESHOLD = 10 * MX64_P2.scale("Goal Velocity")
-_POSITION_MODES = (OperatingMode.POSITION, OperatingMode.EXTENDED_POSITION, OperatingMode.CURRENT_BASED_POSITION)
 
 
 class JointBackend(Protocol):
     """Torque, mode, goals and profile in; position, velocity and torque out."""
 
     def set_torque(self, enabled: bool) -> None: ...
-    def set_mode(self, mode: OperatingMode) -> None: ...
+    def set_mode(self, mode: ActuatorMode) -> None: ...
     def set_goal_velocity(self, velocity: float) -> None: ...
     def set_goal_position(self, position: float) -> None: ...
     def set_profile(self, acceleration: float, velocity: float) -> None: ...
@@ -50,7 +50,7 @@ class IdealServo:
 
     def __init__(self) -> None:
         self.torque_enabled = False
-        self.mode = OperatingMode.POSITION
+        self.mode = ActuatorMode.POSITION
         self.goal_velocity = 0.0
         self.goal_position = 0.0
         self.profile_velocity = 0.0
@@ -78,7 +78,7 @@ class IdealServo:
     def set_torque(self, enabled: bool) -> None:
         self.torque_enabled = enabled
 
-    def set_mode(self, mode: OperatingMode) -> None:
+    def set_mode(self, mode: ActuatorMode) -> None:
         self.mode = mode
 
     def set_goal_velocity(self, velocity: float) -> None:
@@ -86,7 +86,7 @@ class IdealServo:
 
     def set_goal_position(self, position: float) -> None:
         self.goal_position = position
-        if self.torque_enabled and self.mode in _POSITION_MODES and self.profile_velocity == 0:
+        if self.torque_enabled and self.mode in POSITION_MODES and self.profile_velocity == 0:
             self._position = position
 
     def set_profile(self, acceleration: float, velocity: float) -> None:
@@ -96,7 +96,7 @@ class IdealServo:
         if not self.torque_enabled:
             self._velocity = 0.0
             return
-        if self.mode in (OperatingMode.VELOCITY, OperatingMode.PWM, OperatingMode.CURRENT):
+        if self.mode in (ActuatorMode.VELOCITY, ActuatorMode.PWM, ActuatorMode.CURRENT):
             self._velocity = self._free_speed()
             self._position += self._velocity * dt
         elif self.profile_velocity > 0:
@@ -117,10 +117,10 @@ class IdealServo:
         return self._velocity
 
     def _free_speed(self) -> float:
-        if self.mode == OperatingMode.VELOCITY:
+        if self.mode == ActuatorMode.VELOCITY:
             return self.goal_velocity
         top = self.supply_voltage / self.rated_voltage * self.no_load_speed
-        if self.mode == OperatingMode.PWM:
+        if self.mode == ActuatorMode.PWM:
             return self.goal_pwm * top
         return math.copysign(abs(self.goal_pwm) * top, self.goal_current) if self.goal_current else 0.0
 
@@ -130,7 +130,7 @@ class IdealServo:
 
     @property
     def present_pwm(self) -> float:
-        return self.goal_pwm if self.torque_enabled and self.mode == OperatingMode.PWM else 0.0
+        return self.goal_pwm if self.torque_enabled and self.mode == ActuatorMode.PWM else 0.0
 
     @property
     def moving(self) -> bool:

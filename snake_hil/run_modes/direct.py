@@ -18,6 +18,7 @@ import numpy as np
 from snake_hil.control.controller import ControlOutput
 from snake_hil.ground_truth import add_ground_truth
 from snake_hil.loop import ProgressCallback, RunResult, run_loop
+from snake_hil.model.actuator import ActuatorMode
 from snake_hil.model.geometry import FloatArray
 from snake_hil.recording.mcap_run import PlantTruth
 from snake_hil.robot.actuation import ActuationStage
@@ -27,7 +28,6 @@ from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.runs import GROUND_TRUTH_NAME
 from snake_hil.scenario import Scenario
 from snake_hil.scenario.draw import draw
-from snake_hil.wire.dynamixel.control_table import OperatingMode
 
 
 class DirectRobot(RobotInterface):
@@ -49,9 +49,9 @@ class DirectRobot(RobotInterface):
         self.actuation.schedule.start(grounded, psi0)
         bank = self.plant.servos
         self._yaw_by_position = scenario.run.yaw_command == "position"
-        bank.set_mode(slice(None), OperatingMode.VELOCITY)
+        bank.set_mode(slice(None), ActuatorMode.VELOCITY)
         if self._yaw_by_position:
-            bank.set_mode(slice(0, self.n - 1), OperatingMode.POSITION)
+            bank.set_mode(slice(0, self.n - 1), ActuatorMode.POSITION)
         start = bank.present_position[: self.n - 1]  # goals = where the joints are, as at torque on
         self.actuation.restart_goals(start)
         bank.set_goal_position(slice(0, self.n - 1), start)

@@ -33,10 +33,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from snake_hil.config import require_positive
+from snake_hil.model.actuator import ActuatorMode
 from snake_hil.model.geometry import FloatArray
-from snake_hil.wire.dynamixel.control_table import MX64_P2, OperatingMode
+from snake_hil.wire.dynamixel.control_table import MX64_P2
 
-__all__ = ["Mx64Params", "OperatingMode", "ServoBank", "ServoHandle"]
+__all__ = ["ActuatorMode", "Mx64Params", "ServoBank", "ServoHandle"]
 
 @dataclass(frozen=True)
 class Mx64Params:
@@ -82,7 +83,7 @@ class ServoBank:
         self.goal_current = np.full(k, math.inf)  # [A], signed; inf: no current limit
         self.goal_pwm = np.ones(k)  # duty in [-1, 1]: the command in PWM mode, its limit otherwise
         self.torque_enabled = np.zeros(k, dtype=bool)
-        self.mode = np.full(k, int(OperatingMode.POSITION))
+        self.mode = np.full(k, int(ActuatorMode.POSITION))
         self.goal_velocity = np.zeros(k)  # quantised [rad/s]
         self.goal_position = np.zeros(k)  # [rad]
         self.profile_acceleration = np.zeros(k)  # [rad/s^2], 0 = unlimited
@@ -125,7 +126,7 @@ class ServoBank:
         unit = self.params.position_unit
         self.goal_position[index] = np.round(np.asarray(position, dtype=float) / unit) * unit
 
-    def set_mode(self, index: int | slice | FloatArray, mode: OperatingMode) -> None:
+    def set_mode(self, index: int | slice | FloatArray, mode: ActuatorMode) -> None:
         self.mode[index] = int(mode)
         self._setpoint_velocity[index] = 0.0
 
@@ -170,8 +171,8 @@ class ServoBank:
         # the voltage the duty limit leaves, as a fraction of the rated voltage
         headroom = np.abs(self.goal_pwm) * self.supply_voltage / self.rated_voltage
         fastest = headroom * top
-        position_mode = ((mode == int(OperatingMode.POSITION)) | (mode == int(OperatingMode.EXTENDED_POSITION))
-                         | (mode == int(OperatingMode.CURRENT_BASED_POSITION)))
+        position_mode = ((mode == int(ActuatorMode.POSITION)) | (mode == int(ActuatorMode.EXTENDED_POSITION))
+                         | (mode == int(ActuatorMode.CURRENT_BASED_POSITION)))
         wanted = np.where(position_mode, self.position_gain * (self.goal_position - self.position), self.goal_velocity)
         cap = np.where(position_mode & (self.profile_velocity > 0), self.profile_velocity, fastest)
         wanted = np.clip(wanted, -cap, cap)
@@ -187,17 +188,17 @@ class ServoBank:
         target = self._setpoint_velocity
         limit = np.where(driving, line, stall)
         per_amp = stall / self.stall_current
-        current_based = mode == int(OperatingMode.CURRENT_BASED_POSITION)
+        current_based = mode == int(ActuatorMode.CURRENT_BASED_POSITION)
         if current_based.any():
             limit = np.where(current_based, np.minimum(limit, np.abs(self.goal_current) * per_amp), limit)
-        current = mode == int(OperatingMode.CURRENT)
+        current = mode == int(ActuatorMode.CURRENT)
         if current.any():  # the torque of Goal Current, as far as the line allows, towards the top speed
             torque = np.where(np.isfinite(self.goal_current), self.goal_current * per_amp, stall)
             sign = np.sign(torque)
             available = stall * np.maximum(0.0, headroom - sign * self.velocity / top)
             target = np.where(current, sign * fastest, target)
             limit = np.where(current, np.minimum(np.abs(torque), available), limit)
-        pwm = mode == int(OperatingMode.PWM)
+        pwm = mode == int(ActuatorMode.PWM)
         if pwm.any():  # the line at the commanded duty: towards its no-load speed, with its torque
             drive = self.goal_pwm * self.supply_voltage / self.rated_voltage
             target = np.where(pwm, drive * top, target)
@@ -245,7 +246,7 @@ class ServoBank:
         supply = self.supply_voltage
         ratio = np.divide(volts, supply, out=np.zeros_like(volts), where=supply > 0)  # no supply: no duty
         duty = np.clip(ratio, -np.abs(self.goal_pwm), np.abs(self.goal_pwm))
-        duty = np.where(self.mode == int(OperatingMode.PWM), self.goal_pwm, duty)
+        duty = np.where(self.mode == int(ActuatorMode.PWM), self.goal_pwm, duty)
         out: FloatArray = np.where(self.torque_enabled, duty, 0.0)
         return out
 
@@ -270,7 +271,7 @@ class ServoHandle:
     def set_torque(self, enabled: bool) -> None:
         self.bank.set_torque(self.index, enabled)
 
-    def set_mode(self, mode: OperatingMode) -> None:
+    def set_mode(self, mode: ActuatorMode) -> None:
         self.bank.set_mode(self.index, mode)
 
     def set_goal_velocity(self, velocity: float) -> None:
@@ -328,7 +329,7 @@ class ServoHandle:
         if not bank.torque_enabled[j]:
             return 0.0
         limit = abs(float(bank.goal_pwm[j]))
-        if bank.mode[j] == int(OperatingMode.PWM):
+        if bank.mode[j] == int(ActuatorMode.PWM):
             return float(bank.goal_pwm[j])
         supply = bank.supply_voltage[j]
         if supply <= 0:

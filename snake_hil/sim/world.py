@@ -301,12 +301,12 @@ class SnakePlant:
         All servos run in position mode with torque on; after ``settle_time`` the wheel loads show
         which links the posture actually rests on.
         """
-        from snake_hil.sim.servo import OperatingMode
+        from snake_hil.sim.servo import ActuatorMode
 
         n = self.robot.n
         self.reset(q, np.zeros(n - 1))
         bank = self.servos
-        bank.set_mode(slice(None), OperatingMode.POSITION)
+        bank.set_mode(slice(None), ActuatorMode.POSITION)
         bank.set_torque(slice(None), True)
         bank.goal_position[: n - 1] = np.asarray(q, dtype=float)[3:]
         bank.goal_position[n - 1 :] = psi

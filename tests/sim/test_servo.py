@@ -5,17 +5,17 @@ import math
 import numpy as np
 import pytest
 
-from snake_hil.sim.servo import Mx64Params, OperatingMode, ServoBank
+from snake_hil.sim.servo import ActuatorMode, Mx64Params, ServoBank
 
 P = Mx64Params()
 
 
-def bank_with(velocity: float, goal: float, mode: OperatingMode = OperatingMode.VELOCITY) -> ServoBank:
+def bank_with(velocity: float, goal: float, mode: ActuatorMode = ActuatorMode.VELOCITY) -> ServoBank:
     bank = ServoBank(["j"])
     bank.set_mode(0, mode)
     bank.set_torque(0, True)
     bank.observe(np.array([0.0]), np.array([velocity]), np.array([0.0]))
-    if mode == OperatingMode.VELOCITY:
+    if mode == ActuatorMode.VELOCITY:
         bank.set_goal_velocity(0, goal)
     else:
         bank.set_goal_position(0, goal)
@@ -43,7 +43,7 @@ def test_torque_speed_line_while_driving_and_full_torque_while_braking() -> None
 
 
 def test_position_mode_and_profiles() -> None:
-    bank = bank_with(0.0, 0.01, OperatingMode.POSITION)
+    bank = bank_with(0.0, 0.01, ActuatorMode.POSITION)
     goal = round(0.01 / P.position_unit) * P.position_unit  # Goal Position holds whole ticks
     assert bank.goal_position[0] == pytest.approx(goal)
     target, _ = bank.motor_commands(0.004)
@@ -99,7 +99,7 @@ def test_each_servo_handle_reads_exactly_what_the_bank_arrays_hold() -> None:
 def test_each_servo_has_its_own_motor_and_supply() -> None:
     bank = ServoBank(["a", "b"])
     bank.set_motor(1, stall_torque=4.1, no_load_speed=4.8, stall_current=2.3, rated_voltage=12.0)
-    bank.set_mode(slice(None), OperatingMode.VELOCITY)
+    bank.set_mode(slice(None), ActuatorMode.VELOCITY)
     bank.set_torque(slice(None), True)
     bank.set_goal_velocity(slice(None), 20.0)
     target, force = bank.motor_commands(0.001)
@@ -113,7 +113,7 @@ def test_each_servo_has_its_own_motor_and_supply() -> None:
 
 
 def test_current_mode_drives_the_goal_currents_torque_within_the_line() -> None:
-    bank = bank_with(0.0, 0.0, OperatingMode.CURRENT)
+    bank = bank_with(0.0, 0.0, ActuatorMode.CURRENT)
     bank.set_goal_current(0, -0.41)  # a tenth of the stall current
     target, force = bank.motor_commands(0.001)
     assert target[0] == pytest.approx(-P.no_load_speed)  # towards the top speed of its direction
@@ -126,7 +126,7 @@ def test_current_mode_drives_the_goal_currents_torque_within_the_line() -> None:
 
 
 def test_current_based_position_caps_the_position_loops_torque_at_goal_current() -> None:
-    bank = bank_with(0.0, 1.0, OperatingMode.CURRENT_BASED_POSITION)
+    bank = bank_with(0.0, 1.0, ActuatorMode.CURRENT_BASED_POSITION)
     bank.set_goal_current(0, 1.025)  # a quarter of the stall current
     target, force = bank.motor_commands(0.001)
     assert target[0] > 0
@@ -134,7 +134,7 @@ def test_current_based_position_caps_the_position_loops_torque_at_goal_current()
 
 
 def test_pwm_mode_is_the_line_at_its_duty_and_present_pwm_reads_it() -> None:
-    bank = bank_with(0.0, 0.0, OperatingMode.PWM)
+    bank = bank_with(0.0, 0.0, ActuatorMode.PWM)
     bank.set_goal_pwm(0, 0.5)
     target, force = bank.motor_commands(0.001)
     assert target[0] == pytest.approx(0.5 * P.no_load_speed)

@@ -12,7 +12,7 @@ from snake_hil.model.support import support_margin
 from snake_hil.run_modes.direct import run_direct
 from snake_hil.run_setup import prepare
 from snake_hil.scenario import load_scenario
-from snake_hil.sim.servo import Mx64Params, OperatingMode
+from snake_hil.sim.servo import ActuatorMode, Mx64Params
 from snake_hil.sim.urdf import SnakeUrdfParams
 from snake_hil.sim.world import SnakePlant
 from tests.paths import SCENARIOS
@@ -44,7 +44,7 @@ def test_same_commands_give_the_same_state(plant6, serpenoid_q) -> None:
     for _ in range(2):
         plant6.reset(serpenoid_q)
         bank = plant6.servos
-        bank.set_mode(slice(None), OperatingMode.VELOCITY)
+        bank.set_mode(slice(None), ActuatorMode.VELOCITY)
         bank.set_torque(slice(None), True)
         bank.set_goal_velocity(slice(0, 5), [0.2, -0.1, 0.05, 0.3, -0.2])
         plant6.advance(0.5)
@@ -59,9 +59,9 @@ def test_same_commands_give_the_same_state(plant6, serpenoid_q) -> None:
 def test_speed_is_clipped_and_a_stalled_joint_gives_at_most_stall_torque(plant6) -> None:
     plant6.reset(np.zeros(8))
     bank = plant6.servos
-    bank.set_mode(slice(None), OperatingMode.POSITION)
+    bank.set_mode(slice(None), ActuatorMode.POSITION)
     bank.set_torque(slice(None), True)
-    bank.set_mode(0, OperatingMode.VELOCITY)
+    bank.set_mode(0, ActuatorMode.VELOCITY)
     bank.set_goal_velocity(0, 50.0)  # far above the no-load speed
     peak_speed, peak_torque = 0.0, 0.0
     for _ in range(400):  # 1.7 s: the joint reaches its 2 rad limit and stalls against it

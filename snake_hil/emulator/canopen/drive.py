@@ -36,6 +36,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from snake_hil.emulator.backend import JointBackend
+from snake_hil.model.actuator import ActuatorMode
 from snake_hil.wire.canopen import cia402
 from snake_hil.wire.canopen.cia402 import Mode, State
 from snake_hil.wire.canopen.dictionary import Entry, ObjectDictionary, load_eds
@@ -51,7 +52,6 @@ from snake_hil.wire.canopen.protocol import (
     parse_mapping,
 )
 from snake_hil.wire.canopen.wiring import DriveWiring
-from snake_hil.wire.dynamixel.control_table import OperatingMode
 
 log = logging.getLogger(__name__)
 
@@ -468,7 +468,7 @@ class EmulatedDrive:
             self._apply_mode()
             backend.set_torque(True)
         elif state in (State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE):
-            backend.set_mode(OperatingMode.VELOCITY)
+            backend.set_mode(ActuatorMode.VELOCITY)
             decel = int(self.values[(0x6085, 0)]) / self.config.counts_per_radian
             backend.set_profile(decel, 0.0)
             backend.set_goal_velocity(0.0)
@@ -482,9 +482,9 @@ class EmulatedDrive:
         mode = int(self.values[(0x6060, 0)])
         backend = self.backend
         if mode in (Mode.PROFILE_VELOCITY, Mode.CYCLIC_SYNCHRONOUS_VELOCITY):
-            backend.set_mode(OperatingMode.VELOCITY)
+            backend.set_mode(ActuatorMode.VELOCITY)
         else:
-            backend.set_mode(OperatingMode.EXTENDED_POSITION)
+            backend.set_mode(ActuatorMode.EXTENDED_POSITION)
             self._pp_target = None
             backend.set_goal_position(backend.present_position)
         self._apply_targets()

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from snake_hil.wire.dynamixel.control_table import OperatingMode
 from snake_hil.wire.dynamixel.protocol import Instruction
 
 # Protocol 2.0 status error numbers
@@ -14,8 +13,6 @@ P1_ANGLE_LIMIT, P1_RANGE, P1_CHECKSUM, P1_OVERLOAD, P1_INSTRUCTION = 0x02, 0x08,
 HW_VOLTAGE, HW_OVERHEAT, HW_ENCODER, HW_SHOCK, HW_OVERLOAD = 0x01, 0x04, 0x08, 0x10, 0x20
 #: the instructions a Status Return Level of 1 answers
 READS = frozenset((Instruction.READ, Instruction.SYNC_READ, Instruction.BULK_READ))
-#: the Operating Modes that hold a Goal Position
-POSITION_MODES = (OperatingMode.POSITION, OperatingMode.EXTENDED_POSITION, OperatingMode.CURRENT_BASED_POSITION)
 
 
 class WriteError(Exception):

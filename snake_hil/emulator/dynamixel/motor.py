@@ -7,12 +7,13 @@ import math
 
 from snake_hil.emulator.dynamixel.codes import HW_OVERHEAT, HW_VOLTAGE
 from snake_hil.emulator.dynamixel.state import DeviceState
+from snake_hil.model.actuator import ActuatorMode
 from snake_hil.wire.dynamixel.control_table import OperatingMode
 
 #: Moving Status's In-Position: within this many pulses of Goal Position, at rest (a modelling choice)
 IN_POSITION_PULSES = 2
-#: Operating Mode register values -> what the backend simulates
-_MODE_OF = {int(mode): mode for mode in OperatingMode}
+#: Operating Mode register values -> what the backend simulates (the modes by their names)
+_MODE_OF = {int(mode): ActuatorMode[mode.name] for mode in OperatingMode}
 
 
 def _p1_signed(value: int) -> int:
@@ -225,11 +226,11 @@ class MotorBinding(DeviceState):
         self.backend.set_goal_velocity(0.0)
         self.backend.set_goal_position(self.backend.present_position)
 
-    def _backend_mode(self) -> OperatingMode:
+    def _backend_mode(self) -> ActuatorMode:
         """What the backend simulates for the Operating Mode register (1.0: wheel or joint mode)."""
         if self.protocol == 2:
-            return _MODE_OF.get(self.memory.get("Operating Mode"), OperatingMode.POSITION)
-        return OperatingMode.VELOCITY if self._wheel_mode() else OperatingMode.POSITION
+            return _MODE_OF.get(self.memory.get("Operating Mode"), ActuatorMode.POSITION)
+        return ActuatorMode.VELOCITY if self._wheel_mode() else ActuatorMode.POSITION
 
     def _apply_goal_current(self) -> None:
         """Goal Current (within Current Limit) to the backend in A; without one, no current limit."""

@@ -6,6 +6,7 @@ import math
 
 from snake_hil.emulator.dynamixel.codes import HW_OVERLOAD, P1_OVERLOAD
 from snake_hil.emulator.dynamixel.state import DeviceState
+from snake_hil.model.actuator import ActuatorMode
 from snake_hil.wire.dynamixel.control_table import OperatingMode
 
 
@@ -72,4 +73,4 @@ class ServoProtection(DeviceState):
             if data[self._mode_at] in (OperatingMode.CURRENT, OperatingMode.PWM):
                 # "the DYNAMIXEL will stop": without a position or velocity goal, braked to rest (a
                 # modelling choice; Goal Current / PWM keep their values, read-only until cleared)
-                self.backend.set_mode(OperatingMode.VELOCITY)
+                self.backend.set_mode(ActuatorMode.VELOCITY)

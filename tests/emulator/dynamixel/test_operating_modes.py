@@ -22,6 +22,7 @@ from dynamixel_sdk import COMM_SUCCESS, GroupSyncRead, PacketHandler, PortHandle
 
 from snake_hil.emulator.dynamixel.bus import EmulatedBus
 from snake_hil.emulator.dynamixel.chain import TimingModel
+from snake_hil.model.actuator import ActuatorMode
 from snake_hil.sim.bench import ServoBench
 from snake_hil.wire.dynamixel.control_table import MODELS
 from snake_hil.wire.wiring import load_wiring
@@ -250,7 +251,7 @@ def test_reboot_brings_goals_and_the_motor_back_to_the_boot_state(chain) -> None
     bus.device(servo_id).check_watchdog(bus.device(servo_id).last_contact + 0.2)  # stopped: braked to rest
     assert h.reboot(port, servo_id)[0] == COMM_SUCCESS
     assert h.read2ByteTxRx(port, servo_id, GOAL_PWM)[0] == 400  # Goal PWM at boot: PWM Limit
-    assert int(bench.servos.mode[index]) == 16  # the motor is in PWM mode again, not left braking
+    assert int(bench.servos.mode[index]) == ActuatorMode.PWM  # the motor is in PWM mode again, not left braking
     assert h.write1ByteTxRx(port, servo_id, TORQUE, 1) == (COMM_SUCCESS, 0)
     bench.advance(1.0)
     velocity = signed(h.read4ByteTxRx(port, servo_id, PRESENT_VELOCITY)[0], 32) * RPM_UNIT
