@@ -9,8 +9,10 @@ This is the top layer: a tool may compose the wire vocabulary, the ports and the
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
+
+from snake_hil.wire.dynamixel.describe import id_ranges
 
 __all__ = ["ConformanceReport", "Finding", "id_ranges"]
 
@@ -55,14 +57,3 @@ class ConformanceReport(ABC):
         for finding in self.findings():
             out[finding.kind] = out.get(finding.kind, 0) + 1
         return out
-
-
-def id_ranges(ids: Iterable[int]) -> str:
-    """"1-3, 5" for [1, 2, 3, 5]: servo IDs or CANopen nodes, as the reports print them."""
-    runs: list[list[int]] = []
-    for value in sorted(set(ids)):
-        if runs and value == runs[-1][1] + 1:
-            runs[-1][1] = value
-        else:
-            runs.append([value, value])
-    return ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs)

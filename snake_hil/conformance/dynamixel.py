@@ -51,7 +51,8 @@ from snake_hil.clock import Clock
 from snake_hil.conformance import ConformanceReport, Finding, id_ranges
 from snake_hil.ports import PORT_FAILURES, PortError, open_port, port_name
 from snake_hil.wire.dynamixel.control_table import MODELS, MX64_P1, MX64_P2, ModelSpec
-from snake_hil.wire.dynamixel.protocol import BROADCAST_ID, BadPacket, Decoder, Instruction, Packet
+from snake_hil.wire.dynamixel.describe import Request, describe_request, parse_request, request_line, writes_of
+from snake_hil.wire.dynamixel.protocol import BROADCAST_ID, BadPacket, Decoder, Packet
 from snake_hil.wire.wiring import BusWiring
 
 __all__ = ["ANSWER_MARGIN", "LIVE_BYTES", "LIVE_REGISTERS", "PING_FIELDS", "Difference", "PacketReplayReport",
@@ -179,152 +180,6 @@ def _grouped(differences: list[Difference]) -> list[str]:
     return lines
 
 
-# --- what a request asks ---------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class _Request:
-    """A recorded instruction and what its status packets hold."""
-
-    t: float
-    raw: bytes
-    packet: Packet
-    #: the IDs whose status it asks for, in order (None: any, a broadcast PING)
-    asked: list[int] | None
-    #: ID -> (address, length) of the data its status carries (READ, SYNC_READ, BULK_READ)
-    spans: dict[int, tuple[int, int]]
-    #: its values are not compared (FAST_SYNC_READ / FAST_BULK_READ: one status for all)
-    opaque: bool = False
-
-    @property
-    def name(self) -> str:
-        try:
-            return Instruction(self.packet.instruction or 0).name
-        except ValueError:
-            return f"instruction 0x{self.packet.instruction or 0:02X}"
-
-
-def _number(params: bytes, at: int, step: int) -> int:
-    return int.from_bytes(params[at:at + step], "little")
-
-
-def _parse_request(t: float, packet: Packet) -> _Request:
-    params, wide = packet.params, packet.protocol == 2
-    step = 2 if wide else 1
-    code = packet.instruction
-    if packet.id == BROADCAST_ID:
-        if code == Instruction.PING:
-            return _Request(t, packet.raw, packet, None, {})
-        if code == Instruction.SYNC_READ and wide and len(params) >= 4:
-            span = (_number(params, 0, 2), _number(params, 2, 2))
-            ids = list(params[4:])
-            return _Request(t, packet.raw, packet, ids, dict.fromkeys(ids, span))
-        if code == Instruction.BULK_READ:
-            spans: dict[int, tuple[int, int]] = {}
-            ids = []
-            if wide:  # ID, address (2), length (2) per servo
-                for at in range(0, len(params) - 4, 5):
-                    ids.append(params[at])
-                    spans[params[at]] = (_number(params, at + 1, 2), _number(params, at + 3, 2))
-            else:  # 0x00, then length, ID, address per servo
-                for at in range(1, len(params) - 2, 3):
-                    ids.append(params[at + 1])
-                    spans[params[at + 1]] = (params[at + 2], params[at])
-            return _Request(t, packet.raw, packet, ids, spans)
-        if code in (Instruction.FAST_SYNC_READ, Instruction.FAST_BULK_READ) and wide:
-            return _Request(t, packet.raw, packet, [BROADCAST_ID], {}, opaque=True)
-        return _Request(t, packet.raw, packet, [], {})  # a broadcast write or action: no status
-    if code == Instruction.READ and len(params) >= 2 * step:
-        return _Request(t, packet.raw, packet, [packet.id],
-                        {packet.id: (_number(params, 0, step), _number(params, step, step))})
-    return _Request(t, packet.raw, packet, [packet.id], {})
-
-
-def _span_name(spec: ModelSpec, address: int, length: int) -> str:
-    """"Present Position (132, 4 bytes)", "Goal PWM .. Goal Position (100, 20 bytes)", "address 300, 2 bytes"."""
-    first, last = spec.at(address), spec.at(address + length - 1) if length else None
-    size = f"{length} byte{'s' if length != 1 else ''}"
-    if first is None or last is None or first.address != address or last.end != address + length:
-        return f"address {address}, {size}"
-    names = first.name if first is last else f"{first.name} .. {last.name}"
-    return f"{names} ({address}, {size})"
-
-
-def describe_request(packet: Packet, models: Mapping[int, ModelSpec] | None = None) -> str:
-    """A request for people: "SYNC_READ Present Position (132, 4 bytes) of IDs 1-10",
-    "WRITE Torque Enable (64) = 1 to ID 3", "PING ID 3". ``models``: ID -> model (register names;
-    default the MX-64 of the packet's protocol)."""
-    try:
-        request = _parse_request(0.0, packet)
-        return _describe(request, models or {})
-    except Exception:  # a request this code cannot take apart is still shown
-        return f"instruction 0x{packet.instruction or 0:02X} to ID {packet.id}"
-
-
-def _describe(request: _Request, models: Mapping[int, ModelSpec]) -> str:
-    packet, name = request.packet, request.name
-    default = MX64_P2 if packet.protocol == 2 else MX64_P1
-    params, step = packet.params, 2 if packet.protocol == 2 else 1
-    target = "all IDs (broadcast)" if packet.id == BROADCAST_ID else f"ID {packet.id}"
-    if name == "PING":
-        return f"PING {target}"
-    if request.spans:
-        ids = request.asked or []
-        spec = models.get(ids[0], default) if ids else default
-        distinct = set(request.spans.values())
-        if len(distinct) == 1:
-            address, length = next(iter(distinct))
-            whom = f"ID {ids[0]}" if len(ids) == 1 and packet.id != BROADCAST_ID else f"IDs {id_ranges(ids)}"
-            return f"{name} {_span_name(spec, address, length)} of {whom}"
-        parts = [f"ID {i}: {_span_name(models.get(i, default), *request.spans[i])}" for i in ids]
-        return f"{name} " + "; ".join(parts)
-    if request.opaque:
-        return f"{name} of IDs {id_ranges(packet.params[4:] if name == 'FAST_SYNC_READ' else packet.params[::5])}"
-    if name in ("WRITE", "REG_WRITE") and len(params) > step:
-        address, data = _number(params, 0, step), params[step:]
-        spec = models.get(packet.id, default)
-        reg = spec.at(address)
-        label = f"{reg.name} ({address})" if reg is not None and reg.address == address else f"address {address}"
-        value = int.from_bytes(data, "little") if len(data) in (1, 2, 4) else data.hex(" ")
-        return f"{name} {label} = {value} to {target}"
-    if name in ("SYNC_WRITE", "BULK_WRITE"):
-        return _describe_write(packet, name, models, default)
-    return f"{name} {target}"
-
-
-def _describe_write(packet: Packet, name: str, models: Mapping[int, ModelSpec], default: ModelSpec) -> str:
-    writes = _writes(packet)
-    if not writes:
-        return f"{name} (empty)"
-    ids = [servo_id for servo_id, _, _ in writes]
-    spans = {(address, len(data)) for _, address, data in writes}
-    if len(spans) == 1:
-        address, length = next(iter(spans))
-        return f"{name} {_span_name(models.get(ids[0], default), address, length)} to IDs {id_ranges(ids)}"
-    return f"{name} to IDs {id_ranges(ids)}"
-
-
-def _writes(packet: Packet) -> list[tuple[int, int, bytes]]:
-    """(ID, address, data) of every servo a write instruction writes (broadcast WRITE: ID 0xFE)."""
-    params, wide = packet.params, packet.protocol == 2
-    step = 2 if wide else 1
-    code = packet.instruction
-    out: list[tuple[int, int, bytes]] = []
-    if code in (Instruction.WRITE, Instruction.REG_WRITE) and len(params) > step:
-        out.append((packet.id, _number(params, 0, step), params[step:]))
-    elif code == Instruction.SYNC_WRITE and len(params) >= 2 * step:
-        address, length = _number(params, 0, step), _number(params, step, step)
-        body = params[2 * step:]
-        for at in range(0, len(body) - length, length + 1) if length else ():
-            out.append((body[at], address, body[at + 1:at + 1 + length]))
-    elif code == Instruction.BULK_WRITE and wide:
-        at = 0
-        while at + 5 <= len(params):
-            servo_id, address, length = params[at], _number(params, at + 1, 2), _number(params, at + 3, 2)
-            out.append((servo_id, address, params[at + 5:at + 5 + length]))
-            at += 5 + length
-    return out
-
-
 # --- what a status holds ---------------------------------------------------------------------------
 
 class _Written:
@@ -334,7 +189,7 @@ class _Written:
         self.memory: dict[int, dict[int, int]] = {}
 
     def apply(self, packet: Packet) -> None:
-        for servo_id, address, data in _writes(packet):
+        for servo_id, address, data in writes_of(packet):
             targets = list(self.memory) if servo_id == BROADCAST_ID else [servo_id]
             for target in targets:
                 image = self.memory.setdefault(target, {})
@@ -403,7 +258,7 @@ def _is_status(packet: Packet) -> bool:
 class _Exchange:
     """One request in flight: the bytes read since it was written."""
 
-    def __init__(self, request: _Request, recorded: list[Packet], recorded_bad: int, protocol: int,
+    def __init__(self, request: Request, recorded: list[Packet], recorded_bad: int, protocol: int,
                  sent_at: float) -> None:
         self.request = request
         self.recorded = recorded
@@ -523,7 +378,7 @@ class _Replay:
                 return
             self._read(exchange, deadline)
 
-    def send(self, request: _Request) -> float:
+    def send(self, request: Request) -> float:
         try:
             written = self.port.writePort(request.raw)
         except PORT_FAILURES as err:
@@ -540,10 +395,10 @@ class _Replay:
         report, request = self.report, exchange.request
         report.received_answers += len(exchange.statuses)
         report.recorded_answers += len(exchange.recorded)
-        text = _describe(request, self.models)
+        text = request_line(request, self.models)
         t = request.t
         unreadable = [f"{len(b.raw)} bytes ({b.reason}, ID byte {b.id})" for b in exchange.bad]
-        unreadable += [f"an instruction packet ({_describe(_parse_request(t, echo), self.models)})"
+        unreadable += [f"an instruction packet ({request_line(parse_request(t, echo), self.models)})"
                        for echo in exchange.echoes]
         # what no packet accounts for, counted here from what was received
         good = sum(len(p.raw) for p in exchange.statuses + exchange.echoes)
@@ -568,7 +423,7 @@ class _Replay:
                 report.answers_compared += 1
                 self._compare(t, text, request, recorded, got)
 
-    def _compare(self, t: float, text: str, request: _Request, recorded: Packet, got: Packet) -> None:
+    def _compare(self, t: float, text: str, request: Request, recorded: Packet, got: Packet) -> None:
         differences = self.report.differences
         servo_id = recorded.id
         if _status_error(recorded) != _status_error(got):
@@ -647,12 +502,12 @@ def _decode_one(protocol: int, raw: bytes) -> Packet | None:
     return items[0] if len(items) == 1 and isinstance(items[0], Packet) else None
 
 
-def _exchanges(packets: Sequence[dict[str, Any]]) -> tuple[int, list[tuple[_Request, list[Packet], int]], int]:
+def _exchanges(packets: Sequence[dict[str, Any]]) -> tuple[int, list[tuple[Request, list[Packet], int]], int]:
     """(protocol, [(request, its recorded status packets, how many of them were unreadable)],
     recorded status packets before the first instruction) of a recording (ValueError naming the
     packet if it is not one of read_packets')."""
     protocol: int | None = None
-    out: list[tuple[_Request, list[Packet], int]] = []
+    out: list[tuple[Request, list[Packet], int]] = []
     before = 0
     for index, record in enumerate(packets):
         try:
@@ -673,7 +528,7 @@ def _exchanges(packets: Sequence[dict[str, Any]]) -> tuple[int, list[tuple[_Requ
         if direction == "tx":
             if decoded is None or record.get("kind") == "BAD":
                 raise ValueError(f"packet {index + 1}: a recorded instruction that does not decode ({record['bytes']})")
-            out.append((_parse_request(t, decoded), [], 0))
+            out.append((parse_request(t, decoded), [], 0))
         elif not out:
             before += 1
         elif decoded is None or record.get("kind") == "BAD":

@@ -6,8 +6,8 @@ and come out as records: time, direction, ID, instruction or status, and the par
 the instruction lays them out (address, length, the IDs of a sync read, each servo's value of a
 sync write, each servo's address and value of a bulk write; 1-, 2- and 4-byte values as
 little-endian integers), and given each servo's model the names of the registers the addresses
-start. Not decoded: the meaning of a status packet's parameters (which register they are depends
-on the request), Protocol 1.0's bulk read.
+start: :func:`snake_hil.wire.dynamixel.describe.describe`, the one packet describer (the
+conformance reports use its one-line view).
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from snake_hil.wire.dynamixel.control_table import ModelSpec
+from snake_hil.wire.dynamixel.describe import describe, register_name
 from snake_hil.wire.dynamixel.protocol import (
     HEADER1,
     HEADER2,
@@ -33,7 +34,7 @@ from snake_hil.wire.dynamixel.protocol import (
     decode_frame2,
 )
 
-__all__ = ["PacketRecord", "PacketStream", "describe", "register_name", "whole_packets"]
+__all__ = ["PacketRecord", "PacketStream", "whole_packets"]
 
 #: decoded packets kept by their bytes (a chain repeats its requests and many of its answers
 #: tick after tick); the memory is emptied when full
@@ -60,84 +61,6 @@ class PacketRecord:
         """One line, as a bus sniffer prints it."""
         shown = " ".join(f"{key}={value}" for key, value in self.fields.items())
         return f"{self.t:10.6f} {self.direction} id {self.id:>3} {self.kind:<13} {shown}".rstrip()
-
-
-#: a bulk instruction's entry for one servo: ID, address, length
-_BULK_ENTRY = struct.Struct("<BHH").unpack_from
-
-
-def _value(data: bytes) -> int | str:
-    return int.from_bytes(data, "little") if len(data) in (1, 2, 4) else data.hex(" ")
-
-
-def register_name(models: Mapping[int, ModelSpec] | None, servo_id: int, address: int) -> str | None:
-    """The name of the register that starts at ``address`` on the servo ``servo_id`` (its model
-    from ``models``, ID -> model); None for an unknown servo or an address inside a register."""
-    spec = None if models is None else models.get(servo_id)
-    register = None if spec is None else spec.at(address)
-    return register.name if register is not None and register.address == address else None
-
-
-def describe(packet: Packet | BadPacket, direction: str = "tx",
-             models: Mapping[int, ModelSpec] | None = None) -> tuple[str, dict[str, Any]]:
-    """(kind, fields) of a decoded packet. Protocol 1.0 frames a status like an instruction (its
-    error byte where the instruction would be): the direction tells them apart. With ``models``
-    (servo ID -> model) an instruction's address also gets its ``register`` name: the addressed
-    servo's, a sync instruction's by its first servo, a bulk one's per servo."""
-    if isinstance(packet, BadPacket):
-        return "BAD", {"reason": packet.reason}
-    params = packet.params
-    if packet.error is not None or (packet.protocol == 1 and direction == "rx"):
-        error = packet.error if packet.error is not None else packet.instruction or 0
-        return "STATUS", {"error": error, **({"params": params.hex(" ")} if params else {})}
-    try:
-        name = Instruction(packet.instruction).name if packet.instruction is not None else "?"
-    except ValueError:
-        return f"0x{packet.instruction:02X}", {"params": params.hex(" ")} if params else {}
-    wide = packet.protocol == 2  # 2.0: 2-byte addresses and lengths
-    step = 2 if wide else 1
-
-    def number(at: int) -> int:
-        return int.from_bytes(params[at:at + step], "little")
-
-    fields: dict[str, Any] = {}
-
-    def named(servo_id: int, address: int) -> dict[str, Any]:
-        register = register_name(models, servo_id, address)
-        return {"address": address} if register is None else {"address": address, "register": register}
-
-    if name in ("READ", "WRITE", "REG_WRITE") and len(params) >= step:
-        fields.update(named(packet.id, number(0)))
-        if name == "READ" and len(params) >= 2 * step:
-            fields["length"] = number(step)
-        elif name != "READ":
-            fields["value"] = _value(params[step:])
-    elif name in ("SYNC_READ", "FAST_SYNC_READ") and len(params) >= 2 * step:
-        ids = list(params[2 * step:])
-        fields.update(named(ids[0] if ids else packet.id, number(0)), length=number(step), ids=ids)
-    elif name == "SYNC_WRITE" and len(params) >= 2 * step:
-        address, length = number(0), number(step)
-        values: dict[str, Any] = {}
-        body = params[2 * step:]
-        for at in range(0, len(body) - length, length + 1) if length else ():
-            values[str(body[at])] = _value(body[at + 1:at + 1 + length])
-        fields.update(named(body[0] if body else packet.id, address), length=length, values=values)
-    elif name in ("BULK_WRITE", "BULK_READ", "FAST_BULK_READ") and wide:  # per servo: ID, address, length[, data]
-        servos: dict[str, Any] = {}
-        at, end = 0, len(params)
-        writes = name == "BULK_WRITE"
-        while at + 5 <= end:
-            servo_id, address, length = _BULK_ENTRY(params, at)
-            at += 5
-            if writes:
-                servos[str(servo_id)] = {**named(servo_id, address), "value": _value(params[at:at + length])}
-                at += length
-            else:
-                servos[str(servo_id)] = {**named(servo_id, address), "length": length}
-        fields["servos"] = servos
-    elif params:
-        fields["params"] = params.hex(" ")
-    return name, fields
 
 
 def whole_packets(protocol: int, data: bytes) -> list[bytes] | None:
