@@ -49,3 +49,32 @@ def test_a_forged_position_is_held_and_reported_never_driven(tmp_path: Path, bus
     # the first genuine reading after the hold finds the joint where it was held: never driven from
     # the forged angle (the controller would have turned it at up to 3 rad/s for 0.2 s)
     assert abs(after - before) < 0.03
+
+
+def test_a_forged_present_position_on_the_pty_is_refused_by_the_client(dxl_bus) -> None:
+    """The same check on a real pty, the chain client alone: a status packet with a valid CRC whose
+    Present Position is 1 rad off is refused and the last good angles are kept."""
+    from snake_hil.emulator.faults import BusPositionForged
+    from snake_hil.robot.chain import ChainLimits
+    from snake_hil.robot.dynamixel import DynamixelChain
+
+    chain = DynamixelChain(dxl_bus.wiring, dxl_bus.port, 6, limits=ChainLimits(), dt=0.02)
+    chain.open()
+    try:
+        chain.check()
+        start = chain.start()
+        assert chain.read().ok
+        forged = BusPositionForged(FaultSpec("bus_position_forged", at=0.0, duration=1.0, servo=3, value=1.0),
+                                   dxl_bus, None)
+        forged.active = True
+        dxl_bus.chain.reply_filter = forged.on_status
+        reading = chain.read()
+        assert not reading.ok
+        assert reading.implausible.startswith("step: joint 2 moved 1.0")
+        np.testing.assert_allclose(reading.phi, start.phi, atol=2 * np.pi / 4096)
+        assert chain.implausible_readings == 1
+        dxl_bus.chain.reply_filter = None
+        assert chain.read().ok  # the genuine answer again
+    finally:
+        chain.stop()
+        chain.close()
