@@ -121,6 +121,9 @@ class CanopenChain(JointChain):
         self._emcy_lock = threading.Lock()
         #: EMCYs of communication errors (0x81xx but the heartbeat fault) received
         self.communication_emergencies = 0
+        #: statuswords that said fault where the drive's Error code said none
+        self.unconfirmed_faults = 0
+        self._sdo_failures: dict[int, str] = {}
 
     @classmethod
     def for_wiring(cls, wiring: Any, n: int, url: str = "", *, yaw_command: str = "velocity",
@@ -371,16 +374,46 @@ class CanopenChain(JointChain):
         self._transmit(self._heartbeat)  # the drives watch from this one on
 
     def _faulted(self) -> dict[int, int]:
-        """Node -> error code of every drive whose last statusword reports a fault (confirmed by SDO)."""
+        """Node -> error code of every drive whose last statusword reports a fault, confirmed by an SDO
+        read of its Error code. A code of 0 confirms nothing (a statusword that was not the drive's, or
+        a glitch): counted in ``unconfirmed_faults``, not a fault. A read that gets no answer is a
+        communication fault (:meth:`communication_faults`), asked again at the next poll."""
         faults = {}
+        self._sdo_failures = {}
         for drive in self.servos:
             word = self._statusword.get(drive.id, 0)
             if cia402.state_of(word) in (State.FAULT, State.FAULT_REACTION_ACTIVE):
                 try:
-                    faults[drive.id] = self._sdo_read(drive, "Error code")
-                except ChainError:
-                    faults[drive.id] = -1
+                    code = self._sdo_read(drive, "Error code")
+                except ChainError as err:
+                    self._sdo_failures[drive.id] = str(err)
+                    continue
+                if code == 0:
+                    self.unconfirmed_faults += 1
+                    log.warning("canopen chain: node %d's statusword 0x%04X says fault, its Error code says none",
+                                drive.id, word)
+                    continue
+                faults[drive.id] = code
         return faults
+
+    def communication_faults(self) -> dict[int, str]:
+        return dict(self._sdo_failures)
+
+    def not_enabled(self) -> dict[int, str]:
+        """Drives whose statusword of the last SYNC is not Operation Enabled (nor a fault), by state."""
+        if not self._torque:
+            return {}
+        out = {}
+        for drive in self.servos:
+            word = self._statusword.get(drive.id)
+            if word is None:
+                continue
+            state = cia402.state_of(word)
+            if state is None:
+                out[drive.id] = f"statusword 0x{word:04X}"
+            elif state not in (State.OPERATION_ENABLED, State.FAULT, State.FAULT_REACTION_ACTIVE):
+                out[drive.id] = str(state.value)
+        return out
 
     def hardware_errors(self) -> dict[int, int]:
         return {node: code for node, code in self._faulted().items() if code != HEARTBEAT_FAULT}
@@ -417,6 +450,7 @@ class CanopenChain(JointChain):
         return {"can_bitrate": self.wiring.bitrate, "can_frames": self.meter.frames,
                 "can_error_frames": self.meter.error_frames,
                 "can_communication_emcys": self.communication_emergencies,
+                "can_unconfirmed_faults": self.unconfirmed_faults,
                 "can_bus_load_mean": round(float(np.mean(loads)), 4) if loads else None,
                 "can_bus_load_peak": round(float(np.max(loads)), 4) if loads else None}
 

@@ -436,6 +436,17 @@ class JointChain(ABC):
         """Servos the bus itself shows gone (CANopen's heartbeats)."""
         return []
 
+    def not_enabled(self) -> dict[int, str]:
+        """Servo ID -> its state, for every servo whose last reading says it is not driving (a CiA 402
+        drive out of Operation Enabled, not in fault: a fault is :meth:`hardware_errors`'). Checked
+        every tick where the bus reports it with the positions; {} where it does not."""
+        return {}
+
+    def communication_faults(self) -> dict[int, str]:
+        """Servo ID -> what failed, for the confirmations of the last poll that got no answer (an SDO
+        timeout): neither a hardware error nor an expired watchdog until an answer says so."""
+        return {}
+
     def bus_summary(self) -> dict[str, object]:
         """The wire's figures for the run summary."""
         return {}

@@ -330,6 +330,9 @@ class WiredRobot(RobotInterface):
         self._observe("feedback_implausible", bool(implausible), reason=implausible)
         lost = self.chain.lost_nodes()
         self._observe("node_lost", bool(lost), nodes=lost)
+        if self._reading.ok:  # a drive that stopped driving (a foreign controlword, a local stop), named
+            idle = self.chain.not_enabled()
+            self._observe("drive_not_enabled", bool(idle), servos={str(k): v for k, v in idle.items()})
         emergencies = self.chain.emergencies()
         if emergencies:  # a drive's own error report (EMCY): stop at once, with its error code
             codes = {node: f"0x{code:04X}" for node, code in emergencies.items()}
@@ -345,9 +348,15 @@ class WiredRobot(RobotInterface):
             errors = self.chain.hardware_errors()
         except ChainError:  # the port failed during the poll: the next read finds it
             errors = {}
+        self._observe_communication()
         if errors:
             self.supervisor.stop_now(self._t, "hardware_error", f"hardware error on servo(s) {sorted(errors)}",
                                      servos=errors)
+
+    def _observe_communication(self) -> None:
+        """A confirmation that got no answer: a communication fault (hold, asked again next poll)."""
+        failed = self.chain.communication_faults()
+        self._observe("confirmation_unanswered", bool(failed), servos={str(k): v for k, v in failed.items()})
 
     def _poll_watchdogs(self) -> None:
         """Bus Watchdog of every servo, every ``hardware_poll`` seconds (between the error polls)."""
@@ -356,6 +365,7 @@ class WiredRobot(RobotInterface):
             expired = self.chain.expired_watchdogs()
         except ChainError:
             expired = []
+        self._observe_communication()
         if expired:  # the bus was silent too long: the servos stopped; re-arm them and go on
             self._observe("watchdog_expired", True, servos=expired)
             try:

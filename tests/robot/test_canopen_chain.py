@@ -120,3 +120,50 @@ def test_a_silent_drive_is_a_failed_read_and_a_missing_one_fails_the_check(rig) 
     report = client.stop(attempts=1)
     assert report.not_stopped == (7,)
     assert "could not be confirmed disabled" in report.detail
+
+
+def test_a_drive_that_leaves_operation_enabled_is_named_every_tick(rig) -> None:
+    """Issue 30 item 2: a foreign SDO write of controlword 0x0000 to node 3 (another tool on the
+    bus) disables the drive; the next TPDO1's statusword says so."""
+    import can
+
+    client, drives, _ = rig
+    client.start()
+    assert client.read().ok
+    assert client.not_enabled() == {}
+    foreign = can.Bus(interface="virtual", channel=client.network.bus.channel_id)  # the rig's channel
+    try:  # SDO expedited download of 0x6040:00 = 0x0000 to node 3
+        foreign.send(can.Message(arbitration_id=0x603, data=[0x2B, 0x40, 0x60, 0x00, 0x00, 0x00, 0, 0],
+                                 is_extended_id=False))
+        drives.settle()
+        assert client.read().ok
+        assert client.not_enabled() == {3: "switch on disabled"}
+    finally:
+        foreign.shutdown()
+
+
+def test_a_fault_that_the_error_code_does_not_confirm_is_not_a_hardware_error(rig) -> None:
+    """Issue 30 item 3: a TPDO1 whose statusword says fault (0x0008) while the drive's Error code is 0."""
+    import struct
+
+    client, drives, _ = rig
+    client.start()
+    drives.frame_filter = lambda node, cob, data: (struct.pack("<H", 0x0008) + data[2:]) if cob == 0x182 else "send"
+    assert client.read().ok
+    assert client.hardware_errors() == {}
+    assert client.expired_watchdogs() == []
+    assert client.unconfirmed_faults >= 1
+
+
+def test_an_unanswered_error_code_is_a_communication_fault_not_a_hardware_error(rig) -> None:
+    """Issue 30 item 4: a drive in heartbeat fault whose Error code read times out."""
+    client, drives, _ = rig
+    client.start()
+    drives.raise_fault(5, HEARTBEAT_FAULT)
+    assert client.read().ok
+    drives.frame_filter = lambda node, cob, data: "drop" if cob == 0x585 else "send"  # node 5's SDO answers lost
+    assert client.hardware_errors() == {}
+    assert list(client.communication_faults()) == [5]
+    drives.frame_filter = None
+    assert client.expired_watchdogs() == [5]  # answered: the watchdog's, re-armed as such
+    assert client.communication_faults() == {}
