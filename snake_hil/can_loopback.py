@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import ipaddress
 import logging
 import select
 import socket
@@ -46,10 +47,12 @@ class LoopbackMulticastBus(can.BusABC):
 
     def __init__(self, channel: str, port: int = DEFAULT_PORT, **kwargs: Any) -> None:
         try:
-            socket.inet_aton(channel)
-        except OSError:
+            multicast = ipaddress.IPv4Address(channel).is_multicast
+        except ValueError:
+            multicast = False
+        if not multicast:
             raise can.CanInitializationError(f"snake_hil_loopback: channel {channel!r} must be an IPv4 "
-                                             "multicast group, e.g. 239.74.163.2") from None
+                                             "multicast group (224.0.0.0/4), e.g. 239.74.163.2")
         self._group, self._port = channel, int(port)
         self._token = f"{_TOKEN_PREFIX}{uuid.uuid4().hex[:12]}"
         #: datagrams on the group that were not a CAN frame (skipped)

@@ -236,7 +236,7 @@ def open_can_bus(interface: str, channel: str, bitrate: int = 1_000_000, port: i
     interface (:mod:`snake_hil.can_loopback`, registered through python-can's ``can.interface``
     entry point: an IPv4 group on the loopback interface only, in udp_multicast's encoding);
     ``virtual`` is in-process; any other interface is hardware (``socketcan`` can0, ``pcan``...)."""
-    import socket
+    import ipaddress
 
     import can
 
@@ -246,10 +246,12 @@ def open_can_bus(interface: str, channel: str, bitrate: int = 1_000_000, port: i
         if interface != "udp_multicast":
             return can.Bus(interface=interface, channel=channel, bitrate=bitrate)
         try:
-            socket.inet_aton(channel)
-        except OSError:
-            raise PortError(f"CAN bus udp_multicast:{channel}: needs an IPv4 multicast group "
-                            f"(e.g. {CAN_MULTICAST_GROUP}), loopback only") from None
+            multicast = ipaddress.IPv4Address(channel).is_multicast
+        except ValueError:
+            multicast = False
+        if not multicast:
+            raise PortError(f"CAN bus udp_multicast:{channel}: {channel!r} is not an IPv4 multicast group "
+                            f"(224.0.0.0/4, e.g. {CAN_MULTICAST_GROUP}); the bus stays on loopback")
         return can.Bus(interface=LOOPBACK_INTERFACE, channel=channel, port=port or 43113)
     except can.CanError as err:
         raise PortError(f"CAN bus {can_url(interface, channel, port)}: {err}") from None

@@ -97,7 +97,7 @@ def test_can_bus_urls_and_a_udp_multicast_bus_that_stays_on_loopback() -> None:
     for bad in ("can0", "udp_multicast:239.1.2.3", "udp_multicast:239.1.2.3:x"):
         with pytest.raises(PortError, match="CAN bus"):
             parse_can_url(bad)
-    with pytest.raises(PortError, match="needs an IPv4 multicast group"):
+    with pytest.raises(PortError, match="is not an IPv4 multicast group"):
         open_can_bus("udp_multicast", "ff15::1")
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.bind(("127.0.0.1", 0))
@@ -157,3 +157,17 @@ def test_any_python_can_tool_can_open_the_loopback_interface_by_name() -> None:
         assert heard.arbitration_id == 0x701
     with pytest.raises(can.CanInitializationError, match="IPv4 multicast group"):
         can.Bus(interface="snake_hil_loopback", channel="can0")
+
+
+def test_a_group_that_is_not_multicast_is_one_clear_line(capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 30 item 10: --port udp_multicast:1:43113 gave a getaddrinfo() TypeError and a bus left open."""
+    from snake_hil.ports import open_can_bus
+
+    with pytest.raises(PortError, match=r"udp_multicast:1: '1' is not an IPv4 multicast group"):
+        open_can_bus("udp_multicast", "1", port=43113)
+    code = main(["run", str(ROOT / "scenarios" / "paper_n6_case2.toml"), "--bus",
+                 str(ROOT / "bus" / "sim6_canopen.toml"), "--port", "udp_multicast:1:43113", "--dry-run"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "'1' is not an IPv4 multicast group" in err
+    assert "not properly shut down" not in err

@@ -482,8 +482,12 @@ def chain_class(bus: str) -> type[JointChain]:
 def check_wiring_covers(scenario_n: int, wiring: Any) -> None:
     """Check that a wiring drives every joint of an n-link robot (raises ChainError)."""
     joints = {s.joint for s in wiring.servos}
-    missing = [j for j in [f"yaw{i}" for i in range(1, scenario_n)] + [f"pitch{i}" for i in range(2, scenario_n + 1)]
-               if j not in joints]
+    wanted = [f"yaw{i}" for i in range(1, scenario_n)] + [f"pitch{i}" for i in range(2, scenario_n + 1)]
+    foreign = [s for s in wiring.servos if s.joint not in wanted]
+    if foreign:
+        raise ChainError(f"{wiring.source}: servo {foreign[0].id} drives {foreign[0].joint!r}, not a joint of the "
+                         f"n = {scenario_n} robot (yaw1..yaw{scenario_n - 1}, pitch2..pitch{scenario_n})")
+    missing = [j for j in wanted if j not in joints]
     if missing:
         raise ChainError(f"{wiring.source}: no servo for joint(s) {', '.join(missing)} of the n = {scenario_n} robot")
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -80,3 +81,30 @@ def test_canopen_wiring_files_load_and_bad_ones_name_the_key(tmp_path: Path) -> 
         path.write_text(base.replace(old, new, 1))
         with pytest.raises(WiringError, match=message):
             load_any_wiring(path)
+
+
+@pytest.mark.parametrize(("key", "value", "problem"), [
+    ("gear_ratio", "inf", "must be a finite number > 0"),
+    ("counts_per_rev", "100000000000000000000", "counts per joint turn, must be 1,000..536,870,912"),
+    ("counts_per_rev", "1", "counts per joint turn, must be 1,000..536,870,912"),
+])
+def test_an_encoder_that_cannot_be_carried_in_32_bits_or_resolves_nothing_is_refused(
+        tmp_path: Path, key: str, value: str, problem: str) -> None:
+    """Issue 30 item 9: gear_ratio = inf, counts_per_rev = 1e20 or 1 were accepted."""
+    text = (ROOT / "bus" / "sim6_canopen.toml").read_text(encoding="utf-8")
+    default = {"gear_ratio": "gear_ratio = 1.0", "counts_per_rev": "counts_per_rev = 4096"}[key]
+    path = tmp_path / "bad.toml"
+    path.write_text(text.replace(default, f"{key} = {value}", 1), encoding="utf-8")
+    with pytest.raises(WiringError, match=rf"drive\[0\]\.{key}.*{re.escape(problem)}"):
+        load_any_wiring(path)
+
+
+def test_a_joint_the_robot_does_not_have_is_named(tmp_path: Path) -> None:
+    """Issue 30 item 9: yaw9 on an n = 6 robot was reported as the missing yaw1."""
+    from snake_hil.robot.chain import ChainError, check_wiring_covers
+
+    text = (ROOT / "bus" / "sim6_canopen.toml").read_text(encoding="utf-8").replace('"yaw1"', '"yaw9"', 1)
+    path = tmp_path / "yaw9.toml"
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(ChainError, match=r"drives 'yaw9', not a joint of the n = 6 robot"):
+        check_wiring_covers(6, load_any_wiring(path))

@@ -23,6 +23,7 @@ key and the value.
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass
 from typing import Any
@@ -72,6 +73,13 @@ class CanWiring:
         raise KeyError(f"{self.source}: no drive for joint {joint!r}")
 
 
+#: counts per turn of a joint (counts_per_rev x gear_ratio): at least this fine a resolution
+#: (1,000 counts: 6.3 mrad) and at most this many, so that a joint's +/-3 rad range, its zero and
+#: its top speed (6.6 rad/s) all stay within a 32-bit position or velocity value
+MIN_COUNTS_PER_JOINT_TURN = 1_000
+MAX_COUNTS_PER_JOINT_TURN = 2**29
+
+
 def can_wiring_from_dict(data: dict[str, Any], source: str, error: type[Exception] = ValueError) -> CanWiring:
     """A validated :class:`CanWiring` from a parsed wiring file (``error``: the exception to raise)."""
 
@@ -113,8 +121,15 @@ def can_wiring_from_dict(data: dict[str, Any], source: str, error: type[Exceptio
         if isinstance(counts, bool) or not isinstance(counts, int) or counts <= 0:
             raise fail(f"{where}.counts_per_rev", counts, "must be an integer > 0")
         gear = entry.get("gear_ratio", 1.0)
-        if isinstance(gear, bool) or not isinstance(gear, (int, float)) or not gear > 0:
-            raise fail(f"{where}.gear_ratio", gear, "must be a number > 0")
+        if isinstance(gear, bool) or not isinstance(gear, (int, float)) or not math.isfinite(gear) or not gear > 0:
+            raise fail(f"{where}.gear_ratio", gear, "must be a finite number > 0")
+        per_turn = counts * float(gear)  # counts per turn of the joint
+        if not MIN_COUNTS_PER_JOINT_TURN <= per_turn <= MAX_COUNTS_PER_JOINT_TURN:
+            raise fail(f"{where}.counts_per_rev", counts,
+                       f"with gear_ratio = {gear!r}: {per_turn:.6g} counts per joint turn, must be "
+                       f"{MIN_COUNTS_PER_JOINT_TURN:,}..{MAX_COUNTS_PER_JOINT_TURN:,} (a resolution of "
+                       f"{2 * math.pi / MIN_COUNTS_PER_JOINT_TURN:.4f} rad or finer, and every joint angle "
+                       "and speed within a 32-bit count)")
         direction = entry.get("direction", 1)
         if direction not in (1, -1) or isinstance(direction, bool):
             raise fail(f"{where}.direction", direction, "must be 1 or -1")
