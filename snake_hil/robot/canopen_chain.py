@@ -451,6 +451,8 @@ class CanopenChain(JointChain):
                 "can_error_frames": self.meter.error_frames,
                 "can_communication_emcys": self.communication_emergencies,
                 "can_unconfirmed_faults": self.unconfirmed_faults,
+                # datagrams on a loopback group that were not frames (snake_hil_loopback skips them)
+                "can_rejected_datagrams": int(getattr(self._own_bus, "rejected_datagrams", 0) or 0),
                 "can_bus_load_mean": round(float(np.mean(loads)), 4) if loads else None,
                 "can_bus_load_peak": round(float(np.max(loads)), 4) if loads else None}
 

@@ -167,3 +167,38 @@ def test_an_unanswered_error_code_is_a_communication_fault_not_a_hardware_error(
     drives.frame_filter = None
     assert client.expired_watchdogs() == [5]  # answered: the watchdog's, re-armed as such
     assert client.communication_faults() == {}
+
+
+@pytest.mark.slow
+def test_garbage_on_the_loopback_group_costs_a_counter_never_a_send(caplog: pytest.LogCaptureFixture) -> None:
+    """Issue 30 item 7: 3,934 random datagrams on the run's group made 20 sends fail (a receive
+    error raised into a send) and 7,868 warnings. Now each costs one counter, warnings are bounded."""
+    import random
+    import socket
+
+    from snake_hil.emulator.devices import devices_for
+    from snake_hil.ports import parse_can_url
+
+    servos = {d.id: IdealServo() for d in WIRING.servos}
+    devices = devices_for(WIRING, {d.joint: servos[d.id] for d in WIRING.servos}, "served")
+    client = CanopenChain(WIRING, 6, url=devices.url, tpdo_timeout=0.5)
+    _, group, port = parse_can_url(devices.url)
+    rng = random.Random(3)
+    try:
+        client.open()
+        client.start()
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger:
+            stranger.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
+            for _ in range(50):
+                for _ in range(40):
+                    stranger.sendto(rng.randbytes(rng.randrange(1, 64)), (group, port))
+                client.read()
+                assert client.write(JointCommand(np.zeros(5), np.zeros(5), client.last_reading.phi))
+        assert client.write_failures == 0
+        assert client.port_lost is None
+        assert client.bus_summary()["can_rejected_datagrams"] >= 1000  # some may be dropped by the socket's buffer
+        assert sum("not a CAN frame" in r.message for r in caplog.records) <= 2 * 3  # the first three, per bus
+    finally:
+        client.stop()
+        client.close()
+        devices.stop()
