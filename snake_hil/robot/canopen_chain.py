@@ -115,6 +115,7 @@ class CanopenChain(JointChain):
         self._loads: list[float] = []  # wire time / the period it came in (at least a control period), per read
         self._last_take = 0.0  # monotonic time of the last read's take
         self._heartbeats_heard: dict[int, int] = {}  # node -> heartbeats heard since start()
+        self._nmt_states: dict[int, int] = {}  # node -> the state byte of its last heartbeat
         self._heartbeats_seen: dict[int, int] = {}  # node -> the count at the last read
         self._ticks_silent: dict[int, int] = {}  # node -> reads since its last heartbeat
         self._emergencies: dict[int, int] = {}  # node -> error code of an EMCY not yet taken
@@ -191,6 +192,24 @@ class CanopenChain(JointChain):
     def _on_heartbeat(self, node_id: int, state: int) -> None:
         with self._emcy_lock:
             self._heartbeats_heard[node_id] = self._heartbeats_heard.get(node_id, 0) + 1
+            self._nmt_states[node_id] = state
+
+    def not_operational(self) -> dict[int, str]:
+        """Drives whose last heartbeat (after start) says they are not NMT Operational: they send no
+        PDOs and take no targets. A boot-up (0x00) counts too: the drive restarted."""
+        if not self._configured:
+            return {}
+        with self._emcy_lock:
+            states = dict(self._nmt_states)
+        names = {0x00: "boot-up", 0x04: "stopped", 0x7F: "pre-operational"}
+        return {node: names.get(state, f"state 0x{state:02X}") for node, state in states.items()
+                if state != _OPERATIONAL and node in self.nodes}
+
+    def restart_nodes(self, ids: list[int]) -> None:
+        """NMT Start to each of ``ids`` (a drive stopped by an NMT Stop keeps its 402 state)."""
+        for node in ids:
+            if node in self.nodes:
+                self._transmit(lambda node=node: self.nodes[node].nmt.send_command(0x01))
 
     def record_trace(self, path: Path) -> None:
         """Write every frame this client sends and receives, from now on, to ``path`` in a python-can
@@ -332,6 +351,7 @@ class CanopenChain(JointChain):
         self._last_take = time.monotonic()
         with self._emcy_lock:  # a fault during the set-up failed the enable sequence already
             self._emergencies.clear()
+            self._nmt_states.clear()  # the set-up's pre-operational heartbeats are not the run's
 
     def _stop_servo(self, drive: DriveWiring) -> bool:
         self._transmit(self._heartbeat)  # the other drives' watchdogs keep hearing us meanwhile

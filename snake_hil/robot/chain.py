@@ -442,6 +442,14 @@ class JointChain(ABC):
         every tick where the bus reports it with the positions; {} where it does not."""
         return {}
 
+    def not_operational(self) -> dict[int, str]:
+        """Servo ID -> its network state, for every servo the bus reports out of its operational
+        state (CANopen's NMT, from its heartbeat); {} where the bus has no such state."""
+        return {}
+
+    def restart_nodes(self, ids: list[int]) -> None:  # noqa: B027 (a bus without network states)
+        """Put these servos back into their operational network state (CANopen: NMT Start)."""
+
     def communication_faults(self) -> dict[int, str]:
         """Servo ID -> what failed, for the confirmations of the last poll that got no answer (an SDO
         timeout): neither a hardware error nor an expired watchdog until an answer says so."""

@@ -197,6 +197,7 @@ class WiredRobot(RobotInterface):
         #: ticks, half a poll apart: one extra sync read on a tick, not two)
         self._next_hw_poll = 0.0
         self._next_watchdog_poll = 0.5 * scenario.safety.hardware_poll
+        self._next_nmt_restart = 0.0
         self._events: Any = None
         self._controller: PathTrackingController | None = None
         self._previous_w: FloatArray | None = None
@@ -330,6 +331,12 @@ class WiredRobot(RobotInterface):
         self._observe("feedback_implausible", bool(implausible), reason=implausible)
         lost = self.chain.lost_nodes()
         self._observe("node_lost", bool(lost), nodes=lost)
+        stopped = self.chain.not_operational()
+        self._observe("node_not_operational", bool(stopped), nodes={str(k): v for k, v in stopped.items()})
+        if stopped and self.safety.restart_stopped_nodes and self._t >= self._next_nmt_restart - 1e-9:
+            self._next_nmt_restart = self._t + self.safety.hardware_poll
+            log.warning("restarting node(s) %s (NMT Start): %s", sorted(stopped), stopped)
+            self.chain.restart_nodes(sorted(stopped))
         if self._reading.ok:  # a drive that stopped driving (a foreign controlword, a local stop), named
             idle = self.chain.not_enabled()
             self._observe("drive_not_enabled", bool(idle), servos={str(k): v for k, v in idle.items()})

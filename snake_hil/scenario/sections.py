@@ -405,6 +405,10 @@ class SafetyConfig:
     max_joint_speed: float = 3.0
     yaw_limit: float = 1.9
     pitch_limit: float = 0.3
+    #: a CANopen drive whose heartbeat says it left NMT Operational (an NMT Stop from another node)
+    #: is sent NMT Start again, once a hardware poll, while the fault lasts (false: the bound ends
+    #: the run in a safe stop)
+    restart_stopped_nodes: bool = True
 
     def __post_init__(self) -> None:
         for name in ("safe_stop_after", "bus_watchdog", "hardware_poll", "mocap_jump", "max_joint_speed",

@@ -202,3 +202,32 @@ def test_garbage_on_the_loopback_group_costs_a_counter_never_a_send(caplog: pyte
         client.stop()
         client.close()
         devices.stop()
+
+
+def test_an_nmt_stop_is_seen_in_the_heartbeats_and_nmt_start_brings_the_drives_back(rig) -> None:
+    """Issue 30 item 5: one broadcast NMT Stop (0x000 02 00) from another node: the heartbeats say
+    Stopped, no TPDO comes; the controller names every drive and restarts them."""
+    import can
+
+    client, _drives, _ = rig
+    client.start()
+    assert client.read().ok
+    assert client.not_operational() == {}
+    foreign = can.Bus(interface="virtual", channel=client.network.bus.channel_id)
+    try:
+        foreign.send(can.Message(arbitration_id=0x000, data=[0x02, 0x00], is_extended_id=False))
+        deadline = time.monotonic() + 2.0  # the next heartbeat of every drive (100 ms apart)
+        while len(client.not_operational()) < len(WIRING.servos) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert client.not_operational() == {d.id: "stopped" for d in WIRING.servos}
+        client.tpdo_timeout = 0.05
+        assert not client.read().ok  # a stopped drive sends no PDO
+        client.restart_nodes([d.id for d in WIRING.servos])
+        deadline = time.monotonic() + 2.0
+        while client.not_operational() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert client.not_operational() == {}
+        client.tpdo_timeout = 0.5
+        assert client.read().ok
+    finally:
+        foreign.shutdown()
