@@ -69,6 +69,8 @@ DRIVE_HEARTBEAT_MS = 100
 NOTIFIER_CYCLE = 0.1
 #: a drive is lost after this many heartbeat periods without one
 NODE_LOST_AFTER = 3
+#: how long the safe stop waits for the TPDOs that answer one of its SYNCs [s]
+STOP_ANSWER_TIMEOUT = 0.1
 
 
 def drive_eds() -> str:
@@ -116,6 +118,8 @@ class CanopenChain(JointChain):
         self._last_take = 0.0  # monotonic time of the last read's take
         self._heartbeats_heard: dict[int, int] = {}  # node -> heartbeats heard since start()
         self._nmt_states: dict[int, int] = {}  # node -> the state byte of its last heartbeat
+        #: why the bus counts as unreachable (no drive answered the safe stop's SYNC), or ""
+        self._unreachable = ""
         self._heartbeats_seen: dict[int, int] = {}  # node -> the count at the last read
         self._ticks_silent: dict[int, int] = {}  # node -> reads since its last heartbeat
         self._emergencies: dict[int, int] = {}  # node -> error code of an EMCY not yet taken
@@ -353,12 +357,55 @@ class CanopenChain(JointChain):
             self._emergencies.clear()
             self._nmt_states.clear()  # the set-up's pre-operational heartbeats are not the run's
 
+    def _controlwords(self, controlword: int) -> bool:
+        """RPDO1 to every drive: ``controlword`` and target velocity 0; then the controller's heartbeat."""
+        if self.network is None or not self._configured:
+            return False
+        ok = True
+        for drive in self.servos:
+            velocity_cob, _ = self._rpdo_cob[drive.id]
+            ok &= self._transmit(lambda c=velocity_cob: self.network.send_message(c, _RPDO1.pack(controlword, 0)))
+        return ok & self._transmit(self._heartbeat)
+
+    def _stop_all_at_once(self) -> set[int]:
+        """The fast safe stop, no SDO: quick stop (controlword 0x02) to every drive through its RPDO1,
+        the quick stop's ramp watched in the TPDO1 statuswords (at most :attr:`quick_stop_wait`),
+        then disable voltage (0x00), each drive confirmed by its next statusword (switch on disabled;
+        a drive in fault is off already). A bus on which no drive answers a SYNC is unreachable:
+        :attr:`port_lost`, and the one-by-one confirmations by SDO are not tried. What a drive does
+        when the controller is gone without this: its consumer heartbeat (0x1016) faults it (0x8130)
+        after the armed time, which switches its power stage off."""
+        if self.network is None or not self._configured:
+            return set()
+        off = (State.SWITCH_ON_DISABLED, State.FAULT)
+        self._controlwords(0x02)  # quick stop
+        deadline = time.monotonic() + self.quick_stop_wait
+        answered = self._sync_cycle(STOP_ANSWER_TIMEOUT)
+        if not answered:
+            self._unreachable = "no drive answered a SYNC during the safe stop"
+            log.error("canopen chain: %s: the bus or the drives are gone", self._unreachable)
+            return set()
+        while (any(cia402.state_of(word) == State.QUICK_STOP_ACTIVE for word, _ in answered.values())
+               and time.monotonic() < deadline):
+            answered = self._sync_cycle(STOP_ANSWER_TIMEOUT) or answered
+        self._controlwords(0x00)  # disable voltage
+        confirmed = self._sync_cycle(STOP_ANSWER_TIMEOUT) or {}
+        return {node for node, (word, _) in confirmed.items() if cia402.state_of(word) in off}
+
+    @property
+    def port_lost(self) -> str | None:
+        if self._unreachable:
+            return self._unreachable
+        return super().port_lost
+
     def _stop_servo(self, drive: DriveWiring) -> bool:
+        if self._unreachable:  # no SDO can get through either: not tried, the report says why
+            return False
         self._transmit(self._heartbeat)  # the other drives' watchdogs keep hearing us meanwhile
         return self._stop_drive(drive)
 
     def _after_stop(self, drive: DriveWiring) -> None:
-        if self._heartbeat_ms:
+        if self._heartbeat_ms and not self._unreachable:
             try:
                 self._sdo_write(drive, "Consumer heartbeat time", 0, sub=1)
             except Exception:
@@ -366,7 +413,8 @@ class CanopenChain(JointChain):
                             drive.id)
 
     def _incomplete_stop(self, failed: list[int]) -> str:
-        return f"drive(s) {failed} could not be confirmed disabled"
+        why = f": {self._unreachable}" if self._unreachable else ""
+        return f"drive(s) {failed} could not be confirmed disabled{why}"
 
     def _stop_drive(self, drive: DriveWiring) -> bool:
         """Quick stop (the drive ramps down on its quick stop deceleration and, by its option code,
@@ -523,19 +571,10 @@ class CanopenChain(JointChain):
         position by SDO."""
         if not self._configured:
             return self._read_by_sdo()
-        with self._cycle:
-            self._received.clear()
-        if self.network is None or not self._transmit(self.network.sync.transmit):
+        received = self._sync_cycle(self.tpdo_timeout)
+        if received is None:
             return RawReading(None, len(self.servos))
         wanted = {d.id for d in self.servos}
-        deadline = time.monotonic() + self.tpdo_timeout
-        with self._cycle:
-            while not wanted <= set(self._received):
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    break
-                self._cycle.wait(left)
-            received = dict(self._received)
         # after the TPDOs: every frame queued before the SYNC has been handled (a lockstep run's
         # heartbeats are counted on the same tick every time)
         # the frames of the period that ends here, over its length: a control period, or the wall
@@ -550,6 +589,23 @@ class CanopenChain(JointChain):
         if missing:
             return RawReading(None, len(missing))
         return RawReading(np.array([self._angle(d, received[d.id][1]) for d in self.servos]))
+
+    def _sync_cycle(self, timeout: float) -> dict[int, tuple[int, int]] | None:
+        """One SYNC and the TPDO1s that answer it within ``timeout``: node -> (statusword, position);
+        None if the SYNC could not be sent."""
+        with self._cycle:
+            self._received.clear()
+        if self.network is None or not self._transmit(self.network.sync.transmit):
+            return None
+        wanted = {d.id for d in self.servos}
+        deadline = time.monotonic() + timeout
+        with self._cycle:
+            while not wanted <= set(self._received):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                self._cycle.wait(left)
+            return dict(self._received)
 
     def _read_by_sdo(self) -> RawReading:
         try:

@@ -359,7 +359,16 @@ class JointChain(ABC):
                 log.exception("chain: the hold command of the safe stop failed")
         stopped: list[int] = []
         failed: list[int] = []
+        try:
+            at_once = self._stop_all_at_once()
+        except Exception:
+            log.exception("chain: stopping every servo at once failed; one by one")
+            at_once = set()
         for servo in self.servos:
+            if servo.id in at_once:
+                stopped.append(servo.id)
+                self._after_stop(servo)
+                continue
             done = False
             for _ in range(1 if self.port_lost else attempts):  # a gone port fails at once: one try each
                 try:
@@ -402,6 +411,11 @@ class JointChain(ABC):
     @abstractmethod
     def _send(self, command: JointCommand) -> bool:
         """Encode and send one command; set :attr:`yaw_goal_sent`. False if it did not go out."""
+
+    def _stop_all_at_once(self) -> set[int]:
+        """The safe stop through the cyclic traffic, every servo at once, before the one-by-one
+        confirmations: the IDs it confirmed torque off (default: none, every servo one by one)."""
+        return set()
 
     @abstractmethod
     def _stop_servo(self, servo: Any) -> bool:

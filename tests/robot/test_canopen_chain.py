@@ -231,3 +231,46 @@ def test_an_nmt_stop_is_seen_in_the_heartbeats_and_nmt_start_brings_the_drives_b
         assert client.read().ok
     finally:
         foreign.shutdown()
+
+
+def _count_sdo(client: CanopenChain) -> list[str]:
+    """Every SDO the client makes from now on, by object name."""
+    made: list[str] = []
+    write, read = client._sdo_write, client._sdo_read
+
+    def counted_write(drive, name, value, sub=None):  # type: ignore[no-untyped-def]
+        made.append(f"write {name}")
+        return write(drive, name, value, sub)
+
+    def counted_read(drive, name):  # type: ignore[no-untyped-def]
+        made.append(f"read {name}")
+        return read(drive, name)
+
+    client._sdo_write, client._sdo_read = counted_write, counted_read  # type: ignore[method-assign]
+    return made
+
+
+def test_the_safe_stop_goes_through_the_cyclic_frames_without_sdo(rig) -> None:
+    """Issue 30 item 6: quick stop and disable voltage by RPDO, confirmed by the TPDO statuswords."""
+    client, drives, servos = rig
+    client.start()
+    client.arm_watchdog(0.5)
+    made = _count_sdo(client)
+    report = client.stop()
+    assert report.complete
+    assert not any(servo.torque_enabled for servo in servos.values())
+    assert all(drive.state.value == "switch on disabled" for drive in drives.drives.values())
+    assert not [m for m in made if "Controlword" in m or "Statusword" in m]  # only the heartbeat consumers cleared
+
+
+def test_a_safe_stop_on_an_unreachable_bus_tries_no_sdo_and_says_why(rig) -> None:
+    """Issue 30 item 6: with the drives gone (the plant killed) the stop took 21 s of SDO timeouts."""
+    client, drives, _ = rig
+    client.start()
+    drives.stop()  # nobody answers any more
+    made = _count_sdo(client)
+    report = client.stop()
+    assert sorted(report.not_stopped) == sorted(d.id for d in WIRING.servos)
+    assert "no drive answered a SYNC during the safe stop" in report.detail
+    assert client.port_lost is not None
+    assert made == []  # no SDO timeout after another
