@@ -120,6 +120,9 @@ class CanopenChain(JointChain):
         self._nmt_states: dict[int, int] = {}  # node -> the state byte of its last heartbeat
         #: why the bus counts as unreachable (no drive answered the safe stop's SYNC), or ""
         self._unreachable = ""
+        self._tpdos_this_cycle: dict[int, int] = {}  # node -> TPDO1 frames since the last SYNC
+        self._duplicated: list[int] = []  # nodes whose TPDO1 came more than once in the last two cycles
+        self._doubled_streak: dict[int, int] = {}  # node -> cycles in a row with more than one TPDO1
         self._heartbeats_seen: dict[int, int] = {}  # node -> the count at the last read
         self._ticks_silent: dict[int, int] = {}  # node -> reads since its last heartbeat
         self._emergencies: dict[int, int] = {}  # node -> error code of an EMCY not yet taken
@@ -329,6 +332,7 @@ class CanopenChain(JointChain):
         statusword, position = _TPDO1.unpack(bytes(data))
         with self._cycle:
             self._received[node_id] = (statusword, position)
+            self._tpdos_this_cycle[node_id] = self._tpdos_this_cycle.get(node_id, 0) + 1
             self._cycle.notify_all()
 
     def _enable(self, drive: DriveWiring) -> None:
@@ -467,6 +471,10 @@ class CanopenChain(JointChain):
     def communication_faults(self) -> dict[int, str]:
         return dict(self._sdo_failures)
 
+    def second_producers(self) -> list[int]:
+        """Nodes whose TPDO1 came more than once a SYNC cycle, two cycles running."""
+        return list(self._duplicated)
+
     def not_enabled(self) -> dict[int, str]:
         """Drives whose statusword of the last SYNC is not Operation Enabled (nor a fault), by state."""
         if not self._torque:
@@ -595,6 +603,13 @@ class CanopenChain(JointChain):
         None if the SYNC could not be sent."""
         with self._cycle:
             self._received.clear()
+            # a synchronous TPDO is sent once a SYNC: more frames of one between two SYNCs mean a
+            # second producer of its COB-ID (two drives with one node ID, a tool sending them)
+            # -- in two cycles running: one TPDO that came late, after the next SYNC, is not one
+            counted, self._tpdos_this_cycle = self._tpdos_this_cycle, {}
+            self._doubled_streak = {node: self._doubled_streak.get(node, 0) + 1
+                                    for node, count in counted.items() if count > 1}
+            self._duplicated = sorted(node for node, streak in self._doubled_streak.items() if streak >= 2)
         if self.network is None or not self._transmit(self.network.sync.transmit):
             return None
         wanted = {d.id for d in self.servos}

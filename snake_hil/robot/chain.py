@@ -464,6 +464,11 @@ class JointChain(ABC):
     def restart_nodes(self, ids: list[int]) -> None:  # noqa: B027 (a bus without network states)
         """Put these servos back into their operational network state (CANopen: NMT Start)."""
 
+    def second_producers(self) -> list[int]:
+        """Servos whose frames the bus shows coming from two senders (one CANopen COB-ID produced
+        twice in a cycle): their readings cannot be trusted; [] where the bus cannot tell."""
+        return []
+
     def communication_faults(self) -> dict[int, str]:
         """Servo ID -> what failed, for the confirmations of the last poll that got no answer (an SDO
         timeout): neither a hardware error nor an expired watchdog until an answer says so."""

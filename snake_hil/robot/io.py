@@ -331,6 +331,8 @@ class WiredRobot(RobotInterface):
         self._observe("feedback_implausible", bool(implausible), reason=implausible)
         lost = self.chain.lost_nodes()
         self._observe("node_lost", bool(lost), nodes=lost)
+        doubled = self.chain.second_producers()  # two senders of one node's frames: hold, then stop
+        self._observe("second_producer", bool(doubled), nodes=doubled)
         stopped = self.chain.not_operational()
         self._observe("node_not_operational", bool(stopped), nodes={str(k): v for k, v in stopped.items()})
         if stopped and self.safety.restart_stopped_nodes and self._t >= self._next_nmt_restart - 1e-9:

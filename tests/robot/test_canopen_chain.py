@@ -274,3 +274,38 @@ def test_a_safe_stop_on_an_unreachable_bus_tries_no_sdo_and_says_why(rig) -> Non
     assert "no drive answered a SYNC during the safe stop" in report.detail
     assert client.port_lost is not None
     assert made == []  # no SDO timeout after another
+
+
+def test_a_second_producer_of_a_drives_tpdo_is_named(rig) -> None:
+    """Issue 30 item 1: another node answering every SYNC with node 1's TPDO1 (forged positions):
+    two frames of one synchronous TPDO in one cycle."""
+    import threading
+
+    import can
+
+    client, _drives, _ = rig
+    client.start()
+    assert client.read().ok
+    client.read()
+    assert client.second_producers() == []
+    foreign = can.Bus(interface="virtual", channel=client.network.bus.channel_id)
+    sent = threading.Event()
+
+    class Forger(can.Listener):
+        def on_message_received(self, message: can.Message) -> None:
+            if message.arbitration_id == 0x080:  # SYNC: answer as node 1 would, with a forged position
+                foreign.send(can.Message(arbitration_id=0x181, data=bytes([0x37, 0x02, 0xE8, 0x03, 0, 0]),
+                                         is_extended_id=False))
+                sent.set()
+
+    notifier = can.Notifier(foreign, [Forger()], timeout=0.05)
+    try:
+        for _ in range(50):  # a cycle is counted when the next one starts; the forger answers every SYNC
+            client.read()
+            if client.second_producers():
+                break
+        assert sent.is_set()
+        assert client.second_producers() == [1]
+    finally:
+        notifier.stop()
+        foreign.shutdown()
