@@ -215,6 +215,7 @@ def read_trace(path: str | Path) -> list[TraceFrame]:
         raise TraceError(f"{path}: cannot read it as a CAN trace ({type(err).__name__}: {err})") from None
     if not messages:
         raise TraceError(f"{path}: the trace holds no CAN frames")
+    _check_times(path, [float(m.timestamp) for m in messages])
     messages.sort(key=lambda m: m.timestamp)  # stable: frames logged at the same time keep their order
     start = messages[0].timestamp
     frames = [TraceFrame(float(m.timestamp - start), int(m.arbitration_id), bytes(m.data), bool(m.is_rx),
@@ -222,6 +223,30 @@ def read_trace(path: str | Path) -> list[TraceFrame]:
     if not any(f.from_controller for f in frames):
         raise TraceError(f"{path}: no frame sent by the controller (Tx) in the trace: nothing to replay")
     return frames
+
+
+#: in file order, a frame stamped this long before the one logged before it is out of order [s]
+#: (a recorder fed by two threads writes a reply a few ms after the next request; not seconds)
+MAX_BACKWARDS = 1.0
+#: in file order, a gap this long between two frames is not a run's trace [s] (a replay would wait it out)
+MAX_GAP = 600.0
+
+
+def _check_times(path: Path, stamps: list[float]) -> None:
+    """Refuse a trace whose times a replay could not keep: not finite, going back by more than
+    :data:`MAX_BACKWARDS`, or jumping ahead by more than :data:`MAX_GAP`, naming the frame."""
+    for k, stamp in enumerate(stamps):
+        if not math.isfinite(stamp):
+            raise TraceError(f"{path}: frame {k + 1} (in file order) has no finite time ({stamp})")
+        if k == 0:
+            continue
+        step = stamp - stamps[k - 1]
+        if step < -MAX_BACKWARDS:
+            raise TraceError(f"{path}: frame {k + 1} (in file order) is stamped {-step:.3f} s before the frame "
+                             f"logged before it (at most {MAX_BACKWARDS:g} s): its times go backwards")
+        if step > MAX_GAP:
+            raise TraceError(f"{path}: frame {k + 1} (in file order) comes {step:.6g} s after the frame before it "
+                             f"(at most {MAX_GAP:g} s): a replay would wait that long")
 
 
 def _messages(reader: Any) -> list[Any]:

@@ -463,3 +463,23 @@ def test_a_heartbeat_state_lost_in_a_stall_of_the_drives_thread_is_noted_not_a_m
     assert any("unscheduled" in note for note in stalled.notes)
     wrong = beats([0x04] * 10, 0.0)  # stopped: no stall explains a state the recording never had
     assert not compare(recorded, wrong, [1], drive_stall=0.12).conformant
+
+
+@pytest.mark.parametrize(("stamps", "problem"), [
+    ([1.0, 1.01, 99999999.0, 1.03], r"frame 3 \(in file order\) comes 1e\+08 s after the frame before it"),
+    ([1.0, 5.0, 2.0], r"frame 3 \(in file order\) is stamped 3\.000 s before the frame logged before it"),
+])
+def test_a_trace_whose_times_a_replay_cannot_keep_is_refused(tmp_path: Path, stamps: list[float],
+                                                              problem: str) -> None:
+    """Issue 30 item 8: one frame stamped 99999999 s sorted last and the replay waited ~23 days."""
+    import can
+
+    path = tmp_path / "odd.asc"
+    writer = can.Logger(str(path))
+    for k, stamp in enumerate(stamps):
+        writer.on_message_received(can.Message(timestamp=stamp, arbitration_id=0x080 if k % 2 == 0 else 0x181,
+                                               data=b"" if k % 2 == 0 else bytes(6), is_rx=k % 2 == 1,
+                                               is_extended_id=False))
+    writer.stop()
+    with pytest.raises(TraceError, match=problem):
+        read_trace(path)
