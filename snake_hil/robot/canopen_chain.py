@@ -38,6 +38,7 @@ import math
 import struct
 import threading
 import time
+from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -160,9 +161,14 @@ class CanopenChain(JointChain):
             bus = self._given_bus
             if bus is None:
                 bus = self._own_bus = open_can_bus(self._interface, self._channel, self.wiring.bitrate, self._udp_port)
-            network.bus = _MeteredBus(bus, self.meter)  # type: ignore[assignment]
+            metered = _MeteredBus(bus, self.meter)
+            network.bus = metered  # type: ignore[assignment]
             network.notifier = _notifier(network, bus)
             network.notifier.add_listener(_MeterListener(self.meter))
+            if keep_startup:  # every frame from here on, for a trace that opens later (record_trace)
+                self._trace = _SerialTrace(None, self._trace_now)
+                network.notifier.add_listener(self._trace)
+                metered.trace = self._trace
         except Exception as err:
             if self._own_bus is not None:
                 self._own_bus.shutdown()
@@ -226,9 +232,15 @@ class CanopenChain(JointChain):
 
         if self.network is None:
             raise ChainError("open the chain before recording its trace")
-        self._trace = _SerialTrace(can.Logger(str(path)))
+        if self._trace is not None:  # kept since the opening
+            self._trace.attach(can.Logger(str(path)))
+            return
+        self._trace = _SerialTrace(can.Logger(str(path)), self._trace_now)
         self.network.notifier.add_listener(self._trace)
         self.network.bus.trace = self._trace
+
+    def _trace_now(self) -> float:
+        return (self.trace_clock or time.time)()
 
     def close(self) -> None:
         if self.network is None:
@@ -675,20 +687,43 @@ def _clamp_i32(value: int) -> int:
 
 class _SerialTrace:
     """A python-can log writer fed from two threads (the notifier's and the sender's), one frame at
-    a time: the writers' text files are not thread-safe. One bus, one channel: a frame's channel
-    name (a virtual bus's, ``can0``...) is not written, or ASC and BLF would make a channel number
-    of its trailing digits."""
+    a time: the writers' text files are not thread-safe. Every frame is stamped here, on one clock
+    for both directions (``clock``: the wall clock, or a lockstep run's virtual time), never earlier
+    than the frame written before it, so the file's times never go backwards. Until a writer is
+    attached (the run folder exists) the frames are kept, so the trace starts at the bus's opening.
+    One bus, one channel: a frame's channel name is not written, or ASC and BLF would make a
+    channel number of its trailing digits."""
 
-    def __init__(self, writer: Any) -> None:
+    #: frames kept before a writer is attached (a chain opened but never run stays small)
+    KEPT = 20_000
+
+    def __init__(self, writer: Any, clock: Callable[[], float]) -> None:
         self._writer = writer
+        self._clock = clock
         self._lock = threading.Lock()
+        self._kept: list[Any] = []
+        self._last = -math.inf
+
+    def attach(self, writer: Any) -> None:
+        with self._lock:
+            self._writer = writer
+            kept, self._kept = self._kept, []
+            for message in kept:
+                writer.on_message_received(message)
+
+    def frame(self, message: Any, rx: bool) -> None:
+        message = copy.copy(message)
+        message.channel = None
+        message.is_rx = rx
+        with self._lock:
+            self._last = message.timestamp = max(float(self._clock()), self._last)
+            if self._writer is not None:
+                self._writer.on_message_received(message)
+            elif len(self._kept) < self.KEPT:
+                self._kept.append(message)
 
     def on_message_received(self, message: Any) -> None:
-        if message.channel is not None:
-            message = copy.copy(message)
-            message.channel = None
-        with self._lock:
-            self._writer.on_message_received(message)
+        self.frame(message, rx=bool(message.is_rx))
 
     def __call__(self, message: Any) -> None:
         self.on_message_received(message)
@@ -698,7 +733,8 @@ class _SerialTrace:
 
     def stop(self) -> None:
         with self._lock:
-            self._writer.stop()
+            if self._writer is not None:
+                self._writer.stop()
 
 
 class _MeteredBus:
@@ -714,9 +750,7 @@ class _MeteredBus:
         with contextlib.suppress(ValueError):  # a frame the timing model cannot size still goes out
             self._meter.add(message)
         if self.trace is not None:
-            message.timestamp = time.time()  # logged before it goes: a reply never precedes its request
-            message.is_rx = False
-            self.trace.on_message_received(message)
+            self.trace.frame(message, rx=False)  # logged before it goes: a reply never precedes its request
         self._bus.send(message, timeout)
 
     def __getattr__(self, name: str) -> Any:

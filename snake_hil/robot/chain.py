@@ -231,6 +231,8 @@ class JointChain(ABC):
         #: exchanges in a row whose port raised, and the last such error
         self._port_errors = 0
         self.last_port_error: str | None = None
+        #: the clock a trace of the bus is stamped with (None: the wall clock; lockstep: its virtual time)
+        self.trace_clock: Callable[[], float] | None = None
         #: the yaw goals the last write sent (a bus may keep them closer to the joints than asked:
         #: Protocol 1.0's stepped goals), for the actuation stage to go on from
         self.yaw_goal_sent: FloatArray | None = None

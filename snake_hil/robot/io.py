@@ -148,7 +148,8 @@ def check_wiring(scenario: Scenario, wiring: AnyWiring) -> None:
         raise ScenarioError(f"{scenario.source}: [{err.field}] = {err.value!r}: {err.problem}") from None
 
 
-def chain_for(scenario: Scenario, wiring: AnyWiring, url: str, transport: Any = None) -> JointChain:
+def chain_for(scenario: Scenario, wiring: AnyWiring, url: str, transport: Any = None,
+              trace_clock: Callable[[], float] | None = None) -> JointChain:
     """The scenario's chain client for the wiring's bus (:data:`snake_hil.robot.chain.CHAIN_CLIENTS`)
     on ``url``, opened (locked) and checked -- torque still off.
 
@@ -158,6 +159,8 @@ def chain_for(scenario: Scenario, wiring: AnyWiring, url: str, transport: Any = 
     chain = chain_class(wiring.bus).for_wiring(wiring, scenario.robot.n, url, yaw_command=scenario.run.yaw_command,
                                                limits=chain_limits(scenario), dt=scenario.run.control_period,
                                                transport=transport)
+    if trace_clock is not None:  # a lockstep run's traces carry its virtual time
+        chain.trace_clock = trace_clock
     chain.open(keep_startup=True)  # the model check's exchanges for the run's recording, which opens later
     try:
         chain.check()

@@ -3,6 +3,7 @@ start-up, cyclic reads and writes, the heartbeat watchdog, drive faults and the 
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 import uuid
@@ -309,3 +310,30 @@ def test_a_second_producer_of_a_drives_tpdo_is_named(rig) -> None:
     finally:
         notifier.stop()
         foreign.shutdown()
+
+
+def test_the_trace_starts_at_the_opening_and_its_times_never_go_back(rig, tmp_path) -> None:
+    """Issue 30 item 11: a run's bus.asc lacked the ~20 set-up frames before the run folder existed,
+    and its times went backwards 7-12 times a run (a Tx SYNC, then an Rx heartbeat stamped earlier)."""
+    import can
+
+    client, _drives, _ = rig
+    own = CanopenChain(WIRING, 6, bus=can.Bus(interface="virtual", channel=client.network.bus.channel_id))
+    try:
+        own.open(keep_startup=True)
+        own.check()  # SDO uploads of every device type, before the trace has a file
+        own.record_trace(tmp_path / "bus.asc")
+        own.start()
+        for _ in range(20):
+            own.read()
+            own.write(JointCommand(np.zeros(5), np.zeros(5), own.last_reading.phi))
+        own.stop()
+    finally:
+        own.close()
+        own._given_bus.shutdown()
+    frames = list(can.LogReader(str(tmp_path / "bus.asc")))
+    assert frames[0].arbitration_id == 0x601  # the check's first SDO request
+    assert bytes(frames[0].data[:4]) == b"\x40\x00\x10\x00"
+    stamps = [f.timestamp for f in frames]
+    assert all(b >= a for a, b in itertools.pairwise(stamps))
+    assert len(frames) == own.meter.frames  # every frame the client sent and received
