@@ -254,10 +254,18 @@ class CanopenChain(JointChain):
                 self._trace.stop()
                 self._trace = None
             if self._own_bus is not None:
+                self._rejected_at_close = self._rejected_datagrams()
                 self._own_bus.shutdown()
                 self._own_bus = None
         except Exception:
             log.exception("canopen chain: error closing the network")
+
+    _rejected_at_close = 0
+
+    def _rejected_datagrams(self) -> int:
+        """Datagrams on a loopback group that were not frames, on this client's own bus (so far)."""
+        bus = self._own_bus
+        return int(getattr(bus, "rejected_datagrams", 0) or 0) if bus is not None else self._rejected_at_close
 
     def _sdo_write(self, drive: DriveWiring, name: Any, value: int, sub: int | None = None) -> None:
         node = self.nodes[drive.id]
@@ -540,7 +548,7 @@ class CanopenChain(JointChain):
                 "can_communication_emcys": self.communication_emergencies,
                 "can_unconfirmed_faults": self.unconfirmed_faults,
                 # datagrams on a loopback group that were not frames (snake_hil_loopback skips them)
-                "can_rejected_datagrams": int(getattr(self._own_bus, "rejected_datagrams", 0) or 0),
+                "can_rejected_datagrams": self._rejected_datagrams(),
                 "can_bus_load_mean": round(float(np.mean(loads)), 4) if loads else None,
                 "can_bus_load_peak": round(float(np.max(loads)), 4) if loads else None}
 
