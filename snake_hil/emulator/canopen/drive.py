@@ -119,6 +119,7 @@ class EmulatedDrive:
         self._send = send
         self.od = dictionary or load_eds(config.node_id)
         self.values: dict[tuple[int, int], int | float | str] = {}
+        self._event_sent: dict[int, tuple[bytes | None, float]] = {}  # event TPDO k -> (data, time) last sent
         self.nmt = NmtState.BOOT_UP
         self.state = State.NOT_READY_TO_SWITCH_ON
         #: fault hook: the drive sends nothing and takes nothing (a dead node)
@@ -183,8 +184,33 @@ class EmulatedDrive:
             return
         try:
             self._receive(cob_id, data)
+            self._event_tpdos()
         except Exception:  # a malformed frame must never stop the chain
             log.exception("drive %d: error handling frame 0x%03X %s", self.config.node_id, cob_id, data.hex())
+
+    def _event_tpdos(self) -> None:
+        """Event-driven TPDOs (transmission type 254/255, NMT Operational): sent when their data
+        changes, no sooner than the inhibit time (sub 3, 100 us) after the last, and at least every
+        event timer (sub 5, ms; 0: never by time alone)."""
+        if self.nmt != NmtState.OPERATIONAL:
+            return
+        refreshed = False
+        for k in range(4):
+            cob = int(self.values[(0x1800 + k, 1)])
+            if cob & COB_INVALID or int(self.values[(0x1800 + k, 2)]) not in (254, 255):
+                continue
+            if not refreshed:
+                self._refresh()
+                refreshed = True
+            data = self._tpdo_data(k)
+            last_data, last_time = self._event_sent.get(k, (None, -math.inf))
+            inhibit = int(self.values[(0x1800 + k, 3)]) * 1e-4
+            timer = int(self.values[(0x1800 + k, 5)]) * 1e-3
+            due = (data != last_data and self._now - last_time >= inhibit - 1e-9) or (
+                timer > 0 and self._now - last_time >= timer - 1e-9)
+            if due:
+                self._event_sent[k] = (data, self._now)
+                self._emit(cob & 0x7FF, data)
 
     def _receive(self, cob_id: int, data: bytes) -> None:
         node = self.config.node_id
@@ -231,6 +257,7 @@ class EmulatedDrive:
                 self._last_heartbeat += period
                 self._emit(HEARTBEAT_BASE + self.config.node_id, bytes([int(self.nmt)]))
         self._progress()
+        self._event_tpdos()
 
     def _watch_heartbeat(self, now: float) -> None:
         """Consumer heartbeat (0x1016 sub 1: producer node in bits 16-22, time in ms in bits 0-15):

@@ -26,3 +26,28 @@ def test_canopen_bus_serves_the_robots_drives_to_a_canopen_client(canopen_bus, c
 def test_the_marker_chooses_the_wiring(canopen_bus) -> None:
     assert sorted(canopen_bus.drives.drives) == list(range(1, 15))
     assert canopen_bus.wiring.interface == "virtual"
+
+
+def test_canopens_own_402_profile_drives_an_emulated_drive(canopen_bus) -> None:
+    """Issue 30 item 12: with the drive's default PDOs (synchronous RPDOs, synchronous TPDOs) canopen's
+    BaseNode402 timed out switching a drive to Operation Enabled; the defaults are now a typical
+    drive's (asynchronous RPDOs, TPDO1 event-driven with a 10 ms inhibit time)."""
+    import canopen
+
+    network = canopen.Network()
+    network.connect(interface="virtual", channel=canopen_bus.channel)
+    try:
+        node = canopen.BaseNode402(1, canopen_bus.eds)
+        network.add_node(node)
+        node.nmt.state = "PRE-OPERATIONAL"
+        node.setup_402_state_machine()
+        assert node.tpdo[1].trans_type == 255
+        assert node.rpdo[1].trans_type == 255
+        node.nmt.state = "OPERATIONAL"
+        node.state = "OPERATION ENABLED"  # through the RPDO, confirmed by the TPDO's statusword
+        assert node.state == "OPERATION ENABLED"
+        assert canopen_bus.drives.drive(1).state.value == "operation enabled"
+        node.state = "SWITCH ON DISABLED"
+        assert canopen_bus.drives.drive(1).state.value == "switch on disabled"
+    finally:
+        network.disconnect()
