@@ -225,9 +225,32 @@ def _lockstep_timing(trace: Path, run_folder: bool) -> tuple[LockstepTiming | No
             return None, None  # a trace on its own: the trace's time is all there is
         why = ("there is none" if isinstance(err, FileNotFoundError)
                else f"it is not a run's summary ({type(err).__name__}: {err})")
+        started = _run_start(trace.parent / "events.jsonl")  # the run's first event says the same
+        if started is not None:
+            if started.get("mode") != "lockstep":
+                return None, None
+            try:
+                timing = LockstepTiming(1.0 / float(started["control_rate_hz"]), int(started["ticks"]))
+            except (KeyError, TypeError, ValueError, ZeroDivisionError):
+                timing = None
+            if timing is not None:
+                return timing, (f"the lockstep timing is the run_start event's of events.jsonl: the run folder's "
+                                f"summary.json could not be read ({path}: {why})")
         return None, (f"the drives' time is the trace's own because the run folder's summary.json could not be read "
                       f"({path}: {why}); if this is a lockstep run's trace, expect spurious mismatches and give its "
                       "control period with --lockstep DT")
+
+
+def _run_start(path: Path) -> dict[str, Any] | None:
+    """The ``run_start`` event of a run's events.jsonl (its first line), or None."""
+    import json
+
+    try:
+        with path.open(encoding="utf-8") as events:
+            first = json.loads(events.readline())
+    except (OSError, ValueError):
+        return None
+    return first if isinstance(first, dict) and first.get("event") == "run_start" else None
 
 
 def cmd_replay_can(args: argparse.Namespace) -> int:

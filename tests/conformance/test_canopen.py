@@ -371,6 +371,18 @@ def test_a_run_folder_without_a_readable_summary_is_noted(run_folder: Path, tmp_
     assert "summary.json" not in out
 
 
+def test_without_its_summary_a_lockstep_trace_takes_its_timing_from_the_run_start_event(
+        run_folder: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 30 item 8: a lockstep run folder whose summary.json is gone still replays in lockstep."""
+    bare = _copy_run(run_folder, tmp_path / "bare", summary=False)
+    shutil.copy(run_folder / "events.jsonl", bare / "events.jsonl")
+    assert main(["replay-can", str(bare), "--speed", SPEED]) == 0
+    out = capsys.readouterr().out
+    assert "lockstep, 0.02 s per control tick" in out
+    assert "the lockstep timing is the run_start event's of events.jsonl" in out
+    assert "conformant" in out
+
+
 def test_the_lockstep_timing_is_what_a_lockstep_trace_needs() -> None:
     """A lockstep run's set-up SYNCs are at time 0; the drives tick k periods before tick k's SYNC."""
     from snake_hil.conformance.canopen import _lockstep_ticks
