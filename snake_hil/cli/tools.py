@@ -191,10 +191,10 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 def _can_trace(run: Path) -> Path:
     """The trace of a run folder (bus.asc, else bus.blf), or the file given."""
-    from snake_hil.robot.io import CAN_TRACE_FORMATS
+    from snake_hil.robot.canopen_chain import CanopenChain
 
     if run.is_dir():
-        names = [f"bus.{suffix}" for suffix in CAN_TRACE_FORMATS]
+        names = [f"bus.{suffix}" for suffix in CanopenChain.trace_formats]
         for name in names:
             if (run / name).is_file():
                 return run / name

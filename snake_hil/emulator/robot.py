@@ -9,6 +9,7 @@ The controller side never imports this module.
 
 from __future__ import annotations
 
+import logging
 import threading
 from collections.abc import Callable
 from typing import Any
@@ -23,6 +24,8 @@ from snake_hil.scenario import Scenario
 from snake_hil.scenario.draw import RunDraw, draw
 
 __all__ = ["EmulatedRobot"]
+
+log = logging.getLogger(__name__)
 
 
 class EmulatedRobot:
@@ -62,13 +65,11 @@ class EmulatedRobot:
 
     def close(self) -> None:
         """Stop the devices, then the plant. Never raises."""
-        import logging
-
         if self.devices is not None:
             try:
                 self.devices.stop()
             except Exception:
-                logging.getLogger(__name__).exception("emulated robot: error stopping the devices")
+                log.exception("emulated robot: error stopping the devices")
             self.devices = None
         self.plant.close()
 

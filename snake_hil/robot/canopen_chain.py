@@ -166,7 +166,7 @@ class CanopenChain(JointChain):
             network.notifier = _notifier(network, bus)
             network.notifier.add_listener(_MeterListener(self.meter))
             if keep_startup:  # every frame from here on, for a trace that opens later (record_trace)
-                self._trace = _SerialTrace(None, self._trace_now)
+                self._trace = _SerialTrace(None, time.time)
                 network.notifier.add_listener(self._trace)
                 metered.trace = self._trace
         except Exception as err:
@@ -235,12 +235,10 @@ class CanopenChain(JointChain):
         if self._trace is not None:  # kept since the opening
             self._trace.attach(can.Logger(str(path)))
             return
-        self._trace = _SerialTrace(can.Logger(str(path)), self._trace_now)
+        self._trace = _SerialTrace(can.Logger(str(path)), time.time)
         self.network.notifier.add_listener(self._trace)
         self.network.bus.trace = self._trace
 
-    def _trace_now(self) -> float:
-        return (self.trace_clock or time.time)()
 
     def close(self) -> None:
         if self.network is None:
@@ -696,7 +694,7 @@ def _clamp_i32(value: int) -> int:
 class _SerialTrace:
     """A python-can log writer fed from two threads (the notifier's and the sender's), one frame at
     a time: the writers' text files are not thread-safe. Every frame is stamped here, on one clock
-    for both directions (``clock``: the wall clock, or a lockstep run's virtual time), never earlier
+    for both directions (``clock``, the wall clock), never earlier
     than the frame written before it, so the file's times never go backwards. Until a writer is
     attached (the run folder exists) the frames are kept, so the trace starts at the bus's opening.
     One bus, one channel: a frame's channel name is not written, or ASC and BLF would make a

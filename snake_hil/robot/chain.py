@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -35,6 +34,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from snake_hil.buses import BUS_TYPES, imported
+from snake_hil.clock import Clock, WallClock
 from snake_hil.config import ConfigError, require_positive
 from snake_hil.model.geometry import FloatArray
 from snake_hil.robot.startup import StartupRetry, TransientMissError
@@ -126,7 +126,8 @@ class FeedbackCheck:
     """Whether a reading can be true of the joints: finite, no joint further from its last good
     angle than the speed limit allows in the time between (plus ``ChainLimits.feedback_margin``),
     and not older than the last reading. The time between is the larger of the control periods
-    and the wall time since the last good reading (a late tick on the wall clock)."""
+    and the time since the last good reading on the chain's clock (a late tick on the wall clock),
+    passed in as ``now`` (None: the control periods alone)."""
 
     limits: ChainLimits
     dt: float
@@ -135,20 +136,20 @@ class FeedbackCheck:
     _last: FloatArray | None = None
     _last_stamp: float | None = None
     _periods: int = 0
-    _last_wall: float = 0.0
+    _last_wall: float | None = None
 
-    def reset(self, angles: FloatArray | None = None, stamp: float | None = None) -> None:
+    def reset(self, angles: FloatArray | None = None, stamp: float | None = None, now: float | None = None) -> None:
         """Start over from ``angles`` (a reading taken outside the checks: before torque, after a re-arm)."""
         self._last = None if angles is None else np.array(angles, dtype=float)
         self._last_stamp = stamp
         self._periods = 0
-        self._last_wall = time.monotonic()
+        self._last_wall = now
 
     def missed(self) -> None:
         """A control period passed without a reading (the next may have moved further)."""
         self._periods += 1
 
-    def problem(self, angles: FloatArray, stamp: float | None = None) -> str:
+    def problem(self, angles: FloatArray, stamp: float | None = None, now: float | None = None) -> str:
         """"" if ``angles`` (every joint, yaw then pitch) is plausible -- then it becomes the last --
         else why not, naming the joint index."""
         angles = np.asarray(angles, dtype=float)
@@ -161,8 +162,8 @@ class FeedbackCheck:
             reason = f"stale: sampled {self._last_stamp - stamp:.6f} s before the last reading"
             key = "stale"
         elif self._last is not None:
-            now = time.monotonic()
-            elapsed = max((self._periods + 1) * self.dt, now - self._last_wall)
+            wall = now - self._last_wall if now is not None and self._last_wall is not None else 0.0
+            elapsed = max((self._periods + 1) * self.dt, wall)
             allowed = self.limits.max_speed * elapsed + self.limits.feedback_margin
             step = np.abs(angles - self._last)
             worst = int(np.argmax(step))
@@ -177,7 +178,7 @@ class FeedbackCheck:
         self._last = angles
         self._last_stamp = stamp if stamp is not None else self._last_stamp
         self._periods = 0
-        self._last_wall = time.monotonic()
+        self._last_wall = now
         return ""
 
 
@@ -226,13 +227,13 @@ class JointChain(ABC):
         #: reads refused by the plausibility check (also counted in read_failures)
         self.implausible_readings = 0
         self.feedback = FeedbackCheck(self.limits, dt)
+        #: the clock the plausibility check measures late ticks by (the wall clock on the robot)
+        self.clock: Clock = WallClock()
         #: the exchanges before torque are tried again when they miss (counted in its ``retries``)
         self.startup = StartupRetry()
         #: exchanges in a row whose port raised, and the last such error
         self._port_errors = 0
         self.last_port_error: str | None = None
-        #: the clock a trace of the bus is stamped with (None: the wall clock; lockstep: its virtual time)
-        self.trace_clock: Callable[[], float] | None = None
         #: the yaw goals the last write sent (a bus may keep them closer to the joints than asked:
         #: Protocol 1.0's stepped goals), for the actuation stage to go on from
         self.yaw_goal_sent: FloatArray | None = None
@@ -290,7 +291,7 @@ class JointChain(ABC):
         """Configure every servo with torque off, read the joints, hold them there, torque on."""
         self._configure()
         reading = self.first_reading()
-        self.feedback.reset(np.concatenate([reading.phi, reading.psi]))
+        self.feedback.reset(np.concatenate([reading.phi, reading.psi]), now=self.clock.now())
         self._prepare_hold(reading)
         self.write(JointCommand.hold(reading))
         self._torque = True  # from the first torque-on write: a failure half-way still needs the stop
@@ -327,7 +328,7 @@ class JointChain(ABC):
             self.feedback.missed()
             return JointReading(self._last.phi, self._last.psi, False, raw.failures or len(self.servos))
         if checked:
-            problem = self.feedback.problem(raw.angles, raw.stamp)
+            problem = self.feedback.problem(raw.angles, raw.stamp, self.clock.now())
             if problem:
                 self.read_failures += 1
                 self.implausible_readings += 1

@@ -3,8 +3,9 @@
 Raw register units stay in here; the rest of the controller sees joint angles and rates in SI,
 with each servo's direction sign and zero offset applied. Per control tick: one group read of
 every Present Position (GroupSyncRead in 2.0; Protocol 1.0 has no sync read in the SDK, so one
-read per servo) and one group write of every command. Limits on commanded speed and joint angle
-apply whatever the plant behind the port is.
+read per servo) and one group write of every command, already limited by the actuation stage
+(:mod:`snake_hil.robot.actuation`); this module only encodes it (a rate never rounded above the
+speed limit).
 
 How a dead controller leaves the robot, per protocol:
 

@@ -1,14 +1,15 @@
 """WiredRobot: the run loop's view of a robot on the wire -- emulated or physical, the same code.
 
-It measures w from a mocap source and (phi, psi) from the Dynamixel chain client, detects faults
-from what the SDK and the NatNet client show, lets the safety supervisor decide (hold, degrade,
+It measures w from a mocap source and (phi, psi) from the chain client of the wiring's bus
+(:class:`~snake_hil.robot.chain.JointChain`), detects faults from what the bus and the NatNet
+client show, lets the safety supervisor decide (hold, degrade,
 safe stop), and applies the controller's output -- yaw rates (Goal Velocity or integrated Goal
 Position) and the pitch PI law (16) towards the set-points of the mode in force -- as one group
 write per tick. The far side (emulator in process, plant process on a pty, the robot) and the
 clock (virtual or wall) are the run mode's choice; see :mod:`snake_hil.run_modes`.
 
-Torque is enabled by :meth:`WiredRobot.start`, which the run loop calls once the run folder exists,
-and every way out of the loop ends in :meth:`WiredRobot.close`, the safe stop.
+Torque is enabled by :meth:`WiredRobot.activate`, which the run loop calls once the run folder
+exists, and every way out of the loop ends in :meth:`WiredRobot.deactivate`, the safe stop.
 """
 
 from __future__ import annotations
@@ -36,9 +37,6 @@ from snake_hil.scenario import Scenario, ScenarioError
 from snake_hil.scenario.faults import FAULT_KINDS, check_fault_servos
 from snake_hil.scheduling import CONTROLLER_PRIORITY, Scheduling, release, request_realtime
 from snake_hil.wire.wiring import AnyWiring
-
-#: the python-can log formats a run can record its CAN frames in (``bus.asc`` or ``bus.blf``)
-CAN_TRACE_FORMATS = ("asc", "blf")
 
 log = logging.getLogger(__name__)
 
@@ -148,8 +146,7 @@ def check_wiring(scenario: Scenario, wiring: AnyWiring) -> None:
         raise ScenarioError(f"{scenario.source}: [{err.field}] = {err.value!r}: {err.problem}") from None
 
 
-def chain_for(scenario: Scenario, wiring: AnyWiring, url: str, transport: Any = None,
-              trace_clock: Callable[[], float] | None = None) -> JointChain:
+def chain_for(scenario: Scenario, wiring: AnyWiring, url: str, transport: Any = None) -> JointChain:
     """The scenario's chain client for the wiring's bus (:data:`snake_hil.robot.chain.CHAIN_CLIENTS`)
     on ``url``, opened (locked) and checked -- torque still off.
 
@@ -159,8 +156,6 @@ def chain_for(scenario: Scenario, wiring: AnyWiring, url: str, transport: Any = 
     chain = chain_class(wiring.bus).for_wiring(wiring, scenario.robot.n, url, yaw_command=scenario.run.yaw_command,
                                                limits=chain_limits(scenario), dt=scenario.run.control_period,
                                                transport=transport)
-    if trace_clock is not None:  # a lockstep run's traces carry its virtual time
-        chain.trace_clock = trace_clock
     chain.open(keep_startup=True)  # the model check's exchanges for the run's recording, which opens later
     try:
         chain.check()
@@ -209,7 +204,7 @@ class WiredRobot(RobotInterface):
         self._phases = TickPhases()
         self._deciding_at_start = False
         self._submitted_at_start = 0
-        #: the CAN trace's format (CAN_TRACE_FORMATS)
+        #: the format of the bus's trace, where the chain keeps one (its ``trace_formats``)
         self.can_trace = "asc"
         #: the loop thread's scheduling on the wall clock (:mod:`snake_hil.scheduling`); None in lockstep
         self.scheduling: Scheduling | None = None

@@ -45,7 +45,7 @@ class RunOptions:
     progress: ProgressCallback | None = None
     #: unicast frames from the announced data port, or from the first frame's (MocapClientConfig.frame_port)
     mocap_frame_port: str = "announced"
-    #: the CAN trace's format on a CANopen chain: "asc" or "blf" (snake_hil.robot.io.CAN_TRACE_FORMATS)
+    #: the CAN trace's format on a CANopen chain: "asc" or "blf" (CanopenChain.trace_formats)
     can_trace: str = "asc"
     #: write run.mcap (snake_hil.recording)
     record: bool = True
