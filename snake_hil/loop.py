@@ -335,7 +335,8 @@ def _open_recording(run_dir: Path, setup: RunSetup, plant: ControlIO) -> Recordi
     cannot be written: the run goes on without it."""
     path = run_dir / RECORDING_NAME
     options: dict[str, Any] = {"urdf": plant.urdf, "reference_xy": setup.reference_curve(),
-                               "protocol": plant.protocol, "models": plant.servo_models}
+                               "protocol": plant.protocol, "models": plant.servo_models,
+                               "can_layout": plant.can_layout}
     try:
         if not RECORD_IN_PROCESS:
             try:

@@ -50,13 +50,16 @@ def register(sub: Any) -> None:
     plot.add_argument("run_dir", type=Path)
     plot.set_defaults(handler=cmd_plot)
 
-    trace = sub.add_parser("trace", help="print the Dynamixel packets recorded in a run's run.mcap, like a bus sniffer")
+    trace = sub.add_parser("trace", help="print the bus traffic recorded in a run's run.mcap, like a bus sniffer: "
+                                         "Dynamixel packets or CAN frames, decoded")
     trace.add_argument("run", type=Path, metavar="RUN", help="a run folder (its run.mcap) or an MCAP file")
     trace.add_argument("--id", type=int, action="append", dest="ids", metavar="N",
-                       help="only packets of this servo ID (again for more; a broadcast instruction counts for all)")
+                       help="only packets of this servo ID, or frames of this CAN node (again for more; a "
+                            "broadcast instruction or NMT command counts for all)")
     trace.add_argument("--instruction", action="append", metavar="NAME",
                        help="only this instruction (READ, WRITE, SYNC_READ, SYNC_WRITE, BULK_READ, PING, ...) and "
-                            "the status packets answering it")
+                            "the status packets answering it; on CAN, this kind of frame (NMT, SYNC, EMCY, SDO, "
+                            "TPDO1, RPDO1, HEARTBEAT, ...)")
     trace.add_argument("--limit", type=int, default=0, metavar="K", help="print at most K packets (0: all)")
     trace.set_defaults(handler=cmd_trace)
 
@@ -348,7 +351,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_trace(args: argparse.Namespace) -> int:
-    from snake_hil.recording.mcap_run import RECORDING_NAME, read_packets
+    from snake_hil.recording.mcap_run import RECORDING_NAME, read_can_frames, read_packets
     from snake_hil.wire.dynamixel.protocol import BROADCAST_ID, Instruction
 
     path = args.run / RECORDING_NAME if args.run.is_dir() else args.run
@@ -356,14 +359,18 @@ def cmd_trace(args: argparse.Namespace) -> int:
         raise CommandError(f"{args.run}: no {RECORDING_NAME} (runs record one since issue 18)" if args.run.is_dir()
                            else f"{args.run}: no such run folder or MCAP file")
     wanted = {name.upper() for name in args.instruction or []}
-    unknown = sorted(wanted - {i.name for i in Instruction})
+    unknown = sorted(wanted - {i.name for i in Instruction} - set(CAN_KINDS))
     if unknown:
         raise CommandError(f"--instruction {', '.join(unknown)}: not an instruction "
-                           f"(known: {', '.join(i.name for i in Instruction if i is not Instruction.STATUS)})")
+                           f"(known: {', '.join(i.name for i in Instruction if i is not Instruction.STATUS)}; "
+                           f"on CAN: {', '.join(CAN_KINDS)})")
     try:
         packets = read_packets(path)
+        frames = [] if packets else read_can_frames(path)
     except ValueError as err:
         raise CommandError(str(err)) from None
+    if frames:
+        return _print_can_frames(frames, path, args)
     shown = 0
     answering = ""  # the instruction the status packets that follow answer
     for packet in packets:
@@ -385,6 +392,35 @@ def cmd_trace(args: argparse.Namespace) -> int:
         if args.limit and shown >= args.limit:
             break
     print(f"{shown} of {len(packets)} packets ({path})", file=sys.stderr)
+    return 0
+
+
+#: the kinds of CAN frame ``trace --instruction`` picks (an SDO: both its requests and responses)
+CAN_KINDS = ("NMT", "SYNC", "EMCY", "SDO", "TPDO1", "TPDO2", "TPDO3", "TPDO4", "RPDO1", "RPDO2", "RPDO3", "RPDO4",
+             "HEARTBEAT", "BOOT-UP")
+
+
+def _print_can_frames(frames: list[dict[str, Any]], path: Path, args: argparse.Namespace) -> int:
+    """``trace`` of a CANopen run: one line per frame, its fields decoded."""
+    wanted = {name.upper() for name in args.instruction or []}
+    ids = set(args.ids or [])
+    shown = 0
+    for frame in frames:
+        kind = frame["kind"]
+        if wanted and kind.upper() not in wanted and not (kind.startswith("SDO") and "SDO" in wanted):
+            continue
+        node = frame["node"]
+        if ids and node not in ids and not (kind == "NMT" and frame.get("target") == "all"):
+            continue
+        fields = {k: v for k, v in frame.items() if k not in ("t", "direction", "cob_id", "kind", "node", "bytes")}
+        detail = " ".join(f"{k}={v}" for k, v in fields.items())
+        shown_node = "-" if node is None else node
+        print(f"{frame['t']:10.3f} {frame['direction']} 0x{frame['cob_id']:03X} node {shown_node:>3} {kind:<13} "
+              f"{detail}  [{frame['bytes']}]")
+        shown += 1
+        if args.limit and shown >= args.limit:
+            break
+    print(f"{shown} of {len(frames)} CAN frames ({path})", file=sys.stderr)
     return 0
 
 

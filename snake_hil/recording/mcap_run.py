@@ -32,6 +32,11 @@ Written with the ``mcap`` library; the robot, the paths and the log use Foxglove
                                                   by each servo's model), one message per control
                                                   tick with the tick's packets in order; the first
                                                   at t = 0 has the start-up's (the model check)
+``/can/frames``             JSON                  every CAN frame of a CANopen chain, decoded (NMT,
+                                                  SYNC, EMCY, SDO by the EDS's objects, PDOs by the
+                                                  mapping the chain configured, heartbeats:
+                                                  :mod:`snake_hil.recording.can_frames`), one message
+                                                  per control tick; the first has the set-up's
 ``/robot_description``      JSON                  the URDF once (``data``), for the 3D panel's URDF
                                                   layer; it is also an attachment
 ==========================  ====================  =================================================
@@ -63,12 +68,15 @@ from typing import IO, Any, NamedTuple
 import numpy as np
 
 from snake_hil.model.geometry import ChainGeometry, ChainPose, FloatArray
+from snake_hil.recording.can_frames import CAN_FRAME_SCHEMA, CanFrameStream
 from snake_hil.recording.frames import FrameTransformsEncoder
 from snake_hil.recording.packets import PacketStream
 from snake_hil.runs import json_safe
+from snake_hil.wire.canopen.describe import FrameLayout
 from snake_hil.wire.dynamixel.control_table import ModelSpec
 
-__all__ = ["MEASURED_HEAD", "PATH_EVERY", "RECORDING_NAME", "PlantTruth", "RunRecording", "read_packets"]
+__all__ = ["MEASURED_HEAD", "PATH_EVERY", "RECORDING_NAME", "PlantTruth", "RunRecording", "read_can_frames",
+           "read_packets", "take_pieces"]
 
 RECORDING_NAME = "run.mcap"
 #: how often the head's path so far is drawn again [s of run time]
@@ -127,7 +135,7 @@ _PACKET_SCHEMA = {
 }
 _DESCRIPTION_SCHEMA = {"type": "object", "title": "snake_hil.RobotDescription",
                        "properties": {"data": {"type": "string", "description": "the robot's URDF"}}}
-_JSON_TOPICS = {"/tracking": _TRACKING_SCHEMA, "/dynamixel/packets": _PACKET_SCHEMA,
+_JSON_TOPICS = {"/tracking": _TRACKING_SCHEMA, "/dynamixel/packets": _PACKET_SCHEMA, "/can/frames": CAN_FRAME_SCHEMA,
                 "/robot_description": _DESCRIPTION_SCHEMA}
 #: events worth a warning or an error in the log panel; the rest are info
 _WARNINGS = ("fault_detected", "deadline_miss", "start_posture_mismatch", "fault_injected")
@@ -167,8 +175,9 @@ class RunRecording:
 
     def __init__(self, path: str | Path, geom: ChainGeometry, urdf: str | None = None,
                  reference_xy: FloatArray | None = None, protocol: int = 2, start_ns: int | None = None,
-                 models: Mapping[int, ModelSpec] | None = None) -> None:
-        """``models``: the chain's servo ID -> model, for the packets' register names."""
+                 models: Mapping[int, ModelSpec] | None = None, can_layout: FrameLayout | None = None) -> None:
+        """``models``: the chain's servo ID -> model, for the packets' register names; ``can_layout``:
+        a CANopen chain's PDO mapping and EDS (its frames are then what :attr:`pieces` gets)."""
         import foxglove.messages as fox
         from mcap.writer import CompressionType, Writer
 
@@ -179,7 +188,7 @@ class RunRecording:
         created = not self.path.exists()
         self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - held for the run, closed by close()
         try:
-            self._start(fox, Writer, CompressionType, urdf, reference_xy, protocol, models)
+            self._start(fox, Writer, CompressionType, urdf, reference_xy, protocol, models, can_layout)
         except BaseException:
             self._file.close()
             if created and self.path.is_file():  # never a device or a file that was there before
@@ -187,7 +196,7 @@ class RunRecording:
             raise
 
     def _start(self, fox: Any, writer: Any, compression: Any, urdf: str | None, reference_xy: FloatArray | None,
-               protocol: int, models: Mapping[int, ModelSpec] | None) -> None:
+               protocol: int, models: Mapping[int, ModelSpec] | None, can_layout: FrameLayout | None) -> None:
         geom = self.geom
         self._writer = writer(self._file, compression=compression.ZSTD)
         self._writer.start(profile="", library="snake_hil")
@@ -210,6 +219,7 @@ class RunRecording:
                                         urdf.encode("utf-8"))
             self._write_json("/robot_description", {"data": urdf}, 0.0)
         self._packets = PacketStream(protocol, models)
+        self._can_frames = None if can_layout is None else CanFrameStream(can_layout)
         self._joint_list = self._joints()
         moving = [joint for joint in self._joint_list if joint[4] != 0]
         turned = [(parent, child, origin, axis) for parent, child, origin, axis, _ in moving]
@@ -220,7 +230,8 @@ class RunRecording:
         self._angle_index = np.array([k - 1 if k > 0 else self.geom.n - 1 + (-k - 1) for *_, k in moving],
                                      dtype=np.intp)
         #: the port's pieces of bytes since the last tick's message, (direction, data) in order (the
-        #: SDK reads a reply in pieces: each direction's run of pieces is put together at the flush)
+        #: SDK reads a reply in pieces: each direction's run of pieces is put together at the flush);
+        #: on a CAN bus, one piece per frame (appended from the bus's receiving thread too)
         self.pieces: list[tuple[str, bytes]] = []
         self._head_path: list[tuple[float, float]] = []
         self._next_path = 0.0
@@ -420,20 +431,19 @@ class RunRecording:
         """Decode the bytes since the last flush into packets: one message at the tick's time, if
         any packet completed. The packets' JSON objects are joined as they are (decoded once per
         distinct packet: :meth:`PacketStream.json_objects`)."""
-        pieces = self.pieces
-        if self._closed:
-            pieces.clear()  # a port still tapped after the close: nothing grows
+        pending = take_pieces(self.pieces)
+        if self._closed or not pending:
+            return  # a port still tapped after the close: nothing grows
+        stamp = json.dumps(round(self.t, 6))
+        if self._can_frames is not None:
+            texts = self._can_frames.json_objects(pending)
+            self._write("/can/frames", f'{{"t":{stamp},"frames":[{",".join(texts)}]}}'.encode(), self.t)
             return
-        if not pieces:
-            return
-        pending = pieces.copy()
-        pieces.clear()  # the same list: a tap holds its append
-        texts: list[str] = []
+        texts = []
         for direction, run in itertools.groupby(pending, _DIRECTION):  # each direction's run of pieces, put together
             texts += self._packets.json_objects(direction, b"".join(map(_PIECE, run)))
         if texts:
-            self._write("/dynamixel/packets",
-                        f'{{"t":{json.dumps(round(self.t, 6))},"packets":[{",".join(texts)}]}}'.encode(), self.t)
+            self._write("/dynamixel/packets", f'{{"t":{stamp},"packets":[{",".join(texts)}]}}'.encode(), self.t)
 
     def close(self) -> None:
         """The last packets, the summary and the index; the file is complete. Never raises twice."""
@@ -450,9 +460,29 @@ class RunRecording:
                 self._file.close()
 
 
+def take_pieces(pieces: list[tuple[str, bytes]]) -> list[tuple[str, bytes]]:
+    """The pieces in ``pieces`` so far, taken out of it; one appended meanwhile (by another thread:
+    a CAN bus's receiver) stays for the next take. ``pieces`` stays the same list: a tap holds its
+    append."""
+    count = len(pieces)
+    taken = pieces[:count]
+    del pieces[:count]
+    return taken
+
+
 def read_packets(path: str | Path) -> list[dict[str, Any]]:
     """The Dynamixel packets of a ``run.mcap``, in order (ValueError naming the file if it is not
     a complete MCAP file)."""
+    return _read_listed(path, "/dynamixel/packets", "packets")
+
+
+def read_can_frames(path: str | Path) -> list[dict[str, Any]]:
+    """The CAN frames of a ``run.mcap``, in order, each with its tick's time ``t`` (ValueError
+    naming the file if it is not a complete MCAP file)."""
+    return _read_listed(path, "/can/frames", "frames")
+
+
+def _read_listed(path: str | Path, topic: str, key: str) -> list[dict[str, Any]]:
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
@@ -460,10 +490,10 @@ def read_packets(path: str | Path) -> list[dict[str, Any]]:
     try:
         with path.open("rb") as handle:
             reader = make_reader(handle)
-            packets = []
-            for _, _, message in reader.iter_messages(topics=["/dynamixel/packets"]):
+            items = []
+            for _, _, message in reader.iter_messages(topics=[topic]):
                 record = json.loads(message.data)
-                packets += [{"t": record["t"], **packet} for packet in record["packets"]]
-            return packets
+                items += [{"t": record["t"], **item} for item in record[key]]
+            return items
     except (McapError, ValueError, EOFError) as err:
         raise ValueError(f"{path}: not a readable MCAP recording ({err})") from None

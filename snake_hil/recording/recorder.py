@@ -49,8 +49,9 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from snake_hil.model.geometry import ChainGeometry, FloatArray
-from snake_hil.recording.mcap_run import PlantTruth, RunRecording
+from snake_hil.recording.mcap_run import PlantTruth, RunRecording, take_pieces
 from snake_hil.runs import json_safe, signals_deferred
+from snake_hil.wire.canopen.describe import FrameLayout
 from snake_hil.wire.dynamixel.control_table import MODELS, ModelSpec
 
 __all__ = ["PIPE_BYTES", "RecorderProcess", "RecorderUnavailableError", "RecordingError", "main"]
@@ -100,7 +101,7 @@ class RecorderProcess:
 
     def __init__(self, path: str | Path, geom: ChainGeometry, urdf: str | None = None,
                  reference_xy: FloatArray | None = None, protocol: int = 2, start_ns: int | None = None,
-                 models: Mapping[int, ModelSpec] | None = None) -> None:
+                 models: Mapping[int, ModelSpec] | None = None, can_layout: FrameLayout | None = None) -> None:
         self.path = Path(path)
         self.geom = geom
         created = not self.path.exists()
@@ -127,7 +128,8 @@ class RecorderProcess:
                 fcntl.fcntl(self._fd, _F_SETPIPE_SZ, PIPE_BYTES)
             self._outbox = [(str(self.path), geom, urdf, reference_xy, protocol,
                              time.time_ns() if start_ns is None else start_ns,
-                             None if models is None else {i: spec.model_number for i, spec in models.items()})]
+                             None if models is None else {i: spec.model_number for i, spec in models.items()},
+                             can_layout)]
             self._flush()
             self._wait_ready()
         except BaseException as err:
@@ -163,13 +165,11 @@ class RecorderProcess:
     # --- the run's side ---------------------------------------------------------------------------
     def at(self, t: float) -> None:
         """A control tick starts at run time t: the last tick's packets go with this tick's message."""
-        pieces = self.pieces
+        pieces = take_pieces(self.pieces)
         if self._closed:
-            pieces.clear()  # a port still tapped after the close: nothing grows
-            return
+            return  # a port still tapped after the close: nothing grows
         self._queue_tick_start()  # one without its tick (its measurement failed)
-        self._at = (t, pieces.copy())
-        pieces.clear()  # the same list: a tap holds its append
+        self._at = (t, pieces)
 
     def tick(self, t: float, w: FloatArray, phi: FloatArray, psi: FloatArray, out: Any,
              truth: PlantTruth | None = None) -> None:
@@ -216,7 +216,7 @@ class RecorderProcess:
         self._closed = True
         try:
             self._queue_tick_start()
-            self._outbox.append((_CLOSE, self.pieces.copy()))
+            self._outbox.append((_CLOSE, take_pieces(self.pieces)))
             self._flush()
         except RecordingError:
             pass  # the recorder is gone: its reason below
@@ -340,11 +340,11 @@ def main() -> int:
             os.write(answers, (json.dumps(fields) + "\n").encode())
 
     try:
-        ((path, geom, urdf, reference_xy, protocol, start_ns, model_numbers),) = pickle.load(stream)
+        ((path, geom, urdf, reference_xy, protocol, start_ns, model_numbers, can_layout),) = pickle.load(stream)
         models = None if model_numbers is None else {
             servo: MODELS[number] for servo, number in model_numbers.items() if number in MODELS}
         recording = RunRecording(path, geom, urdf=urdf, reference_xy=reference_xy, protocol=protocol,
-                                 start_ns=start_ns, models=models)
+                                 start_ns=start_ns, models=models, can_layout=can_layout)
         started = time.process_time()
     except Exception as err:
         answer(ok=False, error=f"the recording could not start: {type(err).__name__}: {err}")

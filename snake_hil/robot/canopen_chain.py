@@ -50,6 +50,9 @@ from snake_hil.robot.chain import ChainError, ChainLimits, JointChain, JointComm
 from snake_hil.robot.startup import TransientMissError
 from snake_hil.wire.canopen import cia402
 from snake_hil.wire.canopen.cia402 import Mode, State
+from snake_hil.wire.canopen.describe import FrameLayout, pack_frame
+from snake_hil.wire.canopen.dictionary import load_eds
+from snake_hil.wire.canopen.protocol import RPDO_BASES, TPDO_BASES
 from snake_hil.wire.canopen.timing import BusLoadMeter
 from snake_hil.wire.canopen.wiring import CanWiring, DriveWiring
 
@@ -72,6 +75,12 @@ NOTIFIER_CYCLE = 0.1
 NODE_LOST_AFTER = 3
 #: how long the safe stop waits for the TPDOs that answer one of its SYNCs [s]
 STOP_ANSWER_TIMEOUT = 0.1
+#: the PDOs this client maps on every drive, by name: what each carries, in order (set up by SDO)
+PDO_OBJECTS: dict[str, tuple[str, ...]] = {
+    "TPDO1": ("Statusword", "Position actual value"),
+    "RPDO1": ("Controlword", "Target velocity"),
+    "RPDO2": ("Target position",),
+}
 
 
 def drive_eds() -> str:
@@ -165,8 +174,8 @@ class CanopenChain(JointChain):
             network.bus = metered  # type: ignore[assignment]
             network.notifier = _notifier(network, bus)
             network.notifier.add_listener(_MeterListener(self.meter))
-            if keep_startup:  # every frame from here on, for a trace that opens later (record_trace)
-                self._trace = _SerialTrace(None, time.time)
+            if keep_startup:  # every frame from here on, for a trace and a tap that come later
+                self._trace = _SerialTrace(None, time.time, keep=True)
                 network.notifier.add_listener(self._trace)
                 metered.trace = self._trace
         except Exception as err:
@@ -224,6 +233,34 @@ class CanopenChain(JointChain):
             if node in self.nodes:
                 self._transmit(lambda node=node: self.nodes[node].nmt.send_command(0x01))
 
+    @property
+    def frame_layout(self) -> FrameLayout:
+        """The PDOs this client maps on its drives (:data:`PDO_OBJECTS`, on the predefined
+        connection set's COB-IDs) and their EDS (the emulated drive's): what the recording decodes
+        the frames by."""
+        dictionary = load_eds(1)
+        objects = {pdo: [(entry.index, entry.subindex) for entry in map(dictionary.named, names)]
+                   for pdo, names in PDO_OBJECTS.items()}
+        bases = {f"TPDO{k + 1}": base for k, base in enumerate(TPDO_BASES)}
+        bases.update({f"RPDO{k + 1}": base for k, base in enumerate(RPDO_BASES)})
+        return FrameLayout.of((bases[pdo] + drive.id, pdo, drive.id, objects[pdo])
+                              for drive in self.servos for pdo in PDO_OBJECTS)
+
+    def tap(self, sink: Callable[[tuple[str, bytes]], None] | None) -> None:
+        """Hand every frame this client sends and receives to ``sink`` from now on, as ("tx" or
+        "rx", :func:`~snake_hil.wire.canopen.describe.pack_frame` bytes), the frames since the
+        opening first when they were kept (``open(keep_startup=True)``); None: stop. Called from
+        the bus's receiving thread too: ``sink`` must be thread-safe (a list's append is)."""
+        if self.network is None:
+            return
+        if self._trace is None:
+            if sink is None:
+                return
+            self._trace = _SerialTrace(None, time.time, keep=False)
+            self.network.notifier.add_listener(self._trace)
+            self.network.bus.trace = self._trace
+        self._trace.tap(sink)
+
     def record_trace(self, path: Path) -> None:
         """Write every frame this client sends and receives, from now on, to ``path`` in a python-can
         log format chosen by its suffix (``.asc``, ``.blf``, ``.log``, ``.csv``), readable by
@@ -235,7 +272,7 @@ class CanopenChain(JointChain):
         if self._trace is not None:  # kept since the opening
             self._trace.attach(can.Logger(str(path)))
             return
-        self._trace = _SerialTrace(can.Logger(str(path)), time.time)
+        self._trace = _SerialTrace(can.Logger(str(path)), time.time, keep=False)
         self.network.notifier.add_listener(self._trace)
         self.network.bus.trace = self._trace
 
@@ -316,18 +353,19 @@ class CanopenChain(JointChain):
             for k in (2, 3, 4):
                 node.tpdo[k].enabled = False
             node.tpdo[1].clear()
-            node.tpdo[1].add_variable("Statusword")
-            node.tpdo[1].add_variable("Position actual value")
+            for name in PDO_OBJECTS["TPDO1"]:
+                node.tpdo[1].add_variable(name)
             node.tpdo[1].trans_type = 1
             node.tpdo[1].enabled = True
             node.tpdo.save()
             node.rpdo[1].clear()
-            node.rpdo[1].add_variable("Controlword")
-            node.rpdo[1].add_variable("Target velocity")
+            for name in PDO_OBJECTS["RPDO1"]:
+                node.rpdo[1].add_variable(name)
             node.rpdo[1].trans_type = 255
             node.rpdo[1].enabled = True
             node.rpdo[2].clear()
-            node.rpdo[2].add_variable("Target position")
+            for name in PDO_OBJECTS["RPDO2"]:
+                node.rpdo[2].add_variable(name)
             node.rpdo[2].trans_type = 255
             node.rpdo[2].enabled = position
             for k in (3, 4):
@@ -696,26 +734,43 @@ class _SerialTrace:
     a time: the writers' text files are not thread-safe. Every frame is stamped here, on one clock
     for both directions (``clock``, the wall clock), never earlier
     than the frame written before it, so the file's times never go backwards. Until a writer is
-    attached (the run folder exists) the frames are kept, so the trace starts at the bus's opening.
-    One bus, one channel: a frame's channel name is not written, or ASC and BLF would make a
-    channel number of its trailing digits."""
+    attached (the run folder exists) and a tap given (the recording's sink, or None), the frames are
+    kept (``keep``), so both start at the bus's opening. The tap gets each frame as ("tx"/"rx",
+    packed bytes). One bus, one channel: a frame's channel name is not written, or ASC and BLF
+    would make a channel number of its trailing digits."""
 
     #: frames kept before a writer is attached (a chain opened but never run stays small)
     KEPT = 20_000
 
-    def __init__(self, writer: Any, clock: Callable[[], float]) -> None:
+    def __init__(self, writer: Any, clock: Callable[[], float], keep: bool) -> None:
         self._writer = writer
         self._clock = clock
         self._lock = threading.Lock()
         self._kept: list[Any] = []
+        self._keeping = keep
+        self._sink: Callable[[tuple[str, bytes]], None] | None = None
+        self._tapped = False  # a tap (or None) was given: the kept frames went to it
         self._last = -math.inf
 
     def attach(self, writer: Any) -> None:
         with self._lock:
             self._writer = writer
-            kept, self._kept = self._kept, []
-            for message in kept:
+            for message in self._kept:
                 writer.on_message_received(message)
+            self._forget_kept()
+
+    def tap(self, sink: Callable[[tuple[str, bytes]], None] | None) -> None:
+        with self._lock:
+            self._sink = sink
+            if sink is not None and not self._tapped:
+                for message in self._kept:
+                    sink(_piece(message))
+            self._tapped = True
+            self._forget_kept()
+
+    def _forget_kept(self) -> None:
+        if self._writer is not None and self._tapped:
+            self._kept, self._keeping = [], False
 
     def frame(self, message: Any, rx: bool) -> None:
         message = copy.copy(message)
@@ -725,7 +780,9 @@ class _SerialTrace:
             self._last = message.timestamp = max(float(self._clock()), self._last)
             if self._writer is not None:
                 self._writer.on_message_received(message)
-            elif len(self._kept) < self.KEPT:
+            if self._sink is not None:
+                self._sink(_piece(message))
+            if self._keeping and len(self._kept) < self.KEPT:
                 self._kept.append(message)
 
     def on_message_received(self, message: Any) -> None:
@@ -741,6 +798,13 @@ class _SerialTrace:
         with self._lock:
             if self._writer is not None:
                 self._writer.stop()
+
+
+def _piece(message: Any) -> tuple[str, bytes]:
+    """A python-can message as a recording's piece: its direction and its packed frame."""
+    return ("rx" if message.is_rx else "tx", pack_frame(
+        message.arbitration_id, bytes(message.data), message.is_extended_id, message.is_remote_frame,
+        message.is_error_frame, message.dlc))
 
 
 class _MeteredBus:

@@ -264,6 +264,12 @@ class JointChain(ABC):
         """The Dynamixel protocol of the chain (its recording decodes packets by it); None off Dynamixel."""
         return None
 
+    @property
+    def frame_layout(self) -> Any:
+        """What the recording decodes a CAN bus's frames by (a
+        :class:`~snake_hil.wire.canopen.describe.FrameLayout`); None on a bus of packets."""
+        return None
+
     @classmethod
     @abstractmethod
     def for_wiring(cls, wiring: Any, n: int, url: str = "", *, yaw_command: str = "velocity",

@@ -59,6 +59,11 @@ class RobotInterface(ABC):
         """Each servo's register table by ID, for the recording's register names; None without a bus."""
         return None
 
+    @property
+    def can_layout(self) -> Any:
+        """A CAN bus's PDO mapping and EDS, for the recording's frame names; None off CAN."""
+        return None
+
     def configure(self, events: Callable[..., None], controller: PathTrackingController) -> None:  # noqa: B027
         """Where to log events, and the controller whose mode a fault holds."""
 

@@ -231,6 +231,10 @@ class WiredRobot(RobotInterface):
     def servo_models(self) -> dict[int, Any]:
         return self.chain.servo_models
 
+    @property
+    def can_layout(self) -> Any:
+        return self.chain.frame_layout
+
     def configure(self, events: Any, controller: PathTrackingController) -> None:
         """Called by the run loop: where to log events, and the controller to degrade."""
         self._events = events
@@ -247,9 +251,9 @@ class WiredRobot(RobotInterface):
             self.chain.record_trace(run_dir / f"bus.{self.can_trace}")
 
     def record_packets(self, sink: Callable[[tuple[str, bytes]], None] | None) -> None:
-        """Called by the run loop with its recording's sink, or None without one: a Dynamixel chain
-        hands it every byte of its port from its opening on (the model check's PINGs included), or
-        stops keeping them. A CANopen chain records its frames in its own trace."""
+        """Called by the run loop with its recording's sink, or None without one: the chain hands it
+        its wire's traffic from its opening on (a Dynamixel port's bytes, the model check's PINGs
+        included; a CAN bus's frames, the set-up's SDOs included), or stops keeping it."""
         self.chain.tap(sink)
 
     def event(self, kind: str, **data: Any) -> None:

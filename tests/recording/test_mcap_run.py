@@ -325,14 +325,17 @@ def test_the_foxglove_layout_shows_what_a_recording_has(lockstep_run) -> None:
     layout = json.loads((ROOT / "foxglove" / "snake_hil_run.json").read_text())
     panels = layout["configById"]
 
-    def leaves(node: object) -> list[str]:
-        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])  # type: ignore[index]
+    def leaves(node: Any) -> list[str]:
+        if not isinstance(node, str):
+            return leaves(node["first"]) + leaves(node["second"])
+        tabs = panels[node].get("tabs") if node.startswith("Tab!") else None  # a tab panel holds layouts
+        return [node] + [leaf for tab in tabs or [] for leaf in leaves(tab["layout"])]
 
     assert sorted(leaves(layout["layout"])) == sorted(panels)  # every panel placed, none missing
     channels, messages, _ = _read(Path(lockstep_run.run_dir) / RECORDING_NAME)
     text = json.dumps(panels)
     topics = set(re.findall(r'"(/[a-z_/]+)', text))
-    assert topics <= set(channels), topics - set(channels)
+    assert topics - set(channels) == {"/can/frames"}  # the other bus's tab (a CAN run has it)
     first = json.loads(messages["/tracking"][0][1])
     plotted = re.findall(r"/tracking\.([a-z_.]+)(?:\[(\d+)\])?", text)
     assert {path for path, _ in plotted} >= {"f", "sigma", "plant.load", "plant.slip"}

@@ -145,3 +145,55 @@ def test_a_blf_trace_and_the_bus_load_it_adds_up_to(tmp_path: Path) -> None:
     assert 0.02 < summary["can_bus_load_mean"] < 0.5
     assert summary["can_bus_load_mean"] == pytest.approx(wire / (periods * BASE.run.control_period), rel=0.15)
     assert summary["can_bus_load_mean"] <= summary["can_bus_load_peak"] < 1.0
+
+
+def test_a_canopen_run_records_every_frame_decoded_in_run_mcap(tmp_path: Path,
+                                                                capsys: pytest.CaptureFixture[str]) -> None:
+    """run.mcap's /can/frames holds the frames of bus.asc, in its order and from the bus's opening,
+    each decoded (SDO by the EDS, PDOs by the mapping the client set up); the Foxglove layout shows
+    them, and every other topic it names is recorded."""
+    import json
+    import re
+
+    import can
+
+    from snake_hil.recording.mcap_run import RECORDING_NAME, read_can_frames
+
+    result = run_lockstep(BASE.with_duration(1.0), tmp_path, CAN6)
+    frames = read_can_frames(result.run_dir / RECORDING_NAME)
+    traced = list(can.LogReader(str(result.run_dir / "bus.asc")))
+    assert len(frames) == len(traced) == result.summary["can_frames"]
+    assert [(f["cob_id"], f["bytes"], f["direction"]) for f in frames] == [
+        (m.arbitration_id, bytes(m.data).hex(" "), "rx" if m.is_rx else "tx") for m in traced]
+    assert frames[0]["t"] == 0.0
+    assert frames[0]["kind"] == "SDO request"
+    kinds = {f["kind"] for f in frames}
+    assert {"NMT", "SYNC", "SDO request", "SDO response", "TPDO1", "RPDO1", "heartbeat"} <= kinds
+    tpdos = [f for f in frames if f["kind"] == "TPDO1"]
+    running = [f for f in tpdos if 0.5 < f["t"] < 0.9]
+    assert running
+    assert all(f["state"] == "operation enabled" and "Position actual value" in f for f in running)
+    last = {f["node"]: f["state"] for f in tpdos}  # the safe stop at the end: quick stop, then disable voltage
+    assert last == {drive.id: "switch on disabled" for drive in CAN6.servos}
+    writes = [f for f in frames if f["kind"] == "SDO request" and f["service"] == "initiate download"]
+    assert any(f["object"] == "0x1017.0 Producer heartbeat time" and f["value"] == 100 for f in writes)
+    # the layout: the CAN tab shows this topic; the Dynamixel packets are the other bus's
+    from mcap.reader import make_reader
+
+    with (result.run_dir / RECORDING_NAME).open("rb") as handle:
+        summary = make_reader(handle).get_summary()
+    assert summary is not None
+    topics = {channel.topic for channel in summary.channels.values()}
+    layout = json.loads((ROOT / "foxglove" / "snake_hil_run.json").read_text())
+    named = set(re.findall(r'"(/[a-z_/]+)', json.dumps(layout["configById"])))
+    assert "/can/frames" in named & topics
+    assert named - topics == {"/dynamixel/packets"}
+    # snake-hil trace prints them as a sniffer would: node 3's TPDO1s, the last the safe stop's
+    from snake_hil.cli import main
+
+    capsys.readouterr()
+    assert main(["trace", str(result.run_dir), "--id", "3", "--instruction", "tpdo1"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines
+    assert all(" 0x183 node   3 TPDO1 " in line for line in lines)
+    assert "state=switch on disabled" in lines[-1]

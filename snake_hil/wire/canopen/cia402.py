@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from enum import Enum, IntEnum
 
-__all__ = ["FAULT_RESET", "STATUSWORD", "Mode", "State", "state_of", "transition"]
+__all__ = ["FAULT_RESET", "STATUSWORD", "Mode", "State", "command_of", "state_of", "transition"]
 
 
 class State(Enum):
@@ -62,7 +62,7 @@ def state_of(statusword: int) -> State | None:
     return None
 
 
-def _command(controlword: int) -> str | None:
+def command_of(controlword: int) -> str | None:
     """The device control command of a controlword (bits 0-3 and 7), as CiA 402 names them."""
     low = controlword & 0x0F
     if low & 0x02 == 0:
@@ -105,7 +105,7 @@ def transition(state: State, controlword: int, previous: int, quick_stop_to_disa
         return state
     if state in (State.NOT_READY_TO_SWITCH_ON, State.FAULT_REACTION_ACTIVE):
         return state  # left by the drive itself
-    command = _command(controlword)
+    command = command_of(controlword)
     if command == "disable voltage":
         return State.SWITCH_ON_DISABLED  # 7, 9, 10, 12
     if state == State.QUICK_STOP_ACTIVE:

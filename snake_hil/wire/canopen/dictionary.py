@@ -108,6 +108,13 @@ class ObjectDictionary:
     def has_object(self, index: int) -> bool:
         return any(key[0] == index for key in self.entries)
 
+    def named(self, name: str) -> Entry:
+        """The entry of that name (KeyError naming it if there is none)."""
+        for entry in self.entries.values():
+            if entry.name == name:
+                return entry
+        raise KeyError(f"no object named {name!r} in node {self.node_id}'s dictionary")
+
 
 def load_eds(node_id: int, source: str | Path | None = None) -> ObjectDictionary:
     """The dictionary of node ``node_id`` from an EDS file (default: the emulated drive's).
