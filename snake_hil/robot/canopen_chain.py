@@ -30,6 +30,7 @@ be the emulated drive's), CAN FD.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import copy
 import functools
@@ -73,6 +74,11 @@ DRIVE_HEARTBEAT_MS = 100
 NOTIFIER_CYCLE = 0.1
 #: a drive is lost after this many heartbeat periods without one
 NODE_LOST_AFTER = 3
+#: heartbeats of one node are counted over this long [s]: more than DOUBLED_BEATS x the number its
+#: period gives (+2) is a second producer of its heartbeat. A drive that fell behind sends the beats
+#: it owes at once (at most 1 s of them): with this window it cannot pass the bound by that alone
+HEARTBEAT_WINDOW = 2.0
+DOUBLED_BEATS = 1.5
 #: how long the safe stop waits for the TPDOs that answer one of its SYNCs [s]
 STOP_ANSWER_TIMEOUT = 0.1
 #: the PDOs this client maps on every drive, by name: what each carries, in order (set up by SDO)
@@ -134,6 +140,10 @@ class CanopenChain(JointChain):
         self._duplicated: list[int] = []  # nodes whose TPDO1 came more than once in the last two cycles
         self._doubled_streak: dict[int, int] = {}  # node -> cycles in a row with more than one TPDO1
         self._heartbeats_seen: dict[int, int] = {}  # node -> the count at the last read
+        #: per read: (reads so far, monotonic time, node -> heartbeats heard), over HEARTBEAT_WINDOW
+        self._beat_samples: collections.deque[tuple[int, float, dict[int, int]]] = collections.deque()
+        self._reads = 0
+        self._doubled_beats: list[int] = []  # nodes heard beating more often than one producer can
         self._ticks_silent: dict[int, int] = {}  # node -> reads since its last heartbeat
         self._emergencies: dict[int, int] = {}  # node -> error code of an EMCY not yet taken
         self._emcy_lock = threading.Lock()
@@ -528,8 +538,9 @@ class CanopenChain(JointChain):
         return dict(self._sdo_failures)
 
     def second_producers(self) -> list[int]:
-        """Nodes whose TPDO1 came more than once a SYNC cycle, two cycles running."""
-        return list(self._duplicated)
+        """Nodes whose TPDO1 came more than once a SYNC cycle, two cycles running, or whose
+        heartbeat came more often than one producer sends it (:data:`HEARTBEAT_WINDOW`)."""
+        return sorted(set(self._duplicated) | set(self._doubled_beats))
 
     def not_enabled(self) -> dict[int, str]:
         """Drives whose statusword of the last SYNC is not Operation Enabled (nor a fault), by state."""
@@ -573,6 +584,26 @@ class CanopenChain(JointChain):
                 self._ticks_silent[drive.id] = 0
             else:
                 self._ticks_silent[drive.id] = self._ticks_silent.get(drive.id, 0) + 1
+        self._doubled_beats = self._count_beats_per_window(heard)
+
+    def _count_beats_per_window(self, heard: dict[int, int]) -> list[int]:
+        """Nodes that sent more heartbeats over the last :data:`HEARTBEAT_WINDOW` than one producer
+        can: the window's length is the longer of its reads x the control period and the wall
+        time (a fast lockstep run or a stalled loop never makes one producer look like two)."""
+        self._reads += 1
+        now = time.monotonic()
+        samples = self._beat_samples
+        samples.append((self._reads, now, heard))
+        while len(samples) > 2 and max((self._reads - samples[1][0]) * self.dt,
+                                       now - samples[1][1]) >= HEARTBEAT_WINDOW:
+            samples.popleft()
+        reads, then, before = samples[0]
+        elapsed = max((self._reads - reads) * self.dt, now - then)
+        if not self._configured or elapsed < 0.5 * HEARTBEAT_WINDOW:
+            return []
+        bound = DOUBLED_BEATS * elapsed / (DRIVE_HEARTBEAT_MS / 1000.0) + 2
+        return sorted(node for node, count in heard.items()
+                      if node in self.nodes and count - before.get(node, 0) > bound)
 
     def bus_summary(self) -> dict[str, Any]:
         """The wire's figures for the run summary: bitrate, frames, error frames, and the wire time

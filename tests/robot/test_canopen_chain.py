@@ -312,6 +312,43 @@ def test_a_second_producer_of_a_drives_tpdo_is_named(rig) -> None:
         foreign.shutdown()
 
 
+def test_a_second_producer_of_a_drives_heartbeat_is_named(rig) -> None:
+    """Issue 30 item 1: another node sending node 2's heartbeat (a tool left running, a second
+    drive with its ID): more heartbeats than one producer sends in the window; node 2's TPDO1 alone
+    would not show it. Before it, a second of the drives' own heartbeats names nobody."""
+    import threading
+
+    import can
+
+    from snake_hil.robot.canopen_chain import HEARTBEAT_WINDOW
+
+    client, _drives, _ = rig
+    client.start()
+    for _ in range(round(HEARTBEAT_WINDOW / client.dt) + 5):  # a whole window of one producer each
+        client.read()
+    assert client.second_producers() == []
+    foreign = can.Bus(interface="virtual", channel=client.network.bus.channel_id)
+    beats = threading.Event()
+
+    class Forger(can.Listener):
+        def on_message_received(self, message: can.Message) -> None:
+            if message.arbitration_id == 0x080:  # a beat of node 2's, operational, on every SYNC
+                foreign.send(can.Message(arbitration_id=0x702, data=b"\x05", is_extended_id=False))
+                beats.set()
+
+    notifier = can.Notifier(foreign, [Forger()], timeout=0.05)
+    try:
+        for _ in range(round(2 * HEARTBEAT_WINDOW / client.dt)):
+            client.read()
+            if client.second_producers():
+                break
+        assert beats.is_set()
+        assert client.second_producers() == [2]
+    finally:
+        notifier.stop()
+        foreign.shutdown()
+
+
 def test_the_trace_starts_at_the_opening_and_its_times_never_go_back(rig, tmp_path) -> None:
     """Issue 30 item 11: a run's bus.asc lacked the ~20 set-up frames before the run folder existed,
     and its times went backwards 7-12 times a run (a Tx SYNC, then an Rx heartbeat stamped earlier)."""
