@@ -276,7 +276,8 @@ def cmd_replay_can(args: argparse.Namespace) -> int:
         configs = [DriveConfig.of(drive) for drive in wiring.servos]
         controller_node = wiring.controller_node
     try:
-        frames = read_trace(trace)
+        trace_notes: list[str] = []
+        frames = read_trace(trace, trace_notes)
         timing: LockstepTiming | None
         note: str | None
         if args.lockstep is not None:
@@ -286,8 +287,7 @@ def cmd_replay_can(args: argparse.Namespace) -> int:
         report = replay(frames, configs, args.speed, controller_node, lockstep=timing)
     except (TraceError, ValueError) as err:
         raise CommandError(f"{trace}: {err}" if str(trace) not in str(err) else str(err)) from None
-    if note is not None:
-        report.notes.insert(0, note)
+    report.notes[:0] = ([] if note is None else [note]) + trace_notes
     print(f"trace: {trace}")
     for line in report.lines():
         print(f"  {line}")

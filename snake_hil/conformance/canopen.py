@@ -195,16 +195,20 @@ class ReplayReport(ConformanceReport):
 
 # --- reading ---------------------------------------------------------------------------------------
 
-def read_trace(path: str | Path) -> list[TraceFrame]:
+def read_trace(path: str | Path, notes: list[str] | None = None) -> list[TraceFrame]:
     """The frames of a python-can log (``.asc``, ``.blf``, ...) in time order, times from the first
     frame. Time order, not the file's: a recorder logs the frames it receives from another thread,
     so a reply can be written after the controller's next frame. Remote and extended-ID frames
-    (not CANopen's) are left out."""
+    (not CANopen's) are left out. An ASC file's lines are checked as well (python-can skips what
+    it cannot read): what was skipped, a frame line whose data is not its DLC, and a file without
+    its end (a recording that stopped early) go to ``notes``; a line that stops python-can's
+    reader is named in the TraceError."""
     import can
 
     path = Path(path)
     if not path.is_file():
         raise TraceError(f"{path}: no such trace file" if not path.exists() else f"{path}: not a file")
+    scan = _scan_asc(path) if path.suffix.lower() == ".asc" else None
     try:
         if path.suffix.lower() == ".blf":
             with path.open("rb") as file:  # ours to close: a BLF reader that refuses the header does not
@@ -212,9 +216,12 @@ def read_trace(path: str | Path) -> list[TraceFrame]:
         else:
             messages = _messages(can.LogReader(str(path)))
     except Exception as err:  # python-can's readers raise whatever their parser meets
-        raise TraceError(f"{path}: cannot read it as a CAN trace ({type(err).__name__}: {err})") from None
+        where = f" at line {scan.unreadable[0][0]} ({scan.unreadable[0][1]})" if scan and scan.unreadable else ""
+        raise TraceError(f"{path}: cannot read it as a CAN trace{where} ({type(err).__name__}: {err})") from None
     if not messages:
         raise TraceError(f"{path}: the trace holds no CAN frames")
+    if scan is not None and notes is not None:
+        notes.extend(scan.notes())
     _check_times(path, [float(m.timestamp) for m in messages])
     messages.sort(key=lambda m: m.timestamp)  # stable: frames logged at the same time keep their order
     start = messages[0].timestamp
@@ -247,6 +254,87 @@ def _check_times(path: Path, stamps: list[float]) -> None:
         if step > MAX_GAP:
             raise TraceError(f"{path}: frame {k + 1} (in file order) comes {step:.6g} s after the frame before it "
                              f"(at most {MAX_GAP:g} s): a replay would wait that long")
+
+
+@dataclass
+class _AscScan:
+    """What a line-by-line look at an ASC file found besides its frames: lines python-can skips
+    (``skipped``: line number, text), frame lines it cannot read or reads short (``unreadable``:
+    line number, why), and whether the file has its ``End TriggerBlock``."""
+
+    skipped: list[tuple[int, str]] = field(default_factory=list)
+    unreadable: list[tuple[int, str]] = field(default_factory=list)
+    ended: bool = False
+
+    def notes(self) -> list[str]:
+        out = []
+        if self.skipped:
+            first = ", ".join(f"{k} ({text[:40]!r})" for k, text in self.skipped[:3])
+            out.append(f"{len(self.skipped)} line(s) of the trace skipped, not frames: line {first}"
+                       + (" ..." if len(self.skipped) > 3 else ""))
+        if self.unreadable:
+            first = ", ".join(f"{k} ({why})" for k, why in self.unreadable[:3])
+            out.append(f"{len(self.unreadable)} frame line(s) not as their DLC says: line {first}"
+                       + (" ..." if len(self.unreadable) > 3 else ""))
+        if not self.ended:
+            out.append("the trace has no 'End TriggerBlock': its recording ended early (a run killed?)")
+        return out
+
+
+#: the lines of an ASC body python-can reads as events, not frames (by their text after the time)
+_ASC_EVENTS = ("Start of measurement", "ErrorFrame")
+_HEX_BYTE = frozenset("0123456789abcdefABCDEF")
+
+
+def _scan_asc(path: Path) -> _AscScan:
+    """Each line of an ASC file's body classified as python-can's reader takes it (see
+    :class:`_AscScan`): ``<time> <channel> <id>[x] Rx|Tx d|r <dlc> <data>`` is a frame."""
+    scan = _AscScan()
+    try:
+        text = path.read_text(errors="replace")
+    except OSError:
+        return scan
+    body = False
+    for number, line in enumerate(text.splitlines(), start=1):
+        stripped = line.strip()
+        lowered = stripped.lower()
+        if lowered.startswith("begin triggerblock"):
+            body = True
+            continue
+        if lowered.startswith("end triggerblock"):
+            body, scan.ended = False, True
+            continue
+        if not body or not stripped or stripped.startswith("//"):
+            continue
+        tokens = stripped.split()
+        try:
+            float(tokens[0])
+        except ValueError:
+            scan.skipped.append((number, stripped))
+            continue
+        rest = " ".join(tokens[1:])
+        if tokens[1:2] == ["CANFD"] or any(event in rest for event in _ASC_EVENTS):
+            continue  # read by python-can, not checked here
+        if len(tokens) < 6 or tokens[3] not in ("Rx", "Tx") or tokens[4] not in ("d", "r"):
+            scan.skipped.append((number, stripped))
+            continue
+        identifier = tokens[2][:-1] if tokens[2][-1:] in "xX" else tokens[2]
+        if not identifier or not set(identifier) <= _HEX_BYTE:
+            scan.unreadable.append((number, f"identifier {tokens[2]!r}"))
+            continue
+        if tokens[4] == "r":
+            continue
+        try:
+            dlc = int(tokens[5], 16)
+        except ValueError:
+            scan.unreadable.append((number, f"DLC {tokens[5]!r}"))
+            continue
+        data = tokens[6:6 + min(dlc, 8)]
+        if any(len(byte) != 2 or not set(byte) <= _HEX_BYTE for byte in data):
+            scan.unreadable.append((number, f"data {' '.join(data)!r}"))
+        elif len(data) < min(dlc, 8):
+            scan.unreadable.append((number, f"DLC {dlc} with {len(data)} data byte(s)"))
+    return scan
 
 
 def _messages(reader: Any) -> list[Any]:

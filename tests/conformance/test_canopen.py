@@ -8,11 +8,13 @@ input is refused naming the file."""
 from __future__ import annotations
 
 import itertools
+import re
 import shutil
 import struct
 import threading
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -495,3 +497,52 @@ def test_a_trace_whose_times_a_replay_cannot_keep_is_refused(tmp_path: Path, sta
     writer.stop()
     with pytest.raises(TraceError, match=problem):
         read_trace(path)
+
+
+def _small_trace(path: Path) -> list[str]:
+    """A short trace written by python-can's ASC writer: a SYNC and a TPDO, five times; its lines."""
+    import can
+
+    writer = can.Logger(str(path))
+    for k in range(5):
+        writer.on_message_received(can.Message(timestamp=1.0 + 0.02 * k, arbitration_id=0x080, data=b"",
+                                               is_rx=False, is_extended_id=False))
+        writer.on_message_received(can.Message(timestamp=1.001 + 0.02 * k, arbitration_id=0x181, data=bytes(6),
+                                               is_rx=True, is_extended_id=False))
+    writer.stop()
+    return path.read_text().splitlines()
+
+
+@pytest.mark.parametrize(("change", "noted"), [
+    (lambda lines: [*lines[:8], "garbage between two frames", *lines[8:]],
+     r"1 line\(s\) of the trace skipped, not frames: line 9 \('garbage between two frames'\)"),
+    (lambda lines: [*lines[:8], "   1.0050 1  181  Rx   d 6 00 00", *lines[8:]],
+     r"1 frame line\(s\) not as their DLC says: line 9 \(DLC 6 with 2 data byte\(s\)\)"),
+    (lambda lines: [line for line in lines if not line.startswith("End TriggerBlock")],
+     r"no 'End TriggerBlock': its recording ended early"),
+])
+def test_what_a_trace_reader_skips_is_noted_with_its_line(tmp_path: Path, change: Any, noted: str) -> None:
+    """Issue 30 item 8: python-can's reader skips lines it cannot take and reads a short frame as
+    it is; a header-only or cut trace said nothing. Each is noted, naming the line."""
+    path = tmp_path / "trace.asc"
+    lines = _small_trace(path)
+    clean: list[str] = []
+    assert len(read_trace(path, clean)) == 10
+    assert clean == []
+    path.write_text("\n".join(change(lines)) + "\n")
+    notes: list[str] = []
+    read_trace(path, notes)
+    assert len(notes) == 1
+    assert re.search(noted, notes[0]), notes
+
+
+def test_a_frame_line_the_reader_cannot_take_is_named_by_its_line(tmp_path: Path) -> None:
+    path = tmp_path / "trace.asc"
+    lines = _small_trace(path)
+    path.write_text("\n".join([*lines[:8], "   1.0050 1  181  Rx   d 6 zz 00 00 00 00 00", *lines[8:]]) + "\n")
+    with pytest.raises(TraceError, match=r"cannot read it as a CAN trace at line 9 \(data 'zz 00 00 00 00 00'\)"):
+        read_trace(path)
+    header_only = tmp_path / "header.asc"
+    header_only.write_text("\n".join(line for line in lines if not line.lstrip()[:1].isdigit()) + "\n")
+    with pytest.raises(TraceError, match="holds no CAN frames"):
+        read_trace(header_only)
