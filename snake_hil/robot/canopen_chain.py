@@ -444,10 +444,18 @@ class CanopenChain(JointChain):
         a drive in fault is off already). A bus on which no drive answers a SYNC is unreachable:
         :attr:`port_lost`, and the one-by-one confirmations by SDO are not tried. What a drive does
         when the controller is gone without this: its consumer heartbeat (0x1016) faults it (0x8130)
-        after the armed time, which switches its power stage off."""
+        after the armed time, which switches its power stage off. A drive whose heartbeat says it is
+        not NMT Operational (an NMT Stop from another node, a reset) takes no PDO and no SDO: it is
+        sent NMT Start first, whatever ``restart_stopped_nodes`` says, so that the stop reaches it
+        (stopped, it would keep its last target until its heartbeat consumer runs out)."""
         if self.network is None or not self._configured:
             return set()
         off = (State.SWITCH_ON_DISABLED, State.FAULT)
+        unreachable = sorted(self.not_operational())
+        if unreachable:
+            log.warning("canopen chain: node(s) %s not operational: NMT Start, so that the safe stop reaches them",
+                        unreachable)
+            self.restart_nodes(unreachable)
         self._controlwords(0x02)  # quick stop
         deadline = time.monotonic() + self.quick_stop_wait
         answered = self._sync_cycle(STOP_ANSWER_TIMEOUT)

@@ -234,6 +234,32 @@ def test_an_nmt_stop_is_seen_in_the_heartbeats_and_nmt_start_brings_the_drives_b
         foreign.shutdown()
 
 
+def test_the_safe_stop_reaches_drives_an_nmt_stop_left_running(rig) -> None:
+    """A drive in NMT Stopped keeps its 402 state (Operation Enabled, its last target) and takes no
+    PDO or SDO: the safe stop sends NMT Start first and then stops every drive, confirmed, through
+    the cyclic frames (before, it found no drive answering and gave up: incomplete)."""
+    import can
+
+    client, _drives, _ = rig
+    client.start()
+    assert client.read().ok
+    foreign = can.Bus(interface="virtual", channel=client.network.bus.channel_id)
+    try:
+        foreign.send(can.Message(arbitration_id=0x000, data=[0x02, 0x00], is_extended_id=False))
+        deadline = time.monotonic() + 2.0
+        while len(client.not_operational()) < len(WIRING.servos) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert len(client.not_operational()) == len(WIRING.servos)
+        made = _count_sdo(client)
+        report = client.stop()
+        assert report.complete, report.detail
+        assert sorted(report.stopped) == sorted(d.id for d in WIRING.servos)
+        assert client.port_lost is None
+        assert [name for name in made if name != "Consumer heartbeat time"] == []  # no SDO needed
+    finally:
+        foreign.shutdown()
+
+
 def _count_sdo(client: CanopenChain) -> list[str]:
     """Every SDO the client makes from now on, by object name."""
     made: list[str] = []
