@@ -107,8 +107,8 @@ def main() -> None:
     print(f"{'fault':<30} {'reads to name it':>16} {'wall [s]':>9} {'safe stop [ms]':>15} complete")
     for name, (message, every_sync, named) in FAULTS.items():
         runs = [measure(message, every_sync, named) for _ in range(args.repeats)]
-        print(f"{name:<30} {statistics.median(r[0] for r in runs):>16.0f} {statistics.median(r[1] for r in runs):>9.3f} "
-              f"{1000 * statistics.median(r[2] for r in runs):>15.1f} {sum(r[3] for r in runs)}/{len(runs)}")
+        reads, wall, stop = (statistics.median(r[k] for r in runs) for k in range(3))
+        print(f"{name:<30} {reads:>16.0f} {wall:>9.3f} {1000 * stop:>15.1f} {sum(r[3] for r in runs)}/{len(runs)}")
 
 
 if __name__ == "__main__":
