@@ -31,6 +31,7 @@ does not have are noted in the report.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import struct
@@ -621,6 +622,10 @@ def compare(recorded: Sequence[TraceFrame], replayed: Sequence[TraceFrame], node
         if dropped:
             notes.append(f"the trace starts after the drives' boot-up: the replay's {dropped} frame(s) before the "
                          "first controller frame not compared")
+    behind = _regroup_late_tpdos(rec, rep)
+    if behind:
+        notes.append(f"{behind} recorded TPDO(s) came after the next SYNC, two in its window (a drive's thread late "
+                     "on a loaded machine): compared with the SYNC they answer")
     mismatches: list[Mismatch] = []
     compared = late = destroyed = 0
     max_difference: int | None = None
@@ -688,6 +693,26 @@ def compare(recorded: Sequence[TraceFrame], replayed: Sequence[TraceFrame], node
     mismatches.sort(key=lambda m: m.t)
     return ReplayReport(len(rec.requests), compared, mismatches, max_difference, list(nodes),
                         error_frames=rec.error_frames, notes=notes)
+
+
+def _regroup_late_tpdos(rec: _Grouped, rep: _Grouped) -> int:
+    """A synchronous TPDO the recording has one SYNC late -- none in its SYNC's window, two in the
+    next one, where the replay has one in each -- was one answer a drive sent late: its first
+    frame of the next window goes back to the window of the SYNC it answers. The count moved."""
+    syncs = sorted({key[0] for key in rec.windows if key[1] == "tpdo1"} | {key[0] for key in rep.windows
+                                                                             if key[1] == "tpdo1"})
+    following = dict(itertools.pairwise(syncs))
+    moved = 0
+    for key in sorted(k for k in rep.windows if k[1] == "tpdo1"):
+        index, kind, node = key
+        after = following.get(index)
+        if after is None or rec.windows.get(key):
+            continue
+        later = (after, kind, node)
+        if len(rep.windows[key]) == 1 and len(rep.windows.get(later, [])) == 1 and len(rec.windows.get(later, [])) == 2:
+            rec.windows[key] = [rec.windows[later].pop(0)]
+            moved += 1
+    return moved
 
 
 def heartbeat_tolerance(recorded: int, on_wall_clock: bool = True) -> int:

@@ -546,3 +546,24 @@ def test_a_frame_line_the_reader_cannot_take_is_named_by_its_line(tmp_path: Path
     header_only.write_text("\n".join(line for line in lines if not line.lstrip()[:1].isdigit()) + "\n")
     with pytest.raises(TraceError, match="holds no CAN frames"):
         read_trace(header_only)
+
+
+def test_a_tpdo_the_recording_has_one_sync_late_is_compared_with_the_sync_it_answers() -> None:
+    """A drive's thread starved between two SYNCs answers both after the second (seen in the full
+    suite on 2 cores): the recording's windows hold 0 and 2 TPDOs where the replay's hold 1 and 1.
+    That is one late answer, noted; a TPDO missing outright is still a mismatch."""
+    from snake_hil.conformance.canopen import compare
+
+    def sync(t: float) -> TraceFrame:
+        return TraceFrame(t, 0x080, b"", is_rx=False)
+
+    def tpdo(t: float, position: int) -> TraceFrame:
+        return TraceFrame(t, 0x181, struct.pack("<Hi", 0x0237, position), is_rx=True)
+
+    replayed = [sync(0.0), tpdo(0.001, 5), sync(0.02), tpdo(0.021, 6), sync(0.04), tpdo(0.041, 7)]
+    late = [sync(0.0), sync(0.02), tpdo(0.021, 5), tpdo(0.022, 6), sync(0.04), tpdo(0.041, 7)]
+    report = compare(late, replayed, [1], on_wall_clock=False)
+    assert report.conformant, report.lines()
+    assert any("1 recorded TPDO(s) came after the next SYNC" in note for note in report.notes)
+    missing = [sync(0.0), sync(0.02), tpdo(0.021, 6), sync(0.04), tpdo(0.041, 7)]
+    assert not compare(missing, replayed, [1], on_wall_clock=False).conformant
