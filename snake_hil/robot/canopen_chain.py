@@ -185,7 +185,7 @@ class CanopenChain(JointChain):
             network.notifier = _notifier(network, bus)
             network.notifier.add_listener(_MeterListener(self.meter))
             if keep_startup:  # every frame from here on, for a trace and a tap that come later
-                self._trace = _SerialTrace(None, time.time, keep=True)
+                self._trace = _SerialTrace(None, self._trace_clock(), keep=True)
                 network.notifier.add_listener(self._trace)
                 metered.trace = self._trace
         except Exception as err:
@@ -243,6 +243,10 @@ class CanopenChain(JointChain):
             if node in self.nodes:
                 self._transmit(lambda node=node: self.nodes[node].nmt.send_command(0x01))
 
+    def _trace_clock(self) -> Callable[[], float]:
+        """What the trace stamps frames on: the wall clock, or the run's (:class:`_RunTime`)."""
+        return time.time if self.run_clock is None else _RunTime(self.run_clock, self.dt)
+
     @property
     def frame_layout(self) -> FrameLayout:
         """The PDOs this client maps on its drives (:data:`PDO_OBJECTS`, on the predefined
@@ -266,7 +270,7 @@ class CanopenChain(JointChain):
         if self._trace is None:
             if sink is None:
                 return
-            self._trace = _SerialTrace(None, time.time, keep=False)
+            self._trace = _SerialTrace(None, self._trace_clock(), keep=False)
             self.network.notifier.add_listener(self._trace)
             self.network.bus.trace = self._trace
         self._trace.tap(sink)
@@ -282,7 +286,7 @@ class CanopenChain(JointChain):
         if self._trace is not None:  # kept since the opening
             self._trace.attach(can.Logger(str(path)))
             return
-        self._trace = _SerialTrace(can.Logger(str(path)), time.time, keep=False)
+        self._trace = _SerialTrace(can.Logger(str(path)), self._trace_clock(), keep=False)
         self.network.notifier.add_listener(self._trace)
         self.network.bus.trace = self._trace
 
@@ -768,10 +772,32 @@ def _clamp_i32(value: int) -> int:
     return max(-(1 << 31), min((1 << 31) - 1, value))
 
 
+class _RunTime:
+    """A trace's time on the run's clock (lockstep's virtual time): from the wall-clock time the
+    trace began, the tick's run time plus the wall time since the tick began squeezed into the tick
+    (``x dt / (x + dt)``: about x for the few ms a tick's frames take, never into the next tick).
+    Every frame of control tick k is so stamped within [k dt, (k + 1) dt), in the order it passed;
+    the set-up before the first tick, within [0, dt). Its times keep the frames' order, not their
+    spacing in wall time."""
+
+    def __init__(self, clock: Any, dt: float) -> None:
+        self._clock, self._dt = clock, dt
+        self._epoch = time.time()
+        self._tick = -math.inf
+        self._tick_began = 0.0
+
+    def __call__(self) -> float:
+        run_time, wall = float(self._clock.now()), time.monotonic()
+        if run_time != self._tick:
+            self._tick, self._tick_began = run_time, wall
+        since = wall - self._tick_began
+        return self._epoch + run_time + since * self._dt / (since + self._dt)
+
+
 class _SerialTrace:
     """A python-can log writer fed from two threads (the notifier's and the sender's), one frame at
     a time: the writers' text files are not thread-safe. Every frame is stamped here, on one clock
-    for both directions (``clock``, the wall clock), never earlier
+    for both directions (``clock``: the wall clock, or the run's: :class:`_RunTime`), never earlier
     than the frame written before it, so the file's times never go backwards. Until a writer is
     attached (the run folder exists) and a tap given (the recording's sink, or None), the frames are
     kept (``keep``), so both start at the bus's opening. The tap gets each frame as ("tx"/"rx",

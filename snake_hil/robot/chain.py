@@ -229,6 +229,9 @@ class JointChain(ABC):
         self.feedback = FeedbackCheck(self.limits, dt)
         #: the clock the plausibility check measures late ticks by (the wall clock on the robot)
         self.clock: Clock = WallClock()
+        #: the run's clock where it is not the wall's (lockstep's virtual time): what a bus that keeps
+        #: a trace stamps its frames on; set before :meth:`open`. None: the wall clock
+        self.run_clock: Clock | None = None
         #: the exchanges before torque are tried again when they miss (counted in its ``retries``)
         self.startup = StartupRetry()
         #: exchanges in a row whose port raised, and the last such error

@@ -146,16 +146,19 @@ def check_wiring(scenario: Scenario, wiring: AnyWiring) -> None:
         raise ScenarioError(f"{scenario.source}: [{err.field}] = {err.value!r}: {err.problem}") from None
 
 
-def chain_for(scenario: Scenario, wiring: AnyWiring, url: str, transport: Any = None) -> JointChain:
+def chain_for(scenario: Scenario, wiring: AnyWiring, url: str, transport: Any = None,
+              run_clock: Clock | None = None) -> JointChain:
     """The scenario's chain client for the wiring's bus (:data:`snake_hil.robot.chain.CHAIN_CLIENTS`)
     on ``url``, opened (locked) and checked -- torque still off.
 
     A CANopen wiring's client opens ``url`` (``interface:channel``, see
     :func:`snake_hil.ports.can_url`; empty: the wiring's own), or runs on ``transport``, an open
-    python-can bus (lockstep). The wiring must have passed :func:`check_wiring`."""
+    python-can bus (lockstep). ``run_clock``: the run's clock where it is not the wall's (its
+    trace is stamped on it). The wiring must have passed :func:`check_wiring`."""
     chain = chain_class(wiring.bus).for_wiring(wiring, scenario.robot.n, url, yaw_command=scenario.run.yaw_command,
                                                limits=chain_limits(scenario), dt=scenario.run.control_period,
                                                transport=transport)
+    chain.run_clock = run_clock
     chain.open(keep_startup=True)  # the model check's exchanges for the run's recording, which opens later
     try:
         chain.check()

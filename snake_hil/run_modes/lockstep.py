@@ -70,7 +70,7 @@ def lockstep_io(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, pacer: P
     plant, devices, run = emulated.plant, emulated.devices, emulated.run
     assert devices is not None
     try:
-        chain = chain_for(scenario, wiring, devices.url, transport=devices.controller_transport)
+        chain = chain_for(scenario, wiring, devices.url, transport=devices.controller_transport, run_clock=clock)
         source, feed = _mocap(scenario, run, plant, clock)
     except BaseException:
         emulated.close()

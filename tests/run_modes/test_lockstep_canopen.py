@@ -5,6 +5,7 @@ and handled by policy; the trace in either format and the bus load it adds up to
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -197,3 +198,25 @@ def test_a_canopen_run_records_every_frame_decoded_in_run_mcap(tmp_path: Path,
     assert lines
     assert all(" 0x183 node   3 TPDO1 " in line for line in lines)
     assert "state=switch on disabled" in lines[-1]
+
+
+def test_a_lockstep_trace_is_stamped_on_the_runs_clock(tmp_path: Path) -> None:
+    """Issue 30 item 11: a lockstep trace had wall-clock times (a 34.6 s gap after the set-up in
+    the probe; a run faster than real time squeezed). Now each control tick's SYNC is at its run
+    time k dt, the set-up within the first period, and the times never go back."""
+    import can
+
+    result = run_lockstep(BASE.with_duration(1.0), tmp_path, CAN6)
+    frames = list(can.LogReader(str(result.run_dir / "bus.asc")))
+    times = [f.timestamp - frames[0].timestamp for f in frames]
+    assert all(a <= b for a, b in itertools.pairwise(times))
+    dt = BASE.run.control_period
+    syncs = [t for f, t in zip(frames, times, strict=True) if f.arbitration_id == 0x080]
+    ticks = result.summary["ticks"]
+    per_period = np.bincount(np.floor(np.array(syncs) / dt + 1e-9).astype(int), minlength=ticks)
+    # one SYNC in each tick's period (the drives' heartbeats of the tick may come first); the
+    # set-up's and tick 0's in the first period; the safe stop's at the run's end, ticks x dt
+    assert list(per_period[1:ticks]) == [1] * (ticks - 1)
+    assert per_period[0] > 1
+    assert len(per_period) == ticks + 1
+    assert ticks * dt <= times[-1] < (ticks + 1) * dt
