@@ -36,6 +36,7 @@ from snake_hil.robot.live import LiveFeed, open_feed
 from snake_hil.run_setup import RunSetup
 from snake_hil.runs import RunFolder, RunStats, encode_fields, signals_deferred
 from snake_hil.scenario import Scenario, scenario_to_toml
+from snake_hil.scheduling import collector_frozen
 
 log = logging.getLogger(__name__)
 
@@ -139,7 +140,7 @@ def run_loop(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: st
     wall_start = time.perf_counter()
     controller = setup.controller()
     wall_clock = plant.wall_clock
-    with _short_gil_slices(wall_clock):
+    with _short_gil_slices(wall_clock), collector_frozen(wall_clock):
         return _run(scenario, setup, plant, out_root, progress, controller, wall_clock, wall_start, record)
 
 

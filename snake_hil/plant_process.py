@@ -32,7 +32,7 @@ from snake_hil.emulator.robot import EmulatedRobot
 from snake_hil.run_setup import RunSetup
 from snake_hil.runs import GROUND_TRUTH_NAME
 from snake_hil.scenario import Scenario
-from snake_hil.scheduling import PLANT_PRIORITY, Scheduling, release, request_realtime
+from snake_hil.scheduling import PLANT_PRIORITY, Scheduling, collector_frozen, release, request_realtime
 from snake_hil.sim.ground_truth import GroundTruthRecorder
 from snake_hil.wire.wiring import AnyWiring
 
@@ -205,23 +205,24 @@ def serve_plant(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, link: st
         per_record = max(1, round(scenario.run.control_period / dt))
         outside_lock = devices.faults_outside_physics_lock
         steps = 0
-        while not stop.is_set():
-            remaining = start + steps * dt - clock.now()
-            if remaining > 0:
-                time.sleep(remaining)
-            # fault times count from the plant's start on the wall clock, as the drives' and the
-            # chain's time: a plant catching up after a stall steps faster than that, and a 0.4 s
-            # bus-off counted in its steps lasted 0.1 s
-            elapsed = clock.now() - start
-            with lock:
-                plant.step()
-                if not outside_lock:
+        with collector_frozen():  # no full collection walks the simulator's objects mid-run
+            while not stop.is_set():
+                remaining = start + steps * dt - clock.now()
+                if remaining > 0:
+                    time.sleep(remaining)
+                # fault times count from the plant's start on the wall clock, as the drives' and the
+                # chain's time: a plant catching up after a stall steps faster than that, and a 0.4 s
+                # bus-off counted in its steps lasted 0.1 s
+                elapsed = clock.now() - start
+                with lock:
+                    plant.step()
+                    if not outside_lock:
+                        injector.tick(elapsed)
+                    if recorder is not None and steps % per_record == 0:
+                        recorder.record(clock.now())
+                if outside_lock:  # the devices' thread takes the physics lock inside theirs
                     injector.tick(elapsed)
-                if recorder is not None and steps % per_record == 0:
-                    recorder.record(clock.now())
-            if outside_lock:  # the devices' thread takes the physics lock inside theirs
-                injector.tick(elapsed)
-            steps += 1
+                steps += 1
     finally:
         for grant in granted:
             release(grant)

@@ -23,6 +23,12 @@ Guards, because on this machine class RT throttling is off (``sched_rt_runtime_u
 The loops themselves never busy-wait: they sleep to their next period, and the serial port's
 reads block in ``select`` (:class:`snake_hil.ports.BlockingSerialPort`).
 
+The garbage collector: a full collection walks every object the process holds -- with numpy,
+scipy, numba, PyBullet and matplotlib loaded that is over 100 ms, and it came 4.5 s into a CAN
+HIL run every time, long enough for every drive's heartbeat consumer to stop it. A wall-clock loop
+runs inside :func:`collector_frozen`: what exists when the loop starts is collected once and then
+frozen (``gc.freeze``), so later collections walk only what the run allocates.
+
 Not modelled: memory locking (``mlockall``) and CPU isolation (``isolcpus``); a lab that needs hard
 real-time guarantees sets those up on its robot PC.
 """
@@ -30,11 +36,13 @@ real-time guarantees sets those up on its robot PC.
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 import os
 import resource
 import signal
 import threading
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -96,6 +104,21 @@ class Scheduling:
 
 #: the grant SIGXCPU's handler marks demoted (one assignment: no lock, a handler must not take one)
 _active: Scheduling | None = None
+
+
+@contextlib.contextmanager
+def collector_frozen(enabled: bool = True) -> Iterator[None]:
+    """Collect once, then freeze what exists (see the module's docstring) until the block ends;
+    nothing when not ``enabled``."""
+    if not enabled:
+        yield
+        return
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
 
 
 def request_realtime(priority: int, who: str, soft_s: float = RTTIME_SOFT_S,

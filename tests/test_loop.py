@@ -121,3 +121,33 @@ def test_the_loop_walks_a_robot_through_its_lifecycle_in_order(tmp_path: Path) -
     assert result.summary["completed"]
     assert calls == ["configure", "open_records", "record_packets", "activate",
                      "measure", "apply", "measure", "apply", "measure", "apply", "deactivate", "summary"]
+
+
+@pytest.mark.parametrize("wall_clock", [True, False])
+def test_a_wall_clock_loop_ticks_with_the_collector_frozen(tmp_path: Path, wall_clock: bool) -> None:
+    """On the wall clock every tick runs with what existed at the start frozen out of the garbage
+    collector (snake_hil.scheduling.collector_frozen); a lockstep-like loop leaves it alone."""
+    import gc
+
+    from snake_hil.loop import run_loop
+    from snake_hil.run_modes.kinematic import KinematicRobot
+    from snake_hil.run_setup import prepare
+
+    frozen: list[int] = []
+
+    class Paced(KinematicRobot):
+        @property
+        def wall_clock(self) -> bool:
+            return wall_clock
+
+        def measure(self):  # type: ignore[no-untyped-def]
+            frozen.append(gc.get_freeze_count())
+            return super().measure()
+
+    scenario = load_scenario(SCENARIOS / "paper_n6_case1.toml").with_duration(0.06)
+    setup = prepare(scenario)
+    before = gc.get_freeze_count()
+    run_loop(scenario, setup, Paced(setup), tmp_path, record=False)
+    assert frozen
+    assert all((count > before) == wall_clock for count in frozen)
+    assert gc.get_freeze_count() == before

@@ -71,3 +71,22 @@ def test_a_real_time_thread_that_never_blocks_is_demoted_not_left_spinning() -> 
     assert out["limit_after"] != 50_000  # released: the limit there was before
     assert "RLIMIT_RTTIME" in done.stderr  # the demotion is logged
 
+
+
+def test_a_wall_clock_loop_runs_with_what_exists_frozen_out_of_the_collector() -> None:
+    """A full collection walked every object (over 100 ms with the simulator loaded) 4.5 s into a
+    CAN HIL run, and every drive's heartbeat consumer stopped it. Inside collector_frozen what
+    existed is frozen (a later collection does not walk it); afterwards it is not."""
+    import gc
+
+    from snake_hil.scheduling import collector_frozen
+
+    before = gc.get_freeze_count()
+    kept: list[list[int]] = [[] for _ in range(1000)]  # tracked by the collector
+    with collector_frozen():
+        assert gc.get_freeze_count() >= before + len(kept)
+        assert all(o is not kept[0] for o in gc.get_objects())  # frozen: outside every generation
+    assert gc.get_freeze_count() == before
+    with collector_frozen(enabled=False):
+        assert gc.get_freeze_count() == before
+    del kept
