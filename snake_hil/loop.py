@@ -353,6 +353,8 @@ def _open_recording(run_dir: Path, setup: RunSetup, plant: ControlIO) -> Recordi
 def _feed_live(live: LiveFeed, t: float, events: Callable[..., None], supervisor: Any, controller: Any) -> None:
     """One tick of a live head path: its targets in, its rejections logged, its faults observed."""
     report = live.poll(t)
+    for sender in report.refused_senders:  # not allowed to steer: logged once each, counted, no fault
+        events(t, "live_sender_refused", sender=sender)
     for rejection in report.rejections:
         live.events_logged += 1
         if live.events_logged <= MAX_LIVE_REJECTION_EVENTS:

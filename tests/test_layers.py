@@ -44,7 +44,8 @@ ALLOWED: dict[str, set[str]] = {
     # the emulated-robot builder sits above the plant (DESIGN.md): emulator.robot composes the two
     "emulator": {"config", "clock", "model", "reference", "wire", "ports", "scenario", "sim", "run_setup",
                  "buses"},
-    "loop": {"config", "model", "reference", "scenario", "control", "run_setup", "runs", "robot", "recording"},
+    "loop": {"config", "model", "reference", "scenario", "control", "run_setup", "runs", "robot", "recording",
+             "scheduling"},
     "ground_truth": {"model", "runs"},
 }
 TOP = {"run_modes", "cli", "plant_process", "plots", "pytest_plugin", "sweep", "conformance", "__init__"}

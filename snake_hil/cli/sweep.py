@@ -1,4 +1,5 @@
-"""``snake-hil sweep``: every scenario x seed x parameter combination as Ray tasks, with statistics."""
+"""``snake-hil sweep``: every scenario x seed x parameter combination as independent runs, with statistics
+(worker processes on this machine, or a Ray cluster with ``--address``)."""
 
 from __future__ import annotations
 
@@ -22,11 +23,13 @@ EPILOG = """\
   are refused before anything starts. Seeds 0..N-1 set [run] seed of every run.
 
 examples:
-  local (Ray starts here, one run per core; 2 scenarios x 2 K values x 8 seeds = 32 runs):
+  local (worker processes of its own, one run per core, no network; 2 scenarios x 2 K values x 8
+  seeds = 32 runs):
     snake-hil sweep scenarios/paper_n6_case1.toml scenarios/paper_n6_case2.toml \\
         --seeds 8 --mode lockstep --duration 20 --set controller.K=1.0,2.0 --out runs
-  cluster (`ray start --head` on the head node, `ray start --address=HEAD:6379` on the others,
-  snake_hil installed on every node, --out on a shared file system):
+  cluster (pip install 'snake-hil[sweep]'; `ray start --head` on the head node, `ray start
+  --address=HEAD:6379` on the others, snake_hil installed on every node, --out on a shared file
+  system; Ray's ports listen on the nodes' addresses: keep the cluster on a private network):
     snake-hil sweep scenarios/paper_n8_case*.toml --seeds 32 --set 'pitch.pattern="table1","geometric"' \\
         --address auto --out /shared/runs          # on a node of the cluster
     snake-hil sweep scenarios/paper_n6_case*.toml --seeds 32 --address ray://HEAD:10001 --out /shared/runs
@@ -43,9 +46,11 @@ exit status: 0 every run completed, 1 a run failed or stopped early, 2 bad input
 def register(sub: Any) -> None:
     local = [name for name, mode in run_modes.modes().items() if not mode.on_the_wire and not mode.plant_process]
     sweep = sub.add_parser(
-        "sweep", help="run scenarios x seeds x parameter values on Ray; statistics with confidence intervals",
-        description="Run every scenario x seed x --set combination as independent Ray tasks and write "
-                    "OUT/<UTC>-sweep/ with a table of the runs and their statistics.",
+        "sweep", help="run scenarios x seeds x parameter values, here or on a Ray cluster; statistics with "
+                      "confidence intervals",
+        description="Run every scenario x seed x --set combination as independent runs (worker processes on "
+                    "this machine, or a Ray cluster with --address) and write OUT/<UTC>-sweep/ with a table of "
+                    "the runs and their statistics.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     sweep.add_argument("scenario", type=Path, nargs="+", help="scenario TOML files (see scenarios/)")
     sweep.add_argument("--seeds", type=int, required=True, metavar="N", help="run seeds 0..N-1 ([run] seed)")
@@ -54,11 +59,11 @@ def register(sub: Any) -> None:
     sweep.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=V1,V2,...",
                        help="sweep a scenario key over comma-separated TOML values (repeatable; see below)")
     sweep.add_argument("--workers", type=int, metavar="K",
-                       help="runs at once (local Ray: its CPUs, default every core; on a cluster: tasks in flight, "
-                            "default all)")
+                       help="runs at once (here: worker processes, default and at most one per core; on a "
+                            "cluster: tasks in flight, default all)")
     sweep.add_argument("--address", metavar="ADDR",
                        help="join a Ray cluster: auto (a cluster this machine is part of) or ray://HOST:10001 "
-                            "(Ray Client); default: start Ray on this machine")
+                            "(Ray Client); default: run on this machine, without Ray and without the network")
     sweep.add_argument("--out", type=Path, default=Path("runs"),
                        help="folder that receives the sweep folder (default: runs)")
     sweep.add_argument("--no-plots", action="store_true", help="skip the sweep's PNG figures")
@@ -112,25 +117,25 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     print(f"sweep: {len(plan.scenarios)} scenario(s) x {len(plan.variants) // len(plan.scenarios)} combination(s) "
           f"x {plan.seeds} seed(s) = {runs} runs, mode {plan.mode}"
           + (f", {plan.duration:g} s each" if plan.duration else ""), flush=True)
-    try:
-        from snake_hil.sweep import engine  # Ray is loaded only by this command
-    except ModuleNotFoundError as err:
-        if err.name != "ray" and not (err.name or "").startswith("ray."):
-            raise
-        raise CommandError("snake-hil sweep needs Ray, an optional extra: pip install 'snake-hil[sweep]'") from None
+    from snake_hil.sweep import engine
+    from snake_hil.sweep.backends import open_backend
 
     try:
-        with engine.ray_session(args.workers, args.address) as cluster:
+        with open_backend(args.workers, args.address) as backend:
             stop_runs_on_sigterm()  # after ray.init, which installs its own SIGTERM handler
-            where = f"the Ray cluster at {args.address}" if args.address else "Ray on this machine"
-            print(f"running on {where}: {cluster.cpus} CPU(s)", flush=True)
+            print(f"running on {backend.where}", flush=True)
             bar = _Bar(runs)
             try:
-                result = engine.run_sweep(plan, args.out, workers=args.workers, plots=not args.no_plots,
-                                          on_outcome=bar, info={"address": args.address, "cpus": cluster.cpus},
+                result = engine.run_sweep(plan, args.out, backend, workers=args.workers, plots=not args.no_plots,
+                                          on_outcome=bar, info={"address": args.address, "cpus": backend.cpus},
                                           record=not args.no_recording)
             finally:
                 bar.close()
+    except ModuleNotFoundError as err:
+        if err.name != "ray" and not (err.name or "").startswith("ray."):
+            raise
+        raise CommandError("snake-hil sweep --address needs Ray, an optional extra: pip install 'snake-hil[sweep]'"
+                           ) from None
     except SweepError as err:
         raise CommandError(str(err)) from None
     report(result)

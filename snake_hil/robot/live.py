@@ -24,10 +24,12 @@ fault: hold, keep the mode, safe stop after ``[safety] safe_stop_after``.
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import logging
 import math
 import socket
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -106,10 +108,38 @@ def parse_targets(datagram: bytes) -> tuple[list[Target], list[str]]:
     return targets, problems
 
 
-class UdpTargetSource:
-    """Targets from JSON lines in UDP datagrams, read without blocking."""
+class TargetSource(ABC):
+    """Where a live path's targets come from: read once per tick (targets, and a description of
+    each piece of input that was not one), closed at the end."""
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 0) -> None:
+    #: where it listens (host, port), for a network source
+    address: tuple[str, int] | None = None
+    #: the senders it takes, for a network source
+    allowed: list[str] | None = None
+
+    @abstractmethod
+    def read(self, now: float) -> tuple[list[Target], list[str]]:
+        """The targets that arrived since the last read, and what was not one."""
+
+    def new_refused_senders(self) -> list[str]:
+        """Senders refused (not allowed) for the first time since the last call."""
+        return []
+
+    def close(self) -> None:  # noqa: B027 (most sources hold nothing)
+        """Release what it holds."""
+
+
+class UdpTargetSource(TargetSource):
+    """Targets from JSON lines in UDP datagrams, read without blocking, from allowed senders only.
+
+    ``allow``: the IP addresses or networks whose datagrams are read (default: the address it
+    listens on, a loopback one). A datagram from anyone else is refused before it is parsed: counted
+    (:attr:`refused_datagrams`) and its sender reported once (:meth:`new_refused_senders`); it is
+    not bad input of the run's and holds nothing."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 0, allow: Sequence[str] | None = None) -> None:
+        networks = [ipaddress.ip_network(entry, strict=False) for entry in (allow if allow is not None else [host])]
+        self._allowed = networks
         self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._socket.bind((host, port))
@@ -117,24 +147,51 @@ class UdpTargetSource:
             self._socket.close()
             raise OSError(err.errno, f"live path: cannot listen on udp {host}:{port}: {err.strerror}") from None
         self._socket.setblocking(False)
-        self.address: tuple[str, int] = self._socket.getsockname()
-        log.info("live path: listening for targets on udp %s:%d", *self.address)
+        self.address = self._socket.getsockname()
+        self.allowed = [str(network) for network in networks]
+        #: datagrams from senders not allowed, and each such sender's count
+        self.refused_datagrams = 0
+        self.refused_senders: dict[str, int] = {}
+        self._reported: set[str] = set()
+        listening = self._socket.getsockname()
+        if not ipaddress.ip_address(listening[0]).is_loopback:
+            log.warning("live path: listening for targets on udp %s:%d, BEYOND LOOPBACK; senders allowed: %s",
+                        *listening, ", ".join(self.allowed))
+        else:
+            log.info("live path: listening for targets on udp %s:%d", *listening)
+
+    def _allows(self, sender: str) -> bool:
+        try:
+            address = ipaddress.ip_address(sender)
+        except ValueError:
+            return False
+        return any(address in network for network in self._allowed)
 
     def read(self, now: float) -> tuple[list[Target], list[str]]:
         targets: list[Target] = []
         problems: list[str] = []
         for _ in range(MAX_DATAGRAMS_PER_TICK):
             try:
-                datagram = self._socket.recv(MAX_DATAGRAM)
+                datagram, (sender, _port) = self._socket.recvfrom(MAX_DATAGRAM)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError as err:  # e.g. ICMP errors surfacing on a UDP socket: not data
                 log.debug("live path socket: %s", err)
                 break
+            if not self._allows(sender):
+                self.refused_datagrams += 1
+                self.refused_senders[sender] = self.refused_senders.get(sender, 0) + 1
+                continue
             found, bad = parse_targets(datagram)
             targets += found
             problems += bad
         return targets, problems
+
+    def new_refused_senders(self) -> list[str]:
+        """The senders refused for the first time since the last call."""
+        new = [sender for sender in self.refused_senders if sender not in self._reported]
+        self._reported.update(new)
+        return new
 
     def close(self) -> None:
         self._socket.close()
@@ -171,7 +228,7 @@ class ScriptedKeys:
                 for code in self._held | triggered}
 
 
-class KeyboardSteering:
+class KeyboardSteering(TargetSource):
     """A target point driven by the arrow keys, one unstamped target per tick.
 
     It starts at the head's start pose and moves at ``speed`` along its heading; left/right turn it
@@ -214,7 +271,7 @@ class KeyboardSteering:
         pass
 
 
-class NatNetPointerSource:
+class NatNetPointerSource(TargetSource):
     """Targets from a second rigid body of the mocap stream (a pointer the operator moves): its floor
     position in every new frame, unstamped (the head is there ``live_delay`` later)."""
 
@@ -241,12 +298,14 @@ class FeedReport:
 
     observations: tuple[tuple[str, bool, dict[str, Any]], ...]
     rejections: tuple[Rejection, ...]
+    #: senders refused for the first time this tick (not allowed to steer: not a fault of the run's)
+    refused_senders: tuple[str, ...] = ()
 
 
 class LiveFeed:
     """Polls a live source each tick into a :class:`LivePath` and reports what the policy should see."""
 
-    def __init__(self, live: LivePath, source: Any, timeout: float) -> None:
+    def __init__(self, live: LivePath, source: TargetSource, timeout: float) -> None:
         self.live = live
         self.source = source
         self.timeout = timeout
@@ -255,10 +314,11 @@ class LiveFeed:
         self.events_logged = 0
 
     def describe(self) -> dict[str, Any]:
-        """What the run's events say about the source: its kind and where it listens."""
-        address = getattr(self.source, "address", None)
+        """What the run's events say about the source: its kind, where it listens, whom it takes."""
+        address, allowed = self.source.address, self.source.allowed
         return {"source": type(self.source).__name__, "timeout_s": self.timeout,
-                **({"listen": f"{address[0]}:{address[1]}"} if address is not None else {})}
+                **({"listen": f"{address[0]}:{address[1]}"} if address is not None else {}),
+                **({"allow": allowed} if allowed is not None else {})}
 
     def poll(self, now: float) -> FeedReport:
         try:
@@ -289,7 +349,7 @@ class LiveFeed:
              {"reasons": sorted({r.reason for r in rejections})} if rejections else {}),
             ("live_path_silent", silent, {"since": round(self._last_valid, 6)} if silent else {}),
         )
-        return FeedReport(observations, tuple(rejections))
+        return FeedReport(observations, tuple(rejections), tuple(self.source.new_refused_senders()))
 
     def summary(self) -> dict[str, Any]:
         return {
@@ -297,6 +357,9 @@ class LiveFeed:
             "live_targets_rejected": dict(sorted(self.rejections_by_reason.items())),
             "live_path_nodes": len(self.live.path),
             "live_path_length_m": round(self.live.path.s_max, 6),
+            **({"live_refused_datagrams": self.source.refused_datagrams,
+                "live_refused_senders": dict(sorted(self.source.refused_senders.items()))}
+               if isinstance(self.source, UdpTargetSource) else {}),
         }
 
     def close(self) -> None:
@@ -312,10 +375,10 @@ def open_feed(setup: RunSetup, robot: Any = None) -> LiveFeed | None:
     if setup.live is None:
         return None
     ref = setup.scenario.reference
-    source: UdpTargetSource | KeyboardSteering | NatNetPointerSource
+    source: TargetSource
     if ref.live_source == "udp":
         host, _, port = ref.live_listen.rpartition(":")
-        source = UdpTargetSource(host, int(port))
+        source = UdpTargetSource(host, int(port), ref.live_allow)
     elif ref.live_source == "natnet":
         mocap = None if robot is None else robot.mocap_source
         if mocap is None:

@@ -10,6 +10,7 @@ robot, sizes of the run) are the loader's.
 
 from __future__ import annotations
 
+import ipaddress
 import math
 from dataclasses import dataclass, field, fields
 
@@ -66,8 +67,15 @@ class ReferenceConfig:
     #: path = "live": "udp" (JSON lines on live_listen), "natnet" (a second rigid body of the mocap
     #: stream: a pointer) or "keyboard" (snake-hil drive, or scripted keys)
     live_source: str = "udp"
-    #: path = "live", udp: where to listen, "host:port" (loopback by default; port 0: any free port)
+    #: path = "live", udp: where to listen, "host:port" (an IP address; loopback by default; port 0:
+    #: any free port)
     live_listen: str = "127.0.0.1:1520"
+    #: path = "live", udp: listen beyond loopback (anyone on that network could send targets: give
+    #: live_allow); without it a live_listen beyond loopback is refused
+    live_listen_beyond_loopback: bool = False
+    #: path = "live", udp: the senders whose targets are taken, IP addresses or networks ("10.0.0.0/24");
+    #: unset: only the loopback address it listens on. Others are refused, counted and logged
+    live_allow: tuple[str, ...] | None = None
     #: path = "live": an unstamped target is where the head should be this long after it arrives [s]
     live_delay: float = 1.0
     #: path = "live": silence this long once the head has reached the last target is a fault [s]
@@ -104,7 +112,7 @@ class ReferenceConfig:
                 raise ConfigError("live_pointer_points", pointer, "the pointer's path needs at least 3 points")
             _check_points(pointer, "live_pointer_points")
         if self.path == "live":
-            _check_listen(self.live_listen)
+            _check_listen(self.live_listen, self.live_listen_beyond_loopback, self.live_allow)
             if self.live_source == "keyboard" and self.speed > 0.9 * self.live_max_speed:
                 raise ConfigError("speed", self.speed, f"the keyboard's target starts at speed; it must be <= 0.9 "
                                   f"live_max_speed = {0.9 * self.live_max_speed:g} m/s (faster targets are jumps)")
@@ -143,14 +151,39 @@ class ReferenceConfig:
 #: where a live head path may come from
 LIVE_SOURCES = ("udp", "natnet", "keyboard")
 #: the keys only path = "live" uses
-LIVE_KEYS = ("live_source", "live_listen", "live_delay", "live_timeout", "live_max_speed", "live_spacing",
+LIVE_KEYS = ("live_source", "live_listen", "live_listen_beyond_loopback", "live_allow", "live_delay", "live_timeout",
+             "live_max_speed", "live_spacing",
              "live_rigid_body", "live_pointer_points", "live_pointer_speed", "live_turn_curvature")
 
 
-def _check_listen(listen: str) -> None:
+def _check_listen(listen: str, beyond_loopback: bool, allow: tuple[str, ...] | None) -> None:
+    """live_listen is an IPv4 address and port; beyond loopback only when named, and then with the
+    senders it takes named too; every live_allow entry an address or a network."""
     host, _, port = listen.rpartition(":")
     if not host or not port.isdigit() or not 0 <= int(port) <= 65535:
         raise ConfigError("live_listen", listen, 'must be "host:port" with a port 0..65535 (e.g. "127.0.0.1:1520")')
+    try:
+        address = ipaddress.IPv4Address(host)
+    except ValueError:
+        raise ConfigError("live_listen", listen, 'the host must be an IPv4 address (e.g. "127.0.0.1:1520")') from None
+    if not address.is_loopback and not beyond_loopback:
+        raise ConfigError("live_listen", listen, "listens beyond loopback, where anyone on the network could steer "
+                          "the robot: set live_listen_beyond_loopback = true and name the senders in live_allow")
+    if address.is_loopback and beyond_loopback:
+        raise ConfigError("live_listen_beyond_loopback", True, f"live_listen = {listen!r} is a loopback address")
+    if allow is None:
+        if not address.is_loopback:
+            raise ConfigError("live_allow", None, "must name the senders whose targets are taken when listening "
+                              'beyond loopback (e.g. ["192.168.1.20"] or ["192.168.1.0/24"])')
+        return
+    if not allow:
+        raise ConfigError("live_allow", [], "names no sender: every target would be refused")
+    for k, entry in enumerate(allow):
+        try:
+            ipaddress.ip_network(entry, strict=False)
+        except (ValueError, TypeError):
+            raise ConfigError(f"live_allow[{k}]", entry, 'must be an IP address or network ("10.0.0.5", '
+                              '"10.0.0.0/24")') from None
 
 
 def _check_points(points: tuple[tuple[float, ...], ...], key: str = "points") -> None:

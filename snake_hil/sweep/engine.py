@@ -1,41 +1,30 @@
-"""A sweep's runs as Ray tasks: start or join Ray, run every task, collect every outcome, write the folder.
+"""A sweep's runs as independent tasks: run every task on a backend, collect every outcome, write the folder.
 
 Each run is one independent task (one CPU, no retries): the worker rebuilds the run's scenario from
 its variant's data and seed, prepares it, runs it with the registry's mode (no figures), writes its
 run folder under ``<sweep>/runs/`` and sends back an :class:`~snake_hil.sweep.results.Outcome` --
 a few summary numbers. A task that raises is recorded as ``failed`` with its error (type and
 message); so is a task whose worker process dies. Ctrl-C (or SIGTERM) cancels what has not finished
-(:func:`ray.cancel`: a running run gets KeyboardInterrupt and still closes its run folder), marks
-it ``cancelled`` and still writes ``sweep.csv``, ``sweep.json`` and the figures of what finished.
+(a running run gets KeyboardInterrupt and still closes its run folder), marks it ``cancelled`` and
+still writes ``sweep.csv``, ``sweep.json`` and the figures of what finished.
 
-:func:`ray_session` starts a local Ray instance (one CPU per worker) or joins a cluster
-(``address="auto"`` for ``ray start`` on this machine's cluster, ``ray://host:10001`` for Ray
-Client), and shuts Ray down afterwards when it started it; when Ray is already initialised in this
-process (a test session) it is used as it is. Ray's own output is kept off the terminal
-(``log_to_driver=False``, its logger at ERROR); workers' logs stay in Ray's session folder.
-
-On a cluster every node needs this package installed (the same version); the run folders are
-written on the node that ran them, so give ``--out`` on a shared file system to have them all in
-one place (``sweep.csv`` and ``sweep.json`` are written by this process either way).
+Where the tasks run is a :class:`~snake_hil.sweep.backends.SweepBackend`: worker processes on this
+machine (:mod:`~snake_hil.sweep.local_pool`, no socket) or a Ray cluster
+(:mod:`~snake_hil.sweep.ray_cluster`, ``--address``). Nothing here imports Ray.
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import datetime as dt
 import logging
-import os
 import socket
 import time
 from collections import deque
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
-
-import ray
-import ray.exceptions
+from typing import TYPE_CHECKING, Any
 
 from snake_hil import run_modes
 from snake_hil.loop import RunFolderError, RunResult, Terminated, recording_in_process, signals_deferred
@@ -60,6 +49,9 @@ from snake_hil.sweep.results import (
     write_json,
 )
 from snake_hil.wire.wiring import default_wiring
+
+if TYPE_CHECKING:
+    from snake_hil.sweep.backends import SweepBackend
 
 log = logging.getLogger(__name__)
 
@@ -103,57 +95,6 @@ def execute(task: RunTask) -> Outcome:
         log.exception("sweep run %d (%s, seed %d) failed", spec.index, spec.variant.label, spec.seed)
         return failed(describe_error(err), time.perf_counter() - start, host)
     return outcome_from_summary(result.summary, result.run_dir, time.perf_counter() - start, host)
-
-
-_remote_execute = ray.remote(num_cpus=1, max_retries=0)(execute)
-
-
-# --- Ray -----------------------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class Cluster:
-    """The Ray instance a sweep runs on."""
-
-    #: this process started it (and shuts it down)
-    started_here: bool
-    address: str | None
-    #: CPUs of the whole cluster (what runs at once, one run per CPU)
-    cpus: int
-
-
-def _cluster_cpus() -> int:
-    with contextlib.suppress(Exception):
-        return int(ray.cluster_resources().get("CPU", 0))
-    return 0
-
-
-@contextlib.contextmanager
-def ray_session(workers: int | None = None, address: str | None = None) -> Iterator[Cluster]:
-    """Ray for a sweep: a local instance of ``workers`` CPUs (default: every core), or the cluster
-    at ``address``; shut down on exit when started here. Raises :class:`SweepError` when Ray cannot
-    start or the cluster cannot be reached."""
-    if ray.is_initialized():
-        yield Cluster(False, address, _cluster_cpus())
-        return
-    options: dict[str, Any] = {"log_to_driver": False, "logging_level": logging.ERROR}
-    if address is None:
-        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # a lab tool reports nothing home
-        options.update(num_cpus=workers or os.cpu_count() or 1, include_dashboard=False)
-    else:
-        options["address"] = address
-    where = f"join the Ray cluster at {address}" if address else "start Ray"
-    try:
-        ray.init(**options)
-    except Exception as err:
-        with contextlib.suppress(Exception):
-            ray.shutdown()
-        raise SweepError(f"--address {address}: cannot {where}: {describe_error(err)}" if address
-                         else f"cannot {where}: {describe_error(err)}") from None
-    try:
-        yield Cluster(True, address, _cluster_cpus())
-    finally:
-        with signals_deferred():
-            ray.shutdown()
 
 
 # --- the driver's side ---------------------------------------------------------------------------
@@ -211,57 +152,16 @@ def make_sweep_folder(out: str | Path, now: dt.datetime | None = None) -> Path:
     return path
 
 
-def _collect(ref: Any) -> Outcome:
-    """The outcome of a finished task; a task that raised or whose worker died is ``failed``."""
-    try:
-        value = ray.get(ref)
-    except ray.exceptions.TaskCancelledError:
-        return CANCELLED
-    except ray.exceptions.RayTaskError as err:
-        cause = err.cause if isinstance(err.cause, BaseException) else err
-        return failed(describe_error(cause))
-    except ray.exceptions.RayError as err:  # worker crashed, node died, object lost, ...
-        return failed(describe_error(err))
-    if not isinstance(value, Outcome):
-        return failed(f"TypeError: the task returned {type(value).__name__}, not an Outcome")
-    return value
-
-
-def _cancel(pending: dict[Any, int], outcomes: list[Outcome | None]) -> None:
-    """Cancel every pending task, give the running ones :data:`SETTLE_S` to close their run folders
-    (then kill their workers), and record what they ended as (a run that finished meanwhile keeps
-    its outcome)."""
-    for ref in pending:
-        with contextlib.suppress(Exception):
-            ray.cancel(ref)
-    ready: list[Any] = []
-    with contextlib.suppress(Exception):
-        ready, _ = ray.wait(list(pending), num_returns=len(pending), timeout=SETTLE_S)
-    for ref in pending:
-        if ref not in ready:  # still running (stuck outside Python code): its worker is killed
-            with contextlib.suppress(Exception):
-                ray.cancel(ref, force=True)
-    for ref, index in pending.items():
-        outcome = _collect(ref) if ref in ready else CANCELLED
-        if outcome.status in ("interrupted", "terminated"):  # stopped by the cancel; its folder has what it ran
-            outcome = dataclasses.replace(outcome, status="cancelled",
-                                          error="cancelled while running (its run folder holds what it ran)")
-        outcomes[index] = outcome
-    pending.clear()
-
-
-def run_sweep(plan: SweepPlan, out: str | Path, *, workers: int | None = None, plots: bool = True,
-              on_outcome: OutcomeCallback | None = None, runner: Runner | None = None,
+def run_sweep(plan: SweepPlan, out: str | Path, backend: SweepBackend, *, workers: int | None = None,
+              plots: bool = True, on_outcome: OutcomeCallback | None = None, runner: Runner | None = None,
               info: dict[str, Any] | None = None, record: bool = True) -> SweepResult:
-    """Run every run of ``plan`` on the Ray instance of this process (see :func:`ray_session`).
+    """Run every run of ``plan`` on ``backend`` (:func:`~snake_hil.sweep.backends.open_backend`).
 
-    ``workers`` bounds the runs in flight (default: all submitted; Ray runs one per CPU).
+    ``workers`` bounds the runs in flight (default: as many as the backend takes at once).
     Ctrl-C / SIGTERM stop the sweep (``stopped``) instead of propagating: the outcomes so far,
     the table and the figures are written either way. ``runner`` replaces the mode's run function
     in every task (tests); ``info`` is added to sweep.json's ``sweep`` table; ``record``: each run
     writes its run.mcap (4-5 MB per 100 s of run)."""
-    if not ray.is_initialized():
-        raise SweepError("Ray is not running in this process (use ray_session())")
     if workers is not None and workers < 1:
         raise SweepError(f"--workers {workers}: must be >= 1")
     folder = make_sweep_folder(out)
@@ -269,33 +169,38 @@ def run_sweep(plan: SweepPlan, out: str | Path, *, workers: int | None = None, p
     tasks = [RunTask(spec, plan.mode, str(folder / "runs" / spec.folder_name), runner, record) for spec in specs]
     outcomes: list[Outcome | None] = [None] * len(tasks)
     queue = deque(range(len(tasks)))
-    pending: dict[Any, int] = {}
-    limit = workers or len(tasks)
+    in_flight = 0
+    limit = min(workers or len(tasks), backend.capacity or len(tasks))
     stopped: str | None = None
     start = time.perf_counter()
     started_at = dt.datetime.now(dt.UTC)
     try:
-        while queue or pending:
-            while queue and len(pending) < limit:
+        while queue or in_flight:
+            while queue and in_flight < limit:
                 index = queue.popleft()
-                pending[_remote_execute.remote(tasks[index])] = index
-            ready, _ = ray.wait(list(pending), num_returns=1, timeout=_POLL_S)
-            for ref in ready:
-                index = pending.pop(ref)
-                outcome = outcomes[index] = _collect(ref)
+                backend.submit(index, tasks[index])
+                in_flight += 1
+            for index, outcome in backend.wait(_POLL_S):
+                in_flight -= 1
+                outcomes[index] = outcome
                 if on_outcome is not None:
                     on_outcome(index, outcome)
     except KeyboardInterrupt as stop:
         stopped = "terminated" if isinstance(stop, Terminated) else "interrupted"
     finally:
         with signals_deferred():
-            if pending:
-                _cancel(pending, outcomes)
+            if in_flight or stopped:
+                for index, outcome in backend.cancel(SETTLE_S):
+                    if outcome.status in ("interrupted", "terminated"):  # stopped by the cancel
+                        outcome = dataclasses.replace(outcome, status="cancelled",
+                                                      error="cancelled while running (its run folder holds what "
+                                                            "it ran)")
+                    outcomes[index] = outcome
             wall = time.perf_counter() - start
             final = tuple(o if o is not None else CANCELLED for o in outcomes)
             sweep_info = {
                 "folder": str(folder), "started": started_at.isoformat(timespec="seconds"), "wall_s": wall,
-                "stopped": stopped, "workers": workers, "ray_version": ray.__version__, **(info or {}),
+                "stopped": stopped, "workers": workers, "backend": backend.version, **(info or {}),
             }
             result = _finish(folder, plan, final, stopped, wall, plots, sweep_info)
     return result
@@ -319,5 +224,4 @@ def _finish(folder: Path, plan: SweepPlan, outcomes: Sequence[Outcome], stopped:
     return SweepResult(folder, plan, tuple(outcomes), found, pairs, stopped, wall, figures, problem)
 
 
-__all__ = ["SETTLE_S", "Cluster", "RunTask", "SweepResult", "execute", "make_sweep_folder", "ray_session",
-           "run_sweep"]
+__all__ = ["SETTLE_S", "RunTask", "SweepResult", "execute", "make_sweep_folder", "run_sweep"]

@@ -247,9 +247,6 @@ def plan_sweep(scenarios: Sequence[str | Path], seeds: int, mode: str, duration:
     bases: list[tuple[Path, dict[str, Any], Scenario]] = []
     for path in map(Path, scenarios):
         data, scenario = _load(path)
-        if scenario.reference.path == "live":
-            raise SweepError(f"{path}: [reference] path = \"live\": a sweep compares runs on a path known before "
-                             "they start; live targets are one operator's run (use snake-hil run, hil or drive)")
         for other_path, _, other in bases:
             if other.name == scenario.name:
                 raise SweepError(f"{path}: scenario name {scenario.name!r} is also the name of {other_path} "
@@ -280,6 +277,9 @@ def _variant(index: int, path: Path, base: dict[str, Any], settings: list[tuple[
             data.setdefault("run", {})["duration"] = float(duration)
     except ScenarioError as err:
         raise ScenarioError(f"{err}{origin}") from None
+    if scenario.reference.path == "live":  # the runs would also fight over one live port
+        raise SweepError(f"{path}: [reference] path = \"live\"{origin}: a sweep compares runs on a path known "
+                         "before they start; live targets are one operator's run (use snake-hil run, hil or drive)")
     if run_mode.physics and scenario.plant.gui:
         raise ScenarioError(f"{path}: [plant] gui = true{origin}: a sweep's workers draw no window; "
                             "set gui = false")

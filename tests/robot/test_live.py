@@ -154,3 +154,68 @@ def test_the_keyboards_own_targets_are_never_refused_even_at_full_speed() -> Non
             refused.append(live.add(0.02 * k, target.t, target.x, target.y))
     assert steer.speed == pytest.approx(0.09)  # capped at 0.9 live_max_speed
     assert [r for r in refused if r is not None] == []
+
+
+def test_targets_from_a_sender_not_allowed_are_refused_counted_and_reported_once(udp_source) -> None:
+    """Issue 31 item 2: 127.0.0.2 was accepted. By default only the loopback address the source
+    listens on may steer; another sender's datagrams are not read, and are no bad input either."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger:
+        stranger.bind(("127.0.0.2", 0))
+        for k in range(3):
+            stranger.sendto(b'{"x": 0.5, "y": 0.5}', udp_source.address)
+        send(udp_source.address, b'{"x": 0.01, "y": 0}')  # from 127.0.0.1: taken
+        targets: list = []
+        problems: list = []
+        for _ in range(200):  # loopback delivery is immediate, but not synchronous
+            got, bad = udp_source.read(0.0)
+            targets += got
+            problems += bad
+            if targets and udp_source.refused_datagrams == 3:
+                break
+    assert [t.x for t in targets] == [0.01]
+    assert problems == []  # refused, not garbage: nothing for the safety policy to hold on
+    assert udp_source.refused_senders == {"127.0.0.2": 3}
+    assert udp_source.new_refused_senders() == ["127.0.0.2"]
+    assert udp_source.new_refused_senders() == []  # reported once
+
+
+def test_an_allow_list_takes_its_senders_only() -> None:
+    source = UdpTargetSource("127.0.0.1", 0, allow=["127.0.0.2"])
+    try:
+        assert source.allowed == ["127.0.0.2/32"]
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as friend:
+            friend.bind(("127.0.0.2", 0))
+            friend.sendto(b'{"x": 0.02, "y": 0}', source.address)
+            send(source.address, b'{"x": 0.03, "y": 0}')  # 127.0.0.1 is not on the list
+            targets: list = []
+            for _ in range(200):
+                targets += source.read(0.0)[0]
+                if targets and source.refused_datagrams:
+                    break
+        assert [t.x for t in targets] == [0.02]
+        assert source.refused_senders == {"127.0.0.1": 1}
+    finally:
+        source.close()
+
+
+@pytest.mark.parametrize(("reference", "problem"), [
+    ({"live_listen": "0.0.0.0:1520"}, "live_listen = '0.0.0.0:1520': listens beyond loopback"),
+    ({"live_listen": "0.0.0.0:1520", "live_listen_beyond_loopback": True}, "live_allow = None: must name the senders"),
+    ({"live_listen": "127.0.0.1:1520", "live_listen_beyond_loopback": True}, "is a loopback address"),
+    ({"live_allow": []}, "names no sender"),
+    ({"live_allow": ["10.0.0.300"]}, "live_allow[0] = '10.0.0.300': must be an IP address or network"),
+    ({"live_listen": "localhost:1520"}, "the host must be an IPv4 address"),
+])
+def test_listening_beyond_loopback_must_be_named_with_its_senders(reference: dict, problem: str) -> None:
+    """Issue 31 item 2: live_listen = "0.0.0.0:1520" passed check and run: anyone on the LAN could
+    steer. Now it takes an explicit key and an allow-list, refused at load otherwise."""
+    from snake_hil.scenario import ScenarioError, scenario_from_dict
+
+    data = {"spec": 1, "name": "live", "robot": {"n": 6}, "reference": {"path": "live", **reference}}
+    with pytest.raises(ScenarioError) as refused:
+        scenario_from_dict(data, "live.toml")
+    assert problem in str(refused.value)
+    named = {"path": "live", "live_listen": "0.0.0.0:0", "live_listen_beyond_loopback": True,
+             "live_allow": ["192.168.1.0/24"]}
+    scenario = scenario_from_dict({**data, "reference": named}, "live.toml")
+    assert scenario.reference.live_allow == ("192.168.1.0/24",)

@@ -1,14 +1,14 @@
-"""One local Ray instance for the whole test session (it takes seconds to start)."""
+"""The backends the sweep tests run on: the local pool (what a sweep on this machine uses)."""
 
 from collections.abc import Iterator
 
 import pytest
 
-from snake_hil.sweep.engine import Cluster, ray_session
+from snake_hil.sweep.local_pool import LocalPool
 
 
-@pytest.fixture(scope="session")
-def ray_cluster() -> Iterator[Cluster]:
-    """Ray on this machine with 2 CPUs, shared by every sweep test and shut down at the end."""
-    with ray_session(workers=2) as cluster:
-        yield cluster
+@pytest.fixture
+def pool() -> Iterator[LocalPool]:
+    """Two worker processes on this machine, stopped at the end of the test."""
+    with LocalPool(workers=2) as backend:
+        yield backend

@@ -1,4 +1,4 @@
-"""Runs that go wrong inside a Ray task, for the sweep tests (imported by the workers by name).
+"""Runs that go wrong inside a sweep task, for the sweep tests (imported by the workers by name).
 
 Each is a run function with the signature of a run mode's ``run``: it runs the real kinematic
 mode unless its seed picks a failure.

@@ -56,6 +56,8 @@ def test_the_runs_are_the_cartesian_product_and_carry_their_seed() -> None:
     (["--seeds", "0"], "--seeds 0: must be an integer"),
     (["--duration", "-1"], "--duration -1.0"),
     (["--workers", "0"], "--workers 0"),
+    # issue 31 item 8: refused from a file, not from --set; the runs then fought over port 1520
+    (["--set", 'reference.path="live"'], '[reference] path = "live" (--set reference.path=live): a sweep compares'),
 ])
 def test_bad_input_is_refused_before_anything_starts(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                                      args: list[str], named: str) -> None:
@@ -94,6 +96,20 @@ def test_help_shows_a_local_and_a_cluster_example(capsys: pytest.CaptureFixture[
     with pytest.raises(SystemExit):
         main(["sweep", "--help"])
     text = capsys.readouterr().out
-    assert "local (Ray starts here" in text
+    assert "local (worker processes of its own, one run per core, no network" in text
     assert "--address auto" in text
     assert "--address ray://HEAD:10001" in text
+
+
+def test_more_workers_than_cores_is_refused_in_one_line(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    """Issue 31 item 1: --workers 100 on 2 cores started "100 CPU(s)"."""
+    import os
+
+    cores = os.cpu_count() or 1
+    code = main(["sweep", str(SCENARIOS / "paper_n6_case2.toml"), "--seeds", "1", "--mode", "kinematic",
+                 "--workers", str(cores + 98), "--out", str(tmp_path / "out")])
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"snake-hil: error: --workers {cores + 98}: must be 1..{cores}, the cores of this machine "
+                   "(a run needs one)"]
+    assert not (tmp_path / "out").exists()
