@@ -28,7 +28,9 @@ malformed one) refreshes it; a client not heard from for ``client_timeout`` seco
 (natnet clients send keepalives constantly, the controller's MocapSource once a second); at most
 ``max_clients`` are kept, a new one evicting the client heard from least recently; and a client
 whose port is closed (ICMP port unreachable, which loopback answers at once) is dropped as soon
-as the error comes back. On Linux the error is read from the socket's error queue
+as the error comes back -- the endpoint that refused only: with ``both``, a client that sent
+NAT_CONNECT from a short-lived socket and reads on the data port (a common C++ client pattern)
+keeps its frames there; it is dropped when its data port refuses them too. On Linux the error is read from the socket's error queue
 (``IP_RECVERR``), which names the datagram's destination: the kernel reports it on whichever
 send or receive comes next, usually one addressed to another client, so the failing call alone
 would blame the wrong one. Elsewhere an unreachable client is left to ``client_timeout``. In
@@ -205,6 +207,9 @@ class NatNetServer:
         self._thread: threading.Thread | None = None
         #: client endpoint -> clock time it was last heard from
         self._clients: dict[tuple[str, int], float] = {}
+        #: clients whose NAT_CONNECT endpoint refused a frame while their host's data port may still
+        #: take them (unicast_to = both): no frames to the endpoint, the client kept
+        self._closed_endpoints: dict[tuple[str, int], float] = {}  # -> when it refused
         self._pending: deque[_Pending] = deque()
         self._start = 0.0
         #: clock time at which each recent frame's pose was sampled (mid-exposure), by frame number
@@ -339,6 +344,7 @@ class NatNetServer:
 
     def _forget(self, address: tuple[str, int], why: str) -> None:
         self._keepalive_senders.discard(address)
+        self._closed_endpoints.pop(address, None)
         if self._clients.pop(address, None) is not None:
             log.info("natnet server: forgot client %s (%s)", address, why)
             self._publish_clients()
@@ -369,12 +375,25 @@ class NatNetServer:
                 endpoint = (str(address[0]), int(address[1]))
                 failed.add(endpoint)
                 if self._to_data_ports and endpoint[1] == self.config.data_port and endpoint not in self._clients:
-                    # nobody binds the data port there (yet), or the host cannot be reached
+                    # nobody binds the data port there (yet), or the host cannot be reached; a client
+                    # there whose own endpoint is closed too has nowhere left to read frames
                     self._refused_data_ports[endpoint[0]] = self.clock.now()
+                    # (one that closed within DATA_PORT_RETRY may be binding the data port right now)
+                    now = self.clock.now()
+                    for closed in [a for a, at in self._closed_endpoints.items()
+                                   if a[0] == endpoint[0] and now - at >= DATA_PORT_RETRY]:
+                        self.stats.clients_refused += 1
+                        self._forget(closed, "its port and its host's data port are closed")
                     continue
                 if code != errno.ECONNREFUSED:  # host/network unreachable may pass: left to client_timeout
                     log.debug("natnet server: %s for a datagram to %s", errno.errorcode.get(code, code), endpoint)
                 elif not self.config.multicast and endpoint in self._clients:
+                    if self._to_data_ports:  # its host's data port may still be read: that endpoint only
+                        if endpoint not in self._closed_endpoints:
+                            self._closed_endpoints[endpoint] = self.clock.now()
+                            log.info("natnet server: client %s's port is closed; frames go on to its host's data "
+                                     "port", endpoint)
+                        continue
                     self.stats.clients_refused += 1
                     self._forget(endpoint, "its port is closed")
 
@@ -404,6 +423,7 @@ class NatNetServer:
             return
         if address in self._clients:  # any datagram from a client is a sign of life
             self._clients[address] = self.clock.now()
+            self._closed_endpoints.pop(address, None)  # its port is open again
         try:
             self._handle(sock, data, address)
         except Exception:  # a malformed datagram must never stop the server
@@ -469,7 +489,7 @@ class NatNetServer:
             sent = 0
             if self._to_endpoints:
                 sent += sum(self._send_to(self.data, packet, target) for target in list(self._clients)
-                            if target in self._clients)
+                            if target in self._clients and target not in self._closed_endpoints)
             if self._to_data_ports:
                 sent += self._send_to_data_ports(packet)
         self.stats.frame_targets = sent

@@ -214,3 +214,33 @@ def test_a_silent_client_that_sent_keepalives_expires_although_its_host_takes_fr
         assert wait_for(lambda: tuple(endpoint) not in server.stats.clients, timeout=3.0)
     assert server.stats.clients_expired >= 1
     assert len(independent.frames(5)) == 5  # the data-port client, which sends no keepalives, stays
+
+
+def test_a_client_that_connects_from_a_short_lived_socket_keeps_its_data_port_stream(serve) -> None:
+    """Issue 31 item 3: NAT_CONNECT from a socket closed right after SERVERINFO, then frames read
+    on the announced data port (a common C++ client pattern). With unicast_to = both the ICMP
+    error of the closed socket dropped the whole client: 1 frame, then nothing. Now it closes that
+    endpoint only; the data port keeps its frames."""
+    start, client, _source = serve
+    server = start()  # unicast_to = both, the default
+    independent = client(server)
+    independent.connect()
+    independent.command.close()  # the short-lived command socket
+    independent.bind_data()
+    frames = independent.frames(50)
+    assert len(frames) == 50
+    assert_head_pose(frames[-1])
+    assert len(server.stats.clients) == 1  # still a client
+    assert server.stats.clients_refused == 0
+
+
+def test_a_client_whose_port_and_data_port_are_both_closed_is_still_dropped(serve) -> None:
+    """The other half: a closed endpoint whose host's data port also refuses (nobody reads there)
+    is forgotten at the next refusal after DATA_PORT_RETRY, not left to the client timeout."""
+    start, client, _source = serve
+    server = start(client_timeout=60.0)
+    gone = client(server)
+    gone.connect()
+    gone.close()  # no data socket either
+    assert wait_for(lambda: server.stats.clients_refused == 1, timeout=4 * DATA_PORT_RETRY + 2)
+    assert server.stats.clients == []
