@@ -161,7 +161,7 @@ def test_targets_from_a_sender_not_allowed_are_refused_counted_and_reported_once
     listens on may steer; another sender's datagrams are not read, and are no bad input either."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger:
         stranger.bind(("127.0.0.2", 0))
-        for k in range(3):
+        for _ in range(3):
             stranger.sendto(b'{"x": 0.5, "y": 0.5}', udp_source.address)
         send(udp_source.address, b'{"x": 0.01, "y": 0}')  # from 127.0.0.1: taken
         targets: list = []

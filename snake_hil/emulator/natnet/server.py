@@ -30,12 +30,12 @@ malformed one) refreshes it; a client not heard from for ``client_timeout`` seco
 whose port is closed (ICMP port unreachable, which loopback answers at once) is dropped as soon
 as the error comes back -- the endpoint that refused only: with ``both``, a client that sent
 NAT_CONNECT from a short-lived socket and reads on the data port (a common C++ client pattern)
-keeps its frames there; it is dropped when its data port refuses them too. On Linux the error is read from the socket's error queue
-(``IP_RECVERR``), which names the datagram's destination: the kernel reports it on whichever
-send or receive comes next, usually one addressed to another client, so the failing call alone
-would blame the wrong one. Elsewhere an unreachable client is left to ``client_timeout``. In
-multicast the table only records who asked (bounded, never expired: multicast clients send no
-keepalives), and streaming to the group, once started, goes on.
+keeps its frames there; it is dropped when its data port refuses them too. On Linux the error is
+read from the socket's error queue (``IP_RECVERR``), which names the datagram's destination: the
+kernel reports it on whichever send or receive comes next, usually one addressed to another
+client, so the failing call alone would blame the wrong one. Elsewhere an unreachable client is
+left to ``client_timeout``. In multicast the table only records who asked (bounded, never expired:
+multicast clients send no keepalives), and streaming to the group, once started, goes on.
 
 Realism (each configurable, seeded): frame rate; latency = OptiTrack's camera latency at that
 rate plus software time (frames are sampled at mid-exposure and sent that much later, with
