@@ -80,3 +80,5 @@ def read_toml_file(path: str | Path, what: str, max_bytes: int, error: type[Exce
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise error(f"{path}: not valid TOML: {err}") from None
+    except RecursionError:  # tomllib recurses per nested array or inline table
+        raise error(f"{path}: not valid TOML: arrays or tables nested too deep") from None

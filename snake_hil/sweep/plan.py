@@ -78,6 +78,8 @@ def parse_values(text: str, where: str) -> tuple[Any, ...]:
         problem = None if set(parsed) == {"v"} else "text after the values"
     except tomllib.TOMLDecodeError as err:
         problem = str(err)
+    except RecursionError:
+        raise SweepError(f"{where}: values nested too deep") from None
     if problem is None:
         values = list(parsed["v"])
     else:
@@ -101,7 +103,7 @@ def parse_set(text: str) -> Parameter:
 
     The section and key must exist in the scenario schema; whether each value suits the key is
     checked when the variants are built (:func:`plan_sweep`)."""
-    where = f"--set {text}"
+    where = f"--set {text}" if len(text) <= 100 else f"--set {text[:97]}..."
     name, sep, values = text.partition("=")
     name = name.strip()
     if not sep or not values.strip():

@@ -56,6 +56,7 @@ def test_the_runs_are_the_cartesian_product_and_carry_their_seed() -> None:
     (["--seeds", "0"], "--seeds 0: must be an integer"),
     (["--duration", "-1"], "--duration -1.0"),
     (["--workers", "0"], "--workers 0"),
+    (["--set", "controller.K=" + "[" * 5000], "...: values nested too deep"),
     # issue 31 item 8: refused from a file, not from --set; the runs then fought over port 1520
     (["--set", 'reference.path="live"'], '[reference] path = "live" (--set reference.path=live): a sweep compares'),
 ])
