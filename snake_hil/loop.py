@@ -206,7 +206,7 @@ def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | 
             plant.activate()
             for tick in range(ticks):
                 t = tick * dt
-                if recording is not None and not _recorded(recording, t, recording.at, t):
+                if recording is not None and not _recorded(event, recording, t, recording.at, t):
                     recording = None
                     _without_recording(event, plant)
                 w, phi, psi = plant.measure()
@@ -233,8 +233,8 @@ def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | 
                 plant.apply(t, dt, out)
                 # after the tick is done (a signal inside the recording must not leave a row whose
                 # tick never counted); on the wall clock this is the next period's, not this one's
-                if recording is not None and not _recorded(recording, t, _record_tick, recording, t, w, phi, psi, out,
-                                                           plant):
+                if recording is not None and not _recorded(event, recording, t, _record_tick, recording, t, w, phi,
+                                                           psi, out, plant):
                     recording = None
                     _without_recording(event, plant)
         except Terminated:
@@ -266,8 +266,11 @@ def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | 
             if recording is not None:
                 try:
                     recording.close()
-                except Exception:  # never at the cost of the summary
-                    log.exception("run.mcap: closing the recording failed")
+                except Exception as err:  # never at the cost of the summary
+                    event.recording_failed(t, err, "the end")
+            if record:
+                summary["recording"] = {"file": RECORDING_NAME, "complete": event.recording_error is None,
+                                        **({"error": event.recording_error} if event.recording_error else {})}
             _quietly(folder.write_summary, summary)
     return RunResult(folder.path, summary)
 
@@ -278,25 +281,39 @@ class _Events:
     def __init__(self, folder: RunFolder, recording: Recording | None) -> None:
         self._folder = folder
         self.recording = recording
+        #: why the recording stopped before the run did (None: it did not)
+        self.recording_error: str | None = None
 
     def __call__(self, t: float, kind: str, encoded_fields: str | None = None, **data: Any) -> None:
         self._folder.event(t, kind, encoded_fields, **data)
         if self.recording is not None:
             try:
                 self.recording.event(t, kind, data, encoded_fields)
-            except Exception:  # the recording never costs the run its log
-                log.exception("run.mcap: the event %s could not be recorded; the run goes on without it", kind)
+            except Exception as err:  # the recording never costs the run its log
                 self.recording = None
+                self.recording_failed(t, err, f"the event {kind}")
+
+    def recording_failed(self, t: float, err: BaseException, what: str) -> None:
+        """The recording stopped (a full disk, a killed recorder): one warning, a
+        ``recording_failed`` event, and the summary's ``recording`` says so. The first reason is kept."""
+        reason = f"{type(err).__name__}: {str(err).strip().splitlines()[0] if str(err).strip() else ''}".rstrip(": ")
+        log.warning("run.mcap: %s at t = %.3f s could not be recorded (%s); the run goes on without its recording, "
+                    "readable up to there", what, t, reason)
+        log.debug("run.mcap: the recording's failure", exc_info=err)
+        if self.recording_error is None:
+            self.recording_error = reason
+            with contextlib.suppress(Exception):
+                self._folder.event(t, "recording_failed", None, file=RECORDING_NAME, error=reason)
 
 
-def _recorded(recording: Recording, t: float, step: Callable[..., None], *args: Any) -> bool:
-    """One step of the recording (a tick's start or its tick); False (logged, the recording
-    closed) if it failed (a full disk): the run goes on."""
+def _recorded(event: _Events, recording: Recording, t: float, step: Callable[..., None], *args: Any) -> bool:
+    """One step of the recording (a tick's start or its tick); False (the failure recorded, the
+    recording closed) if it failed: the run goes on."""
     try:
         step(*args)
         return True
-    except Exception:
-        log.exception("run.mcap: t = %.3f s could not be recorded; the run goes on without it", t)
+    except Exception as err:
+        event.recording_failed(t, err, "a tick")
         with contextlib.suppress(Exception):
             recording.close()
         return False

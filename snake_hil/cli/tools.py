@@ -294,20 +294,31 @@ def cmd_replay_can(args: argparse.Namespace) -> int:
     return 0 if report.conformant else 1
 
 
-def _packets_of(run: Path) -> tuple[Path, list[dict[str, Any]]]:
-    """The MCAP file of a run folder (or the file given) and its Dynamixel packets."""
-    from snake_hil.recording.mcap_run import RECORDING_NAME, read_packets
+def _recording_of(run: Path) -> Path:
+    """The MCAP file of a run folder, or the file given (CommandError if there is none)."""
+    from snake_hil.recording.mcap_run import RECORDING_NAME
 
     path = run / RECORDING_NAME if run.is_dir() else run
     if not path.is_file():
         raise CommandError(f"{run}: no {RECORDING_NAME} (runs record one since issue 18)" if run.is_dir()
                            else f"{run}: no such run folder or MCAP file")
+    return path
+
+
+def _packets_of(run: Path) -> tuple[Path, list[dict[str, Any]]]:
+    """The MCAP file of a run folder (or the file given) and its Dynamixel packets; a file cut
+    short is read up to the cut, said on stderr."""
+    from snake_hil.recording.mcap_run import read_packets
+
+    path = _recording_of(run)
+    notes: list[str] = []
     try:
-        return path, read_packets(path)
+        packets = read_packets(path, notes)
     except ValueError as err:
         raise CommandError(str(err)) from None
-    except OSError as err:
-        raise CommandError(f"{path}: cannot read it ({err.strerror or err})") from None
+    for note in notes:
+        print(f"note: {note}", file=sys.stderr)
+    return path, packets
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -351,24 +362,24 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_trace(args: argparse.Namespace) -> int:
-    from snake_hil.recording.mcap_run import RECORDING_NAME, read_can_frames, read_packets
+    from snake_hil.recording.mcap_run import read_can_frames
     from snake_hil.wire.dynamixel.protocol import BROADCAST_ID, Instruction
 
-    path = args.run / RECORDING_NAME if args.run.is_dir() else args.run
-    if not path.is_file():
-        raise CommandError(f"{args.run}: no {RECORDING_NAME} (runs record one since issue 18)" if args.run.is_dir()
-                           else f"{args.run}: no such run folder or MCAP file")
+    if args.limit < 0:
+        raise CommandError(f"--limit {args.limit}: must be >= 0 (0: all)")
     wanted = {name.upper() for name in args.instruction or []}
     unknown = sorted(wanted - {i.name for i in Instruction} - set(CAN_KINDS))
     if unknown:
         raise CommandError(f"--instruction {', '.join(unknown)}: not an instruction "
                            f"(known: {', '.join(i.name for i in Instruction if i is not Instruction.STATUS)}; "
                            f"on CAN: {', '.join(CAN_KINDS)})")
-    try:
-        packets = read_packets(path)
-        frames = [] if packets else read_can_frames(path)
-    except ValueError as err:
-        raise CommandError(str(err)) from None
+    path, packets = _packets_of(args.run)
+    frames: list[dict[str, Any]] = []
+    if not packets:
+        try:
+            frames = read_can_frames(path)  # its notes were said with the packets'
+        except ValueError as err:
+            raise CommandError(str(err)) from None
     if frames:
         return _print_can_frames(frames, path, args)
     shown = 0

@@ -81,6 +81,10 @@ __all__ = ["MEASURED_HEAD", "PATH_EVERY", "RECORDING_NAME", "PlantTruth", "RunRe
 RECORDING_NAME = "run.mcap"
 #: how often the head's path so far is drawn again [s of run time]
 PATH_EVERY = 1.0
+#: a chunk of messages is compressed and written once it holds this many bytes: a recorder killed
+#: outright loses the chunk it was filling, about 0.4 s of a lockstep n = 6 run (mcap's default,
+#: 1 MiB, lost about 3 s); the rest of the file is readable by mcap's stream reader
+CHUNK_BYTES = 128 * 1024
 #: the head's path keeps one point per this many ticks
 PATH_DECIMATION = 5
 #: the tracked points are drawn every this many ticks (the robot itself, on /tf, every tick)
@@ -198,7 +202,7 @@ class RunRecording:
     def _start(self, fox: Any, writer: Any, compression: Any, urdf: str | None, reference_xy: FloatArray | None,
                protocol: int, models: Mapping[int, ModelSpec] | None, can_layout: FrameLayout | None) -> None:
         geom = self.geom
-        self._writer = writer(self._file, compression=compression.ZSTD)
+        self._writer = writer(self._file, compression=compression.ZSTD, chunk_size=CHUNK_BYTES)
         self._writer.start(profile="", library="snake_hil")
         self._channels: dict[str, int] = {}
         self._sequence = 0
@@ -470,30 +474,59 @@ def take_pieces(pieces: list[tuple[str, bytes]]) -> list[tuple[str, bytes]]:
     return taken
 
 
-def read_packets(path: str | Path) -> list[dict[str, Any]]:
-    """The Dynamixel packets of a ``run.mcap``, in order (ValueError naming the file if it is not
-    a complete MCAP file)."""
-    return _read_listed(path, "/dynamixel/packets", "packets")
+def read_packets(path: str | Path, notes: list[str] | None = None) -> list[dict[str, Any]]:
+    """The Dynamixel packets of a ``run.mcap``, in order. A file that is cut short (a killed
+    recorder, a full disk) or damaged (a CRC that does not match) is read up to there, and
+    ``notes`` says so; ValueError (one line naming the file) if nothing of it can be read."""
+    return _read_listed(path, "/dynamixel/packets", "packets", notes)
 
 
-def read_can_frames(path: str | Path) -> list[dict[str, Any]]:
-    """The CAN frames of a ``run.mcap``, in order, each with its tick's time ``t`` (ValueError
-    naming the file if it is not a complete MCAP file)."""
-    return _read_listed(path, "/can/frames", "frames")
+def read_can_frames(path: str | Path, notes: list[str] | None = None) -> list[dict[str, Any]]:
+    """The CAN frames of a ``run.mcap``, in order, each with its tick's time ``t``; a cut or
+    damaged file as :func:`read_packets` reads it."""
+    return _read_listed(path, "/can/frames", "frames", notes)
 
 
-def _read_listed(path: str | Path, topic: str, key: str) -> list[dict[str, Any]]:
-    from mcap.exceptions import McapError
-    from mcap.reader import make_reader
+def _read_listed(path: str | Path, topic: str, key: str, notes: list[str] | None) -> list[dict[str, Any]]:
+    """Every message of ``topic`` by the file's index (CRCs checked); where the index cannot be
+    read, record by record from the start, up to the first record that cannot."""
+    from mcap.reader import NonSeekingReader, SeekingReader
 
     path = Path(path)
+    items: list[dict[str, Any]] = []
     try:
         with path.open("rb") as handle:
-            reader = make_reader(handle)
-            items = []
-            for _, _, message in reader.iter_messages(topics=[topic]):
+            for _, _, message in SeekingReader(handle, validate_crcs=True).iter_messages(topics=[topic]):
                 record = json.loads(message.data)
                 items += [{"t": record["t"], **item} for item in record[key]]
-            return items
-    except (McapError, ValueError, EOFError) as err:
-        raise ValueError(f"{path}: not a readable MCAP recording ({err})") from None
+        return items
+    except OSError as err:
+        if not path.is_file():
+            raise ValueError(f"{path}: cannot read it ({err.strerror or err})") from None
+        complete_error: BaseException = err
+    except Exception as err:  # the mcap reader raises what its parser meets on a cut or damaged file
+        complete_error = err
+    items = []
+    records = 0
+    stop: BaseException | None = None
+    try:
+        with path.open("rb") as handle:
+            reader = NonSeekingReader(handle, validate_crcs=True)
+            for _, channel, message in reader.iter_messages(log_time_order=False):
+                records += 1
+                if channel.topic == topic:
+                    record = json.loads(message.data)
+                    items += [{"t": record["t"], **item} for item in record[key]]
+    except Exception as err:
+        stop = err
+    if records == 0:
+        raise ValueError(f"{path}: not a readable MCAP recording ({_why(stop or complete_error)})") from None
+    if notes is not None:
+        notes.append(f"{path}: the recording is incomplete or damaged ({_why(stop or complete_error)}): read up to "
+                     f"there, {records} messages")
+    return items
+
+
+def _why(err: BaseException) -> str:
+    text = str(err).strip().splitlines()
+    return f"{type(err).__name__}: {text[0]}" if text else type(err).__name__

@@ -407,3 +407,40 @@ def test_a_direct_run_records_its_plants_truth(tmp_path: Path) -> None:
     first = _decoded(path, "/tf")[0]
     assert [t.child_frame_id for t in first.transforms[:2]] == ["link1", "head_measured"]
     assert first.transforms[0].translation.z == pytest.approx(0.025, abs=0.005)
+
+
+def test_a_cut_or_damaged_recording_is_read_up_to_the_damage_with_a_note(lockstep_run, tmp_path: Path,
+                                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 31 items 4 and 5: a file cut at half was refused ("opcode 0") though its first half is
+    readable; one cut after its magic raised OSError from a seek; a flipped bit went unnoticed."""
+    whole = (Path(lockstep_run.run_dir) / RECORDING_NAME).read_bytes()
+    every = read_packets(Path(lockstep_run.run_dir) / RECORDING_NAME)
+    half = tmp_path / "half.mcap"
+    half.write_bytes(whole[: len(whole) // 2])
+    notes: list[str] = []
+    packets = read_packets(half, notes)
+    assert 0 < len(packets) < len(every)
+    assert packets == every[: len(packets)]  # what it has is what was recorded
+    assert len(notes) == 1
+    assert "the recording is incomplete or damaged" in notes[0]
+    assert main(["trace", str(half), "--limit", "1"]) == 0
+    err = capsys.readouterr().err
+    assert "note: " in err
+    assert f"1 of {len(packets)} packets" in err
+
+    flipped = bytearray(whole)
+    flipped[len(whole) // 2] ^= 0x10  # one bit, inside a chunk
+    damaged = tmp_path / "flipped.mcap"
+    damaged.write_bytes(bytes(flipped))
+    notes = []
+    assert len(read_packets(damaged, notes)) < len(every)
+    assert len(notes) == 1
+
+    magic_only = tmp_path / "m.mcap"
+    magic_only.write_bytes(whole[:8])
+    assert main(["trace", str(magic_only)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"snake-hil: error: {magic_only}: not a readable MCAP recording (")
+    assert "\n" not in err
+    assert main(["trace", str(lockstep_run.run_dir), "--limit", "-1"]) == 2
+    assert "--limit -1: must be >= 0" in capsys.readouterr().err

@@ -156,8 +156,11 @@ def test_a_recorder_that_fails_in_the_run_says_why_and_its_file_stays_readable(
     assert result.summary["completed"]
     _, rows = read_log(result.run_dir)
     assert len(rows) == 50
-    assert "could not be recorded; the run goes on without it" in caplog.text
+    assert "could not be recorded (RecordingError: " in caplog.text
     assert "No space left on device" in caplog.text
+    assert "Traceback" not in caplog.text  # one line, not a chained traceback (issue 31 item 4)
+    assert result.summary["recording"]["complete"] is False
+    assert "No space left on device" in result.summary["recording"]["error"]
     messages, _, _ = _messages(Path(result.run_dir) / RECORDING_NAME)
     assert [m[0] for m in messages].count("/tracking") == round(_FAILING_AT / 0.02)
 
@@ -288,3 +291,53 @@ def test_a_run_whose_recorder_cannot_start_records_by_itself(tmp_path: Path, mon
     assert "the run writes it itself" in caplog.text
     messages, _, _ = _messages(Path(result.run_dir) / RECORDING_NAME)
     assert [m[0] for m in messages].count("/tracking") == 20
+
+
+_KILLED_AT = 2.0
+#: a recorder killed outright (kill -9, the OOM killer) at t = 2 s of the run
+_KILLED_RECORDER = (sys.executable, "-P", "-c", textwrap.dedent(f"""
+    import os, signal, sys
+    from snake_hil.recording import mcap_run, recorder
+    write_tick = mcap_run.RunRecording.tick
+    def tick(self, t, *args):
+        if t >= {_KILLED_AT}:
+            os.kill(os.getpid(), signal.SIGKILL)
+        write_tick(self, t, *args)
+    mcap_run.RunRecording.tick = tick
+    sys.exit(recorder.main())
+"""))
+
+
+def test_a_killed_recorder_is_recorded_and_its_file_read_up_to_the_cut(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+        caplog: pytest.LogCaptureFixture) -> None:
+    """Issue 31 item 4: kill -9 of the recorder: the run went on (good) but summary.json said
+    nothing of it, and `trace` refused the file although mcap's stream reader reads most of it."""
+    from snake_hil.cli import main
+    from snake_hil.recording.mcap_run import CHUNK_BYTES, read_packets
+    from snake_hil.run_modes.lockstep import run_lockstep
+    from snake_hil.runs import read_events
+    from snake_hil.scenario import load_scenario
+    from snake_hil.wire.wiring import default_wiring
+    from tests.paths import SCENARIOS
+
+    monkeypatch.setattr(recorder_module, "RECORDER_COMMAND", _KILLED_RECORDER)
+    scenario = load_scenario(SCENARIOS / "paper_n6_case2.toml").with_duration(3.0)
+    result = run_lockstep(scenario, tmp_path, default_wiring(6))
+    assert result.summary["completed"]
+    recording = result.summary["recording"]
+    assert recording["complete"] is False
+    assert "RecordingError" in recording["error"]
+    failed = [e for e in read_events(result.run_dir) if e["event"] == "recording_failed"]
+    assert len(failed) == 1
+    assert failed[0]["t"] >= _KILLED_AT
+    assert "Traceback" not in caplog.text  # one warning line, not a chained BrokenPipe traceback
+    notes: list[str] = []
+    packets = read_packets(result.run_dir / RECORDING_NAME, notes)
+    assert packets  # every chunk written before the kill
+    assert max(p["t"] for p in packets) < _KILLED_AT
+    assert len(notes) == 1
+    assert (result.run_dir / RECORDING_NAME).stat().st_size > CHUNK_BYTES // 10
+    capsys.readouterr()
+    assert main(["trace", str(result.run_dir), "--limit", "2"]) == 0
+    assert "note: " in capsys.readouterr().err

@@ -92,7 +92,7 @@ def test_bad_values_are_rejected_with_file_key_and_value(tmp_path: Path, body: s
     [
         ("[robot]\nn = 6\n", "missing key 'spec'"),
         ("spec = 1\n[robot\n", "not valid TOML"),
-        ("spec = 1\nx = " + "[" * 100_000 + "\n", "not valid TOML: arrays or tables nested too deep"),  # issue 31 item 7
+        ("spec = 1\nx = " + "[" * 100_000 + "\n", "not valid TOML: arrays or tables nested too deep"),  # issue 31
         ("spec = 2\n[robot]\nn = 6\n", "spec = 2"),
         ("spec = 1\n", "n is required"),
         (None, "cannot read"),
