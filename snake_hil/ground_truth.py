@@ -30,6 +30,7 @@ A run without ``plant.csv`` (kinematic, or the physical robot) gets no such keys
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -38,7 +39,9 @@ import numpy as np
 
 from snake_hil.model.geometry import FloatArray
 from snake_hil.model.modes import ModeSet
-from snake_hil.runs import GROUND_TRUTH_NAME, read_log, update_summary
+from snake_hil.runs import GROUND_TRUTH_NAME, read_log, update_summary, write_text_atomically
+
+log = logging.getLogger(__name__)
 
 #: a head slide shorter than this is not an event [s]
 MIN_SLIDE_S = 0.1
@@ -105,7 +108,7 @@ def annotate(run_dir: str | Path, n: int, grounded_of: Callable[[int], tuple[int
         commanded = [int(i in grounded_of(int(sigma[tick]))) for i in links]
         matched = [int(c == int(values[k] > 0.5)) for c, k in zip(commanded, touch_at, strict=True)]
         out.append(",".join([line, *map(str, commanded), *map(str, matched)]))
-    path.write_text("\n".join(out) + "\n", encoding="utf-8")
+    write_text_atomically(path, "\n".join(out) + "\n")  # a full disk leaves the file as it was
 
 
 def ground_truth_summary(run_dir: str | Path, n: int, reference_speed: float,
@@ -197,7 +200,11 @@ def add_ground_truth(result: Any, scenario: Any) -> dict[str, Any]:
     keys = ground_truth_summary(run_dir, scenario.robot.n, scenario.reference.speed, grounded_of)
     if scenario.obstacles:
         keys.update(contact_summary(run_dir, scenario.robot.n))
-    annotate(run_dir, scenario.robot.n, grounded_of)
     result.summary.update(keys)
-    update_summary(run_dir, keys)
+    try:  # a full disk: the summary in memory has them (the report says them), the folder what fits
+        annotate(run_dir, scenario.robot.n, grounded_of)
+        update_summary(run_dir, keys)
+    except OSError as err:
+        log.info("run folder %s: the ground truth's keys cannot be written (%s)", run_dir, err.strerror or err)
+        result.summary.setdefault("run_folder_error", f"{err.strerror or err}")
     return keys

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import errno
 import logging
 import math
 import sys
@@ -245,12 +246,20 @@ def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | 
             reason, detail = "safe_stop", f"safe stop at t = {t:.2f} s: {stop}"
         except DivergedError as err:
             reason, detail = "diverged", f"diverged: {err}"
+        except OSError as err:  # the run folder cannot be written (a full disk): one line, the safe stop
+            reason, detail = "error", f"error: {type(err).__name__}: {err}"
+            if err.errno in _FOLDER_FULL:
+                log.error("%s run stopped at t=%.3f s: the run folder cannot be written (%s)", plant.run_mode, t,
+                          err.strerror or err)
+                folder.failed_to_write(err, said=True)
+            else:
+                log.exception("%s run failed at t=%.3f s", plant.run_mode, t)
         except Exception as err:  # a run that fails still leaves its folder and stops the robot
             reason, detail = "error", f"error: {type(err).__name__}: {err}"
             log.exception("%s run failed at t=%.3f s", plant.run_mode, t)
         with signals_deferred():
             if reason != "completed":
-                _quietly(event, t, "run_stopped", reason=detail)
+                _quietly(folder, event, t, "run_stopped", reason=detail)
             _close(plant)  # the safe stop first: a decision still computing must not delay it
             if live is not None:
                 _close_live(live)
@@ -261,7 +270,7 @@ def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | 
                 if not holds_itself and supervisor is not None:  # the loop's own: its faults are the live path's
                     summary["faults_detected"] = [{"t": round(when, 6), "fault": name}
                                                   for when, name in supervisor.detected]
-            _quietly(event, t, "run_end", reason=reason, rows=folder.rows,
+            _quietly(folder, event, t, "run_end", reason=reason, rows=folder.rows,
                      servos_not_stopped=summary.get("servos_not_stopped", []))
             if recording is not None:
                 try:
@@ -271,7 +280,10 @@ def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | 
             if record:
                 summary["recording"] = {"file": RECORDING_NAME, "complete": event.recording_error is None,
                                         **({"error": event.recording_error} if event.recording_error else {})}
-            _quietly(folder.write_summary, summary)
+            unwritten = _quietly(folder, folder.write_summary, summary)
+    unwritten = unwritten or folder.write_error
+    if unwritten:  # the report says it; the folder keeps what fit (the summary in memory is whole)
+        summary["run_folder_error"] = unwritten
     return RunResult(folder.path, summary)
 
 
@@ -398,12 +410,22 @@ def _close(plant: ControlIO) -> None:
         log.exception("%s plant: error while closing", plant.run_mode)
 
 
-def _quietly(call: Callable[..., Any], *args: Any, **kwargs: Any) -> None:
-    """Log-file writes at the end of a run: a failure (disk full) must not skip the safe stop."""
+#: the errors of a folder that cannot take more (no space, over quota, a file size limit)
+_FOLDER_FULL = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
+
+
+def _quietly(folder: RunFolder, call: Callable[..., Any], *args: Any, **kwargs: Any) -> str | None:
+    """Log-file writes at the end of a run: a failure (disk full) must not skip the safe stop, and
+    is said once for the folder (once it is full, every write after says the same). Why it failed,
+    or None."""
     try:
         call(*args, **kwargs)
-    except OSError:
-        log.exception("cannot write to the run folder")
+        return None
+    except OSError as err:
+        if err.errno not in _FOLDER_FULL:
+            log.exception("cannot write to the run folder")
+        folder.failed_to_write(err, said=err.errno not in _FOLDER_FULL)
+        return f"{err.strerror or err}"
 
 
 def _summary(scenario: Scenario, stats: RunStats, plant: ControlIO, reason: str, wall_start: float,

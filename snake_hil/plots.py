@@ -118,8 +118,13 @@ def plot_run(
 
     def save(fig: object, name: str) -> None:
         path = run_dir / name
-        fig.savefig(path, dpi=110)  # type: ignore[attr-defined]
-        plt.close(fig)  # type: ignore[arg-type]
+        try:
+            fig.savefig(path, dpi=110)  # type: ignore[attr-defined]
+        except OSError:  # a full disk: no half-written figure is left
+            path.unlink(missing_ok=True)
+            raise
+        finally:
+            plt.close(fig)  # type: ignore[arg-type]
         written.append(path)
 
     # Fig. 8 / 14: paths of the tracked points over the reference

@@ -17,6 +17,7 @@ import contextlib
 import csv
 import datetime as dt
 import json
+import logging
 import math
 import signal
 import threading
@@ -28,6 +29,8 @@ from typing import IO, Any
 import numpy as np
 
 from snake_hil.model.geometry import FloatArray
+
+log = logging.getLogger(__name__)
 
 LOG_NAME = "log.csv"
 EVENTS_NAME = "events.jsonl"
@@ -222,10 +225,26 @@ class RunFolder:
         return _write_summary(self.path, summary)
 
     def close(self) -> None:
+        """Close the log and the events, whatever a full disk does to their last writes (each is
+        closed all the same; the first error is kept in :attr:`write_error`, logged once)."""
         for handle in (self._log, self._events):
-            if not handle.closed:
-                handle.flush()
-                handle.close()
+            if handle.closed:
+                continue
+            try:
+                handle.close()  # flushes first
+            except OSError as err:
+                self.failed_to_write(err)
+
+    #: why a write of the run folder failed (None: none did)
+    write_error: str | None = None
+
+    def failed_to_write(self, err: OSError, said: bool = False) -> None:
+        """A write of the folder failed (a full disk): the first reason is kept and logged once
+        (``said``: the caller has said it already); the ones after it say the same."""
+        if self.write_error is None:
+            self.write_error = f"{err.strerror or err}"
+            if not said:
+                log.warning("run folder %s: cannot write to it (%s); it keeps what fits", self.path, self.write_error)
 
     def __enter__(self) -> RunFolder:
         return self
@@ -266,10 +285,19 @@ HELD_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 def _write_summary(run_dir: Path, summary: dict[str, Any]) -> Path:
     """``summary.json`` written whole, atomically (a reader never sees half of it)."""
     path = run_dir / SUMMARY_NAME
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(_dumps(summary, indent=2) + "\n", encoding="utf-8")
-    tmp.replace(path)
+    write_text_atomically(path, _dumps(summary, indent=2) + "\n")
     return path
+
+
+def write_text_atomically(path: Path, text: str) -> None:
+    """``path`` replaced by ``text`` whole, or left as it was (OSError, and no temporary file left)."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        tmp.replace(path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def update_summary(run_dir: str | Path, keys: dict[str, Any]) -> None:

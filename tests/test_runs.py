@@ -72,3 +72,29 @@ def test_json_safe_leaves_finite_values_alone() -> None:
     assert json_safe(value) == {"a": [1, 2.5, "x", None, True], "b": {"c": [1, 2]}}
     with pytest.raises(TypeError, match="not JSON serialisable"):
         json_safe({"x": object()})
+
+
+def test_a_folder_whose_disk_is_full_closes_without_raising_and_says_why(folder: RunFolder) -> None:
+    """Issue 31 item 6: RunFolder.close raised OSError 28 after the safe stop, and the run ended in
+    a traceback without its report. Its last writes fail (here into /dev/full, a device that is
+    always full), every file is closed all the same, and the reason is kept."""
+    folder.write_row(0.0, [0.0] * len(folder.columns))
+    folder._log.close()
+    folder._log = open("/dev/full", "w", encoding="utf-8")  # noqa: SIM115 - closed by folder.close()
+    folder._log.write("x" * 1000)  # buffered: the flush at the close meets the full disk
+    folder.close()
+    assert folder._log.closed
+    assert folder._events.closed
+    assert folder.write_error == "No space left on device"
+
+
+def test_a_summary_that_does_not_fit_leaves_no_temporary_file(tmp_path: Path) -> None:
+    from snake_hil.runs import write_text_atomically
+
+    target = tmp_path / "summary.json"
+    target.write_text("{}\n")
+    (tmp_path / "summary.json.tmp").symlink_to("/dev/full")  # the temporary file's write meets a full disk
+    with pytest.raises(OSError, match="No space left"):
+        write_text_atomically(target, "x" * 10_000)
+    assert target.read_text() == "{}\n"  # as it was
+    assert not (tmp_path / "summary.json.tmp").exists()

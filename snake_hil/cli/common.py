@@ -288,12 +288,21 @@ def report(result: Any, scenario: Scenario, setup: Any, no_plots: bool) -> int:
     if not_stopped:
         print(f"  SAFE STOP INCOMPLETE: servo(s) {not_stopped} could not be confirmed torque off "
               f"({summary.get('safe_stop_detail', '')}); check the robot", file=sys.stderr)
+    unwritten = summary.get("run_folder_error")
     if not no_plots and summary["ticks"] > 1:
         from snake_hil.plots import plot_run
 
-        figures = plot_run(result.run_dir, scenario.robot, setup.reference_curve(summary["duration_s"]),
-                           title=scenario.name, obstacles=setup.obstacle_solids())
-        print(f"  figures: {result.run_dir}/{{{','.join(p.name for p in figures)}}}")
+        try:
+            figures = plot_run(result.run_dir, scenario.robot, setup.reference_curve(summary["duration_s"]),
+                               title=scenario.name, obstacles=setup.obstacle_solids())
+            print(f"  figures: {result.run_dir}/{{{','.join(p.name for p in figures)}}}")
+        except OSError as err:
+            print(f"  figures: not written ({err.strerror or err})")
+            unwritten = unwritten or f"{err.strerror or err}"
+    if unwritten:
+        print(f"snake-hil: error: the run folder {result.run_dir} is incomplete: {unwritten} (it keeps what fit)",
+              file=sys.stderr)
     if not_stopped:
         return EXIT_NOT_STOPPED
-    return EXIT_CODES.get(summary["stop_reason"], 1)
+    code = EXIT_CODES.get(summary["stop_reason"], 1)
+    return code if code or not unwritten else 1

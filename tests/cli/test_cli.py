@@ -153,3 +153,37 @@ def test_a_run_shows_a_progress_bar_in_a_terminal_and_plain_lines_elsewhere(
     lines(2.0, out)
     err = capsys.readouterr().err
     assert err == "  t =    2.0 / 10 s   sigma =  15   max f = 0.0123 m\n"  # a log keeps whole lines
+
+
+def test_a_run_folder_that_fills_up_is_one_line_exit_1_and_the_report(tmp_path: Path) -> None:
+    """Issue 31 item 6: a full disk under --out ended in tracebacks from RunFolder.close, exit 1, no
+    report. Here the run's process may write no file past 40 kB (RLIMIT_FSIZE: its writes then fail
+    as on a full disk, EFBIG): log.csv fills at about 2 s. The run stops through the safe stop in
+    one line, prints its report, exits 1, and its folder keeps what fit."""
+    import resource
+    import signal
+    import subprocess
+    import sys
+
+    limit = 40_000
+
+    def small_files() -> None:
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # the write fails instead of killing the process
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    out = tmp_path / "runs"
+    done = subprocess.run([sys.executable, "-m", "snake_hil.cli", "run", str(SCENARIOS / "paper_n6_case2.toml"),
+                           "--mode", "kinematic", "--duration", "20", "--out", str(out)],
+                          capture_output=True, text=True, preexec_fn=small_files, timeout=300)
+    assert done.returncode == 1, done.stderr
+    assert "Traceback" not in done.stderr, done.stderr
+    assert "run stopped at t=" in done.stderr
+    assert "the run folder cannot be written (File too large)" in done.stderr
+    assert "is incomplete: File too large (it keeps what fit)" in done.stderr
+    (run_dir,) = out.iterdir()
+    assert f"run folder: {run_dir}" in done.stdout
+    assert "stopped early (error: OSError: [Errno 27] File too large)" in done.stdout
+    assert (run_dir / "log.csv").stat().st_size <= limit
+    summary = json.loads((run_dir / "summary.json").read_text())  # small: it fits
+    assert summary["stop_reason"] == "error"
+    assert not list(run_dir.glob("*.tmp"))
