@@ -5,9 +5,14 @@ the same test checks both (a test that gets the robot is marked ``hardware``):
 
 - ``dxl_port``: a port path -- an emulated chain's pty, or ``SNAKE_HIL_PORT`` (e.g. /dev/ttyUSB0).
 - ``dxl_wiring``: the chain the port should hold -- ``SNAKE_HIL_BUS`` (a wiring file, e.g.
-  bus/mx64r_n6.toml) or the emulated chain's wiring.
+  bus/mx64r_n6.toml) or the emulated chain's wiring. ``SNAKE_HIL_BUS`` without ``SNAKE_HIL_PORT``:
+  that wiring's chain, emulated.
 - ``natnet_host``: ``(address, command port)`` of a NatNet host -- an emulated Motive on loopback,
-  or ``SNAKE_HIL_MOCAP`` (``host[:port]``, e.g. 192.168.1.10:1510).
+  or ``SNAKE_HIL_MOCAP`` (``host[:port]``, e.g. 192.168.1.10:1510), which must answer a NAT_CONNECT
+  (the test fails naming it otherwise).
+
+A wiring file that does not load, or a ``SNAKE_HIL_MOCAP`` that is not ``host[:port]``, stops
+pytest before any test (a usage error naming the variable and the file).
 
 Fixtures of the emulator only (they reach into the devices, which a real robot does not allow):
 
@@ -53,7 +58,29 @@ PORT_VARIABLE, BUS_VARIABLE, MOCAP_VARIABLE = "SNAKE_HIL_PORT", "SNAKE_HIL_BUS",
 CAN_VARIABLE = "SNAKE_HIL_CAN"
 
 
+def _environment_problem() -> str | None:
+    """What is wrong with the lab's settings in the environment, before any test runs (None: nothing):
+    a wiring file that does not load, a mocap address that is not ``host[:port]``."""
+    wiring_file = os.environ.get(BUS_VARIABLE)
+    if wiring_file:
+        from snake_hil.wire.wiring import load_any_wiring
+
+        try:
+            load_any_wiring(wiring_file)
+        except (ValueError, OSError) as err:  # a WiringError is a ValueError; it names the file's problem
+            return f"{BUS_VARIABLE}: {err}"  # the error names the file
+    mocap = os.environ.get(MOCAP_VARIABLE)
+    if mocap:
+        host, _, port = mocap.partition(":")
+        if not host or (port and not (port.isdigit() and 1 <= int(port) <= 65535)):
+            return f"{MOCAP_VARIABLE}={mocap}: must be host[:port] (e.g. 192.168.1.10:1510)"
+    return None
+
+
 def pytest_configure(config: pytest.Config) -> None:
+    problem = _environment_problem()
+    if problem is not None:
+        raise pytest.UsageError(problem)
     config.addinivalue_line(
         "markers", "snake_hil_bus(wiring=None, n=6, protocol=2, timing=True): emulated Dynamixel chain for dxl_bus"
     )
@@ -72,13 +99,14 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.hardware)
 
 
-def _devices_for(request: pytest.FixtureRequest) -> Any:
-    """The marked (or default) chain's devices on ideal servos, served on a pty (the devices' builder)."""
+def _devices_for(request: pytest.FixtureRequest, wiring_file: str | None = None) -> Any:
+    """The marked (or default) chain's devices on ideal servos, served on a pty (the devices'
+    builder); ``wiring_file`` (``SNAKE_HIL_BUS`` without a port): that wiring's chain, emulated."""
     from snake_hil.emulator.devices import devices_for
 
     marker = request.node.get_closest_marker("snake_hil_bus")
     options = dict(marker.kwargs) if marker else {}
-    wiring_path = options.pop("wiring", None)
+    wiring_path = options.pop("wiring", None) or wiring_file
     timing = options.pop("timing", True)
     wiring = load_wiring(wiring_path) if wiring_path else default_wiring(**options)
     return devices_for(wiring, {}, "local", timing=TimingModel(enabled=bool(timing)))
@@ -103,7 +131,7 @@ def _robot_or_emulated_chain(request: pytest.FixtureRequest) -> Iterator[tuple[s
             pytest.fail(f"{PORT_VARIABLE}={real} needs {BUS_VARIABLE}=<wiring file> to know which servos to expect")
         yield real, load_wiring(wiring_file)
         return
-    devices = _devices_for(request)
+    devices = _devices_for(request, _dynamixel_wiring_file())
     try:
         yield devices.url, devices.wiring
     finally:
@@ -146,10 +174,48 @@ def natnet_host(request: pytest.FixtureRequest) -> Iterator[tuple[str, int]]:
     real = os.environ.get(MOCAP_VARIABLE)
     if real:
         host, _, port = real.partition(":")
-        yield host, int(port or 1510)
+        address = (host, int(port or 1510))
+        if not _natnet_answers(address):
+            pytest.fail(f"{MOCAP_VARIABLE}={real}: no NatNet server answered a NAT_CONNECT at {address[0]}:"
+                        f"{address[1]} within {_ANSWER_WAIT:g} s (is Motive streaming, unicast, on that address?)")
+        yield address
         return
     server = request.getfixturevalue("natnet_server")
     yield "127.0.0.1", server.command_port
+
+
+def _dynamixel_wiring_file() -> str | None:
+    """``SNAKE_HIL_BUS`` where it is a Dynamixel wiring (a CANopen one is ``can_url``'s)."""
+    from snake_hil.wire.wiring import load_any_wiring
+
+    wiring_file = os.environ.get(BUS_VARIABLE)
+    return wiring_file if wiring_file and load_any_wiring(wiring_file).bus == "dynamixel" else None
+
+
+#: how long the lab's NatNet host has to answer a NAT_CONNECT [s]
+_ANSWER_WAIT = 2.0
+
+
+def _natnet_answers(address: tuple[str, int]) -> bool:
+    """Whether a NatNet server at ``address`` answers a NAT_CONNECT with its SERVERINFO."""
+    import socket
+    import time
+
+    from snake_hil.wire import natnet
+
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            probe.connect(address)  # only its answers; a refusal shows as an error here
+            probe.send(natnet.datagram(natnet.Message.CONNECT, b"Ping\x00"))
+            deadline = time.monotonic() + _ANSWER_WAIT
+            while (left := deadline - time.monotonic()) > 0:
+                probe.settimeout(left)
+                parsed = natnet.parse_header(probe.recv(65536))
+                if parsed is not None and parsed[0] == natnet.Message.SERVERINFO:
+                    return True
+    except OSError:  # timeout, refused, unreachable, a name that does not resolve
+        return False
+    return False
 
 
 @dataclass
