@@ -106,6 +106,9 @@ def cmd_mocap_serve(args: argparse.Namespace) -> int:
         mode = f"unicast to {targets[args.unicast_to]}, sent from port {server.data_source_port}"
     print(f"NatNet {args.version} server on {args.host} (command {server.command_port}, data {server.data_port}, "
           f"{mode}), {args.rate:g} Hz, {args.path} path, {args.up.upper()}-up")
+    if not _is_loopback(args.host):
+        print(f"  warning: listening beyond loopback ({args.host}): any host that reaches it can connect and "
+              "receive the stream", file=sys.stderr)
     print("  rigid body 1 'snake_head'; Ctrl-C stops", flush=True)
     try:
         wait_for_stop()
@@ -138,3 +141,12 @@ def cmd_plant(args: argparse.Namespace) -> int:
                     ready=ready, stop=stop, ground_truth=args.ground_truth)
     print("plant stopped", flush=True)
     return 0
+
+
+def _is_loopback(host: str) -> bool:
+    import ipaddress
+
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"
