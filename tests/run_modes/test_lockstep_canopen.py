@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -148,7 +149,13 @@ def test_a_blf_trace_and_the_bus_load_it_adds_up_to(tmp_path: Path) -> None:
     assert summary["can_bus_load_mean"] <= summary["can_bus_load_peak"] < 1.0
 
 
-def test_a_canopen_run_records_every_frame_decoded_in_run_mcap(tmp_path: Path,
+@pytest.fixture(scope="module")
+def one_second_run(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    """A 1 s lockstep run on the CANopen drives, recorded (shared by the tests that only read it)."""
+    return run_lockstep(BASE.with_duration(1.0), tmp_path_factory.mktemp("can1s"), CAN6)
+
+
+def test_a_canopen_run_records_every_frame_decoded_in_run_mcap(one_second_run: Any,
                                                                 capsys: pytest.CaptureFixture[str]) -> None:
     """run.mcap's /can/frames holds the frames of bus.asc, in its order and from the bus's opening,
     each decoded (SDO by the EDS, PDOs by the mapping the client set up); the Foxglove layout shows
@@ -160,7 +167,7 @@ def test_a_canopen_run_records_every_frame_decoded_in_run_mcap(tmp_path: Path,
 
     from snake_hil.recording.mcap_run import RECORDING_NAME, read_can_frames
 
-    result = run_lockstep(BASE.with_duration(1.0), tmp_path, CAN6)
+    result = one_second_run
     frames = read_can_frames(result.run_dir / RECORDING_NAME)
     traced = list(can.LogReader(str(result.run_dir / "bus.asc")))
     assert len(frames) == len(traced) == result.summary["can_frames"]
@@ -200,13 +207,13 @@ def test_a_canopen_run_records_every_frame_decoded_in_run_mcap(tmp_path: Path,
     assert "state=switch on disabled" in lines[-1]
 
 
-def test_a_lockstep_trace_is_stamped_on_the_runs_clock(tmp_path: Path) -> None:
+def test_a_lockstep_trace_is_stamped_on_the_runs_clock(one_second_run: Any) -> None:
     """Issue 30 item 11: a lockstep trace had wall-clock times (a 34.6 s gap after the set-up in
     the probe; a run faster than real time squeezed). Now each control tick's SYNC is at its run
     time k dt, the set-up within the first period, and the times never go back."""
     import can
 
-    result = run_lockstep(BASE.with_duration(1.0), tmp_path, CAN6)
+    result = one_second_run
     frames = list(can.LogReader(str(result.run_dir / "bus.asc")))
     times = [f.timestamp - frames[0].timestamp for f in frames]
     assert all(a <= b for a, b in itertools.pairwise(times))

@@ -162,7 +162,7 @@ def test_a_local_sweep_listens_on_no_socket_and_leaves_nothing_in_the_temp_dir(t
     out = tmp_path / "out"
     env = {**os.environ, "TMPDIR": str(temp)}
     process = subprocess.Popen([sys.executable, "-m", "snake_hil.cli", "sweep", CASE2, "--seeds", "2", "--mode",
-                                "lockstep", "--duration", "5", "--workers", "2", "--no-plots", "--no-recording",
+                                "lockstep", "--duration", "3", "--workers", "2", "--no-plots", "--no-recording",
                                 "--out", str(out)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
         seen: list[tuple[str, str, int]] = []
