@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -382,28 +383,40 @@ def cmd_trace(args: argparse.Namespace) -> int:
             raise CommandError(str(err)) from None
     if frames:
         return _print_can_frames(frames, path, args)
-    shown = 0
-    answering = ""  # the instruction the status packets that follow answer
-    for packet in packets:
-        if packet["direction"] == "tx":
-            answering = packet["kind"]
-        if wanted and (answering if packet["kind"] == "STATUS" else packet["kind"]) not in wanted:
-            continue
-        broadcast_to_them = packet["id"] == BROADCAST_ID and _names_any(packet, args.ids or [])
-        if args.ids and packet["id"] not in args.ids and not broadcast_to_them:
-            continue
-        fields = {k: v for k, v in packet.items() if k not in ("t", "direction", "protocol", "id", "kind", "bytes")}
-        register = fields.pop("register", None)
-        if register is not None:  # the address by its name
-            fields["address"] = f"{fields['address']} ({register})"
-        detail = " ".join(f"{k}={v}" for k, v in fields.items())
-        print(f"{packet['t']:10.3f} {packet['direction']} id {packet['id']:>3} {packet['kind']:<13} {detail}  "
-              f"[{packet['bytes']}]")
-        shown += 1
-        if args.limit and shown >= args.limit:
-            break
+
+    def lines() -> Iterator[str]:
+        answering = ""  # the instruction the status packets that follow answer
+        for packet in packets:
+            if packet["direction"] == "tx":
+                answering = packet["kind"]
+            if wanted and (answering if packet["kind"] == "STATUS" else packet["kind"]) not in wanted:
+                continue
+            broadcast_to_them = packet["id"] == BROADCAST_ID and _names_any(packet, args.ids or [])
+            if args.ids and packet["id"] not in args.ids and not broadcast_to_them:
+                continue
+            fields = {k: v for k, v in packet.items()
+                      if k not in ("t", "direction", "protocol", "id", "kind", "bytes")}
+            register = fields.pop("register", None)
+            if register is not None:  # the address by its name
+                fields["address"] = f"{fields['address']} ({register})"
+            detail = " ".join(f"{k}={v}" for k, v in fields.items())
+            yield (f"{packet['t']:10.3f} {packet['direction']} id {packet['id']:>3} {packet['kind']:<13} {detail}  "
+                   f"[{packet['bytes']}]")
+
+    shown = _print_at_most(lines(), args.limit)
     print(f"{shown} of {len(packets)} packets ({path})", file=sys.stderr)
     return 0
+
+
+def _print_at_most(lines: Iterator[str], limit: int) -> int:
+    """Print ``lines``, at most ``limit`` of them (0: all); how many were printed."""
+    shown = 0
+    for line in lines:
+        print(line)
+        shown += 1
+        if limit and shown >= limit:
+            break
+    return shown
 
 
 #: the kinds of CAN frame ``trace --instruction`` picks (an SDO: both its requests and responses)
@@ -415,22 +428,22 @@ def _print_can_frames(frames: list[dict[str, Any]], path: Path, args: argparse.N
     """``trace`` of a CANopen run: one line per frame, its fields decoded."""
     wanted = {name.upper() for name in args.instruction or []}
     ids = set(args.ids or [])
-    shown = 0
-    for frame in frames:
-        kind = frame["kind"]
-        if wanted and kind.upper() not in wanted and not (kind.startswith("SDO") and "SDO" in wanted):
-            continue
-        node = frame["node"]
-        if ids and node not in ids and not (kind == "NMT" and frame.get("target") == "all"):
-            continue
-        fields = {k: v for k, v in frame.items() if k not in ("t", "direction", "cob_id", "kind", "node", "bytes")}
-        detail = " ".join(f"{k}={v}" for k, v in fields.items())
-        shown_node = "-" if node is None else node
-        print(f"{frame['t']:10.3f} {frame['direction']} 0x{frame['cob_id']:03X} node {shown_node:>3} {kind:<13} "
-              f"{detail}  [{frame['bytes']}]")
-        shown += 1
-        if args.limit and shown >= args.limit:
-            break
+
+    def lines() -> Iterator[str]:
+        for frame in frames:
+            kind = frame["kind"]
+            if wanted and kind.upper() not in wanted and not (kind.startswith("SDO") and "SDO" in wanted):
+                continue
+            node = frame["node"]
+            if ids and node not in ids and not (kind == "NMT" and frame.get("target") == "all"):
+                continue
+            fields = {k: v for k, v in frame.items() if k not in ("t", "direction", "cob_id", "kind", "node", "bytes")}
+            detail = " ".join(f"{k}={v}" for k, v in fields.items())
+            shown_node = "-" if node is None else node
+            yield (f"{frame['t']:10.3f} {frame['direction']} 0x{frame['cob_id']:03X} node {shown_node:>3} "
+                   f"{kind:<13} {detail}  [{frame['bytes']}]")
+
+    shown = _print_at_most(lines(), args.limit)
     print(f"{shown} of {len(frames)} CAN frames ({path})", file=sys.stderr)
     return 0
 

@@ -3,8 +3,10 @@ start-up, cyclic reads and writes, the heartbeat watchdog, drive faults and the 
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
+import threading
 import time
 import uuid
 from collections.abc import Iterator
@@ -303,49 +305,50 @@ def test_a_safe_stop_on_an_unreachable_bus_tries_no_sdo_and_says_why(rig) -> Non
     assert made == []  # no SDO timeout after another
 
 
+@contextlib.contextmanager
+def another_node_on_every_sync(client: CanopenChain, cob_id: int, data: bytes) -> Iterator[threading.Event]:
+    """Another node on the client's bus that sends ``cob_id`` ``data`` after every SYNC (a second
+    producer: two drives with one node ID, a tool left running); the event: it has sent."""
+    import can
+
+    foreign = can.Bus(interface="virtual", channel=client.network.bus.channel_id)
+    sent = threading.Event()
+
+    class OnSync(can.Listener):
+        def on_message_received(self, message: can.Message) -> None:
+            if message.arbitration_id == 0x080:
+                foreign.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
+                sent.set()
+
+    notifier = can.Notifier(foreign, [OnSync()], timeout=0.05)
+    try:
+        yield sent
+    finally:
+        notifier.stop()
+        foreign.shutdown()
+
+
 def test_a_second_producer_of_a_drives_tpdo_is_named(rig) -> None:
     """Issue 30 item 1: another node answering every SYNC with node 1's TPDO1 (forged positions):
     two frames of one synchronous TPDO in one cycle."""
-    import threading
-
-    import can
-
     client, _drives, _ = rig
     client.start()
     assert client.read().ok
     client.read()
     assert client.second_producers() == []
-    foreign = can.Bus(interface="virtual", channel=client.network.bus.channel_id)
-    sent = threading.Event()
-
-    class Forger(can.Listener):
-        def on_message_received(self, message: can.Message) -> None:
-            if message.arbitration_id == 0x080:  # SYNC: answer as node 1 would, with a forged position
-                foreign.send(can.Message(arbitration_id=0x181, data=bytes([0x37, 0x02, 0xE8, 0x03, 0, 0]),
-                                         is_extended_id=False))
-                sent.set()
-
-    notifier = can.Notifier(foreign, [Forger()], timeout=0.05)
-    try:
+    with another_node_on_every_sync(client, 0x181, bytes([0x37, 0x02, 0xE8, 0x03, 0, 0])) as sent:
         for _ in range(50):  # a cycle is counted when the next one starts; the forger answers every SYNC
             client.read()
             if client.second_producers():
                 break
         assert sent.is_set()
         assert client.second_producers() == [1]
-    finally:
-        notifier.stop()
-        foreign.shutdown()
 
 
 def test_a_second_producer_of_a_drives_heartbeat_is_named(rig) -> None:
     """Issue 30 item 1: another node sending node 2's heartbeat (a tool left running, a second
     drive with its ID): more heartbeats than one producer sends in the window; node 2's TPDO1 alone
     would not show it. Before it, a second of the drives' own heartbeats names nobody."""
-    import threading
-
-    import can
-
     from snake_hil.robot.canopen_chain import HEARTBEAT_WINDOW
 
     client, _drives, _ = rig
@@ -353,26 +356,13 @@ def test_a_second_producer_of_a_drives_heartbeat_is_named(rig) -> None:
     for _ in range(round(HEARTBEAT_WINDOW / client.dt) + 5):  # a whole window of one producer each
         client.read()
     assert client.second_producers() == []
-    foreign = can.Bus(interface="virtual", channel=client.network.bus.channel_id)
-    beats = threading.Event()
-
-    class Forger(can.Listener):
-        def on_message_received(self, message: can.Message) -> None:
-            if message.arbitration_id == 0x080:  # a beat of node 2's, operational, on every SYNC
-                foreign.send(can.Message(arbitration_id=0x702, data=b"\x05", is_extended_id=False))
-                beats.set()
-
-    notifier = can.Notifier(foreign, [Forger()], timeout=0.05)
-    try:
+    with another_node_on_every_sync(client, 0x702, b"\x05") as beats:  # node 2 operational, again
         for _ in range(round(2 * HEARTBEAT_WINDOW / client.dt)):
             client.read()
             if client.second_producers():
                 break
         assert beats.is_set()
         assert client.second_producers() == [2]
-    finally:
-        notifier.stop()
-        foreign.shutdown()
 
 
 def test_the_trace_starts_at_the_opening_and_its_times_never_go_back(rig, tmp_path) -> None:
