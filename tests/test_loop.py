@@ -63,6 +63,7 @@ def test_interrupted_run_still_leaves_a_valid_folder(tmp_path: Path) -> None:
     assert read_events(result.run_dir)[-1]["event"] == "run_end"
 
 
+@pytest.mark.slow  # >= 1.5 s: not in the fast tier
 def test_case2_reduces_the_tracking_error_of_case1(tmp_path: Path) -> None:
     results = {}
     for case in (1, 2):

@@ -116,6 +116,7 @@ def test_scan_of_a_missing_port_is_one_clear_line(capsys: pytest.CaptureFixture[
     assert err.startswith("snake-hil: error: cannot open port /dev/does-not-exist: No such file or directory")
 
 
+@pytest.mark.slow  # >= 1.5 s: not in the fast tier
 def test_a_reader_that_stops_early_ends_the_listing_quietly() -> None:
     """`snake-hil modes 16 | head -1`: the closed pipe stops the command without a traceback."""
     import subprocess
@@ -155,6 +156,7 @@ def test_a_run_shows_a_progress_bar_in_a_terminal_and_plain_lines_elsewhere(
     assert err == "  t =    2.0 / 10 s   sigma =  15   max f = 0.0123 m\n"  # a log keeps whole lines
 
 
+@pytest.mark.slow  # >= 1.5 s: not in the fast tier
 def test_a_run_folder_that_fills_up_is_one_line_exit_1_and_the_report(tmp_path: Path) -> None:
     """Issue 31 item 6: a full disk under --out ended in tracebacks from RunFolder.close, exit 1, no
     report. Here the run's process may write no file past 40 kB (RLIMIT_FSIZE: its writes then fail

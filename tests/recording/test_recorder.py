@@ -308,6 +308,7 @@ _KILLED_RECORDER = (sys.executable, "-P", "-c", textwrap.dedent(f"""
 """))
 
 
+@pytest.mark.slow  # >= 1.5 s: not in the fast tier
 def test_a_killed_recorder_is_recorded_and_its_file_read_up_to_the_cut(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
         caplog: pytest.LogCaptureFixture) -> None:

@@ -25,6 +25,7 @@ def test_scan_refuses_a_port_a_controller_holds(capsys: pytest.CaptureFixture[st
         assert "10 servo(s)" in capsys.readouterr().out
 
 
+@pytest.mark.slow  # >= 1.5 s: not in the fast tier
 def test_a_scan_holds_the_port_against_a_second_scan_and_a_controller() -> None:
     with EmulatedBus(default_wiring(6)) as bus:
         first = open_port(bus.port, 1_000_000)  # what `scan` takes while it pings

@@ -14,6 +14,7 @@ from snake_hil.wire.wiring import default_wiring
 from tests.paths import SCENARIOS
 
 
+@pytest.mark.slow  # >= 1.5 s: not in the fast tier
 @pytest.mark.parametrize("mode", ["lockstep", "direct"])
 def test_geometric_set_points_are_refreshed_at_the_refresh_period(tmp_path: Path, mode: str,
                                                                   monkeypatch: pytest.MonkeyPatch) -> None:

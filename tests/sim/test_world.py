@@ -95,6 +95,7 @@ def test_geometric_pattern_lifts_every_stable_mode_in_a_serpenoid_posture(plant6
         assert loads.sum() == pytest.approx(6 * 0.35 * 9.81, rel=0.02)  # the floor carries the robot
 
 
+@pytest.mark.slow  # >= 1.5 s: not in the fast tier
 def test_short_direct_run_keeps_sideslip_small(tmp_path) -> None:
     scenario = load_scenario(SCENARIOS / "paper_n6_case1.toml").with_duration(6.0)
     scenario = dataclasses.replace(scenario, run=dataclasses.replace(scenario.run, yaw_command="position"))

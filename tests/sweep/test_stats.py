@@ -10,6 +10,7 @@ from snake_hil.sweep.stats import bootstrap_ci, describe, ratio_ci, ratio_of_mea
 Z95 = 1.959963984540054  # the standard normal's 97.5 % quantile
 
 
+@pytest.mark.slow  # >= 1.5 s: not in the fast tier
 def test_bootstrap_ci_matches_the_normal_approximation_on_a_large_sample() -> None:
     x = np.random.default_rng(11).normal(3.0, 2.0, 4000)
     ci = bootstrap_ci(x, seed=1)

@@ -227,9 +227,16 @@ def test_a_scripted_pointer_streams_as_a_second_rigid_body(mocap_pair, up: str) 
     np.testing.assert_allclose(client.latest().w, [0.3, -0.2, 0.4], atol=1e-6)  # the head, as before
     assert client.body(2) is None
     source = NatNetPointerSource(client, 7)
+    before = client.body(7)
     first = source.read(0.0)[0]
     assert len(first) == 1
     assert first[0].t is None
     assert (first[0].x, first[0].y) == pytest.approx((0.4, 0.1), abs=1e-5)
-    assert source.read(0.0) == ([], [])  # nothing new until the next frame
+    # nothing new until the next frame: never more targets than frames (at 100 Hz one may come
+    # between two reads on a loaded machine, so the count is checked, not an empty read)
+    targets = sum(len(source.read(0.0)[0]) for _ in range(20))
+    after = client.body(7)
+    assert before is not None
+    assert after is not None
+    assert targets <= after.frame - before.frame
     assert wait_for(lambda: source.read(0.0)[0] != [])

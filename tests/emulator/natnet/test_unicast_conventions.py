@@ -234,6 +234,7 @@ def test_a_client_that_connects_from_a_short_lived_socket_keeps_its_data_port_st
     assert server.stats.clients_refused == 0
 
 
+@pytest.mark.slow  # >= 1.5 s: not in the fast tier
 def test_a_client_whose_port_and_data_port_are_both_closed_is_still_dropped(serve) -> None:
     """The other half: a closed endpoint whose host's data port also refuses (nobody reads there)
     is forgotten at the next refusal after DATA_PORT_RETRY, not left to the client timeout."""
