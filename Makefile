@@ -15,13 +15,14 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/snake-hil hil scenarios/paper_n6_case2.toml --out runs
 
-# the whole suite, one worker per core (pytest-xdist)
+# the whole suite on three pytest-xdist workers, each taking the next test when it is free:
+# most of the suite waits (real-time runs, timeouts), and one worker per core left a core idle
 test: $(STAMP)
-	$(BIN)/python -m pytest -n auto
+	$(BIN)/python -m pytest -n 3 --dist worksteal
 
 # the fast tier: everything but the tests marked slow (physics runs, processes, sweeps)
 check: $(STAMP)
-	$(BIN)/python -m pytest -n auto -m "not slow"
+	$(BIN)/python -m pytest -n 3 --dist worksteal -m "not slow"
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/kinematic.py

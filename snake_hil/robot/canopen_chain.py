@@ -186,7 +186,7 @@ class CanopenChain(JointChain):
             network.notifier.add_listener(_MeterListener(self.meter))
             if keep_startup:  # every frame from here on, for a trace and a tap that come later
                 self._trace = _SerialTrace(None, self._trace_clock(), keep=True)
-                network.notifier.add_listener(self._trace)
+                _listen_first(network.notifier, self._trace)
                 metered.trace = self._trace
         except Exception as err:
             if self._own_bus is not None:
@@ -271,7 +271,7 @@ class CanopenChain(JointChain):
             if sink is None:
                 return
             self._trace = _SerialTrace(None, self._trace_clock(), keep=False)
-            self.network.notifier.add_listener(self._trace)
+            _listen_first(self.network.notifier, self._trace)
             self.network.bus.trace = self._trace
         self._trace.tap(sink)
 
@@ -287,7 +287,7 @@ class CanopenChain(JointChain):
             self._trace.attach(can.Logger(str(path)))
             return
         self._trace = _SerialTrace(can.Logger(str(path)), self._trace_clock(), keep=False)
-        self.network.notifier.add_listener(self._trace)
+        _listen_first(self.network.notifier, self._trace)
         self.network.bus.trace = self._trace
 
 
@@ -863,6 +863,15 @@ class _SerialTrace:
         with self._lock:
             if self._writer is not None:
                 self._writer.stop()
+
+
+def _listen_first(notifier: Any, listener: Any) -> None:
+    """Put ``listener`` before the notifier's others (canopen's dispatch among them): a received
+    frame is then traced before the SDO client or the chain it answers wakes up and sends the next
+    one, so the trace's order is the exchange's (appended last, a reply was traced after the next
+    request on a loaded machine, and the replay took it for an answer to that one). A new list,
+    not an insert: the notifier's thread may be going through the old one."""
+    notifier.listeners = [listener, *notifier.listeners]
 
 
 def _piece(message: Any) -> tuple[str, bytes]:
