@@ -24,7 +24,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from snake_hil.clock import WallClock
+from snake_hil.clock import Clock, WallClock
 from snake_hil.emulator.devices import EmulatedDevices
 from snake_hil.emulator.natnet.server import MocapConfig, NatNetServer
 from snake_hil.emulator.natnet.sources import PlantHeadSource, ScriptedPointer
@@ -41,6 +41,8 @@ log = logging.getLogger(__name__)
 #: how long the plant process may take to say it is ready [s]
 START_TIMEOUT = 120.0
 READY = "plant ready"
+#: the line the controller sends the plant when its run's clock starts
+RUN_START = "run_start"
 
 
 class PlantStartError(RuntimeError):
@@ -108,6 +110,16 @@ class PlantProcess:
         (Path(result.run_dir) / GROUND_TRUTH_NAME).write_text("\n".join(rows) + "\n", encoding="utf-8")
         add_ground_truth(result, scenario)
 
+    def run_started(self) -> None:
+        """Tell the plant the run's clock started (t = 0): its faults count from now, as the
+        controller's events do. A plant already gone hears nothing (the run finds it lost)."""
+        process = self.process
+        if process is None or process.stdin is None:
+            return
+        with contextlib.suppress(OSError, ValueError):
+            process.stdin.write(f"{RUN_START}\n")
+            process.stdin.flush()
+
     def stop(self) -> None:
         process = self.process
         if process is None:
@@ -141,14 +153,28 @@ def die_with_parent() -> None:
         os.kill(os.getpid(), signal.SIGTERM)
 
 
-def watch_parent(stop: threading.Event, stream: Any) -> threading.Thread:
+class RunStart:
+    """When the controller's run started (its t = 0), on the plant's clock: set once by the line
+    :data:`RUN_START` from the parent (:meth:`PlantProcess.run_started`)."""
+
+    def __init__(self, clock: Clock) -> None:
+        self.clock = clock
+        self.at: float | None = None
+
+    def mark(self) -> None:
+        if self.at is None:
+            self.at = self.clock.now()
+
+
+def watch_parent(stop: threading.Event, stream: Any, run_start: RunStart | None = None) -> threading.Thread:
     """Set ``stop`` when ``stream`` (a pipe from the parent) reaches end of file: the parent
-    closed it or died. A daemon thread."""
+    closed it or died; mark ``run_start`` when the parent says its run started. A daemon thread."""
 
     def wait() -> None:
         with contextlib.suppress(Exception):
-            while stream.read(4096):
-                pass
+            while line := stream.readline():
+                if run_start is not None and line.strip() == RUN_START.encode():
+                    run_start.mark()
         stop.set()
 
     thread = threading.Thread(target=wait, name="parent-watch", daemon=True)
@@ -158,7 +184,7 @@ def watch_parent(stop: threading.Event, stream: Any) -> threading.Thread:
 
 def serve_plant(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, link: str | None, mocap_port: int,
                 ready: Callable[[str, int, Scheduling], None] | None = None, stop: threading.Event | None = None,
-                ground_truth: Path | None = None) -> None:
+                ground_truth: Path | None = None, run_start: RunStart | None = None) -> None:
     """The emulated robot (:class:`~snake_hil.emulator.robot.EmulatedRobot`, served to another
     process: a pty or a loopback CAN group) + NatNet server, paced to the wall clock, until stopped.
 
@@ -167,7 +193,8 @@ def serve_plant(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, link: st
     share it. ``ready(port, mocap port, scheduling)`` is called once the chain has answered from
     outside (:func:`answered_from_inside`). ``ground_truth``: record the plant's truth there once
     per control period, stamped with the wall clock (``time.monotonic``, the clock the
-    controller's run also reads)."""
+    controller's run also reads). ``run_start``: the scenario's faults count from the controller's
+    t = 0 (none acts before it: a slow start-up is not a fault's time); None: from the plant's start."""
     server: NatNetServer | None = None
     recorder: GroundTruthRecorder | None = None
     granted: list[Scheduling] = []
@@ -213,14 +240,16 @@ def serve_plant(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, link: st
                 # fault times count from the plant's start on the wall clock, as the drives' and the
                 # chain's time: a plant catching up after a stall steps faster than that, and a 0.4 s
                 # bus-off counted in its steps lasted 0.1 s
-                elapsed = clock.now() - start
+                now = clock.now()
+                began = start if run_start is None else run_start.at
+                elapsed = None if began is None else now - began
                 with lock:
                     plant.step()
-                    if not outside_lock:
+                    if not outside_lock and elapsed is not None:
                         injector.tick(elapsed)
                     if recorder is not None and steps % per_record == 0:
                         recorder.record(clock.now())
-                if outside_lock:  # the devices' thread takes the physics lock inside theirs
+                if outside_lock and elapsed is not None:  # the devices' thread takes the physics lock inside theirs
                     injector.tick(elapsed)
                 steps += 1
     finally:

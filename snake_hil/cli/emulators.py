@@ -119,15 +119,18 @@ def cmd_mocap_serve(args: argparse.Namespace) -> int:
 
 
 def cmd_plant(args: argparse.Namespace) -> int:
-    from snake_hil.plant_process import die_with_parent, serve_plant, watch_parent
+    from snake_hil.clock import WallClock
+    from snake_hil.plant_process import RunStart, die_with_parent, serve_plant, watch_parent
     from snake_hil.run_setup import prepare
     from snake_hil.scheduling import Scheduling
 
     stop = stop_on_sigterm()
+    run_start = None
     if args.managed:  # started by `snake-hil hil`: outlive the controller's safe stop, die with it
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         die_with_parent()
-        watch_parent(stop, sys.stdin.buffer)
+        run_start = RunStart(WallClock())  # the faults count from the controller's t = 0
+        watch_parent(stop, sys.stdin.buffer, run_start)
     scenario = load_scenario(args.scenario or project_file(DEFAULT_PLANT_SCENARIO))
     wiring = wiring_for_run(scenario, args.bus)
     check_wiring(scenario, wiring)  # a CANopen chain takes no Dynamixel bus faults
@@ -138,7 +141,7 @@ def cmd_plant(args: argparse.Namespace) -> int:
     link = str(args.link) if args.link else None
     with contextlib.suppress(KeyboardInterrupt):
         serve_plant(scenario, prepare(scenario.with_duration(1.0)), wiring, link, args.mocap_port,
-                    ready=ready, stop=stop, ground_truth=args.ground_truth)
+                    ready=ready, stop=stop, ground_truth=args.ground_truth, run_start=run_start)
     print("plant stopped", flush=True)
     return 0
 

@@ -616,12 +616,13 @@ def compare(recorded: Sequence[TraceFrame], replayed: Sequence[TraceFrame], node
     than that may have had no beat of its own (noted, not a mismatch)."""
     rec, rep = _group(recorded), _group(replayed)
     notes: list[str] = []
-    if not any(key[0] == -1 for key in rec.windows):
-        dropped = sum(len(v) for k, v in rep.windows.items() if k[0] == -1)
-        rep.windows = {k: v for k, v in rep.windows.items() if k[0] != -1}
-        if dropped:
-            notes.append(f"the trace starts after the drives' boot-up: the replay's {dropped} frame(s) before the "
-                         "first controller frame not compared")
+    # before the first controller frame: a drive that booted before the recording began is not in
+    # the trace there (the recorder opens its bus while the drives come up: all, some or none)
+    before = [k for k in rep.windows if k[0] == -1 and k not in rec.windows]
+    dropped = sum(len(rep.windows.pop(k)) for k in before)
+    if dropped:
+        notes.append(f"the trace starts after the boot-up of {len(before)} drive(s): the replay's {dropped} "
+                     "frame(s) of theirs before the first controller frame not compared")
     behind = _regroup_late_tpdos(rec, rep)
     if behind:
         notes.append(f"{behind} recorded TPDO(s) came after the next SYNC, two in its window (a drive's thread late "

@@ -184,6 +184,8 @@ class WiredRobot(RobotInterface):
         self.pacer = pacer
         self._advance = advance  # lockstep: steps the in-process plant to t
         self._on_close = on_close  # lockstep: closes the in-process plant after the chain
+        #: called once the run's clock starts (torque on, t = 0)
+        self.on_start: Callable[[], None] | None = None
         self._extra_summary = extra_summary or {}  # lockstep: what the run drew
         self.actuation = ActuationStage(scenario, setup.geom)
         self.counters = LoopCounters()
@@ -278,6 +280,8 @@ class WiredRobot(RobotInterface):
         self._check_start_posture(self._reading.phi)
         self.pacer.restart()
         self._wall_start = self._wall.now()
+        if self.on_start is not None:  # the run's t = 0 (hil: the plant process counts its faults from it)
+            self.on_start()
 
     def _check_start_posture(self, phi: FloatArray) -> None:
         phi_d = self.setup.reference.sample(0.0).phi_d

@@ -51,6 +51,8 @@ class RunOptions:
     record: bool = True
     #: where a mode says what it started (hil: the plant process's ready line); None: the log only
     announce: Callable[[str], None] | None = None
+    #: called when the run's clock starts, t = 0, torque on (hil: the plant's faults count from it)
+    on_start: Callable[[], None] | None = None
 
 
 @dataclass(frozen=True)

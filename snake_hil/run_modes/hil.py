@@ -44,7 +44,8 @@ def run(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunResult:
             if options.announce is not None:
                 options.announce(f"plant process {plant.pid}: {plant.ready_line}")
             served = RunOptions(options.out, options.wiring, port, mocap, None, options.progress,
-                                options.mocap_frame_port, options.can_trace, options.record)
+                                options.mocap_frame_port, options.can_trace, options.record,
+                                on_start=plant.run_started)
             result = run_with(scenario, setup, served, "realtime")
             with signals_deferred():  # the plant stops first, so its record is complete
                 plant.stop()

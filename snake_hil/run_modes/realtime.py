@@ -33,6 +33,7 @@ def run_with(scenario: Scenario, setup: RunSetup, options: RunOptions, mode: str
     robot = on_the_wire(mode, scenario, setup, options.wiring, options.port, options.mocap or "127.0.0.1",
                         options.mocap_interface, options.mocap_frame_port)
     robot.can_trace = options.can_trace
+    robot.on_start = options.on_start
     robot.urdf = committed_urdf(scenario)  # the model the recording shows the robot with
     return run_loop(scenario, setup, robot, options.out, options.progress, options.record)
 

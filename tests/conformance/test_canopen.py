@@ -567,3 +567,21 @@ def test_a_tpdo_the_recording_has_one_sync_late_is_compared_with_the_sync_it_ans
     assert any("1 recorded TPDO(s) came after the next SYNC" in note for note in report.notes)
     missing = [sync(0.0), sync(0.02), tpdo(0.021, 6), sync(0.04), tpdo(0.041, 7)]
     assert not compare(missing, replayed, [1], on_wall_clock=False).conformant
+
+
+def test_drives_that_booted_before_the_recording_are_not_compared_there() -> None:
+    """The recorder opens its bus while the drives come up: on a loaded machine it heard the
+    boot-ups of some (9 of 10 in one suite run), and the replay's of the others were mismatches."""
+    from snake_hil.conformance.canopen import compare
+
+    def boot(t: float, node: int) -> TraceFrame:
+        return TraceFrame(t, 0x700 + node, b"\x00", is_rx=True)
+
+    sync = TraceFrame(0.01, 0x080, b"", is_rx=False)
+    recorded = [boot(0.0, 2), boot(0.0, 3), sync]
+    replayed = [boot(0.0, 1), boot(0.0, 2), boot(0.0, 3), sync]
+    report = compare(recorded, replayed, [1, 2, 3], on_wall_clock=False)
+    assert report.conformant, report.lines()
+    assert any("after the boot-up of 1 drive(s)" in note for note in report.notes)
+    wrong = [boot(0.0, 2), TraceFrame(0.0, 0x703, b"\x7f", is_rx=True), sync]  # a state, not a boot-up
+    assert not compare(wrong, replayed, [1, 2, 3], on_wall_clock=False).conformant

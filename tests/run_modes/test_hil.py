@@ -87,6 +87,10 @@ def test_realtime_hil_on_canopen_drives_across_processes(tmp_path: Path) -> None
     # (a loaded machine may add a stale mocap frame or two: those are not this test's)
     assert {"bus_read", "node_lost", "watchdog_expired"} <= {e["fault"] for e in detected} == recovered
     assert next(e for e in detected if e["fault"] == "node_lost")["nodes"] == [2]
+    # the plant's fault counts from the run's t = 0, which the controller tells it: not from the
+    # plant's own start (a start-up of 4 s on a loaded machine put the bus-off inside the set-up)
+    lost_at = next(e for e in detected if e["fault"] == "node_lost")["t"]  # 3 heartbeats after the bus-off
+    assert 4.0 < lost_at <= 4.0 + 1.0
     assert summary["can_error_frames"] == 32  # the drive's error flags before it went bus-off
     assert summary["can_communication_emcys"] == 1  # and its EMCY 0x8140 when it was back
     assert 0 < summary["can_bus_load_mean"] <= summary["can_bus_load_peak"] < 1
