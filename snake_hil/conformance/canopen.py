@@ -616,9 +616,11 @@ def compare(recorded: Sequence[TraceFrame], replayed: Sequence[TraceFrame], node
     than that may have had no beat of its own (noted, not a mismatch)."""
     rec, rep = _group(recorded), _group(replayed)
     notes: list[str] = []
-    # before the first controller frame: a drive that booted before the recording began is not in
-    # the trace there (the recorder opens its bus while the drives come up: all, some or none)
-    before = [k for k in rep.windows if k[0] == -1 and k not in rec.windows]
+    # before the first controller frame: drives that booted before the recording began are not in
+    # the trace there (the recorder opens its bus while the drives come up: all, the first few or
+    # none). Those the replay sent before the first the trace has are left out; a later one missing
+    # is a mismatch
+    before = _booted_before_the_recording(replayed, rec)
     dropped = sum(len(rep.windows.pop(k)) for k in before)
     if dropped:
         notes.append(f"the trace starts after the boot-up of {len(before)} drive(s): the replay's {dropped} "
@@ -694,6 +696,26 @@ def compare(recorded: Sequence[TraceFrame], replayed: Sequence[TraceFrame], node
     mismatches.sort(key=lambda m: m.t)
     return ReplayReport(len(rec.requests), compared, mismatches, max_difference, list(nodes),
                         error_frames=rec.error_frames, notes=notes)
+
+
+def _booted_before_the_recording(replayed: Sequence[TraceFrame], rec: _Grouped) -> list[_Key]:
+    """The replay's windows before its first controller frame, in the order it sent them, up to
+    the first one the recording has too (all of them if it has none)."""
+    keys: list[_Key] = []
+    for frame in replayed:
+        if frame.from_controller:
+            break
+        if frame.is_error_frame:
+            continue
+        kind, node = _kind(frame)
+        if kind in ("heartbeat", "emcy"):
+            continue
+        key = (-1, kind, node)
+        if key in rec.windows:
+            break
+        if key not in keys:
+            keys.append(key)
+    return keys
 
 
 def _regroup_late_tpdos(rec: _Grouped, rep: _Grouped) -> int:

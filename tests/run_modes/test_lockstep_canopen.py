@@ -174,7 +174,8 @@ def test_a_canopen_run_records_every_frame_decoded_in_run_mcap(one_second_run: A
     assert [(f["cob_id"], f["bytes"], f["direction"]) for f in frames] == [
         (m.arbitration_id, bytes(m.data).hex(" "), "rx" if m.is_rx else "tx") for m in traced]
     assert frames[0]["t"] == 0.0
-    assert frames[0]["kind"] == "SDO request"
+    first_sent = next(f for f in frames if f["direction"] == "tx")  # (a drive's boot-up may come first)
+    assert first_sent["kind"] == "SDO request"
     kinds = {f["kind"] for f in frames}
     assert {"NMT", "SYNC", "SDO request", "SDO response", "TPDO1", "RPDO1", "heartbeat"} <= kinds
     tpdos = [f for f in frames if f["kind"] == "TPDO1"]
