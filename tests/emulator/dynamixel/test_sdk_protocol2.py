@@ -188,23 +188,29 @@ def test_bus_watchdog_stops_the_servo(sdk) -> None:
     assert h.write4ByteTxRx(port, 2, GOAL_VELOCITY, 50) == (COMM_SUCCESS, 0)
 
 
+@pytest.mark.slow  # >= 1.5 s: not in the fast tier
 def test_servos_after_a_silent_one_still_hear_the_sync_read(sdk) -> None:
     """Their replies never come (each waits for its predecessor), but the instruction reached them."""
     port, h, bus = sdk
+    # a 500 ms watchdog (the register counts 20 ms): a loaded machine may leave 100 ms between two
+    # of this loop's packets, which a 100 ms one took for silence
     for i in (2, 4):
-        assert h.write1ByteTxRx(port, i, WATCHDOG, 5) == (COMM_SUCCESS, 0)  # 100 ms
+        assert h.write1ByteTxRx(port, i, WATCHDOG, 25) == (COMM_SUCCESS, 0)
         assert h.write1ByteTxRx(port, i, TORQUE, 1) == (COMM_SUCCESS, 0)
     bus.device(3).silent = True
     group = GroupSyncRead(port, h, PRESENT_POSITION, 4)
     for i in (1, 2, 3, 4):
         group.addParam(i)
-    for _ in range(8):  # 0.4 s of sync reads only, each timing out at servo 3
+    began = time.monotonic()
+    while time.monotonic() - began < 1.0:  # twice the watchdog of sync reads only, each timing out at servo 3
         assert group.txRxPacket() == COMM_RX_TIMEOUT
         time.sleep(0.05)
     assert not bus.device(2).watchdog_expired
     assert not bus.device(4).watchdog_expired  # after the silent servo, yet addressed
-    time.sleep(0.3)
-    assert bus.device(4).watchdog_expired  # and with no traffic at all it does expire
+    deadline = time.monotonic() + 5.0  # a bound, not a timing: with no traffic at all it does expire
+    while not bus.device(4).watchdog_expired and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert bus.device(4).watchdog_expired
 
 
 def test_wrong_baud_is_silent(dxl_bus) -> None:
