@@ -423,8 +423,11 @@ def replay(frames: Sequence[TraceFrame], configs: Sequence[DriveConfig] | None =
             chain.settle()
             _drain(host, clock, replayed)
             previous = 0.0
+            late = 0.0  # how far behind the trace's schedule the replay sent a frame, at most [s]
             for i, frame in enumerate(controller):
                 _sleep_until(clock, frame.timestamp / speed)
+                if lockstep is None:
+                    late = max(late, clock.wall.now() - clock.start - frame.timestamp / speed)
                 _drain(host, clock, replayed)
                 now = frame.timestamp if lockstep is None else ticks.get(i, previous)
                 if now > previous:  # the servos move on with the drives' time
@@ -447,7 +450,9 @@ def replay(frames: Sequence[TraceFrame], configs: Sequence[DriveConfig] | None =
             device.shutdown()
     finally:
         host.shutdown()
-    stall = chain.longest_tick_gap if chain is not None else 0.0
+    # a replay that fell behind the trace sent what followed closer together: the drives' periodic
+    # frames in that span are fewer, and a state that short may get no beat (as a stalled thread)
+    stall = max(chain.longest_tick_gap if chain is not None else 0.0, late * speed)
     report = compare(frames, replayed, sorted(c.node_id for c in configs), on_wall_clock=lockstep is None,
                      drive_stall=stall)
     report.frames_replayed = len(controller)
@@ -681,6 +686,9 @@ def compare(recorded: Sequence[TraceFrame], replayed: Sequence[TraceFrame], node
                 f"heartbeat states of node {node} (repeats removed): expected {_state_names(want)}, "
                 f"got {_state_names(have)}"))
         tolerance = heartbeat_tolerance(len(expected_beats), on_wall_clock)
+        if on_wall_clock and drive_stall > 0 and len(expected_beats) >= 2:  # the beats a stall may have cost
+            period = (expected_beats[-1].timestamp - expected_beats[0].timestamp) / (len(expected_beats) - 1)
+            tolerance += math.ceil(drive_stall / period) if period > 0 else 0
         if expected_beats and got_beats and abs(len(got_beats) - len(expected_beats)) > tolerance:
             mismatches.append(Mismatch(
                 expected_beats[0].timestamp, None, expected_beats[0], got_beats[0],

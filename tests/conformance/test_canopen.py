@@ -585,3 +585,18 @@ def test_drives_that_booted_before_the_recording_are_not_compared_there() -> Non
     assert any("after the boot-up of 1 drive(s)" in note for note in report.notes)
     wrong = [boot(0.0, 2), TraceFrame(0.0, 0x703, b"\x7f", is_rx=True), sync]  # a state, not a boot-up
     assert not compare(wrong, replayed, [1, 2, 3], on_wall_clock=False).conformant
+
+
+def test_a_replay_that_fell_behind_the_trace_excuses_the_beats_it_could_not_send() -> None:
+    """A wall-clock replay on a loaded machine (the full suite on three workers) fell 0.3 s behind
+    the trace at its start: 9 heartbeats where 15 were recorded, and no pre-operational beat. With
+    the lateness measured that is noted; without it, it is a mismatch."""
+    from snake_hil.conformance.canopen import compare
+
+    def beats(states: list[int], start: float) -> list[TraceFrame]:
+        return [TraceFrame(start + 0.05 * k, 0x701, bytes([state]), is_rx=True) for k, state in enumerate(states)]
+
+    recorded = beats([0x7F] * 2 + [0x05] * 13, 0.0)
+    replayed = beats([0x05] * 9, 0.3)
+    assert not compare(recorded, replayed, [1], drive_stall=0.0).conformant
+    assert compare(recorded, replayed, [1], drive_stall=0.3).conformant
