@@ -31,10 +31,20 @@ from snake_hil.emulator.backend import IdealServo  # noqa: E402
 from snake_hil.emulator.canopen.chain import CanDriveChain  # noqa: E402
 from snake_hil.emulator.canopen.drive import DriveConfig  # noqa: E402
 from snake_hil.robot.canopen_chain import CanopenChain  # noqa: E402
+from snake_hil.wire.canopen.wiring import CanWiring  # noqa: E402
 from snake_hil.wire.wiring import load_any_wiring  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-WIRING = load_any_wiring(ROOT / "bus" / "sim6_canopen.toml")
+
+
+def _can_wiring(path: Path) -> CanWiring:
+    wiring = load_any_wiring(path)
+    if not isinstance(wiring, CanWiring):
+        raise SystemExit(f"{path}: not a CANopen wiring")
+    return wiring
+
+
+WIRING = _can_wiring(ROOT / "bus" / "sim6_canopen.toml")
 
 
 class _OnEverySync(can.Listener):
