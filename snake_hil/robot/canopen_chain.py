@@ -685,9 +685,11 @@ class CanopenChain(JointChain):
         # after the TPDOs: every frame queued before the SYNC has been handled (a lockstep run's
         # heartbeats are counted on the same tick every time)
         # the frames of the period that ends here, over its length: a control period, or the wall
-        # time since the last read when a tick ran long (lockstep's ticks take less: dt)
+        # time since the last read when a tick ran long; on the run's own clock (lockstep) the
+        # period is dt whatever the wall time (a loaded machine's long tick is not a longer period)
         now = time.monotonic()
-        self._loads.append(self.meter.take() / max(self.dt, now - self._last_take))
+        period = self.dt if self.run_clock is not None else max(self.dt, now - self._last_take)
+        self._loads.append(self.meter.take() / period)
         self._last_take = now
         self._count_heartbeats()
         for node_id, (word, _) in received.items():
