@@ -5,7 +5,9 @@ NatNet server on loopback, and the scenario's faults injected on those transport
 Started by ``snake-hil hil`` it is *managed*: it ignores SIGINT (a terminal's Ctrl-C reaches the
 whole process group, and the controller's safe stop needs a robot to talk to), stops when its
 parent closes its stdin, and dies with its parent (``PR_SET_PDEATHSIG`` on Linux) if that is
-killed. Fault times count from the plant's start; injections are logged on its stderr.
+killed. Managed, its fault times count from the run's t = 0, which the controller sends as the
+line :data:`RUN_START` on that stdin (before it, no fault acts); standalone, from the plant's
+start. Injections are logged on its stderr.
 """
 
 from __future__ import annotations
