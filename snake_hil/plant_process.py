@@ -32,7 +32,7 @@ from snake_hil.emulator.natnet.server import MocapConfig, NatNetServer
 from snake_hil.emulator.natnet.sources import PlantHeadSource, ScriptedPointer
 from snake_hil.emulator.robot import EmulatedRobot
 from snake_hil.run_setup import RunSetup
-from snake_hil.runs import GROUND_TRUTH_NAME
+from snake_hil.runs import GROUND_TRUTH_NAME, write_text_atomically
 from snake_hil.scenario import Scenario
 from snake_hil.scheduling import PLANT_PRIORITY, Scheduling, collector_frozen, release, request_realtime
 from snake_hil.sim.ground_truth import GroundTruthRecorder
@@ -109,7 +109,7 @@ class PlantProcess:
                 continue  # a line cut by the plant's stop
             if -1e-3 <= t <= end and rest.count(",") == lines[0].count(",") - 1:
                 rows.append(f"{max(t, 0.0):.6f},{rest}")
-        (Path(result.run_dir) / GROUND_TRUTH_NAME).write_text("\n".join(rows) + "\n", encoding="utf-8")
+        write_text_atomically(Path(result.run_dir) / GROUND_TRUTH_NAME, "\n".join(rows) + "\n")
         add_ground_truth(result, scenario)
 
     def run_started(self) -> None:

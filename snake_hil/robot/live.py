@@ -125,6 +125,10 @@ class TargetSource(ABC):
         """Senders refused (not allowed) for the first time since the last call."""
         return []
 
+    def summary(self) -> dict[str, Any]:
+        """What the run's summary adds for this source (a network source: what it refused)."""
+        return {}
+
     def close(self) -> None:  # noqa: B027 (most sources hold nothing)
         """Release what it holds."""
 
@@ -186,6 +190,10 @@ class UdpTargetSource(TargetSource):
             targets += found
             problems += bad
         return targets, problems
+
+    def summary(self) -> dict[str, Any]:
+        return {"live_refused_datagrams": self.refused_datagrams,
+                "live_refused_senders": dict(sorted(self.refused_senders.items()))}
 
     def new_refused_senders(self) -> list[str]:
         """The senders refused for the first time since the last call."""
@@ -357,9 +365,7 @@ class LiveFeed:
             "live_targets_rejected": dict(sorted(self.rejections_by_reason.items())),
             "live_path_nodes": len(self.live.path),
             "live_path_length_m": round(self.live.path.s_max, 6),
-            **({"live_refused_datagrams": self.source.refused_datagrams,
-                "live_refused_senders": dict(sorted(self.source.refused_senders.items()))}
-               if isinstance(self.source, UdpTargetSource) else {}),
+            **self.source.summary(),
         }
 
     def close(self) -> None:

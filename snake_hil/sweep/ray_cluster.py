@@ -40,9 +40,7 @@ class RayCluster(SweepBackend):
 
     def __init__(self, address: str | None, *, local_for_tests: int | None = None, temp_dir: str | None = None) -> None:
         self.started_here = False
-        if ray.is_initialized():
-            pass
-        else:
+        if not ray.is_initialized():
             options: dict[str, Any] = {"log_to_driver": False, "logging_level": logging.ERROR}
             os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # a lab tool reports nothing home
             if local_for_tests is not None:
