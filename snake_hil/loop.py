@@ -18,8 +18,8 @@ import logging
 import math
 import sys
 import time
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from collections.abc import Callable, Generator, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -93,6 +93,46 @@ class RunResult:
     summary: dict[str, Any]
 
 
+@dataclass
+class LoopProgress:
+    """Where a running loop is, as a script stepping it sees it (:mod:`snake_hil.api.sessions`).
+
+    :func:`loop_steps` yields this one object once the robot is active (``tick`` -1: no tick yet)
+    and again after every tick, updated in place: the tick's t, measurement and controller output,
+    and what a script may act on -- the robot (its fault port), the live path feed, the events."""
+
+    scenario: Scenario
+    robot: RobotInterface
+    run_dir: Path
+    #: the run's event sink, ``event(t, kind, **fields)``: events.jsonl and run.mcap's /log
+    event: Callable[..., None]
+    controller: PathTrackingController
+    live: LiveFeed | None = None
+    #: the last finished tick's index (-1 before the first) and its t, measurement and output
+    tick: int = -1
+    t: float = 0.0
+    w: FloatArray | None = None
+    phi: FloatArray | None = None
+    psi: FloatArray | None = None
+    out: ControlOutput | None = None
+    #: called with (t, kind, fields) for every event of the run, as it is written
+    listeners: list[Callable[[float, str, dict[str, Any]], None]] = field(default_factory=list)
+
+
+#: what a run mode's ``steps`` returns: a generator of the loop's progress whose value is the run's result
+RunSteps = Generator[LoopProgress, None, RunResult]
+
+
+class StopRequested(Exception):  # noqa: N818 (a request to stop, not an error)
+    """Thrown into a stepped loop (:func:`loop_steps`) by the script driving it: the run ends through
+    the safe stop like any other, its summary's ``stop_reason`` being ``reason``."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(detail)
+        self.reason = reason
+        self.detail = detail
+
+
 class DivergedError(Exception):
     """The closed loop produced a non-finite state or command; the run stops as ``diverged``."""
 
@@ -129,7 +169,7 @@ ControlIO = RobotInterface
 
 def run_loop(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | Path,
              progress: ProgressCallback | None = None, record: bool = True) -> RunResult:
-    """The control loop: measure, control, log, apply; one row per tick.
+    """The control loop: measure, control, log, apply; one row per tick, to the end of the run.
 
     The run folder is created first, and only then is the plant started (on the wire: torque
     on). However the loop ends -- completed, Ctrl-C, SIGTERM, a fault, divergence or an error --
@@ -138,11 +178,34 @@ def run_loop(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: st
     ``record``: also write ``run.mcap`` (:mod:`snake_hil.recording.mcap_run`, by a recorder process:
     :mod:`snake_hil.recording.recorder`).
     """
+    return run_to_end(loop_steps(scenario, setup, plant, out_root, progress, record))
+
+
+def loop_steps(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | Path,
+               progress: ProgressCallback | None = None, record: bool = True) -> RunSteps:
+    """:func:`run_loop` one tick at a time: a generator that yields its :class:`LoopProgress` once the
+    robot is active and after every tick, and returns the run's :class:`RunResult`.
+
+    Whoever drives it runs between ticks (on the wall clock, in the tick's slack). Throwing
+    :class:`StopRequested`, KeyboardInterrupt or :class:`Terminated` into it ends the run as the
+    loop's own endings do: the safe stop, a complete folder, the result returned. Closing it
+    unfinished (``close()``) would skip that: drive it to its end."""
     wall_start = time.perf_counter()
     controller = setup.controller()
     wall_clock = plant.wall_clock
     with _short_gil_slices(wall_clock), collector_frozen(wall_clock):
-        return _run(scenario, setup, plant, out_root, progress, controller, wall_clock, wall_start, record)
+        return (yield from _run(scenario, setup, plant, out_root, progress, controller, wall_clock, wall_start,
+                                record))
+
+
+def run_to_end(steps: RunSteps) -> RunResult:
+    """Drive a stepped run (:func:`loop_steps`, a mode's ``steps``) to its end; its result."""
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            result: RunResult = done.value
+            return result
 
 
 @contextlib.contextmanager
@@ -163,7 +226,7 @@ def _short_gil_slices(wall_clock: bool) -> Iterator[None]:
 
 def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | Path,
          progress: ProgressCallback | None, controller: PathTrackingController, wall_clock: bool,
-         wall_start: float, record: bool = True) -> RunResult:
+         wall_start: float, record: bool = True) -> RunSteps:
     timing = scenario.controller.decision
     if timing == "ahead" or (timing == "auto" and wall_clock):
         controller.decide_ahead(scenario.run.control_period, in_worker=wall_clock,
@@ -205,6 +268,8 @@ def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | 
             if supervisor is None and live is not None:
                 supervisor = SafetySupervisor(scenario.safety, event)
             plant.activate()
+            where = LoopProgress(scenario, plant, folder.path, event, controller, live, listeners=event.listeners)
+            yield where  # a script may act before the first tick
             for tick in range(ticks):
                 t = tick * dt
                 if recording is not None and not _recorded(event, recording, t, recording.at, t):
@@ -238,6 +303,10 @@ def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | 
                                                            psi, out, plant):
                     recording = None
                     _without_recording(event, plant)
+                where.tick, where.t, where.w, where.phi, where.psi, where.out = tick, t, w, phi, psi, out
+                yield where
+        except StopRequested as stop:
+            reason, detail = stop.reason, stop.detail
         except Terminated:
             reason, detail = "terminated", "terminated by a signal (SIGTERM)"
         except KeyboardInterrupt:
@@ -295,9 +364,13 @@ class _Events:
         self.recording = recording
         #: why the recording stopped before the run did (None: it did not)
         self.recording_error: str | None = None
+        #: told every event as it is written (a script's session watching the run)
+        self.listeners: list[Callable[[float, str, dict[str, Any]], None]] = []
 
     def __call__(self, t: float, kind: str, encoded_fields: str | None = None, **data: Any) -> None:
         self._folder.event(t, kind, encoded_fields, **data)
+        for listener in self.listeners:
+            listener(t, kind, data)
         if self.recording is not None:
             try:
                 self.recording.event(t, kind, data, encoded_fields)

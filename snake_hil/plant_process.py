@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import dataclasses
+import json
 import logging
 import os
 import select
@@ -34,6 +36,7 @@ from snake_hil.emulator.robot import EmulatedRobot
 from snake_hil.run_setup import RunSetup
 from snake_hil.runs import GROUND_TRUTH_NAME, write_text_atomically
 from snake_hil.scenario import Scenario
+from snake_hil.scenario.faults import FaultPort, FaultSpec
 from snake_hil.scheduling import PLANT_PRIORITY, Scheduling, collector_frozen, release, request_realtime
 from snake_hil.sim.ground_truth import GroundTruthRecorder
 from snake_hil.wire.wiring import AnyWiring
@@ -45,6 +48,9 @@ START_TIMEOUT = 120.0
 READY = "plant ready"
 #: the line the controller sends the plant when its run's clock starts
 RUN_START = "run_start"
+#: the lines a script's faults come as (:class:`PlantProcessFaults`): ``inject <number> <FaultSpec
+#: as JSON>`` and ``clear <number>``
+INJECT, CLEAR = "inject", "clear"
 
 
 class PlantStartError(RuntimeError):
@@ -115,12 +121,23 @@ class PlantProcess:
     def run_started(self) -> None:
         """Tell the plant the run's clock started (t = 0): its faults count from now, as the
         controller's events do. A plant already gone hears nothing (the run finds it lost)."""
+        self.send(RUN_START)
+
+    def fault_port(self) -> PlantProcessFaults:
+        """Where a script's faults go: this plant's injector, by lines on its stdin."""
+        return PlantProcessFaults(self)
+
+    def send(self, line: str) -> bool:
+        """One line to the plant's stdin; False if it is gone."""
         process = self.process
         if process is None or process.stdin is None:
-            return
-        with contextlib.suppress(OSError, ValueError):
-            process.stdin.write(f"{RUN_START}\n")
+            return False
+        try:
+            process.stdin.write(line + "\n")
             process.stdin.flush()
+            return True
+        except (OSError, ValueError):
+            return False
 
     def stop(self) -> None:
         process = self.process
@@ -141,6 +158,26 @@ class PlantProcess:
             process.stdout.close()
 
 
+class PlantProcessFaults(FaultPort):
+    """The fault port of ``hil``: a script's faults go to the plant process's injector as lines on
+    its stdin, taken in at its next physics step after they arrive (the plant logs each on its
+    stderr). When they began is not known here."""
+
+    def __init__(self, plant: PlantProcess) -> None:
+        self.plant = plant
+        self._count = 0
+
+    def inject(self, spec: FaultSpec) -> int:
+        self._count += 1
+        # a fault until cleared lasts math.inf: JSON's Infinity, which json reads back
+        if not self.plant.send(f"{INJECT} {self._count} {json.dumps(dataclasses.asdict(spec))}"):
+            raise RuntimeError("the plant process is gone: the fault cannot be injected")
+        return self._count
+
+    def clear(self, number: int) -> None:
+        self.plant.send(f"{CLEAR} {number}")
+
+
 def die_with_parent() -> None:
     """Linux: this process gets SIGTERM when its parent dies (PR_SET_PDEATHSIG), even by SIGKILL."""
     if not sys.platform.startswith("linux"):
@@ -156,16 +193,52 @@ def die_with_parent() -> None:
 
 
 class RunStart:
-    """When the controller's run started (its t = 0), on the plant's clock: set once by the line
-    :data:`RUN_START` from the parent (:meth:`PlantProcess.run_started`)."""
+    """What the managing controller says: when its run started (its t = 0), on the plant's clock,
+    set once by the line :data:`RUN_START` (:meth:`PlantProcess.run_started`); and its script's
+    faults (:class:`PlantProcessFaults`), handed to the injector once there is one."""
 
     def __init__(self, clock: Clock) -> None:
         self.clock = clock
         self.at: float | None = None
+        self._lock = threading.Lock()
+        self._injector: Any = None
+        self._backlog: list[str] = []
+        #: the parent's fault numbers -> the injector's
+        self._numbers: dict[int, int] = {}
 
     def mark(self) -> None:
         if self.at is None:
             self.at = self.clock.now()
+
+    def attach(self, injector: Any) -> None:
+        """The plant's fault injector: the fault lines that came before it are taken now."""
+        with self._lock:
+            self._injector = injector
+            backlog, self._backlog = self._backlog, []
+        for line in backlog:
+            self.command(line)
+
+    def command(self, line: str) -> None:
+        """One fault line from the parent; one that cannot be read is logged and ignored."""
+        with self._lock:
+            if self._injector is None:
+                self._backlog.append(line)
+                return
+        verb, _, rest = line.partition(" ")
+        try:
+            if verb == INJECT:
+                number, _, text = rest.partition(" ")
+                fields = json.loads(text)
+                if not isinstance(fields, dict):
+                    raise ValueError("not a JSON object")
+                self._numbers[int(number)] = self._injector.inject(FaultSpec(**fields))
+            elif verb == CLEAR:
+                if int(rest) in self._numbers:
+                    self._injector.clear(self._numbers[int(rest)])
+            else:
+                raise ValueError(f"unknown command {verb!r}")
+        except (ValueError, TypeError) as err:
+            log.warning("plant: the controller's line %r is not a fault command: %s", line[:200], err)
 
 
 def watch_parent(stop: threading.Event, stream: Any, run_start: RunStart | None = None) -> threading.Thread:
@@ -175,8 +248,11 @@ def watch_parent(stop: threading.Event, stream: Any, run_start: RunStart | None 
     def wait() -> None:
         with contextlib.suppress(Exception):
             while line := stream.readline():
-                if run_start is not None and line.strip() == RUN_START.encode():
+                text = line.decode("utf-8", "replace").strip()
+                if run_start is not None and text == RUN_START:
                     run_start.mark()
+                elif run_start is not None and text:
+                    run_start.command(text)
         stop.set()
 
     thread = threading.Thread(target=wait, name="parent-watch", daemon=True)
@@ -222,6 +298,8 @@ def serve_plant(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, link: st
             log.warning("plant t=%.3f s: %s %s", t, kind, data)
 
         injector = emulated.fault_injector(server.maker, events=injected)
+        if run_start is not None:
+            run_start.attach(injector)
         stop = stop or threading.Event()
         server.start()
         if ready is not None:  # only once the chain answers from the outside of its transport

@@ -36,6 +36,14 @@ CAN (CiA 402 drives over CANopen):
 - ``can_url``: ``interface:channel`` of a CAN bus with drives on it -- ``SNAKE_HIL_CAN`` (e.g.
   ``socketcan:can0``; the wiring from ``SNAKE_HIL_BUS``), else ``canopen_bus``'s.
 
+Scenario scripts (:mod:`snake_hil.api.sessions`):
+
+- ``hil_session``: opens sessions, ``s = hil_session("scenarios/paper_n6_case2.toml", duration=5)``
+  (any :func:`snake_hil.session` option; lockstep by default, the run folder under the test's own
+  temporary directory; with ``SNAKE_HIL_PORT`` set, ``robot`` mode against it, ``SNAKE_HIL_MOCAP``
+  and ``SNAKE_HIL_BUS``). Every session is closed after the test (the safe stop), and a
+  measurement or expectation that failed fails the test, naming it with its value and limits.
+
 Choose the emulated chain with ``@pytest.mark.snake_hil_bus(wiring="bus/sim8.toml")`` or
 ``@pytest.mark.snake_hil_bus(n=8, protocol=1, timing=False)``; the default is the n = 6 chain by
 convention (the same as ``bus/sim6.toml``: Protocol 2.0, 1 Mbps, bus timing on).
@@ -44,8 +52,9 @@ convention (the same as ``bus/sim6.toml``: Protocol 2.0, 1 Mbps, bus timing on).
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Generator, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -269,3 +278,44 @@ def can_url(request: pytest.FixtureRequest) -> Iterator[str]:
         yield real
         return
     yield request.getfixturevalue("canopen_bus").url
+
+
+#: the sessions a test opened through ``hil_session``
+_SESSIONS = pytest.StashKey[list[Any]]()
+
+
+@pytest.fixture
+def hil_session(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Callable[..., Any]]:
+    """Start sessions: ``hil_session(scenario, **options)`` -> a started :class:`snake_hil.Session`,
+    closed after the test; its failed measurements fail the test (see the module docstring)."""
+    from snake_hil.api.sessions import Session
+
+    opened: list[Session] = []
+    request.node.stash[_SESSIONS] = opened
+
+    def start(scenario: Any, **options: Any) -> Session:
+        real = os.environ.get(PORT_VARIABLE)
+        if real and "mode" not in options:
+            options = {"mode": "robot", "port": real, "mocap": os.environ.get(MOCAP_VARIABLE),
+                       "bus": os.environ.get(BUS_VARIABLE), **options}
+        options.setdefault("out", tmp_path / "runs")
+        session = Session(scenario, **options)
+        opened.append(session)
+        return session.start()
+
+    try:
+        yield start
+    finally:
+        for session in opened:
+            if session.started:
+                session.close()
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_call(item: pytest.Item) -> Generator[None, Any, Any]:
+    """A test whose sessions recorded a failed measurement or expectation fails, naming each."""
+    outcome = yield
+    failed = [text for session in item.stash.get(_SESSIONS, []) for text in session.failures]
+    if failed:
+        pytest.fail("hil_session: " + "; ".join(failed), pytrace=False)
+    return outcome

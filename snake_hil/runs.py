@@ -38,6 +38,8 @@ SUMMARY_NAME = "summary.json"
 SCENARIO_NAME = "scenario.toml"
 #: the simulated robot's ground truth, in runs that simulate one (snake_hil.sim.ground_truth)
 GROUND_TRUTH_NAME = "plant.csv"
+#: a script session's test record: its steps, measurements with limits and outcome (snake_hil.api.sessions)
+RECORD_NAME = "record.json"
 
 
 def log_columns(n: int) -> list[str]:

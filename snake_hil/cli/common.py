@@ -106,34 +106,6 @@ def with_duration(scenario: Scenario, duration: float | None) -> Scenario:
     return scenario.with_duration(duration)
 
 
-def check_live_source(scenario: Scenario, mode: str) -> None:
-    """A live head path's source must be there for the mode: the keyboard only in ``drive``, a mocap
-    pointer only where there is a mocap stream, a UDP port free -- refused before anything starts."""
-    ref = scenario.reference
-    if ref.path != "live":
-        return
-    where = f'{scenario.source}: [reference] live_source = "{ref.live_source}"'
-    if ref.live_source == "keyboard" and mode != "drive":
-        raise ScenarioError(f"{where}: the keyboard steers the head in snake-hil drive {scenario.source} (the "
-                            'PyBullet GUI); for other runs use live_source = "udp" or "natnet"')
-    if ref.live_source == "natnet" and mode in ("kinematic", "direct"):
-        raise ScenarioError(f"{where} reads a pointer from the mocap stream, which --mode {mode} does not have: "
-                            "use --mode lockstep, snake-hil hil, or the robot")
-    if ref.live_source == "natnet" and mode in ("lockstep", "hil") and ref.live_pointer_points is None:
-        raise ScenarioError(f"{where}: the mocap emulator has no pointer to stream; give [reference] "
-                            "live_pointer_points (on the robot, Motive streams the real one)")
-    if ref.live_source == "udp":
-        import socket
-
-        host, _, port = ref.live_listen.rpartition(":")
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-            try:
-                probe.bind((host, int(port)))
-            except OSError as err:
-                raise ScenarioError(f"{scenario.source}: [reference] live_listen = {ref.live_listen!r}: cannot listen "
-                                    f"there ({err.strerror or err})") from None
-
-
 def preflight(scenario: Scenario, physics_here: bool, plots: bool) -> None:
     """What must work before anything starts: the figures' back end, a display for a GUI plant."""
     if plots:

@@ -16,7 +16,6 @@ from snake_hil.cli.common import (
     Progress,
     add_run_flags,
     add_wire_flags,
-    check_live_source,
     preflight,
     report,
     stop_runs_on_sigterm,
@@ -25,6 +24,7 @@ from snake_hil.cli.common import (
 )
 from snake_hil.robot.chain import chain_class
 from snake_hil.robot.io import check_wiring, dry_run
+from snake_hil.robot.live import check_live_source
 from snake_hil.run_setup import prepare
 from snake_hil.scenario import load_scenario
 

@@ -14,11 +14,13 @@ docs) and one class.
 
 from __future__ import annotations
 
+import dataclasses
 import random
+import threading
 from collections.abc import Callable
 from typing import Any, ClassVar
 
-from snake_hil.scenario.faults import FaultSpec
+from snake_hil.scenario.faults import FaultPort, FaultSpec
 
 FAULT_CLASSES: dict[str, type[InjectedFault]] = {}
 
@@ -48,6 +50,8 @@ class InjectedFault:
         self.maker = maker
         self.rng = random.Random(run_seed * 1_000_003 + spec.seed)  # the run's stream for this fault
         self.active = False
+        #: a fault a script cleared ends at this time, whatever its duration
+        self.cleared_at: float | None = None
 
     def hits(self, servo_id: int | None = None) -> bool:
         """Whether this packet is affected: active, the fault's servo, and its probability."""
@@ -382,18 +386,66 @@ class FaultInjector:
     """
 
     def __init__(self, faults: tuple[FaultSpec, ...], bus: Any = None, maker: Any = None,
-                 events: Events | None = None, seeds: tuple[int, ...] | None = None, drives: Any = None) -> None:
-        """``seeds``: one per fault, drawn from the run's seed (see :mod:`snake_hil.scenario.draw`)."""
+                 events: Events | None = None, seeds: tuple[int, ...] | None = None, drives: Any = None,
+                 seed_of: Callable[[int], int] | None = None) -> None:
+        """``seeds``: one per fault, drawn from the run's seed (see :mod:`snake_hil.scenario.draw`);
+        ``seed_of(index)``: the seed the fault at ``index`` would draw, for faults injected while
+        running (:meth:`inject`; 0 without it)."""
         seeds = seeds if seeds is not None else (0,) * len(faults)
+        self._bus, self._maker, self._drives = bus, maker, drives
+        self._seed_of = seed_of
         self.faults = [FAULT_CLASSES[spec.kind](spec, bus, maker, seed, drives)
                        for spec, seed in zip(faults, seeds, strict=True)]
         self.events = events  # callable(t, kind, **data) or None
         self.t = 0.0
-        if bus is not None and self.faults:  # no declared fault: nothing to hook on every status packet
-            bus.chain.reply_filter = self._on_status
-            bus.chain.reply_delay = self._reply_delay
-        if drives is not None and self.faults:
-            drives.frame_filter = self._on_frame
+        #: faults injected while running, waiting for the next tick: (number, spec) to start, numbers to end
+        self._to_start: list[tuple[int, FaultSpec]] = []
+        self._to_end: list[int] = []
+        self._pending = threading.Lock()  # inject/clear may come from another thread (the plant's stdin)
+        self._injected = 0
+        #: the injected faults by number, once started
+        self.started: dict[int, InjectedFault] = {}
+        self._hooked = False
+        if self.faults:  # no declared fault: nothing to hook on every status packet
+            self._hook()
+
+    def _hook(self) -> None:
+        if self._hooked:
+            return
+        self._hooked = True
+        if self._bus is not None:
+            self._bus.chain.reply_filter = self._on_status
+            self._bus.chain.reply_delay = self._reply_delay
+        if self._drives is not None:
+            self._drives.frame_filter = self._on_frame
+
+    def inject(self, spec: FaultSpec) -> int:
+        """Start ``spec`` at the next :meth:`tick` (``at`` set to its time), as the next declared fault
+        would be (its seed: ``seed_of`` the next index); its number. Thread-safe."""
+        with self._pending:
+            self._injected += 1
+            self._to_start.append((self._injected, spec))
+            return self._injected
+
+    def clear(self, number: int) -> None:
+        """End injected fault ``number`` at the next :meth:`tick`. Thread-safe."""
+        with self._pending:
+            self._to_end.append(number)
+
+    def _take_pending(self, t: float) -> None:
+        with self._pending:
+            starting, self._to_start = self._to_start, []
+            ending, self._to_end = self._to_end, []
+        for number, spec in starting:
+            spec = dataclasses.replace(spec, at=t)
+            seed = self._seed_of(len(self.faults)) if self._seed_of is not None else 0
+            fault = FAULT_CLASSES[spec.kind](spec, self._bus, self._maker, seed, self._drives)
+            self.faults.append(fault)
+            self.started[number] = fault
+            self._hook()
+        for number in ending:
+            if number in self.started:
+                self.started[number].cleared_at = t
 
     def _on_frame(self, node_id: int, cob_id: int, data: bytes) -> str | bytes:
         forged: bytes | None = None
@@ -419,10 +471,12 @@ class FaultInjector:
         return sum(fault.reply_delay(servo_id) for fault in self.faults if fault.active)
 
     def tick(self, t: float) -> None:
-        """Start and end the faults whose window begins or ends at t."""
+        """Start and end the faults whose window begins or ends at t (injected ones first taken in)."""
         self.t = t
+        if self._to_start or self._to_end:
+            self._take_pending(t)
         for fault in self.faults:
-            active = fault.spec.active(t)
+            active = fault.spec.active(t) and (fault.cleared_at is None or t < fault.cleared_at)
             if active == fault.active:
                 continue
             fault.active = active
@@ -433,3 +487,20 @@ class FaultInjector:
                 fault.begin()
             else:
                 fault.finish()
+
+
+class InProcessFaults(FaultPort):
+    """The fault port of a robot emulated in this process: the run's :class:`FaultInjector`."""
+
+    def __init__(self, injector: FaultInjector) -> None:
+        self.injector = injector
+
+    def inject(self, spec: FaultSpec) -> int:
+        return self.injector.inject(spec)
+
+    def clear(self, number: int) -> None:
+        self.injector.clear(number)
+
+    def began(self, number: int) -> float | None:
+        fault = self.injector.started.get(number)
+        return None if fault is None else fault.spec.at

@@ -61,7 +61,7 @@ class EmulatedRobot:
         """The scenario's faults on these devices and on the mocap frame ``maker``."""
         assert self.devices is not None
         return FaultInjector(self.scenario.faults, maker=maker, events=events, seeds=self.run.fault_seeds,
-                             **self.devices.injector_targets())
+                             seed_of=self.run.fault_seed, **self.devices.injector_targets())
 
     def close(self) -> None:
         """Stop the devices, then the plant. Never raises."""

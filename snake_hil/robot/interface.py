@@ -24,6 +24,7 @@ from snake_hil.model.geometry import FloatArray
 if TYPE_CHECKING:
     from snake_hil.control.controller import ControlOutput, PathTrackingController
     from snake_hil.control.safety import SafetySupervisor
+    from snake_hil.scenario.faults import FaultPort
 
 __all__ = ["RobotInterface"]
 
@@ -43,6 +44,8 @@ class RobotInterface(ABC):
 
     #: the robot's own safety supervisor, which a live path's faults go to; None: the loop keeps one
     supervisor: SafetySupervisor | None = None
+    #: where a script injects faults (the emulated robot's injector); None: nothing emulates the wire
+    faults: FaultPort | None = None
 
     @property
     def mocap_source(self) -> Any:

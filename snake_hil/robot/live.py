@@ -9,6 +9,8 @@
 - ``natnet``: a second rigid body of the mocap stream (``live_rigid_body``): a pointer the operator
   moves, read from the run's own NatNet client; each new frame's position is a target, unstamped.
   The mocap emulator moves it along ``live_pointer_points`` at ``live_pointer_speed``.
+- ``script``: nothing but the targets a Python session's ``steer(x, y)`` hands in
+  (:meth:`LiveFeed.push`; a session can also steer a path with any of the other sources).
 - ``keyboard``: arrow keys steer a target ahead of the head (left/right turn it, on a path of
   curvature ``live_turn_curvature``, while held;
   up/down change its speed by a step per press, space stops it); the keys come from the PyBullet
@@ -36,6 +38,7 @@ from typing import Any
 
 from snake_hil.reference.online import LivePath, Rejection
 from snake_hil.run_setup import RunSetup
+from snake_hil.scenario import Scenario, ScenarioError
 
 log = logging.getLogger(__name__)
 
@@ -300,6 +303,14 @@ class NatNetPointerSource(TargetSource):
         pass  # the mocap source is the run's: its robot I/O closes it
 
 
+class ScriptTargets(TargetSource):
+    """``live_source = "script"``: no input of its own; the targets are what the script stepping the
+    run pushes (:meth:`LiveFeed.push`)."""
+
+    def read(self, now: float) -> tuple[list[Target], list[str]]:
+        return [], []
+
+
 @dataclass(frozen=True)
 class FeedReport:
     """One tick of the live feed: the faults to observe and the rejections to log."""
@@ -320,6 +331,13 @@ class LiveFeed:
         self._last_valid = 0.0
         self.rejections_by_reason: dict[str, int] = {}
         self.events_logged = 0
+        #: targets a script handed in since the last poll (:meth:`push`)
+        self._pushed: list[Target] = []
+
+    def push(self, target: Target) -> None:
+        """A target from the script stepping the run: read at the next poll, after the source's own,
+        with the same checks (speed, order, jumps)."""
+        self._pushed.append(target)
 
     def describe(self) -> dict[str, Any]:
         """What the run's events say about the source: its kind, where it listens, whom it takes."""
@@ -334,6 +352,8 @@ class LiveFeed:
         except Exception as err:  # a source's own failure is bad input this tick, never the run's end
             log.warning("live path source failed: %s", err)
             targets, problems = [], [f"the source failed: {type(err).__name__}: {err}"]
+        if self._pushed:
+            targets, self._pushed = [*targets, *self._pushed], []
         rejections = [Rejection(now, "garbage", (math.nan, math.nan, math.nan), text) for text in problems]
         accepted = 0
         for target in targets:
@@ -385,6 +405,8 @@ def open_feed(setup: RunSetup, robot: Any = None) -> LiveFeed | None:
     if ref.live_source == "udp":
         host, _, port = ref.live_listen.rpartition(":")
         source = UdpTargetSource(host, int(port), ref.live_allow)
+    elif ref.live_source == "script":
+        source = ScriptTargets()
     elif ref.live_source == "natnet":
         mocap = None if robot is None else robot.mocap_source
         if mocap is None:
@@ -402,3 +424,35 @@ def open_feed(setup: RunSetup, robot: Any = None) -> LiveFeed | None:
         source = KeyboardSteering(setup.key_reader, ref.x0, ref.y0, setup.live.start_heading, ref.speed,
                                   ref.live_turn_curvature, ref.live_max_speed)
     return LiveFeed(setup.live, source, ref.live_timeout)
+
+
+def check_live_source(scenario: Scenario, mode: str, session: bool = False) -> None:
+    """A live head path's source must be there for the mode: the keyboard only in ``drive``, a mocap
+    pointer only where there is a mocap stream, a script's targets only in a ``session``, a UDP port
+    free -- refused (:class:`~snake_hil.scenario.ScenarioError`) before anything starts."""
+    ref = scenario.reference
+    if ref.path != "live":
+        return
+    where = f'{scenario.source}: [reference] live_source = "{ref.live_source}"'
+    if ref.live_source == "script" and not session:
+        raise ScenarioError(f"{where}: only a Python session steers the head (snake_hil.session(...).steer); "
+                            'for a run of the command line use live_source = "udp", "natnet" or "keyboard"')
+    if ref.live_source == "keyboard" and mode != "drive":
+        raise ScenarioError(f"{where}: the keyboard steers the head in snake-hil drive {scenario.source} (the "
+                            'PyBullet GUI); for other runs use live_source = "udp" or "natnet"')
+    if ref.live_source == "natnet" and mode in ("kinematic", "direct"):
+        raise ScenarioError(f"{where} reads a pointer from the mocap stream, which --mode {mode} does not have: "
+                            "use --mode lockstep, snake-hil hil, or the robot")
+    if ref.live_source == "natnet" and mode in ("lockstep", "hil") and ref.live_pointer_points is None:
+        raise ScenarioError(f"{where}: the mocap emulator has no pointer to stream; give [reference] "
+                            "live_pointer_points (on the robot, Motive streams the real one)")
+    if ref.live_source == "udp":
+        import socket
+
+        host, _, port = ref.live_listen.rpartition(":")
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            try:
+                probe.bind((host, int(port)))
+            except OSError as err:
+                raise ScenarioError(f"{scenario.source}: [reference] live_listen = {ref.live_listen!r}: cannot listen "
+                                    f"there ({err.strerror or err})") from None

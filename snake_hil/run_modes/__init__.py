@@ -1,6 +1,7 @@
 """The ways to run a scenario, by name: kinematic, direct, lockstep, realtime, robot.
 
-Each mode is one module of this package with a ``run(scenario, setup, options)`` function, and
+Each mode is one module of this package with a ``steps(scenario, setup, options)`` generator (the
+run loop one tick at a time, :func:`snake_hil.loop.loop_steps`, whose value is the result), and
 one line of :data:`_MODES` naming it (``"module:function"``), imported only when the mode runs --
 as pyserial's URL handlers and python-can's ``BACKENDS`` are -- so a controller process on the
 robot loads no emulator or simulator code by listing the modes. The command line's ``--mode``
@@ -14,15 +15,17 @@ side, the emulators and the simulator on the other.
 from __future__ import annotations
 
 import importlib
+import inspect
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from snake_hil.loop import ProgressCallback, RunResult
+from snake_hil.loop import ProgressCallback, RunResult, RunSteps, run_to_end
 from snake_hil.recording.mcap_run import PlantTruth
 from snake_hil.run_setup import RunSetup
 from snake_hil.scenario import Scenario
+from snake_hil.scenario.faults import FaultPort
 from snake_hil.wire.wiring import AnyWiring
 
 
@@ -53,6 +56,8 @@ class RunOptions:
     announce: Callable[[str], None] | None = None
     #: called when the run's clock starts, t = 0, torque on (hil: the plant's faults count from it)
     on_start: Callable[[], None] | None = None
+    #: where a script's faults go on a robot emulated in another process (hil: the plant process)
+    faults: FaultPort | None = None
 
 
 @dataclass(frozen=True)
@@ -62,8 +67,10 @@ class RunMode:
     name: str
     #: one line for ``snake-hil run --help``
     summary: str
-    #: ``run(scenario, setup, options)``, or ``"module:function"`` naming it (imported on use)
-    target: Callable[[Scenario, RunSetup, RunOptions], RunResult] | str
+    #: ``steps(scenario, setup, options)``, or ``"module:function"`` naming it (imported on use): a
+    #: generator of the loop's progress (:data:`~snake_hil.loop.RunSteps`), or a plain function
+    #: returning the result (a mode no script can step)
+    target: Callable[[Scenario, RunSetup, RunOptions], RunSteps | RunResult] | str
     #: needs ``--port`` and ``--mocap`` (a robot on the wire, emulated in another process or real)
     on_the_wire: bool = False
     #: simulates the robot with PyBullet in this process (a GUI plant needs a display here)
@@ -74,29 +81,42 @@ class RunMode:
     plant_process: bool = False
 
 
-    def run(self, scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunResult:
-        """Run ``scenario`` in this mode (its module imported now, if named)."""
+    def _function(self) -> Callable[[Scenario, RunSetup, RunOptions], RunSteps | RunResult]:
         target = self.target
         if isinstance(target, str):
             module, _, function = target.partition(":")
             target = getattr(importlib.import_module(module), function)
         assert callable(target)
-        return target(scenario, setup, options)
+        return target
+
+    def run(self, scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunResult:
+        """Run ``scenario`` in this mode to its end (its module imported now, if named)."""
+        outcome = self._function()(scenario, setup, options)
+        return outcome if isinstance(outcome, RunResult) else run_to_end(outcome)
+
+    def steps(self, scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunSteps:
+        """The run in this mode one tick at a time (a script's session steps it); TypeError for a
+        mode whose function runs it whole."""
+        function = self._function()
+        if not inspect.isgeneratorfunction(function):
+            raise TypeError(f"the {self.name} run mode runs whole: a script cannot step it")
+        steps: RunSteps = function(scenario, setup, options)
+        return steps
 
 
 _MODES: dict[str, RunMode] = {mode.name: mode for mode in (
     RunMode("kinematic", "the paper's kinematic model as the plant, virtual clock",
-            "snake_hil.run_modes.kinematic:run", order=0),
+            "snake_hil.run_modes.kinematic:steps", order=0),
     RunMode("direct", "PyBullet with the controller on its servo model (ground-truth head pose), virtual clock",
-            "snake_hil.run_modes.direct:run", physics=True, order=10),
+            "snake_hil.run_modes.direct:steps", physics=True, order=10),
     RunMode("lockstep", "PyBullet + emulated chain (real SDK packet code) + NatNet datagrams, one process, "
-            "virtual clock", "snake_hil.run_modes.lockstep:run", physics=True, order=20),
+            "virtual clock", "snake_hil.run_modes.lockstep:steps", physics=True, order=20),
     RunMode("realtime", "against --port and --mocap (the plant process of `hil`), wall clock",
-            "snake_hil.run_modes.realtime:run", on_the_wire=True, order=30),
+            "snake_hil.run_modes.realtime:steps", on_the_wire=True, order=30),
     RunMode("robot", "the physical robot at --port with the Motive host at --mocap, wall clock",
-            "snake_hil.run_modes.robot:run", on_the_wire=True, order=40),
+            "snake_hil.run_modes.robot:steps", on_the_wire=True, order=40),
     RunMode("hil", "the plant in a process of its own (a pty or a loopback CAN group, NatNet on loopback) and "
-            "the controller in real time against it, wall clock", "snake_hil.run_modes.hil:run", physics=True,
+            "the controller in real time against it, wall clock", "snake_hil.run_modes.hil:steps", physics=True,
             order=50, plant_process=True),
 )}
 

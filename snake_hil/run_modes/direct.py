@@ -17,7 +17,7 @@ import numpy as np
 
 from snake_hil.control.controller import ControlOutput
 from snake_hil.ground_truth import add_ground_truth
-from snake_hil.loop import ProgressCallback, RunResult, run_loop
+from snake_hil.loop import ProgressCallback, RunResult, RunSteps, loop_steps, run_to_end
 from snake_hil.model.actuator import ActuatorMode
 from snake_hil.model.geometry import FloatArray
 from snake_hil.recording.mcap_run import PlantTruth
@@ -106,14 +106,20 @@ class DirectRobot(RobotInterface):
 def run_direct(scenario: Scenario, out_root: str | Path, progress: ProgressCallback | None = None,
                setup: RunSetup | None = None, record: bool = True) -> RunResult:
     """The controller on the PyBullet plant's servo interface, w from ground truth."""
+    return run_to_end(direct_steps(scenario, out_root, progress, setup, record))
+
+
+def direct_steps(scenario: Scenario, out_root: str | Path, progress: ProgressCallback | None = None,
+                 setup: RunSetup | None = None, record: bool = True) -> RunSteps:
+    """:func:`run_direct` one tick at a time (:func:`snake_hil.loop.loop_steps`)."""
     setup = setup or prepare(scenario)
     robot = DirectRobot(scenario, setup)
     robot.urdf = robot.plant.urdf_path.read_text(encoding="utf-8")
-    result = run_loop(scenario, setup, robot, out_root, progress, record)
+    result = yield from loop_steps(scenario, setup, robot, out_root, progress, record)
     add_ground_truth(result, scenario)
     return result
 
 
-def run(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunResult:
+def steps(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunSteps:
     """The ``direct`` run mode (see :mod:`snake_hil.run_modes`)."""
-    return run_direct(scenario, options.out, options.progress, setup, options.record)
+    return (yield from direct_steps(scenario, options.out, options.progress, setup, options.record))

@@ -14,10 +14,10 @@ import logging
 import tempfile
 from pathlib import Path
 
-from snake_hil.loop import RunResult, signals_deferred
+from snake_hil.loop import RunSteps, signals_deferred
 from snake_hil.robot.io import check_wiring
 from snake_hil.run_modes import RunOptions
-from snake_hil.run_modes.realtime import run_with
+from snake_hil.run_modes.realtime import steps_with
 from snake_hil.run_setup import RunSetup
 from snake_hil.runs import GROUND_TRUTH_NAME, update_summary
 from snake_hil.scenario import Scenario, scenario_to_toml
@@ -25,7 +25,7 @@ from snake_hil.scenario import Scenario, scenario_to_toml
 log = logging.getLogger(__name__)
 
 
-def run(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunResult:
+def steps(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunSteps:
     """The ``hil`` run mode (see :mod:`snake_hil.run_modes`); PlantStartError if the plant does not start."""
     from snake_hil.plant_process import PlantProcess
 
@@ -45,8 +45,8 @@ def run(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunResult:
                 options.announce(f"plant process {plant.pid}: {plant.ready_line}")
             served = RunOptions(options.out, options.wiring, port, mocap, None, options.progress,
                                 options.mocap_frame_port, options.can_trace, options.record,
-                                on_start=plant.run_started)
-            result = run_with(scenario, setup, served, "realtime")
+                                on_start=plant.run_started, faults=plant.fault_port())
+            result = yield from steps_with(scenario, setup, served, "realtime")
             with signals_deferred():  # the plant stops first, so its record is complete
                 plant.stop()
             scheduling = {**result.summary.get("scheduling", {}),

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from snake_hil.control.controller import ControlOutput
-from snake_hil.loop import ProgressCallback, RunResult, run_loop
+from snake_hil.loop import ProgressCallback, RunResult, RunSteps, loop_steps, run_to_end
 from snake_hil.model.geometry import FloatArray
 from snake_hil.model.kernels import TickKernels
 from snake_hil.robot.actuation import ActuationStage
@@ -44,15 +44,21 @@ class KinematicRobot(RobotInterface):
 def run_kinematic(scenario: Scenario, out_root: str | Path, progress: ProgressCallback | None = None,
                   setup: RunSetup | None = None, record: bool = True) -> RunResult:
     """Integrate the closed loop with the paper's kinematic model as the plant."""
+    return run_to_end(kinematic_steps(scenario, out_root, progress, setup, record))
+
+
+def kinematic_steps(scenario: Scenario, out_root: str | Path, progress: ProgressCallback | None = None,
+                    setup: RunSetup | None = None, record: bool = True) -> RunSteps:
+    """:func:`run_kinematic` one tick at a time (:func:`snake_hil.loop.loop_steps`)."""
     from snake_hil.sim.urdf import urdf_of  # text only, and not in a robot-mode process
 
     setup = setup or prepare(scenario)
     plant = KinematicRobot(setup)
     r = scenario.robot
     plant.urdf = urdf_of(r.n, r.l_f, r.l_b, r.l_g, r.l_w)  # the model run.mcap shows the robot with
-    return run_loop(scenario, setup, plant, out_root, progress, record)
+    return (yield from loop_steps(scenario, setup, plant, out_root, progress, record))
 
 
-def run(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunResult:
+def steps(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunSteps:
     """The ``kinematic`` run mode (see :mod:`snake_hil.run_modes`)."""
-    return run_kinematic(scenario, options.out, options.progress, setup, options.record)
+    return (yield from kinematic_steps(scenario, options.out, options.progress, setup, options.record))

@@ -18,7 +18,7 @@ from snake_hil.emulator.natnet.feed import InProcessFrameFeed
 from snake_hil.emulator.natnet.server import MocapConfig
 from snake_hil.emulator.natnet.sources import ScriptedPointer
 from snake_hil.ground_truth import add_ground_truth
-from snake_hil.loop import ProgressCallback, RunResult, run_loop
+from snake_hil.loop import ProgressCallback, RunResult, RunSteps, loop_steps, run_to_end
 from snake_hil.recording.mcap_run import PlantTruth
 from snake_hil.robot.io import InstantPacer, Pacer, WiredRobot, chain_for, check_wiring
 from snake_hil.robot.mocap import MocapClientConfig, MocapSource
@@ -62,6 +62,7 @@ def lockstep_io(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, pacer: P
     Dynamixel chain. ``pacer``: as fast as it goes by default; a
     :class:`~snake_hil.robot.io.WallPacer` paces the ticks to the wall clock (``snake-hil drive``: a
     person steers it)."""
+    from snake_hil.emulator.faults import InProcessFaults
     from snake_hil.emulator.robot import EmulatedRobot  # the emulator only where a mode emulates
 
     check_wiring(scenario, wiring)
@@ -92,6 +93,7 @@ def lockstep_io(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, pacer: P
     robot = LockstepRobot("lockstep", scenario, setup, chain, source, pacer or InstantPacer(), advance=advance,
                        on_close=emulated.close, extra_summary=extra, plant=plant)
     injector.events = lambda t, kind, **data: robot.event(kind, **data)
+    robot.faults = InProcessFaults(injector)  # a script's faults: the same injector, from its next tick
     return robot
 
 
@@ -107,16 +109,23 @@ def _mocap(scenario: Scenario, run: Any, plant: Any, clock: VirtualClock) -> tup
 
 def run_lockstep(scenario: Scenario, out_root: str | Path, wiring: AnyWiring, progress: ProgressCallback | None = None,
                  setup: RunSetup | None = None, can_trace: str = "asc", record: bool = True) -> RunResult:
+    return run_to_end(lockstep_steps(scenario, out_root, wiring, progress, setup, can_trace, record))
+
+
+def lockstep_steps(scenario: Scenario, out_root: str | Path, wiring: AnyWiring,
+                   progress: ProgressCallback | None = None, setup: RunSetup | None = None, can_trace: str = "asc",
+                   record: bool = True) -> RunSteps:
+    """:func:`run_lockstep` one tick at a time (:func:`snake_hil.loop.loop_steps`)."""
     setup = setup or prepare(scenario)
     robot = lockstep_io(scenario, setup, wiring)
     robot.can_trace = can_trace
     robot.urdf = robot.plant.urdf_path.read_text(encoding="utf-8")
-    result = run_loop(scenario, setup, robot, out_root, progress, record)
+    result = yield from loop_steps(scenario, setup, robot, out_root, progress, record)
     add_ground_truth(result, scenario)
     return result
 
 
-def run(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunResult:
+def steps(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunSteps:
     """The ``lockstep`` run mode (see :mod:`snake_hil.run_modes`)."""
-    return run_lockstep(scenario, options.out, options.wiring, options.progress, setup, options.can_trace,
-                        options.record)
+    return (yield from lockstep_steps(scenario, options.out, options.wiring, options.progress, setup, options.can_trace,
+                          options.record))

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from snake_hil.loop import ProgressCallback, RunResult, run_loop
+from snake_hil.loop import ProgressCallback, RunResult, RunSteps, loop_steps, run_to_end
 from snake_hil.model.geometry import PAPER_L_B, PAPER_L_F, PAPER_L_G, PAPER_L_W
 from snake_hil.robot.io import on_the_wire
 from snake_hil.run_modes import RunOptions
@@ -22,20 +22,21 @@ def run_on_wire(scenario: Scenario, out_root: str | Path, port: str, mocap: str,
     """Everything that can fail before torque is checked first; then the run loop on the wall clock."""
     options = RunOptions(Path(out_root), wiring, port, mocap, mocap_interface, progress, mocap_frame_port,
                          can_trace, record)
-    return run_with(scenario, setup or prepare(scenario), options, mode)
+    return run_to_end(steps_with(scenario, setup or prepare(scenario), options, mode))
 
 
-def run_with(scenario: Scenario, setup: RunSetup, options: RunOptions, mode: str = "realtime") -> RunResult:
+def steps_with(scenario: Scenario, setup: RunSetup, options: RunOptions, mode: str = "realtime") -> RunSteps:
     """The run loop on the wall clock against ``options.port`` and ``options.mocap`` (``mode``: the
-    name the run folder records)."""
+    name the run folder records), one tick at a time (:func:`snake_hil.loop.loop_steps`)."""
     if options.port is None:
         raise ValueError(f"the {mode} mode needs a port (--port)")
     robot = on_the_wire(mode, scenario, setup, options.wiring, options.port, options.mocap or "127.0.0.1",
                         options.mocap_interface, options.mocap_frame_port)
     robot.can_trace = options.can_trace
     robot.on_start = options.on_start
+    robot.faults = options.faults
     robot.urdf = committed_urdf(scenario)  # the model the recording shows the robot with
-    return run_loop(scenario, setup, robot, options.out, options.progress, options.record)
+    return (yield from loop_steps(scenario, setup, robot, options.out, options.progress, options.record))
 
 
 def committed_urdf(scenario: Scenario) -> str | None:
@@ -50,6 +51,6 @@ def committed_urdf(scenario: Scenario) -> str | None:
     return path.read_text(encoding="utf-8") if path.is_file() else None
 
 
-def run(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunResult:
+def steps(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunSteps:
     """The ``realtime`` run mode (see :mod:`snake_hil.run_modes`)."""
-    return run_with(scenario, setup, options, "realtime")
+    return (yield from steps_with(scenario, setup, options, "realtime"))

@@ -3,13 +3,13 @@ wall clock: the real-time mode pointed at hardware; the mode's name is what the 
 
 from __future__ import annotations
 
-from snake_hil.loop import RunResult
+from snake_hil.loop import RunSteps
 from snake_hil.run_modes import RunOptions
-from snake_hil.run_modes.realtime import run_with
+from snake_hil.run_modes.realtime import steps_with
 from snake_hil.run_setup import RunSetup
 from snake_hil.scenario import Scenario
 
 
-def run(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunResult:
+def steps(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunSteps:
     """The ``robot`` run mode (see :mod:`snake_hil.run_modes`)."""
-    return run_with(scenario, setup, options, "robot")
+    return (yield from steps_with(scenario, setup, options, "robot"))

@@ -36,7 +36,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
 from snake_hil.config import ConfigError
 from snake_hil.model.geometry import ChainGeometry
@@ -84,6 +87,64 @@ class Scenario:
     spec: int = SPEC_VERSION
     source: str = ""
 
+    @classmethod
+    def load(cls, path: str | Path) -> Scenario:
+        """Read and validate a scenario file (:class:`ScenarioError`, one line naming the key)."""
+        from snake_hil.scenario.loading import load_scenario
+
+        return load_scenario(path)
+
+    @classmethod
+    def from_toml(cls, text: str, source: str = "<scenario>") -> Scenario:
+        """A scenario from TOML text, validated as a file is (``source`` names it in errors)."""
+        import tomllib
+
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as err:
+            raise ScenarioError(f"{source}: not TOML: {err}") from None
+        from snake_hil.scenario.loading import scenario_from_dict
+
+        return scenario_from_dict(data, source)
+
+    def to_toml(self) -> str:
+        """The scenario as TOML with every key written out (the run folder's ``scenario.toml``);
+        :meth:`from_toml` reads it back to an equal scenario."""
+        from snake_hil.scenario.writing import scenario_to_toml
+
+        return scenario_to_toml(self)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The scenario as the table a file parses to, every key given (``[[faults]]`` and
+        ``[[obstacles]]`` as lists of tables)."""
+        import tomllib
+
+        return tomllib.loads(self.to_toml())
+
+    def replace(self, **changes: Any) -> Scenario:
+        """This scenario with some keys changed, validated again as a file is.
+
+        Each keyword is a section, given as a table of its keys (``controller={"K": 3}``,
+        ``run={"seed": 4, "duration": 20}``: the other keys of the section are kept), or a
+        top-level key (``name="mine"``, ``description=...``, ``faults=[{"kind": ..., ...}]``,
+        ``obstacles=[...]``: lists replace the whole list). Raises :class:`ScenarioError` naming
+        the key, as a file with that value would."""
+        from snake_hil.scenario.loading import SECTIONS, scenario_from_dict
+
+        data = self.to_dict()
+        for key, value in changes.items():
+            if key in SECTIONS:
+                if not isinstance(value, Mapping):
+                    raise ScenarioError(f"replace({key}=...): a section is given as a table of its keys, "
+                                        f"e.g. {key}={{...}}")
+                data[key] = {**data.get(key, {}), **value}
+            elif key in ("faults", "obstacles"):
+                data[key] = [dict(entry) if isinstance(entry, Mapping) else _as_table(entry) for entry in value]
+            else:
+                data[key] = value
+        source = f"{self.source or self.name} (replaced: {', '.join(changes)})"
+        return scenario_from_dict(data, source)
+
     def with_duration(self, duration: float, origin: str = "--duration") -> Scenario:
         """This scenario with ``[run] duration`` replaced, validated again (sizes included).
 
@@ -105,6 +166,13 @@ class Scenario:
         scenario = dataclasses.replace(self, run=run)
         check_sizes(scenario, file, duration_term=term)
         return scenario
+
+
+def _as_table(entry: Any) -> dict[str, Any]:
+    """A fault or obstacle given as its dataclass, as the table a file would hold (unset keys left out)."""
+    if dataclasses.is_dataclass(entry) and not isinstance(entry, type):
+        return {key: value for key, value in dataclasses.asdict(entry).items() if value is not None}
+    raise ScenarioError(f"replace(): {entry!r} is neither a table nor a fault or obstacle")
 
 
 # the jobs of this package, one module each: reading, sizes, writing (imported after Scenario)

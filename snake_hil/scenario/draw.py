@@ -43,6 +43,16 @@ class RunDraw:
     #: one seed per declared fault (its random packets or frames)
     fault_seeds: tuple[int, ...]
 
+    def fault_seed(self, index: int) -> int:
+        """The seed of the fault at ``index`` (0-based) of the run's faults, declared or injected while
+        running: the same child of the seed's fault stream a declared fault at that place draws."""
+        if index < len(self.fault_seeds):
+            return self.fault_seeds[index]
+        stream = np.random.SeedSequence(self.seed).spawn(len(_STREAMS))[_STREAMS.index("faults")]
+        child = np.random.SeedSequence(stream.entropy, spawn_key=(*stream.spawn_key, index),
+                                       pool_size=stream.pool_size)
+        return _seed_of(child)
+
     def as_dict(self) -> dict[str, Any]:
         """For the run folder: what was drawn."""
         return {

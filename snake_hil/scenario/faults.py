@@ -19,6 +19,7 @@ policy (:mod:`snake_hil.control.safety`). A controller that dies needs no inject
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 from snake_hil.config import ConfigError, require_choice
@@ -123,3 +124,25 @@ def check_fault_servos(faults: tuple[FaultSpec, ...], servo_ids: list[int], wiri
         if fault.servo is not None and fault.servo not in servo_ids:
             raise ConfigError(f"faults #{index + 1} servo", fault.servo,
                               f"no servo with this ID in {wiring_source} (IDs {sorted(servo_ids)})")
+
+
+class FaultPort(ABC):
+    """Where a script's faults go while a run goes (:meth:`snake_hil.api.Session.inject`): the
+    emulated robot's fault injector, in this process (lockstep) or in the plant process (hil).
+
+    A fault injected here acts exactly as one declared in the scenario whose ``at`` is the time of
+    the injector's next check (the next physics step: lockstep; the plant's next step: hil), and it
+    draws its random stream as the next declared fault would. A robot on the wire that nothing
+    emulates has no fault port."""
+
+    @abstractmethod
+    def inject(self, spec: FaultSpec) -> int:
+        """Start ``spec`` at the next check (its ``at`` is replaced by that time); its number."""
+
+    @abstractmethod
+    def clear(self, number: int) -> None:
+        """End fault ``number`` at the next check (a fault already over: nothing)."""
+
+    def began(self, number: int) -> float | None:
+        """The run time fault ``number`` took effect at, once it has (None: not yet, or not known here)."""
+        return None

@@ -65,7 +65,8 @@ class ReferenceConfig:
     #: is then announced in full at t = 0 and gives the table's run. path = "live" is always online
     online: bool = False
     #: path = "live": "udp" (JSON lines on live_listen), "natnet" (a second rigid body of the mocap
-    #: stream: a pointer) or "keyboard" (snake-hil drive, or scripted keys)
+    #: stream: a pointer), "keyboard" (snake-hil drive, or scripted keys) or "script" (only the
+    #: targets of a Python session's ``steer``)
     live_source: str = "udp"
     #: path = "live", udp: where to listen, "host:port" (an IP address; loopback by default; port 0:
     #: any free port)
@@ -149,7 +150,7 @@ class ReferenceConfig:
 
 
 #: where a live head path may come from
-LIVE_SOURCES = ("udp", "natnet", "keyboard")
+LIVE_SOURCES = ("udp", "natnet", "keyboard", "script")
 #: the keys only path = "live" uses
 LIVE_KEYS = ("live_source", "live_listen", "live_listen_beyond_loopback", "live_allow", "live_delay", "live_timeout",
              "live_max_speed", "live_spacing",

@@ -30,9 +30,10 @@ def test_a_registered_mode_is_offered_by_the_command_line(capsys: pytest.Capture
         run_modes._MODES.pop(mode.name)
 
 
-def test_every_mode_names_a_run_function_of_its_own_module_imported_only_on_use() -> None:
-    """The table is the one place a mode is named: each entry's ``module:function`` exists, and
-    every module of the package with a ``run`` is in the table."""
+def test_every_mode_names_a_steps_generator_of_its_own_module_imported_only_on_use() -> None:
+    """The table is the one place a mode is named: each entry's ``module:function`` exists and is a
+    generator a script can step, and every module of the package with a ``steps`` is in the table."""
+    import inspect
     import importlib
     import pkgutil
     from pathlib import Path
@@ -41,8 +42,8 @@ def test_every_mode_names_a_run_function_of_its_own_module_imported_only_on_use(
     for target in targets:
         assert isinstance(target, str)
         module, _, function = target.partition(":")
-        assert callable(getattr(importlib.import_module(module), function))
+        assert inspect.isgeneratorfunction(getattr(importlib.import_module(module), function))
     package = Path(run_modes.__file__).parent
-    with_run = {f"snake_hil.run_modes.{m.name}:run" for m in pkgutil.iter_modules([str(package)])
-                if hasattr(importlib.import_module(f"snake_hil.run_modes.{m.name}"), "run")}
-    assert with_run == targets
+    with_steps = {f"snake_hil.run_modes.{m.name}:steps" for m in pkgutil.iter_modules([str(package)])
+                  if hasattr(importlib.import_module(f"snake_hil.run_modes.{m.name}"), "steps")}
+    assert with_steps == targets
