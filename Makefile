@@ -36,8 +36,9 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/sweep.py
 
 lint: $(STAMP)
-	$(BIN)/ruff check snake_hil tests benchmarks
+	$(BIN)/ruff check snake_hil tests benchmarks examples
 	$(BIN)/mypy
+	$(BIN)/mypy --strict examples
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .mypy_cache .ruff_cache

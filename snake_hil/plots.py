@@ -27,7 +27,7 @@ def _columns(columns: list[str], data: FloatArray, prefix: str, count: int) -> F
     return data[:, index]
 
 
-def fault_spans(events: list[dict], t_end: float) -> list[tuple[float, float, str]]:
+def fault_spans(events: list[dict[str, Any]], t_end: float) -> list[tuple[float, float, str]]:
     """(start, end, fault) of every detected fault, from ``fault_detected`` to ``fault_recovered``
     (or the end of the run)."""
     open_since: dict[str, float] = {}
@@ -312,7 +312,9 @@ def slip_figure(run_dir: Path, geom: ChainGeometry, t: FloatArray, sigma: Any, w
     axes[0].set_ylabel("link")
     mismatch = float(np.isin(states, (1, 3)).any(axis=1).mean())
     axes[0].set_title(f"contact against the commanded mode: not met on {100 * mismatch:.1f} % of ticks", fontsize=9)
-    handles = [plt.Rectangle((0, 0), 1, 1, color=colours(k)) for k in range(4)]
+    from matplotlib.patches import Rectangle
+
+    handles = [Rectangle((0, 0), 1, 1, color=colours(k)) for k in range(4)]
     axes[0].legend(handles, CONTACT_STATES, fontsize=7, ncol=4, loc="upper center", bbox_to_anchor=(0.5, -0.02),
                    frameon=False)
     cmap = plt.get_cmap("viridis")

@@ -16,8 +16,8 @@ import pytest
 
 from tests.paths import ROOT
 
-#: the controller's side: what runs against the physical robot
-CONTROLLER_SIDE = ("snake_hil.control", "snake_hil.robot", "snake_hil.loop", "snake_hil.run_setup")
+#: the controller's side: what runs against the physical robot (a script's session included)
+CONTROLLER_SIDE = ("snake_hil.control", "snake_hil.robot", "snake_hil.loop", "snake_hil.run_setup", "snake_hil.api")
 #: what the controller's side must never load
 DEVICE_SIDE = ("snake_hil.emulator", "snake_hil.sim")
 
@@ -48,7 +48,7 @@ ALLOWED: dict[str, set[str]] = {
              "scheduling"},
     "ground_truth": {"model", "runs"},
 }
-TOP = {"run_modes", "cli", "plant_process", "plots", "pytest_plugin", "sweep", "conformance", "__init__"}
+TOP = {"api", "run_modes", "cli", "plant_process", "plots", "pytest_plugin", "sweep", "conformance", "__init__"}
 
 
 def module_name(root: Path, path: Path) -> str:

@@ -489,11 +489,14 @@ class Session:
         if port is None:
             raise SessionError(f"inject({kind!r}): the {self.mode.name} run has no emulated wire to inject faults "
                                "on (lockstep and realtime/hil sessions have)")
+        until_cleared = duration is None and not FAULT_KINDS[kind].open_ended
         table: dict[str, Any] = {"kind": kind, "at": 0.0, "probability": probability, "seed": seed,
-                                 "duration": math.inf if duration is None and not FAULT_KINDS[kind].open_ended
-                                 else duration, "servo": servo, "value": value}
+                                 "duration": 1.0 if until_cleared else duration, "servo": servo, "value": value}
         table = {key: v for key, v in table.items() if v is not None}
         spec: FaultSpec = build_section(FaultSpec, table, "inject()", f"inject({kind!r})")
+        if until_cleared:  # checked as a file's fault, then made to last until clear()
+            spec = dataclasses.replace(spec, duration=math.inf)
+            table["duration"] = None
         check_wiring(dataclasses.replace(self.scenario, faults=(spec,), source="inject()"), self.wiring)
         self._flush()
         handle = InjectedFault(port.inject(spec), spec, self.t, self)

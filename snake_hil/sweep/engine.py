@@ -27,8 +27,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from snake_hil import run_modes
-from snake_hil.loop import RunFolderError, RunResult, Terminated, recording_in_process, signals_deferred
+from snake_hil.loop import RunFolderError, RunResult, Terminated, recording_in_process
 from snake_hil.run_setup import RunSetup, prepare
+from snake_hil.runs import signals_deferred
 from snake_hil.scenario import Scenario, scenario_from_dict
 from snake_hil.sweep import SweepError
 from snake_hil.sweep.figures import plot_sweep

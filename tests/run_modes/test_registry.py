@@ -33,8 +33,8 @@ def test_a_registered_mode_is_offered_by_the_command_line(capsys: pytest.Capture
 def test_every_mode_names_a_steps_generator_of_its_own_module_imported_only_on_use() -> None:
     """The table is the one place a mode is named: each entry's ``module:function`` exists and is a
     generator a script can step, and every module of the package with a ``steps`` is in the table."""
-    import inspect
     import importlib
+    import inspect
     import pkgutil
     from pathlib import Path
 
