@@ -75,10 +75,12 @@ class SweepTable:
 
     @property
     def completed(self) -> int:
+        """The runs that completed."""
         return int(self.sweep.completed)
 
     @property
     def failed(self) -> int:
+        """The runs that failed (sweep.csv has each one's error)."""
         return int(self.sweep.failed)
 
     def __len__(self) -> int:

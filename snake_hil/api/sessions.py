@@ -174,6 +174,7 @@ class Expectation:
         return self.passed
 
     def describe(self) -> str:
+        """``expect fault_detected fault=bus_read within 0.1 s of 2.000 s: seen at 2.040 s: passed``"""
         what = self.event + "".join(f" {k}={v}" for k, v in self.fields.items())
         seen = f"seen at {self.seen_at:.3f} s" if self.seen_at is not None else "not seen"
         verdict = "passed" if self.passed else "FAILED"
@@ -192,6 +193,7 @@ class InjectedFault:
 
     @property
     def kind(self) -> str:
+        """The fault's kind (a key of the scenario schema's fault kinds)."""
         return self.spec.kind
 
     @property

@@ -47,10 +47,13 @@ def test_a_lockstep_session_is_bit_identical_when_repeated(tmp_path: Path) -> No
     assert record is not None
     assert [step["action"] for step in record["steps"]] == ["step", "run_until", "inject", "run_for"]
     assert [e["passed"] for e in record["expectations"]] == [True, True]
-    assert record["measurements"][0]["name"] == "max_f" and record["measurements"][0]["upper"] == 0.05
+    assert record["measurements"][0]["name"] == "max_f"
+    assert record["measurements"][0]["upper"] == 0.05
     events = [e.kind for e in a.result.events]
-    assert events.count("script_expectation") == 2 and events[-2:] == ["script_end", "run_end"]
-    assert a.result.stop_reason == "completed" and "the script ended the run" in a.result.stop_detail
+    assert events.count("script_expectation") == 2
+    assert events[-2:] == ["script_end", "run_end"]
+    assert a.result.stop_reason == "completed"
+    assert "the script ended the run" in a.result.stop_detail
 
 
 def _fields(kind: str) -> dict[str, Any]:
@@ -90,7 +93,8 @@ def test_every_fault_kind_injected_equals_the_same_fault_declared(tmp_path: Path
         fault = s.inject(kind, **fields)
         with contextlib.suppress(RunEndedError):  # an overload ends the run in a safe stop
             s.run_for(1.0)
-    assert fault.at is not None and fault.at > 0.2
+    assert fault.at is not None
+    assert fault.at > 0.2
     declared = scenario.replace(faults=[{"kind": kind, "at": fault.at, **fields}])
     filed = snake_hil.run(declared, mode="lockstep", out=tmp_path / "declared", bus=bus, record=False)
     injected = s.result
@@ -123,54 +127,78 @@ def test_a_failed_measurement_is_recorded_not_raised(tmp_path: Path) -> None:
         tight = s.measure("max_f", s.run_for(0.4).max_f, upper=1e-6, unit="m")
         loose = s.measure("ticks", s.ticks, lower=20, upper=20)
         never = s.expect("safe_stop", within=0.1)
-    assert not tight and loose and not never
-    assert s.outcome == "failed" and not s.passed
-    assert s.failures[0].startswith("max_f = ") and "limits [-, 1e-06]: FAILED" in s.failures[0]
+    assert not tight
+    assert loose
+    assert not never
+    assert s.outcome == "failed"
+    assert not s.passed
+    assert s.failures[0].startswith("max_f = ")
+    assert "limits [-, 1e-06]: FAILED" in s.failures[0]
     record = json.loads((s.result.run_dir / "record.json").read_text())
-    assert record["outcome"] == "failed" and len(record["failed"]) == 2
+    assert record["outcome"] == "failed"
+    assert len(record["failed"]) == 2
     assert math.isclose(record["measurements"][0]["value"], tight.value)
 
 
 def test_a_script_that_raises_ends_the_run_through_the_safe_stop(tmp_path: Path) -> None:
-    class ScriptBug(Exception):
+    class ScriptBugError(Exception):
         pass
 
-    with pytest.raises(ScriptBug), snake_hil.session(short(), mode="lockstep", out=tmp_path) as s:
-        s.run_for(0.3)
-        raise ScriptBug("the script's own mistake")
+    s = snake_hil.session(short(), mode="lockstep", out=tmp_path)
+
+    def script() -> None:
+        with s:
+            s.run_for(0.3)
+            raise ScriptBugError("the script's own mistake")
+
+    with pytest.raises(ScriptBugError):
+        script()
     result = s.result
-    assert result.stop_reason == "error" and "ScriptBug: the script's own mistake" in result.stop_detail
-    assert result.servos_not_stopped == [] and len(result.servos_stopped) == 10
+    assert result.stop_reason == "error"
+    assert "ScriptBugError: the script's own mistake" in result.stop_detail
+    assert result.servos_not_stopped == []
+    assert len(result.servos_stopped) == 10
     assert {"log.csv", "events.jsonl", "summary.json", "record.json", "run.mcap", "plant.csv"} <= {
         p.name for p in result.run_dir.iterdir()}
-    assert result.record is not None and result.record["outcome"] == "error"
+    assert result.record is not None
+    assert result.record["outcome"] == "error"
     assert result.events[-1].kind == "run_end"
 
 
 def test_ctrl_c_in_a_script_is_an_interrupted_run(tmp_path: Path) -> None:
-    with pytest.raises(KeyboardInterrupt), snake_hil.session(short(), mode="lockstep", out=tmp_path,
-                                                             record=False) as s:
-        s.run_for(0.1)
-        raise KeyboardInterrupt
-    assert s.result.stop_reason == "interrupted" and s.outcome == "interrupted"
+    s = snake_hil.session(short(), mode="lockstep", out=tmp_path, record=False)
+
+    def script() -> None:
+        with s:
+            s.run_for(0.1)
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        script()
+    assert s.result.stop_reason == "interrupted"
+    assert s.outcome == "interrupted"
 
 
 def test_a_safe_stop_under_the_script_ends_its_steps(tmp_path: Path) -> None:
     """A blackout longer than [safety] safe_stop_after: the run stops itself; the next step says so."""
-    with pytest.raises(RunEndedError, match="safe stop"), \
-            snake_hil.session(short(3.0), mode="lockstep", out=tmp_path, record=False) as s:
+    with snake_hil.session(short(3.0), mode="lockstep", out=tmp_path, record=False) as s:
         s.inject("bus_blackout", duration=2.0)
-        s.run_for(2.5)
-    assert s.result.stop_reason == "safe_stop" and s.outcome == "error"
-    assert s.result.record is not None and s.result.record["stop_reason"] == "safe_stop"
+        with pytest.raises(RunEndedError, match="safe stop"):
+            s.run_for(2.5)
+    assert s.result.stop_reason == "safe_stop"
+    assert s.outcome == "error"
+    assert s.result.record is not None
+    assert s.result.record["stop_reason"] == "safe_stop"
 
 
 def test_run_until_times_out_with_its_condition_named(tmp_path: Path) -> None:
     with snake_hil.session(short(), mode="lockstep", out=tmp_path, record=False) as s:
-        with pytest.raises(ConditionTimeoutError, match="far_away: not met within 0.2 s"):
+        with pytest.raises(ConditionTimeoutError, match=r"far_away: not met within 0\.2 s"):
             s.run_until(lambda state: state.w[0] > 10.0, timeout=0.2, description="far_away")
         state = s.run_until(lambda state: state.t >= 0.3, timeout=1.0)
-    assert state.met and math.isclose(state.end, 0.3) and s.steps[-1]["met"] is True
+    assert state.met
+    assert math.isclose(state.end, 0.3)
+    assert s.steps[-1]["met"] is True
 
 
 def test_what_a_mode_cannot_do_is_refused_clearly(tmp_path: Path) -> None:
@@ -209,7 +237,8 @@ def test_a_script_steers_a_live_path_with_its_checks(tmp_path: Path) -> None:
         s.steer(x + 5.0, y)  # 5 m in half a second: a jump, refused
         s.run_for(0.5)
     result = s.result
-    assert result.completed and result.live_targets_accepted == 8
+    assert result.completed
+    assert result.live_targets_accepted == 8
     assert result.live_targets_rejected == {"jump": 1}
     assert [e["reason"] for e in result.events_of("live_input_rejected")] == ["jump"]
     assert [step["action"] for step in s.steps].count("steer") == 9
@@ -224,15 +253,25 @@ def test_a_live_path_from_a_script_is_refused_outside_a_session(tmp_path: Path) 
 def test_a_realtime_session_that_raises_confirms_every_servo_off_on_the_pty(tmp_path: Path) -> None:
     """The plant in its own process, the servos on a pty, the wall clock: an exception in the
     script after a fault was injected ends the run through the safe stop, the folder complete."""
-    with pytest.raises(ZeroDivisionError), snake_hil.session(short(3.0), mode="realtime", out=tmp_path) as s:
-        s.run_for(0.5)
-        s.inject("mocap_noise", duration=0.2, value=0.002)
-        s.run_for(0.3)
-        _ = 1 / 0
+    s = snake_hil.session(short(3.0), mode="realtime", out=tmp_path)
+
+    def script() -> None:
+        with s:
+            s.run_for(0.5)
+            s.inject("mocap_noise", duration=0.2, value=0.002)
+            s.run_for(0.3)
+            _ = 1 / 0
+
+    with pytest.raises(ZeroDivisionError):
+        script()
     result = s.result
-    assert result.mode == "realtime" and result.stop_reason == "error"
-    assert result.servos_not_stopped == [] and sorted(result.servos_stopped) == list(range(1, 11))
-    assert result.ground_truth is not None and len(result.ground_truth) > 10  # handed over by the plant
+    assert result.mode == "realtime"
+    assert result.stop_reason == "error"
+    assert result.servos_not_stopped == []
+    assert sorted(result.servos_stopped) == list(range(1, 11))
+    assert result.ground_truth is not None
+    assert len(result.ground_truth) > 10
     assert {"log.csv", "events.jsonl", "summary.json", "record.json", "run.mcap"} <= {
         p.name for p in result.run_dir.iterdir()}
-    assert result.record is not None and result.record["error"] == "ZeroDivisionError: division by zero"
+    assert result.record is not None
+    assert result.record["error"] == "ZeroDivisionError: division by zero"
