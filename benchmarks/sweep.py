@@ -21,10 +21,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from snake_hil.sweep.backends import SweepBackend
-from snake_hil.sweep.engine import SweepResult, run_sweep
-from snake_hil.sweep.local_pool import LocalPool
-from snake_hil.sweep.plan import plan_sweep
+from snake_hil.sweeps.backends import SweepBackend
+from snake_hil.sweeps.engine import SweepResult, run_sweep
+from snake_hil.sweeps.local_pool import LocalPool
+from snake_hil.sweeps.plan import plan_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "paper_n6_case2.toml"
@@ -64,7 +64,7 @@ def main() -> None:
               f"speed-up {one.wall_s / every.wall_s:.2f}x (target >= 1.7x on 2 cores)")
         same = all(a.worst_max_f == b.worst_max_f for a, b in zip(one.outcomes, every.outcomes, strict=True))
         if not args.no_ray:
-            from snake_hil.sweep.ray_cluster import RayCluster
+            from snake_hil.sweeps.ray_cluster import RayCluster
 
             session = tempfile.mkdtemp(prefix="ray-", dir="/tmp")
             try:

@@ -70,3 +70,25 @@ def compiled_kernels() -> None:
 
     compile_selection_kernel()
     TickKernels(ChainGeometry(6)).warm_up()
+
+
+@pytest.fixture(autouse=True)
+def signal_handlers_kept(request: pytest.FixtureRequest) -> Iterator[None]:
+    """SIGINT and SIGTERM as they were before each test (a CLI called in-process installs its own):
+    a test that leaves SIGINT ignored fails here, naming itself -- every process the worker starts
+    after it would inherit the ignored SIGINT and never hear a Ctrl-C."""
+    import signal
+
+    kept = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    yield
+    left = signal.getsignal(signal.SIGINT)
+    for sig, handler in kept.items():
+        signal.signal(sig, handler)
+    if left == signal.SIG_IGN and kept[signal.SIGINT] != signal.SIG_IGN:
+        pytest.fail(f"{request.node.nodeid} left SIGINT ignored", pytrace=False)
+    status = Path("/proc/thread-self/status")
+    if status.exists():
+        fields = dict(line.split(":\t", 1) for line in status.read_text().splitlines() if ":\t" in line)
+        for name in ("SigBlk", "SigIgn"):
+            if int(fields.get(name, "0"), 16) & (1 << (signal.SIGINT - 1)):
+                Path("/tmp/p32/sigdiag.txt").open("a").write(f"{request.node.nodeid} {name}\n")

@@ -54,7 +54,7 @@ class SweepTable:
     confidence interval of each metric) and the ratios between variants (``sweep.json``)."""
 
     def __init__(self, result: Any) -> None:
-        #: the engine's :class:`~snake_hil.sweep.engine.SweepResult`
+        #: the engine's :class:`~snake_hil.sweeps.engine.SweepResult`
         self.sweep = result
         self.folder: Path = result.folder
         self.groups: list[Any] = result.groups
@@ -64,7 +64,7 @@ class SweepTable:
     @property
     def rows(self) -> list[dict[str, str]]:
         """``sweep.csv``: one row per run, every column as written."""
-        from snake_hil.sweep.results import CSV_NAME
+        from snake_hil.sweeps.results import CSV_NAME
 
         with (self.folder / CSV_NAME).open(encoding="utf-8", newline="") as handle:
             return list(csv.DictReader(handle))
@@ -99,9 +99,9 @@ def sweep(scenarios: Sequence[Scenario | str | Path] | Scenario | str | Path, *,
     ``sets``: ``{"controller.K": [1.0, 2.0]}``, the ``--set`` of the CLI (every combination runs);
     ``workers``: processes on this machine (default one per core); ``address``: a Ray cluster's
     instead. Scenario objects are written as TOML into the sweep's scratch space and run from there."""
-    from snake_hil.sweep import engine
-    from snake_hil.sweep.backends import open_backend
-    from snake_hil.sweep.plan import format_value, plan_sweep
+    from snake_hil.sweeps import engine
+    from snake_hil.sweeps.backends import open_backend
+    from snake_hil.sweeps.plan import format_value, plan_sweep
 
     given = [scenarios] if isinstance(scenarios, (Scenario, str, Path)) else list(scenarios)
     texts = [f"{name}={','.join(_literal(v, format_value) for v in values)}" for name, values in (sets or {}).items()]

@@ -12,8 +12,8 @@ from snake_hil import run_modes
 from snake_hil.cli.common import EXIT_CODES, CommandError, stop_runs_on_sigterm
 
 if TYPE_CHECKING:
-    from snake_hil.sweep.engine import SweepResult
-    from snake_hil.sweep.results import Outcome
+    from snake_hil.sweeps.engine import SweepResult
+    from snake_hil.sweeps.results import Outcome
 
 EPILOG = """\
 --set SECTION.KEY=V1,V2,...
@@ -100,8 +100,8 @@ class _Bar:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from snake_hil.sweep import SweepError
-    from snake_hil.sweep.plan import plan_sweep
+    from snake_hil.sweeps import SweepError
+    from snake_hil.sweeps.plan import plan_sweep
 
     if args.workers is not None and args.workers < 1:
         raise CommandError(f"--workers {args.workers}: must be >= 1")
@@ -117,8 +117,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     print(f"sweep: {len(plan.scenarios)} scenario(s) x {len(plan.variants) // len(plan.scenarios)} combination(s) "
           f"x {plan.seeds} seed(s) = {runs} runs, mode {plan.mode}"
           + (f", {plan.duration:g} s each" if plan.duration else ""), flush=True)
-    from snake_hil.sweep import engine
-    from snake_hil.sweep.backends import open_backend
+    from snake_hil.sweeps import engine
+    from snake_hil.sweeps.backends import open_backend
 
     try:
         with open_backend(args.workers, args.address) as backend:
@@ -154,7 +154,7 @@ def _interval(ci: tuple[float, float] | None, scale: float = 1e3, digits: int = 
 
 def report(result: SweepResult) -> None:
     """The sweep folder, the counts, one line per group and per Case 2 / Case 1 ratio."""
-    from snake_hil.sweep.results import CSV_NAME, JSON_NAME
+    from snake_hil.sweeps.results import CSV_NAME, JSON_NAME
 
     print(f"sweep folder: {result.folder}")
     state = f" ({result.stopped}: unfinished runs cancelled)" if result.stopped else ""

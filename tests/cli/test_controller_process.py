@@ -43,3 +43,43 @@ def test_a_robot_run_loads_no_emulator_or_simulator_code(tmp_path, how: list[str
     assert done.returncode == 0, done.stderr[-2000:]
     report = json.loads(done.stdout.strip().splitlines()[-1])
     assert report == {"code": 0, "loaded": []}
+
+
+#: a script's session in robot mode, then which modules its process had loaded
+SESSION_PROBE = """
+import json, sys
+import snake_hil
+with snake_hil.session(sys.argv[1], mode="robot", port=sys.argv[2], mocap=sys.argv[3], duration=1.0,
+                       out=sys.argv[4], record=False) as s:
+    s.run_for(0.3)
+    s.measure("ticks", s.ticks, lower=15, upper=15)
+    try:
+        s.inject("bus_drop", duration=0.1)
+        refused = None
+    except snake_hil.SessionError as err:
+        refused = str(err)
+loaded = sorted(m for m in sys.modules if m.startswith(("snake_hil.emulator", "snake_hil.sim", "pybullet")))
+print(json.dumps({"outcome": s.outcome, "refused": refused, "loaded": loaded,
+                  "stopped": s.result.servos_not_stopped}))
+"""
+
+
+def test_a_robot_session_loads_no_emulator_or_simulator_code(tmp_path) -> None:
+    """A script stepping the robot: its process holds nothing of the testbed, and it cannot
+    inject faults into a robot nothing emulates."""
+    scenario = str(SCENARIOS / "paper_n6_case2.toml")
+    plant = cli("plant", "--scenario", scenario, "--mocap-port", "0")
+    try:
+        line = first_line(plant, "plant ready")
+        port = line.split("port ", 1)[1].split(" mocap ", 1)[0]
+        mocap = line.split("mocap ", 1)[1].strip()
+        done = subprocess.run([sys.executable, "-c", SESSION_PROBE, scenario, port, mocap, str(tmp_path / "runs")],
+                              cwd=ROOT, capture_output=True, text=True, timeout=HANG_GUARD_S)
+    finally:
+        stop_all(plant)
+    assert done.returncode == 0, done.stderr[-2000:]
+    report = json.loads(done.stdout.strip().splitlines()[-1])
+    assert report["loaded"] == []
+    assert report["outcome"] == "passed"
+    assert report["stopped"] == []
+    assert "no emulated wire" in report["refused"]

@@ -10,10 +10,10 @@ loader, the run modes and the run folder, and leaves one folder ``<UTC>-sweep/``
   runs report them), and the Case 2 / Case 1 ratios,
 - ``worst_max_f.png``, ``ratio.png``: the same as figures.
 
-Modules: :mod:`~snake_hil.sweep.plan` (the ``--set`` syntax and the variants, all validated before
-anything starts), :mod:`~snake_hil.sweep.stats` (pure statistics), :mod:`~snake_hil.sweep.results`
-(rows -> groups, ratios, ``sweep.csv`` / ``sweep.json``), :mod:`~snake_hil.sweep.figures`, and
-:mod:`~snake_hil.sweep.engine` (the runs as Ray tasks).
+Modules: :mod:`~snake_hil.sweeps.plan` (the ``--set`` syntax and the variants, all validated before
+anything starts), :mod:`~snake_hil.sweeps.stats` (pure statistics), :mod:`~snake_hil.sweeps.results`
+(rows -> groups, ratios, ``sweep.csv`` / ``sweep.json``), :mod:`~snake_hil.sweeps.figures`, and
+:mod:`~snake_hil.sweeps.engine` (the runs as Ray tasks).
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@
   sweep was interrupted before the run finished.
 - ``sweep.json``: the plan, the counts, and per group (one scenario with one combination of the
   swept values) ``count``, ``completed``, ``failed``, ``cancelled`` and, over the completed runs,
-  the statistics (:func:`snake_hil.sweep.stats.describe`) of every :data:`METRICS` key that the
+  the statistics (:func:`snake_hil.sweeps.stats.describe`) of every :data:`METRICS` key that the
   runs report; then the Case 2 / Case 1 ratios of the mean worst max f_i between groups of the same
   n and the same swept values (``controller.case`` aside).
 """
@@ -22,8 +22,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from snake_hil.sweep import stats
-from snake_hil.sweep.plan import RunSpec, SweepPlan, Variant, format_value
+from snake_hil.sweeps import stats
+from snake_hil.sweeps.plan import RunSpec, SweepPlan, Variant, format_value
 
 #: the per-run figures that get group statistics: worst max f_i (max over the links of the
 #: summary's max_f), the plant's sideslip and lift-mismatch figures when a mode reports them, and

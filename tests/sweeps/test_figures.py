@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from snake_hil.sweep.figures import _wrapped
+from snake_hil.sweeps.figures import _wrapped
 
 
 @pytest.mark.parametrize("label", [

@@ -34,7 +34,7 @@ from snake_hil.config import read_toml_file
 from snake_hil.reference.paths import PlacementError
 from snake_hil.run_setup import prepare
 from snake_hil.scenario import MAX_FILE_BYTES, SECTIONS, Scenario, ScenarioError, scenario_from_dict
-from snake_hil.sweep import SweepError
+from snake_hil.sweeps import SweepError
 
 #: most seeds and most runs of one sweep (a sweep is a few thousand runs; this bounds a typo)
 MAX_SEEDS = 100_000

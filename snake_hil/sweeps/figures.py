@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from snake_hil.plots import ensure_backend
-from snake_hil.sweep.results import Group, RatioRow
+from snake_hil.sweeps.results import Group, RatioRow
 
 WORST_NAME, RATIO_NAME = "worst_max_f.png", "ratio.png"
 _DPI = 150

@@ -6,8 +6,8 @@ import pytest
 
 from snake_hil.cli import main
 from snake_hil.scenario import scenario_from_dict
-from snake_hil.sweep import SweepError
-from snake_hil.sweep.plan import parse_set, plan_sweep
+from snake_hil.sweeps import SweepError
+from snake_hil.sweeps.plan import parse_set, plan_sweep
 from tests.paths import SCENARIOS
 
 CASE1, CASE2 = str(SCENARIOS / "paper_n6_case1.toml"), str(SCENARIOS / "paper_n6_case2.toml")

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from snake_hil.sweep.stats import bootstrap_ci, describe, ratio_ci, ratio_of_means
+from snake_hil.sweeps.stats import bootstrap_ci, describe, ratio_ci, ratio_of_means
 
 Z95 = 1.959963984540054  # the standard normal's 97.5 % quantile
 

@@ -26,10 +26,10 @@ from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
-from snake_hil.sweep import SweepError
-from snake_hil.sweep.backends import SweepBackend
-from snake_hil.sweep.engine import RunTask, execute
-from snake_hil.sweep.results import CANCELLED, Outcome, failed
+from snake_hil.sweeps import SweepError
+from snake_hil.sweeps.backends import SweepBackend
+from snake_hil.sweeps.engine import RunTask, execute
+from snake_hil.sweeps.results import CANCELLED, Outcome, failed
 
 log = logging.getLogger(__name__)
 

@@ -11,12 +11,12 @@ import pytest
 from snake_hil.cli import main
 from snake_hil.runs import SCENARIO_NAME
 from snake_hil.scenario import load_scenario
-from snake_hil.sweep.engine import run_sweep
-from snake_hil.sweep.local_pool import LocalPool
-from snake_hil.sweep.plan import plan_sweep
-from snake_hil.sweep.results import Outcome
+from snake_hil.sweeps.engine import run_sweep
+from snake_hil.sweeps.local_pool import LocalPool
+from snake_hil.sweeps.plan import plan_sweep
+from snake_hil.sweeps.results import Outcome
 from tests.paths import SCENARIOS
-from tests.sweep import hooks
+from tests.sweeps import hooks
 
 pytestmark = pytest.mark.slow  # physics runs and processes: not in the fast tier (make check)
 
@@ -131,7 +131,7 @@ def test_a_sweeps_runs_write_their_recording_in_their_own_process(tmp_path: Path
     """A sweep's workers keep every core busy: its runs record without a recorder process beside
     them (snake_hil.loop.recording_in_process), and the setting is the run's only."""
     import snake_hil.loop
-    from snake_hil.sweep.engine import RunTask, execute
+    from snake_hil.sweeps.engine import RunTask, execute
 
     seen: list[bool] = []
 
@@ -155,7 +155,7 @@ def test_a_local_sweep_listens_on_no_socket_and_leaves_nothing_in_the_temp_dir(t
     import sys
     import time
 
-    from tests.sweep.sockets import listening, process_tree
+    from tests.sweeps.sockets import listening, process_tree
 
     temp = tmp_path / "tmp"
     temp.mkdir()
@@ -195,7 +195,7 @@ def test_a_ray_cluster_runs_the_same_tasks_and_records_what_failed(tmp_path: Pat
     import shutil
     import tempfile
 
-    from snake_hil.sweep.ray_cluster import RayCluster
+    from snake_hil.sweeps.ray_cluster import RayCluster
 
     plan = plan_sweep([CASE2], 4, "kinematic", 1.0)
     # a short folder of its own: Ray's socket paths must fit 107 bytes, the test's temp dir is longer

@@ -1,8 +1,8 @@
 """Where a sweep's runs go: one contract (:class:`SweepBackend`) and the backends by name.
 
 A sweep on this machine runs on a pool of worker processes of its own
-(:class:`~snake_hil.sweep.local_pool.LocalPool`): it opens no socket at all. Ray is for a cluster
-(``--address``: :class:`~snake_hil.sweep.ray_cluster.RayCluster`), where its ports are the
+(:class:`~snake_hil.sweeps.local_pool.LocalPool`): it opens no socket at all. Ray is for a cluster
+(``--address``: :class:`~snake_hil.sweeps.ray_cluster.RayCluster`), where its ports are the
 cluster's business (see the README's network exposure table); a local Ray instance would listen
 on every interface, which Ray 2.60 cannot be told not to do.
 
@@ -20,15 +20,15 @@ from types import TracebackType
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from snake_hil.sweep.engine import RunTask
-    from snake_hil.sweep.results import Outcome
+    from snake_hil.sweeps.engine import RunTask
+    from snake_hil.sweeps.results import Outcome
 
 __all__ = ["BACKENDS", "SweepBackend", "open_backend"]
 
 #: the backends by name, as "module:class", imported on use (Ray only for a cluster)
 BACKENDS = {
-    "local": "snake_hil.sweep.local_pool:LocalPool",
-    "ray": "snake_hil.sweep.ray_cluster:RayCluster",
+    "local": "snake_hil.sweeps.local_pool:LocalPool",
+    "ray": "snake_hil.sweeps.ray_cluster:RayCluster",
 }
 
 

@@ -23,10 +23,10 @@ import ray
 import ray.exceptions
 
 from snake_hil.loop import signals_deferred
-from snake_hil.sweep import SweepError
-from snake_hil.sweep.backends import SweepBackend
-from snake_hil.sweep.engine import RunTask, execute
-from snake_hil.sweep.results import CANCELLED, Outcome, describe_error, failed
+from snake_hil.sweeps import SweepError
+from snake_hil.sweeps.backends import SweepBackend
+from snake_hil.sweeps.engine import RunTask, execute
+from snake_hil.sweeps.results import CANCELLED, Outcome, describe_error, failed
 
 __all__ = ["RayCluster"]
 

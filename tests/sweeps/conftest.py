@@ -4,7 +4,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from snake_hil.sweep.local_pool import LocalPool
+from snake_hil.sweeps.local_pool import LocalPool
 
 
 @pytest.fixture

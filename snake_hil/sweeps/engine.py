@@ -2,15 +2,15 @@
 
 Each run is one independent task (one CPU, no retries): the worker rebuilds the run's scenario from
 its variant's data and seed, prepares it, runs it with the registry's mode (no figures), writes its
-run folder under ``<sweep>/runs/`` and sends back an :class:`~snake_hil.sweep.results.Outcome` --
+run folder under ``<sweep>/runs/`` and sends back an :class:`~snake_hil.sweeps.results.Outcome` --
 a few summary numbers. A task that raises is recorded as ``failed`` with its error (type and
 message); so is a task whose worker process dies. Ctrl-C (or SIGTERM) cancels what has not finished
 (a running run gets KeyboardInterrupt and still closes its run folder), marks it ``cancelled`` and
 still writes ``sweep.csv``, ``sweep.json`` and the figures of what finished.
 
-Where the tasks run is a :class:`~snake_hil.sweep.backends.SweepBackend`: worker processes on this
-machine (:mod:`~snake_hil.sweep.local_pool`, no socket) or a Ray cluster
-(:mod:`~snake_hil.sweep.ray_cluster`, ``--address``). Nothing here imports Ray.
+Where the tasks run is a :class:`~snake_hil.sweeps.backends.SweepBackend`: worker processes on this
+machine (:mod:`~snake_hil.sweeps.local_pool`, no socket) or a Ray cluster
+(:mod:`~snake_hil.sweeps.ray_cluster`, ``--address``). Nothing here imports Ray.
 """
 
 from __future__ import annotations
@@ -31,10 +31,10 @@ from snake_hil.loop import RunFolderError, RunResult, Terminated, recording_in_p
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.runs import signals_deferred
 from snake_hil.scenario import Scenario, scenario_from_dict
-from snake_hil.sweep import SweepError
-from snake_hil.sweep.figures import plot_sweep
-from snake_hil.sweep.plan import RunSpec, SweepPlan
-from snake_hil.sweep.results import (
+from snake_hil.sweeps import SweepError
+from snake_hil.sweeps.figures import plot_sweep
+from snake_hil.sweeps.plan import RunSpec, SweepPlan
+from snake_hil.sweeps.results import (
     CANCELLED,
     CSV_NAME,
     JSON_NAME,
@@ -52,7 +52,7 @@ from snake_hil.sweep.results import (
 from snake_hil.wire.wiring import default_wiring
 
 if TYPE_CHECKING:
-    from snake_hil.sweep.backends import SweepBackend
+    from snake_hil.sweeps.backends import SweepBackend
 
 log = logging.getLogger(__name__)
 
@@ -156,7 +156,7 @@ def make_sweep_folder(out: str | Path, now: dt.datetime | None = None) -> Path:
 def run_sweep(plan: SweepPlan, out: str | Path, backend: SweepBackend, *, workers: int | None = None,
               plots: bool = True, on_outcome: OutcomeCallback | None = None, runner: Runner | None = None,
               info: dict[str, Any] | None = None, record: bool = True) -> SweepResult:
-    """Run every run of ``plan`` on ``backend`` (:func:`~snake_hil.sweep.backends.open_backend`).
+    """Run every run of ``plan`` on ``backend`` (:func:`~snake_hil.sweeps.backends.open_backend`).
 
     ``workers`` bounds the runs in flight (default: as many as the backend takes at once).
     Ctrl-C / SIGTERM stop the sweep (``stopped``) instead of propagating: the outcomes so far,
