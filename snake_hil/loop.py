@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import errno
+import inspect
 import logging
 import math
 import sys
@@ -119,8 +120,78 @@ class LoopProgress:
     listeners: list[Callable[[float, str, dict[str, Any]], None]] = field(default_factory=list)
 
 
-#: what a run mode's ``steps`` returns: a generator of the loop's progress whose value is the run's result
-RunSteps = Generator[LoopProgress, None, RunResult]
+class RunSteps:
+    """A run one tick at a time: the loop's generator (:func:`loop_steps`) and what the run mode does
+    once the loop has ended (its ground truth, a plant process to stop).
+
+    ``next()`` runs a tick and gives the :class:`LoopProgress`; ``StopIteration.value`` is the result
+    once the run has ended. The loop is the one generator frame of a run: a Ctrl-C or SIGTERM that
+    lands outside it (between two ticks, in whoever drives it) leaves it alive, and the driver throws
+    it in (:func:`finish`, :func:`run_to_end`, a script's session), so the run ends through the
+    loop's own handling -- the safe stop, a complete folder -- whichever frame the signal hit."""
+
+    def __init__(self, loop: Generator[LoopProgress, None, RunResult]) -> None:
+        self._loop = loop
+        self._after: list[Callable[[RunResult], object]] = []
+        self._cleanups: list[Callable[[], None]] = []
+        self.result: RunResult | None = None
+
+    def then(self, step: Callable[[RunResult], object]) -> RunSteps:
+        """After the loop: ``step(result)`` (in the order given), e.g. summarise the ground truth."""
+        self._after.append(step)
+        return self
+
+    def on_close(self, cleanup: Callable[[], None]) -> RunSteps:
+        """Once the run is over (after the ``then`` steps), or it failed before its loop ran."""
+        self._cleanups.append(cleanup)
+        return self
+
+    @property
+    def alive(self) -> bool:
+        """The loop can still take a tick or an exception (it has not ended)."""
+        return self.result is None and inspect.getgeneratorstate(self._loop) != inspect.GEN_CLOSED
+
+    def __iter__(self) -> RunSteps:
+        return self
+
+    def __next__(self) -> LoopProgress:
+        return self._resume(None)
+
+    def throw(self, error: BaseException) -> LoopProgress:
+        """End the run with ``error`` (:class:`StopRequested`, KeyboardInterrupt, :class:`Terminated`)
+        as the loop's own endings do; StopIteration with the result."""
+        return self._resume(error)
+
+    def _resume(self, error: BaseException | None) -> LoopProgress:
+        if self.result is not None:
+            raise StopIteration(self.result)
+        try:
+            return next(self._loop) if error is None else self._loop.throw(error)
+        except StopIteration as done:
+            self._finish(done.value)
+            raise StopIteration(self.result) from None
+        except BaseException:
+            if not self.alive:  # the loop itself failed (before its folder, or outside its handling)
+                self.close()
+            raise  # else it landed outside the loop's frame: the driver throws it in
+
+    def _finish(self, result: RunResult) -> None:
+        try:
+            for step in self._after:
+                step(result)
+        finally:
+            self.result = result
+            self.close()
+
+    def close(self) -> None:
+        """Run the clean-ups once (never raises)."""
+        cleanups, self._cleanups = self._cleanups, []
+        with signals_deferred():
+            for cleanup in cleanups:
+                try:
+                    cleanup()
+                except Exception:
+                    log.exception("run: error while cleaning up")
 
 
 class StopRequested(Exception):  # noqa: N818 (a request to stop, not an error)
@@ -183,29 +254,40 @@ def run_loop(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: st
 
 def loop_steps(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | Path,
                progress: ProgressCallback | None = None, record: bool = True) -> RunSteps:
-    """:func:`run_loop` one tick at a time: a generator that yields its :class:`LoopProgress` once the
-    robot is active and after every tick, and returns the run's :class:`RunResult`.
+    """:func:`run_loop` one tick at a time (:class:`RunSteps`): it yields its :class:`LoopProgress`
+    once the robot is active and after every tick, and ends with the run's :class:`RunResult`.
 
     Whoever drives it runs between ticks (on the wall clock, in the tick's slack). Throwing
     :class:`StopRequested`, KeyboardInterrupt or :class:`Terminated` into it ends the run as the
-    loop's own endings do: the safe stop, a complete folder, the result returned. Closing it
-    unfinished (``close()``) would skip that: drive it to its end."""
-    wall_start = time.perf_counter()
+    loop's own endings do: the safe stop, a complete folder, the result."""
     controller = setup.controller()
-    wall_clock = plant.wall_clock
-    with _short_gil_slices(wall_clock), collector_frozen(wall_clock):
-        return (yield from _run(scenario, setup, plant, out_root, progress, controller, wall_clock, wall_start,
-                                record))
+    return RunSteps(_run(scenario, setup, plant, out_root, progress, controller, plant.wall_clock,
+                         time.perf_counter(), record))
+
+
+def finish(steps: RunSteps, error: BaseException | None = None) -> RunResult:
+    """Drive a run to its end (``error``: thrown in first); a Ctrl-C or SIGTERM that lands between
+    two ticks, outside the loop's frame, is thrown into the loop, which ends through its safe stop."""
+    pending = error
+    while True:
+        try:
+            if pending is None:
+                next(steps)
+            else:
+                thrown, pending = pending, None
+                steps.throw(thrown)
+        except StopIteration as done:
+            result: RunResult = done.value
+            return result
+        except KeyboardInterrupt as stop:
+            if not steps.alive:
+                raise
+            pending = stop
 
 
 def run_to_end(steps: RunSteps) -> RunResult:
     """Drive a stepped run (:func:`loop_steps`, a mode's ``steps``) to its end; its result."""
-    while True:
-        try:
-            next(steps)
-        except StopIteration as done:
-            result: RunResult = done.value
-            return result
+    return finish(steps)
 
 
 @contextlib.contextmanager
@@ -226,134 +308,135 @@ def _short_gil_slices(wall_clock: bool) -> Iterator[None]:
 
 def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | Path,
          progress: ProgressCallback | None, controller: PathTrackingController, wall_clock: bool,
-         wall_start: float, record: bool = True) -> RunSteps:
-    timing = scenario.controller.decision
-    if timing == "ahead" or (timing == "auto" and wall_clock):
-        controller.decide_ahead(scenario.run.control_period, in_worker=wall_clock,
-                                prepare=encode_selection(controller.modes) if wall_clock else None)
-    geom = setup.geom
-    dt = scenario.run.control_period
-    ticks = scenario.run.ticks
-    stats = RunStats(geom.n)
-    #: a tracked point this far from its reference (a thousand body lengths) means the loop diverged
-    diverged_beyond = DIVERGED_BODY_LENGTHS * geom.n * geom.link_length
-    reason = "completed"
-    detail: str | None = None
-    t = 0.0
-    live = None
-    supervisor = None
-    holds_itself = False
-    try:
-        folder = RunFolder(out_root, scenario.name, geom.n, scenario_to_toml(scenario))
-    except OSError as err:
-        with signals_deferred():
-            _close(plant)
-            controller.close()
-        raise RunFolderError(f"cannot create the run folder under {out_root}: {err.strerror or err}") from None
-    recording = _open_recording(folder.path, setup, plant) if record else None
-    event = _Events(folder, recording)
-    with folder:
+         wall_start: float, record: bool = True) -> Generator[LoopProgress, None, RunResult]:
+    with _short_gil_slices(wall_clock), collector_frozen(wall_clock):  # the run's whole life
+        timing = scenario.controller.decision
+        if timing == "ahead" or (timing == "auto" and wall_clock):
+            controller.decide_ahead(scenario.run.control_period, in_worker=wall_clock,
+                                    prepare=encode_selection(controller.modes) if wall_clock else None)
+        geom = setup.geom
+        dt = scenario.run.control_period
+        ticks = scenario.run.ticks
+        stats = RunStats(geom.n)
+        #: a tracked point this far from its reference (a thousand body lengths) means the loop diverged
+        diverged_beyond = DIVERGED_BODY_LENGTHS * geom.n * geom.link_length
+        reason = "completed"
+        detail: str | None = None
+        t = 0.0
+        live = None
+        supervisor = None
+        holds_itself = False
         try:
-            event(0.0, "run_start", mode=plant.run_mode, scenario=scenario.name, ticks=ticks,
-                  control_rate_hz=scenario.run.control_rate, modes=len(controller.modes))
-            plant.configure(event, controller)
-            plant.open_records(folder.path)  # a simulated robot's ground truth, a CAN trace, beside the log
-            plant.record_packets(None if recording is None else recording.pieces.append)  # or none kept
-            live = open_feed(setup, plant)  # before anything moves: a port in use fails the run here
-            if live is not None:
-                event(0.0, "live_path", **live.describe())
-            # the faults of a live path go to the robot's safety supervisor (on the wire), else to one of the loop's
-            supervisor = plant.supervisor
-            holds_itself = supervisor is not None
-            if supervisor is None and live is not None:
-                supervisor = SafetySupervisor(scenario.safety, event)
-            plant.activate()
-            where = LoopProgress(scenario, plant, folder.path, event, controller, live, listeners=event.listeners)
-            yield where  # a script may act before the first tick
-            for tick in range(ticks):
-                t = tick * dt
-                if recording is not None and not _recorded(event, recording, t, recording.at, t):
-                    recording = None
-                    _without_recording(event, plant)
-                w, phi, psi = plant.measure()
+            folder = RunFolder(out_root, scenario.name, geom.n, scenario_to_toml(scenario))
+        except OSError as err:
+            with signals_deferred():
+                _close(plant)
+                controller.close()
+            raise RunFolderError(f"cannot create the run folder under {out_root}: {err.strerror or err}") from None
+        recording = _open_recording(folder.path, setup, plant) if record else None
+        event = _Events(folder, recording)
+        with folder:
+            try:
+                event(0.0, "run_start", mode=plant.run_mode, scenario=scenario.name, ticks=ticks,
+                      control_rate_hz=scenario.run.control_rate, modes=len(controller.modes))
+                plant.configure(event, controller)
+                plant.open_records(folder.path)  # a simulated robot's ground truth, a CAN trace, beside the log
+                plant.record_packets(None if recording is None else recording.pieces.append)  # or none kept
+                live = open_feed(setup, plant)  # before anything moves: a port in use fails the run here
                 if live is not None:
-                    _feed_live(live, t, event, supervisor, controller)
-                out = controller.step(t, w, phi)
-                if live is not None and not holds_itself and supervisor is not None and supervisor.holding:
-                    out = dataclasses.replace(out, u=np.zeros_like(out.u))  # hold, as the wire's policy does
-                # f and u follow from w and phi: a non-finite or runaway state shows in them (NaN fails <=)
-                worst = float(out.f.max())
-                if not worst <= diverged_beyond or not math.isfinite(float(out.u.sum())):
-                    raise DivergedError(f"non-finite or runaway state at t = {t:.2f} s (max f = {worst:.3g} m)")
-                if out.selection is not None:
-                    ahead = out.decision
-                    stats.add_decision(out.selection.kept_because_none_admissible,
-                                       ahead.late_ticks if ahead else 0, ahead.compute_s if ahead else 0.0)
-                    payload, encoded = selection_event(out, controller.modes)
-                    event(t, "mode_switch" if payload["from"] != payload["to"] else "mode_kept",
-                          encoded_fields=encoded, **payload)
-                folder.write_row(t, log_row(t, w, phi, psi, out))
-                stats.add_tick(t, out.f, w - out.w_d, out.d, out.k, out.sigma)
-                if progress is not None:
-                    progress(t, out)
-                plant.apply(t, dt, out)
-                # after the tick is done (a signal inside the recording must not leave a row whose
-                # tick never counted); on the wall clock this is the next period's, not this one's
-                if recording is not None and not _recorded(event, recording, t, _record_tick, recording, t, w, phi,
-                                                           psi, out, plant):
-                    recording = None
-                    _without_recording(event, plant)
-                where.tick, where.t, where.w, where.phi, where.psi, where.out = tick, t, w, phi, psi, out
-                yield where
-        except StopRequested as stop:
-            reason, detail = stop.reason, stop.detail
-        except Terminated:
-            reason, detail = "terminated", "terminated by a signal (SIGTERM)"
-        except KeyboardInterrupt:
-            reason, detail = "interrupted", "interrupted by the user (Ctrl-C)"
-        except SafeStopError as stop:
-            reason, detail = "safe_stop", f"safe stop at t = {t:.2f} s: {stop}"
-        except DivergedError as err:
-            reason, detail = "diverged", f"diverged: {err}"
-        except OSError as err:  # the run folder cannot be written (a full disk): one line, the safe stop
-            reason, detail = "error", f"error: {type(err).__name__}: {err}"
-            if err.errno in _FOLDER_FULL:
-                log.error("%s run stopped at t=%.3f s: the run folder cannot be written (%s)", plant.run_mode, t,
-                          err.strerror or err)
-                folder.failed_to_write(err, said=True)
-            else:
+                    event(0.0, "live_path", **live.describe())
+                # the faults of a live path go to the robot's safety supervisor (on the wire), else to one of the loop's
+                supervisor = plant.supervisor
+                holds_itself = supervisor is not None
+                if supervisor is None and live is not None:
+                    supervisor = SafetySupervisor(scenario.safety, event)
+                plant.activate()
+                where = LoopProgress(scenario, plant, folder.path, event, controller, live, listeners=event.listeners)
+                yield where  # a script may act before the first tick
+                for tick in range(ticks):
+                    t = tick * dt
+                    if recording is not None and not _recorded(event, recording, t, recording.at, t):
+                        recording = None
+                        _without_recording(event, plant)
+                    w, phi, psi = plant.measure()
+                    if live is not None:
+                        _feed_live(live, t, event, supervisor, controller)
+                    out = controller.step(t, w, phi)
+                    if live is not None and not holds_itself and supervisor is not None and supervisor.holding:
+                        out = dataclasses.replace(out, u=np.zeros_like(out.u))  # hold, as the wire's policy does
+                    # f and u follow from w and phi: a non-finite or runaway state shows in them (NaN fails <=)
+                    worst = float(out.f.max())
+                    if not worst <= diverged_beyond or not math.isfinite(float(out.u.sum())):
+                        raise DivergedError(f"non-finite or runaway state at t = {t:.2f} s (max f = {worst:.3g} m)")
+                    if out.selection is not None:
+                        ahead = out.decision
+                        stats.add_decision(out.selection.kept_because_none_admissible,
+                                           ahead.late_ticks if ahead else 0, ahead.compute_s if ahead else 0.0)
+                        payload, encoded = selection_event(out, controller.modes)
+                        event(t, "mode_switch" if payload["from"] != payload["to"] else "mode_kept",
+                              encoded_fields=encoded, **payload)
+                    folder.write_row(t, log_row(t, w, phi, psi, out))
+                    stats.add_tick(t, out.f, w - out.w_d, out.d, out.k, out.sigma)
+                    if progress is not None:
+                        progress(t, out)
+                    plant.apply(t, dt, out)
+                    # after the tick is done (a signal inside the recording must not leave a row whose
+                    # tick never counted); on the wall clock this is the next period's, not this one's
+                    if recording is not None and not _recorded(event, recording, t, _record_tick, recording, t, w, phi,
+                                                               psi, out, plant):
+                        recording = None
+                        _without_recording(event, plant)
+                    where.tick, where.t, where.w, where.phi, where.psi, where.out = tick, t, w, phi, psi, out
+                    yield where
+            except StopRequested as stop:
+                reason, detail = stop.reason, stop.detail
+            except Terminated:
+                reason, detail = "terminated", "terminated by a signal (SIGTERM)"
+            except KeyboardInterrupt:
+                reason, detail = "interrupted", "interrupted by the user (Ctrl-C)"
+            except SafeStopError as stop:
+                reason, detail = "safe_stop", f"safe stop at t = {t:.2f} s: {stop}"
+            except DivergedError as err:
+                reason, detail = "diverged", f"diverged: {err}"
+            except OSError as err:  # the run folder cannot be written (a full disk): one line, the safe stop
+                reason, detail = "error", f"error: {type(err).__name__}: {err}"
+                if err.errno in _FOLDER_FULL:
+                    log.error("%s run stopped at t=%.3f s: the run folder cannot be written (%s)", plant.run_mode, t,
+                              err.strerror or err)
+                    folder.failed_to_write(err, said=True)
+                else:
+                    log.exception("%s run failed at t=%.3f s", plant.run_mode, t)
+            except Exception as err:  # a run that fails still leaves its folder and stops the robot
+                reason, detail = "error", f"error: {type(err).__name__}: {err}"
                 log.exception("%s run failed at t=%.3f s", plant.run_mode, t)
-        except Exception as err:  # a run that fails still leaves its folder and stops the robot
-            reason, detail = "error", f"error: {type(err).__name__}: {err}"
-            log.exception("%s run failed at t=%.3f s", plant.run_mode, t)
-        with signals_deferred():
-            if reason != "completed":
-                _quietly(folder, event, t, "run_stopped", reason=detail)
-            _close(plant)  # the safe stop first: a decision still computing must not delay it
-            if live is not None:
-                _close_live(live)
-            controller.close()
-            summary = _summary(scenario, stats, plant, reason, wall_start, controller, detail)
-            if live is not None:
-                summary.update(live.summary())
-                if not holds_itself and supervisor is not None:  # the loop's own: its faults are the live path's
-                    summary["faults_detected"] = [{"t": round(when, 6), "fault": name}
-                                                  for when, name in supervisor.detected]
-            _quietly(folder, event, t, "run_end", reason=reason, rows=folder.rows,
-                     servos_not_stopped=summary.get("servos_not_stopped", []))
-            if recording is not None:
-                try:
-                    recording.close()
-                except Exception as err:  # never at the cost of the summary
-                    event.recording_failed(t, err, "the end")
-            if record:
-                summary["recording"] = {"file": RECORDING_NAME, "complete": event.recording_error is None,
-                                        **({"error": event.recording_error} if event.recording_error else {})}
-            unwritten = _quietly(folder, folder.write_summary, summary)
-    unwritten = unwritten or folder.write_error
-    if unwritten:  # the report says it; the folder keeps what fit (the summary in memory is whole)
-        summary["run_folder_error"] = unwritten
-    return RunResult(folder.path, summary)
+            with signals_deferred():
+                if reason != "completed":
+                    _quietly(folder, event, t, "run_stopped", reason=detail)
+                _close(plant)  # the safe stop first: a decision still computing must not delay it
+                if live is not None:
+                    _close_live(live)
+                controller.close()
+                summary = _summary(scenario, stats, plant, reason, wall_start, controller, detail)
+                if live is not None:
+                    summary.update(live.summary())
+                    if not holds_itself and supervisor is not None:  # the loop's own: its faults are the live path's
+                        summary["faults_detected"] = [{"t": round(when, 6), "fault": name}
+                                                      for when, name in supervisor.detected]
+                _quietly(folder, event, t, "run_end", reason=reason, rows=folder.rows,
+                         servos_not_stopped=summary.get("servos_not_stopped", []))
+                if recording is not None:
+                    try:
+                        recording.close()
+                    except Exception as err:  # never at the cost of the summary
+                        event.recording_failed(t, err, "the end")
+                if record:
+                    summary["recording"] = {"file": RECORDING_NAME, "complete": event.recording_error is None,
+                                            **({"error": event.recording_error} if event.recording_error else {})}
+                unwritten = _quietly(folder, folder.write_summary, summary)
+        unwritten = unwritten or folder.write_error
+        if unwritten:  # the report says it; the folder keeps what fit (the summary in memory is whole)
+            summary["run_folder_error"] = unwritten
+        return RunResult(folder.path, summary)
 
 
 class _Events:

@@ -86,9 +86,14 @@ def signal_handlers_kept(request: pytest.FixtureRequest) -> Iterator[None]:
         signal.signal(sig, handler)
     if left == signal.SIG_IGN and kept[signal.SIGINT] != signal.SIG_IGN:
         pytest.fail(f"{request.node.nodeid} left SIGINT ignored", pytrace=False)
-    status = Path("/proc/thread-self/status")
-    if status.exists():
-        fields = dict(line.split(":\t", 1) for line in status.read_text().splitlines() if ":\t" in line)
-        for name in ("SigBlk", "SigIgn"):
-            if int(fields.get(name, "0"), 16) & (1 << (signal.SIGINT - 1)):
-                Path("/tmp/p32/sigdiag.txt").open("a").write(f"{request.node.nodeid} {name}\n")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def ctrl_c_heard() -> None:
+    """SIGINT raises KeyboardInterrupt here and in every process a test starts, as at a terminal --
+    also when pytest itself was started with SIGINT ignored (``cmd &`` in a script, ``nohup``),
+    which every child would inherit: the tests of Ctrl-C would then test nothing."""
+    import signal
+
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)

@@ -152,3 +152,41 @@ def test_a_wall_clock_loop_ticks_with_the_collector_frozen(tmp_path: Path, wall_
     assert frozen
     assert all((count > before) == wall_clock for count in frozen)
     assert gc.get_freeze_count() == before
+
+
+@pytest.mark.slow
+def test_a_ctrl_c_between_two_ticks_still_ends_through_the_safe_stop(tmp_path: Path) -> None:
+    """A signal's KeyboardInterrupt can land in whichever frame runs -- here in the driver's, right
+    after the loop yielded a tick, outside the loop's own handling: the driver throws it into the
+    loop, which stops the robot and completes the folder (lockstep: every servo confirmed off)."""
+    from snake_hil.loop import LoopProgress, RunSteps, run_to_end
+    from snake_hil.run_modes.lockstep import lockstep_steps
+    from snake_hil.wire.wiring import default_wiring
+
+    class SignalBetweenTicks(RunSteps):
+        def __init__(self, inner: RunSteps) -> None:
+            self.inner = inner
+            self.ticks = 0
+
+        @property
+        def alive(self) -> bool:
+            return self.inner.alive
+
+        def __next__(self) -> LoopProgress:
+            progress = next(self.inner)
+            self.ticks += 1
+            if self.ticks == 20:
+                raise KeyboardInterrupt  # as if SIGINT arrived here
+            return progress
+
+        def throw(self, error: BaseException) -> LoopProgress:
+            return self.inner.throw(error)
+
+    scenario = load_scenario(SCENARIOS / "paper_n6_case2.toml").with_duration(2.0)
+    steps = SignalBetweenTicks(lockstep_steps(scenario, tmp_path, default_wiring(6), record=False))
+    result = run_to_end(steps)
+    assert result.summary["stop_reason"] == "interrupted"
+    assert result.summary["servos_not_stopped"] == []
+    assert sorted(result.summary["servos_stopped"]) == list(range(1, 11))
+    assert read_events(result.run_dir)[-1]["event"] == "run_end"
+    assert "head_slip_events" in result.summary  # the mode's own ending (its ground truth summary) ran too

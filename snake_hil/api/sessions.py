@@ -41,7 +41,7 @@ import numpy as np
 
 from snake_hil import run_modes
 from snake_hil.api.results import Event, Result
-from snake_hil.loop import LoopProgress, RunResult, RunSteps, StopRequested, Terminated
+from snake_hil.loop import LoopProgress, RunResult, RunSteps, StopRequested, Terminated, finish
 from snake_hil.model.geometry import FloatArray
 from snake_hil.recording.mcap_run import PlantTruth
 from snake_hil.run_setup import prepare
@@ -316,12 +316,7 @@ class Session:
             thrown = StopRequested("error", f"error: the script raised {_said(error)} at t = {self.t:.3f} s")
         else:
             thrown = StopRequested("completed", f"the script ended the run at t = {self.t:.3f} s")
-        try:
-            self._steps.throw(thrown)
-            while True:  # a loop that goes on after the throw is driven to its end
-                next(self._steps)
-        except StopIteration as done:
-            self._finished(done.value)
+        self._finished(finish(self._steps, thrown))
 
     # --- what the run is ------------------------------------------------------------------------
     @property

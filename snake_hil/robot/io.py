@@ -159,6 +159,8 @@ def chain_for(scenario: Scenario, wiring: AnyWiring, url: str, transport: Any = 
                                                limits=chain_limits(scenario), dt=scenario.run.control_period,
                                                transport=transport)
     chain.run_clock = run_clock
+    if run_clock is not None:  # lockstep: late ticks are measured on the run's time, as the run is repeatable
+        chain.clock = run_clock
     chain.open(keep_startup=True)  # the model check's exchanges for the run's recording, which opens later
     try:
         chain.check()

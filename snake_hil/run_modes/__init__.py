@@ -1,7 +1,8 @@
 """The ways to run a scenario, by name: kinematic, direct, lockstep, realtime, robot.
 
-Each mode is one module of this package with a ``steps(scenario, setup, options)`` generator (the
-run loop one tick at a time, :func:`snake_hil.loop.loop_steps`, whose value is the result), and
+Each mode is one module of this package with a ``steps(scenario, setup, options)`` function giving
+the run one tick at a time (:class:`snake_hil.loop.RunSteps`: the loop of
+:func:`snake_hil.loop.loop_steps` and what the mode does after it), and
 one line of :data:`_MODES` naming it (``"module:function"``), imported only when the mode runs --
 as pyserial's URL handlers and python-can's ``BACKENDS`` are -- so a controller process on the
 robot loads no emulator or simulator code by listing the modes. The command line's ``--mode``
@@ -15,7 +16,6 @@ side, the emulators and the simulator on the other.
 from __future__ import annotations
 
 import importlib
-import inspect
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -79,6 +79,8 @@ class RunMode:
     order: int = 100
     #: runs its plant in a process of its own (``snake-hil hil``; not a ``run --mode``)
     plant_process: bool = False
+    #: the target returns :class:`~snake_hil.loop.RunSteps` (a script can step it), not a whole run
+    steppable: bool = False
 
 
     def _function(self) -> Callable[[Scenario, RunSetup, RunOptions], RunSteps | RunResult]:
@@ -97,27 +99,27 @@ class RunMode:
     def steps(self, scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunSteps:
         """The run in this mode one tick at a time (a script's session steps it); TypeError for a
         mode whose function runs it whole."""
-        function = self._function()
-        if not inspect.isgeneratorfunction(function):
+        if not self.steppable:
             raise TypeError(f"the {self.name} run mode runs whole: a script cannot step it")
-        steps: RunSteps = function(scenario, setup, options)
+        steps = self._function()(scenario, setup, options)
+        assert isinstance(steps, RunSteps), f"the {self.name} run mode's steps gave {type(steps).__name__}"
         return steps
 
 
 _MODES: dict[str, RunMode] = {mode.name: mode for mode in (
     RunMode("kinematic", "the paper's kinematic model as the plant, virtual clock",
-            "snake_hil.run_modes.kinematic:steps", order=0),
+            "snake_hil.run_modes.kinematic:steps", order=0, steppable=True),
     RunMode("direct", "PyBullet with the controller on its servo model (ground-truth head pose), virtual clock",
-            "snake_hil.run_modes.direct:steps", physics=True, order=10),
+            "snake_hil.run_modes.direct:steps", physics=True, order=10, steppable=True),
     RunMode("lockstep", "PyBullet + emulated chain (real SDK packet code) + NatNet datagrams, one process, "
-            "virtual clock", "snake_hil.run_modes.lockstep:steps", physics=True, order=20),
+            "virtual clock", "snake_hil.run_modes.lockstep:steps", physics=True, order=20, steppable=True),
     RunMode("realtime", "against --port and --mocap (the plant process of `hil`), wall clock",
-            "snake_hil.run_modes.realtime:steps", on_the_wire=True, order=30),
+            "snake_hil.run_modes.realtime:steps", on_the_wire=True, order=30, steppable=True),
     RunMode("robot", "the physical robot at --port with the Motive host at --mocap, wall clock",
-            "snake_hil.run_modes.robot:steps", on_the_wire=True, order=40),
+            "snake_hil.run_modes.robot:steps", on_the_wire=True, order=40, steppable=True),
     RunMode("hil", "the plant in a process of its own (a pty or a loopback CAN group, NatNet on loopback) and "
             "the controller in real time against it, wall clock", "snake_hil.run_modes.hil:steps", physics=True,
-            order=50, plant_process=True),
+            order=50, plant_process=True, steppable=True),
 )}
 
 

@@ -115,11 +115,10 @@ def direct_steps(scenario: Scenario, out_root: str | Path, progress: ProgressCal
     setup = setup or prepare(scenario)
     robot = DirectRobot(scenario, setup)
     robot.urdf = robot.plant.urdf_path.read_text(encoding="utf-8")
-    result = yield from loop_steps(scenario, setup, robot, out_root, progress, record)
-    add_ground_truth(result, scenario)
-    return result
+    return loop_steps(scenario, setup, robot, out_root, progress, record).then(
+        lambda result: add_ground_truth(result, scenario))
 
 
 def steps(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunSteps:
     """The ``direct`` run mode (see :mod:`snake_hil.run_modes`)."""
-    return (yield from direct_steps(scenario, options.out, options.progress, setup, options.record))
+    return direct_steps(scenario, options.out, options.progress, setup, options.record)

@@ -56,9 +56,9 @@ def kinematic_steps(scenario: Scenario, out_root: str | Path, progress: Progress
     plant = KinematicRobot(setup)
     r = scenario.robot
     plant.urdf = urdf_of(r.n, r.l_f, r.l_b, r.l_g, r.l_w)  # the model run.mcap shows the robot with
-    return (yield from loop_steps(scenario, setup, plant, out_root, progress, record))
+    return loop_steps(scenario, setup, plant, out_root, progress, record)
 
 
 def steps(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunSteps:
     """The ``kinematic`` run mode (see :mod:`snake_hil.run_modes`)."""
-    return (yield from kinematic_steps(scenario, options.out, options.progress, setup, options.record))
+    return kinematic_steps(scenario, options.out, options.progress, setup, options.record)

@@ -120,12 +120,11 @@ def lockstep_steps(scenario: Scenario, out_root: str | Path, wiring: AnyWiring,
     robot = lockstep_io(scenario, setup, wiring)
     robot.can_trace = can_trace
     robot.urdf = robot.plant.urdf_path.read_text(encoding="utf-8")
-    result = yield from loop_steps(scenario, setup, robot, out_root, progress, record)
-    add_ground_truth(result, scenario)
-    return result
+    return loop_steps(scenario, setup, robot, out_root, progress, record).then(
+        lambda result: add_ground_truth(result, scenario))
 
 
 def steps(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunSteps:
     """The ``lockstep`` run mode (see :mod:`snake_hil.run_modes`)."""
-    return (yield from lockstep_steps(scenario, options.out, options.wiring, options.progress, setup, options.can_trace,
-                          options.record))
+    return lockstep_steps(scenario, options.out, options.wiring, options.progress, setup, options.can_trace,
+                          options.record)

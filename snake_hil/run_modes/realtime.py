@@ -36,7 +36,7 @@ def steps_with(scenario: Scenario, setup: RunSetup, options: RunOptions, mode: s
     robot.on_start = options.on_start
     robot.faults = options.faults
     robot.urdf = committed_urdf(scenario)  # the model the recording shows the robot with
-    return (yield from loop_steps(scenario, setup, robot, options.out, options.progress, options.record))
+    return loop_steps(scenario, setup, robot, options.out, options.progress, options.record)
 
 
 def committed_urdf(scenario: Scenario) -> str | None:
@@ -53,4 +53,4 @@ def committed_urdf(scenario: Scenario) -> str | None:
 
 def steps(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunSteps:
     """The ``realtime`` run mode (see :mod:`snake_hil.run_modes`)."""
-    return (yield from steps_with(scenario, setup, options, "realtime"))
+    return steps_with(scenario, setup, options, "realtime")

@@ -12,4 +12,4 @@ from snake_hil.scenario import Scenario
 
 def steps(scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunSteps:
     """The ``robot`` run mode (see :mod:`snake_hil.run_modes`)."""
-    return (yield from steps_with(scenario, setup, options, "robot"))
+    return steps_with(scenario, setup, options, "robot")

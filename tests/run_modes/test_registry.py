@@ -30,19 +30,24 @@ def test_a_registered_mode_is_offered_by_the_command_line(capsys: pytest.Capture
         run_modes._MODES.pop(mode.name)
 
 
-def test_every_mode_names_a_steps_generator_of_its_own_module_imported_only_on_use() -> None:
-    """The table is the one place a mode is named: each entry's ``module:function`` exists and is a
-    generator a script can step, and every module of the package with a ``steps`` is in the table."""
+def test_every_mode_names_a_steps_function_of_its_own_module_imported_only_on_use() -> None:
+    """The table is the one place a mode is named: each entry's ``module:function`` exists and
+    gives a run a script can step (RunSteps), and every module of the package with a ``steps`` is
+    in the table."""
     import importlib
-    import inspect
     import pkgutil
+    import typing
     from pathlib import Path
 
+    from snake_hil.loop import RunSteps
+
+    assert all(mode.steppable for mode in run_modes.modes().values())
     targets = {mode.target for mode in run_modes.modes().values()}
     for target in targets:
         assert isinstance(target, str)
         module, _, function = target.partition(":")
-        assert inspect.isgeneratorfunction(getattr(importlib.import_module(module), function))
+        steps = getattr(importlib.import_module(module), function)
+        assert typing.get_type_hints(steps)["return"] is RunSteps  # a script can step it
     package = Path(run_modes.__file__).parent
     with_steps = {f"snake_hil.run_modes.{m.name}:steps" for m in pkgutil.iter_modules([str(package)])
                   if hasattr(importlib.import_module(f"snake_hil.run_modes.{m.name}"), "steps")}
