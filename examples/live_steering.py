@@ -11,11 +11,11 @@ import snake_hil
 mode = sys.argv[1] if len(sys.argv) > 1 else "lockstep"
 out = sys.argv[2] if len(sys.argv) > 2 else "runs"
 scenario = snake_hil.Scenario.load("scenarios/live_udp_n6_case2.toml").replace(
-    reference={"live_source": "script"}, run={"duration": 20.0})
+    reference={"live_source": "script"}, run={"duration": 12.0})
 worst = 0.0
 with snake_hil.session(scenario, mode=mode, out=out) as s:
     x, y, heading = (float(v) for v in s.step().w)  # start where the head is, as it points
-    for _ in range(30):
+    for _ in range(20):
         heading += 0.04  # a left bend of radius 0.25 m
         x, y = x + 0.01 * math.cos(heading), y + 0.01 * math.sin(heading)
         s.steer(x, y)  # the head is there live_delay (1 s) after

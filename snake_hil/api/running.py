@@ -11,7 +11,7 @@ from typing import Any
 
 from snake_hil import run_modes
 from snake_hil.api.results import Result
-from snake_hil.api.sessions import resolve_scenario, run_mode_for, wiring_of
+from snake_hil.api.sessions import Bus, resolve_scenario, run_mode_for, wiring_of
 from snake_hil.control.controller import ControlOutput
 from snake_hil.run_setup import prepare
 from snake_hil.scenario import Scenario
@@ -20,7 +20,7 @@ __all__ = ["SweepTable", "run", "sweep"]
 
 
 def run(scenario: Scenario | str | Path, mode: str | None = None, *, duration: float | None = None,
-        out: str | Path = "runs", bus: str | Path | None = None, port: str | None = None, mocap: str | None = None,
+        out: str | Path = "runs", bus: Bus = None, port: str | None = None, mocap: str | None = None,
         mocap_interface: str | None = None, record: bool = True, plots: bool = False,
         progress: Callable[[float, ControlOutput], None] | None = None) -> Result:
     """Run a scenario whole, as ``snake-hil run`` does; its :class:`Result`.

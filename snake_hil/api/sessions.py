@@ -210,9 +210,17 @@ def resolve_scenario(scenario: Scenario | str | Path, duration: float | None = N
     return loaded.with_duration(duration, "duration=") if duration is not None else loaded
 
 
-def wiring_of(scenario: Scenario, bus: str | Path | None) -> AnyWiring:
-    """The wiring file given (Dynamixel or CANopen), else the n-link chain by convention."""
-    return load_any_wiring(bus) if bus else default_wiring(scenario.robot.n)
+#: a run's wiring as a script gives it: a wiring file, a wiring built in code, or None (the n-link
+#: Dynamixel chain by convention, as ``bus/sim{n}.toml``)
+Bus = str | Path | AnyWiring | None
+
+
+def wiring_of(scenario: Scenario, bus: Bus) -> AnyWiring:
+    """The wiring given (a Dynamixel or CANopen file, or one built in code), else the n-link chain by
+    convention."""
+    if bus is None:
+        return default_wiring(scenario.robot.n)
+    return load_any_wiring(bus) if isinstance(bus, (str, Path)) else bus
 
 
 def run_mode_for(mode: str, port: str | None) -> run_modes.RunMode:
@@ -232,7 +240,7 @@ class Session:
     :meth:`start`), ended by leaving it (or :meth:`close`)."""
 
     def __init__(self, scenario: Scenario | str | Path, mode: str = "lockstep", *, duration: float | None = None,
-                 out: str | Path = "runs", bus: str | Path | None = None, port: str | None = None,
+                 out: str | Path = "runs", bus: Bus = None, port: str | None = None,
                  mocap: str | None = None, mocap_interface: str | None = None, record: bool = True) -> None:
         self.scenario = resolve_scenario(scenario, duration)
         self.mode = run_mode_for(mode, port)
@@ -664,7 +672,7 @@ def _fields_of(item: Measurement | Expectation) -> dict[str, Any]:
 
 
 def session(scenario: Scenario | str | Path, mode: str = "lockstep", *, duration: float | None = None,
-            out: str | Path = "runs", bus: str | Path | None = None, port: str | None = None,
+            out: str | Path = "runs", bus: Bus = None, port: str | None = None,
             mocap: str | None = None, mocap_interface: str | None = None, record: bool = True) -> Session:
     """A run that a script steps: ``with snake_hil.session(scenario, mode=...) as s: ...``.
 

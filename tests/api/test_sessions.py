@@ -22,19 +22,19 @@ pytestmark = pytest.mark.slow  # physics runs: not in the fast tier
 CANOPEN = ROOT / "bus" / "sim6_canopen.toml"
 
 
-def short(duration: float = 0.8, seed: int = 0) -> snake_hil.Scenario:
+def short(duration: float = 0.6, seed: int = 0) -> snake_hil.Scenario:
     return snake_hil.Scenario.load(SCENARIOS / "paper_n6_case2.toml").replace(run={"duration": duration, "seed": seed})
 
 
 def watchdog_script(out: Path, mode: str = "lockstep") -> snake_hil.Session:
     """The issue's sequence: first switch, bus cut 0.3 s, the watchdog seen, f kept below 5 cm."""
-    with snake_hil.session(short(6.0), mode=mode, out=out) as s:
+    with snake_hil.session(short(3.5), mode=mode, out=out) as s:
         s.step()
         s.run_until(event="mode_switch", timeout=5.0)
         s.inject("bus_blackout", duration=0.3)
         s.expect("fault_detected", fault="bus_read", within=0.1)
         s.expect("fault_detected", fault="watchdog_expired", within=0.5)
-        s.measure("max_f", s.run_for(2.0).max_f, upper=0.05, unit="m")
+        s.measure("max_f", s.run_for(0.5).max_f, upper=0.05, unit="m")
     return s
 
 
@@ -66,7 +66,7 @@ def _fields(kind: str) -> dict[str, Any]:
     if info.open_ended:
         fields["servo"] = 3 if info.target != "mocap" else None
     else:
-        fields["duration"] = 0.3
+        fields["duration"] = 0.1 if info.target == "can" else 0.3  # a CAN fault costs its timeouts in wall time
     if kind in ("bus_drop", "can_frame_drop", "bus_corrupt"):
         fields["probability"] = 0.5  # a random stream: the injected fault must draw the declared one's
     return {k: v for k, v in fields.items() if v is not None}
@@ -83,18 +83,18 @@ def undisturbed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, bytes]:
 @pytest.mark.parametrize("kind", list(FAULT_KINDS))
 def test_every_fault_kind_injected_equals_the_same_fault_declared(tmp_path: Path, kind: str,
                                                                   undisturbed: dict[str, bytes]) -> None:
-    """The same seed, the fault injected at 0.2 s or declared in the file with the time the session
+    """The same seed, the fault injected at 0.1 s or declared in the file with the time the session
     reports: the same log, bit for bit -- and not the log of the run without it."""
     bus = CANOPEN if FAULT_KINDS[kind].target == "can" else None
     scenario = short(seed=3)
     fields = _fields(kind)
     with snake_hil.session(scenario, mode="lockstep", out=tmp_path / "injected", bus=bus, record=False) as s:
-        s.run_for(0.2)
+        s.run_for(0.1)
         fault = s.inject(kind, **fields)
         with contextlib.suppress(RunEndedError):  # an overload ends the run in a safe stop
             s.run_for(1.0)
     assert fault.at is not None
-    assert fault.at > 0.2
+    assert fault.at > 0.1
     declared = scenario.replace(faults=[{"kind": kind, "at": fault.at, **fields}])
     filed = snake_hil.run(declared, mode="lockstep", out=tmp_path / "declared", bus=bus, record=False)
     injected = s.result

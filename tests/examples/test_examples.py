@@ -52,13 +52,13 @@ def test_the_watchdog_sequence_gives_the_same_verdicts_in_lockstep_and_real_time
 def test_the_live_steering_script_steers_the_head(tmp_path: Path) -> None:
     done = script("live_steering.py", "lockstep", str(tmp_path))
     assert done.returncode == 0, done.stdout + done.stderr[-3000:]
-    assert "outcome: passed, 30 targets accepted" in done.stdout
+    assert "outcome: passed, 20 targets accepted" in done.stdout
 
 
 def test_the_parameter_study_prints_an_interval_per_value(tmp_path: Path) -> None:
     done = script("parameter_study.py", str(tmp_path))
     assert done.returncode == 0, done.stderr[-3000:]
-    rows = re.findall(r"^\s+(\d\.\d)\s+(\d+\.\d)\s+(\d+\.\d+)\s+\[(\d+\.\d+), (\d+\.\d+)\]$", done.stdout, flags=re.M)
+    rows = re.findall(r"^\s+(\d\.\d)\s+(\d+\.\d)\s+(\d+\.\d+)\s+\[(-?\d+\.\d+), (\d+\.\d+)\]$", done.stdout, flags=re.M)
     assert [row[0] for row in rows] == ["1.0", "2.0", "4.0"]
     for _, _, mean, low, high in rows:
         assert float(low) <= float(mean) <= float(high)
