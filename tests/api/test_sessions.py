@@ -16,6 +16,7 @@ from snake_hil.api.sessions import ConditionTimeoutError, RunEndedError, Session
 from snake_hil.scenario import ScenarioError
 from snake_hil.scenario.faults import FAULT_KINDS
 from tests.paths import ROOT, SCENARIOS
+from tests.recording.test_mcap_run import _read
 
 pytestmark = pytest.mark.slow  # physics runs: not in the fast tier
 
@@ -163,6 +164,9 @@ def test_a_script_that_raises_ends_the_run_through_the_safe_stop(tmp_path: Path)
     assert result.record is not None
     assert result.record["outcome"] == "error"
     assert result.events[-1].kind == "run_end"
+    logged = [data for _, data in _read(result.run_dir / "run.mcap")[1]["/log"]]
+    assert any(b"script_step" in data for data in logged)  # the test record in the recording's /log too
+    assert any(b"script_end" in data and b"ScriptBugError" in data for data in logged)
 
 
 def test_ctrl_c_in_a_script_is_an_interrupted_run(tmp_path: Path) -> None:
