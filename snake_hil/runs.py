@@ -173,24 +173,27 @@ def encode_fields(fields: dict[str, Any]) -> str:
     return _dumps(fields)[1:-1]
 
 
+def new_stamped_folder(root: str | Path, name: str, now: dt.datetime | None = None) -> Path:
+    """``root/<UTC stamp>-<name>``, made (``-2``, ``-3``, ... when one exists already); ``root`` too."""
+    stamp = (now or dt.datetime.now(dt.UTC)).strftime("%Y%m%dT%H%M%SZ")
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    path, suffix = root / f"{stamp}-{name}", 1
+    while True:
+        try:
+            path.mkdir()
+            return path
+        except FileExistsError:
+            suffix += 1
+            path = root / f"{stamp}-{name}-{suffix}"
+
+
 class RunFolder:
     """Writes one run folder; use as a context manager so files are always closed."""
 
     def __init__(self, root: str | Path, scenario_name: str, n: int, scenario_toml: str,
                  flush_every_s: float = 1.0, now: dt.datetime | None = None) -> None:
-        stamp = (now or dt.datetime.now(dt.UTC)).strftime("%Y%m%dT%H%M%SZ")
-        root = Path(root)
-        root.mkdir(parents=True, exist_ok=True)
-        path = root / f"{stamp}-{scenario_name}"
-        suffix = 1
-        while True:
-            try:
-                path.mkdir()
-                break
-            except FileExistsError:
-                suffix += 1
-                path = root / f"{stamp}-{scenario_name}-{suffix}"
-        self.path = path
+        self.path = path = new_stamped_folder(root, scenario_name, now)
         self.n = n
         self.columns = log_columns(n)
         (path / SCENARIO_NAME).write_text(scenario_toml, encoding="utf-8")

@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 from snake_hil import run_modes
 from snake_hil.loop import RunFolderError, RunResult, Terminated, recording_in_process
 from snake_hil.run_setup import RunSetup, prepare
-from snake_hil.runs import signals_deferred
+from snake_hil.runs import new_stamped_folder, signals_deferred
 from snake_hil.scenario import Scenario, scenario_from_dict
 from snake_hil.sweeps import SweepError
 from snake_hil.sweeps.figures import plot_sweep
@@ -135,18 +135,8 @@ OutcomeCallback = Callable[[int, Outcome], None]
 
 def make_sweep_folder(out: str | Path, now: dt.datetime | None = None) -> Path:
     """``out/<UTC stamp>-sweep`` (``-2``, ``-3``, ... when it exists), with its ``runs/``."""
-    stamp = (now or dt.datetime.now(dt.UTC)).strftime("%Y%m%dT%H%M%SZ")
-    root = Path(out).resolve()
     try:
-        root.mkdir(parents=True, exist_ok=True)
-        path, suffix = root / f"{stamp}-sweep", 1
-        while True:
-            try:
-                path.mkdir()
-                break
-            except FileExistsError:
-                suffix += 1
-                path = root / f"{stamp}-sweep-{suffix}"
+        path = new_stamped_folder(Path(out).resolve(), "sweep", now)
         (path / "runs").mkdir()
     except OSError as err:
         raise RunFolderError(f"cannot create the sweep folder under {out}: {err.strerror or err}") from None

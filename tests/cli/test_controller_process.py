@@ -24,22 +24,28 @@ print(json.dumps({"code": code, "loaded": loaded}))
 """
 
 
+def against_a_plant(*command: str) -> subprocess.CompletedProcess[str]:
+    """``python -c`` ``command`` with ``{port}`` and ``{mocap}`` of a plant another process serves."""
+    plant = cli("plant", "--scenario", str(SCENARIOS / "paper_n6_case2.toml"), "--mocap-port", "0")
+    try:
+        line = first_line(plant, "plant ready")
+        port = line.split("port ", 1)[1].split(" mocap ", 1)[0]
+        mocap = line.split("mocap ", 1)[1].strip()
+        given = [c.replace("{port}", port).replace("{mocap}", mocap) for c in command]
+        return subprocess.run([sys.executable, "-c", *given], cwd=ROOT, capture_output=True, text=True,
+                              timeout=HANG_GUARD_S)
+    finally:
+        stop_all(plant)
+
+
 @pytest.mark.parametrize("how", [["--dry-run"], ["--duration", "1", "--no-plots"]], ids=["dry-run", "run"])
 def test_a_robot_run_loads_no_emulator_or_simulator_code(tmp_path, how: list[str]) -> None:
     """``snake-hil run --mode robot`` against a chain and a mocap host another process serves:
     changing the port and the mocap address is all it takes to drive the real robot, and the
     controller's process holds nothing of the testbed (before: the CLI loaded the emulated chain)."""
     scenario = str(SCENARIOS / "paper_n6_case2.toml")
-    plant = cli("plant", "--scenario", scenario, "--mocap-port", "0")
-    try:
-        line = first_line(plant, "plant ready")
-        port = line.split("port ", 1)[1].split(" mocap ", 1)[0]
-        mocap = line.split("mocap ", 1)[1].strip()
-        done = subprocess.run([sys.executable, "-c", PROBE, "run", scenario, "--mode", "robot", "--port", port,
-                               "--mocap", mocap, "--out", str(tmp_path / "runs"), *how],
-                              cwd=ROOT, capture_output=True, text=True, timeout=HANG_GUARD_S)
-    finally:
-        stop_all(plant)
+    done = against_a_plant(PROBE, "run", scenario, "--mode", "robot", "--port", "{port}", "--mocap", "{mocap}",
+                           "--out", str(tmp_path / "runs"), *how)
     assert done.returncode == 0, done.stderr[-2000:]
     report = json.loads(done.stdout.strip().splitlines()[-1])
     assert report == {"code": 0, "loaded": []}
@@ -67,16 +73,8 @@ print(json.dumps({"outcome": s.outcome, "refused": refused, "loaded": loaded,
 def test_a_robot_session_loads_no_emulator_or_simulator_code(tmp_path) -> None:
     """A script stepping the robot: its process holds nothing of the testbed, and it cannot
     inject faults into a robot nothing emulates."""
-    scenario = str(SCENARIOS / "paper_n6_case2.toml")
-    plant = cli("plant", "--scenario", scenario, "--mocap-port", "0")
-    try:
-        line = first_line(plant, "plant ready")
-        port = line.split("port ", 1)[1].split(" mocap ", 1)[0]
-        mocap = line.split("mocap ", 1)[1].strip()
-        done = subprocess.run([sys.executable, "-c", SESSION_PROBE, scenario, port, mocap, str(tmp_path / "runs")],
-                              cwd=ROOT, capture_output=True, text=True, timeout=HANG_GUARD_S)
-    finally:
-        stop_all(plant)
+    done = against_a_plant(SESSION_PROBE, str(SCENARIOS / "paper_n6_case2.toml"), "{port}", "{mocap}",
+                           str(tmp_path / "runs"))
     assert done.returncode == 0, done.stderr[-2000:]
     report = json.loads(done.stdout.strip().splitlines()[-1])
     assert report["loaded"] == []
