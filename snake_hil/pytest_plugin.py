@@ -51,7 +51,9 @@ convention (the same as ``bus/sim6.toml``: Protocol 2.0, 1 Mbps, bus timing on).
 
 from __future__ import annotations
 
+import contextlib
 import os
+import sys
 from collections.abc import Callable, Generator, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -108,6 +110,25 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.hardware)
 
 
+#: the interpreter lock's hand-over while an emulated chain serves from a thread of the test's process
+#: [s] (Python's default is 5 ms)
+QUICK_SWITCH_INTERVAL = 0.0005
+
+
+@contextlib.contextmanager
+def _quick_handoff() -> Iterator[None]:
+    """The interpreter lock handed over every 0.5 ms while an emulated chain is served from this
+    process: the SDK's ``PortHandler`` polls its port holding the lock, and on a loaded machine the
+    chain's thread waited for it past the SDK's packet timeout ("There is no status packet!").
+    Separate processes, as in a real HIL run or on the robot, do not share it."""
+    kept = sys.getswitchinterval()
+    sys.setswitchinterval(min(kept, QUICK_SWITCH_INTERVAL))
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(kept)
+
+
 def _devices_for(request: pytest.FixtureRequest, wiring_file: str | None = None) -> Any:
     """The marked (or default) chain's devices on ideal servos, served on a pty (the devices'
     builder); ``wiring_file`` (``SNAKE_HIL_BUS`` without a port): that wiring's chain, emulated."""
@@ -126,7 +147,8 @@ def dxl_bus(request: pytest.FixtureRequest) -> Iterator[EmulatedBus]:
     """An emulated chain on a pty; stopped (thread joined, fds closed) after the test."""
     devices = _devices_for(request)
     try:
-        yield devices.emulated
+        with _quick_handoff():
+            yield devices.emulated
     finally:
         devices.stop()
 
@@ -142,7 +164,8 @@ def _robot_or_emulated_chain(request: pytest.FixtureRequest) -> Iterator[tuple[s
         return
     devices = _devices_for(request, _dynamixel_wiring_file())
     try:
-        yield devices.url, devices.wiring
+        with _quick_handoff():
+            yield devices.url, devices.wiring
     finally:
         devices.stop()
 
