@@ -4,8 +4,10 @@ verdicts recorded, and every way out of the script through the safe stop."""
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -67,23 +69,28 @@ def _fields(kind: str) -> dict[str, Any]:
     if info.open_ended:
         fields["servo"] = 3 if info.target != "mocap" else None
     else:
-        fields["duration"] = 0.1 if info.target == "can" else 0.3  # a CAN fault costs its timeouts in wall time
+        fields["duration"] = 0.06 if info.target == "can" else 0.3  # a CAN fault costs its timeouts in wall time
     if kind in ("bus_drop", "can_frame_drop", "bus_corrupt"):
         fields["probability"] = 0.5  # a random stream: the injected fault must draw the declared one's
     return {k: v for k, v in fields.items() if v is not None}
 
 
 @pytest.fixture(scope="module")
-def undisturbed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, bytes]:
-    """The log of the run the fault tests disturb, without a fault, on each bus."""
+def undisturbed(tmp_path_factory: pytest.TempPathFactory) -> Callable[[Path | None], bytes]:
+    """The log of the run the fault tests disturb, without a fault, on a bus (each run once)."""
     out = tmp_path_factory.mktemp("undisturbed")
-    return {str(bus): (snake_hil.run(short(seed=3), mode="lockstep", out=out, bus=bus, record=False).run_dir
-                       / "log.csv").read_bytes() for bus in (None, CANOPEN)}
+
+    @functools.cache
+    def log(bus: Path | None) -> bytes:
+        return (snake_hil.run(short(seed=3), mode="lockstep", out=out, bus=bus, record=False).run_dir
+                / "log.csv").read_bytes()
+
+    return log
 
 
 @pytest.mark.parametrize("kind", list(FAULT_KINDS))
 def test_every_fault_kind_injected_equals_the_same_fault_declared(tmp_path: Path, kind: str,
-                                                                  undisturbed: dict[str, bytes]) -> None:
+                                                                  undisturbed: Callable[[Path | None], bytes]) -> None:
     """The same seed, the fault injected at 0.1 s or declared in the file with the time the session
     reports: the same log, bit for bit -- and not the log of the run without it."""
     bus = CANOPEN if FAULT_KINDS[kind].target == "can" else None
@@ -102,7 +109,7 @@ def test_every_fault_kind_injected_equals_the_same_fault_declared(tmp_path: Path
     assert injected.faults_detected == filed.faults_detected
     log = (injected.run_dir / "log.csv").read_bytes()
     assert log == (filed.run_dir / "log.csv").read_bytes()
-    assert log != undisturbed[str(bus)], f"{kind} changed nothing"
+    assert log != undisturbed(bus), f"{kind} changed nothing"
     assert [e.kind for e in injected.events_of("fault_injected")] == ["fault_injected"]
 
 
