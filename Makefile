@@ -15,13 +15,18 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/snake-hil hil scenarios/paper_n6_case2.toml --out runs
 
+# numba's kernels compiled once into their cache before the workers start (tests/conftest.py)
+WARM = $(BIN)/python -c "from tests.conftest import warm_kernels; warm_kernels()"
+
 # the whole suite on three pytest-xdist workers, each taking the next test when it is free:
 # most of the suite waits (real-time runs, timeouts), and one worker per core left a core idle
 test: $(STAMP)
+	$(WARM)
 	$(BIN)/python -m pytest -n 3 --dist worksteal
 
 # the fast tier: everything but the tests marked slow (physics runs, processes, sweeps)
 check: $(STAMP)
+	$(WARM)
 	$(BIN)/python -m pytest -n 3 --dist worksteal -m "not slow"
 
 bench: $(STAMP)

@@ -64,6 +64,13 @@ def quick_interpreter_lock_handoff() -> Iterator[None]:
 @pytest.fixture(scope="session", autouse=True)
 def compiled_kernels() -> None:
     """numba's kernels, compiled or loaded from the cache once for the session."""
+    warm_kernels()
+
+
+def warm_kernels() -> None:
+    """numba's kernels compiled into their on-disk cache, or loaded from it. ``make test`` runs it
+    once before the workers start: on a fresh clone each worker, and every process a test starts
+    before the cache exists, would compile them again (18 s of a core each)."""
     from snake_hil.control.mode_selection import compile_selection_kernel
     from snake_hil.model.geometry import ChainGeometry
     from snake_hil.model.kernels import TickKernels
