@@ -129,6 +129,26 @@ def _quick_handoff() -> Iterator[None]:
         sys.setswitchinterval(kept)
 
 
+#: how long an emulated chain has to answer its first PING before a test gets it [s]
+SERVING_TIMEOUT = 30.0
+
+
+def _serving(devices: Any) -> Any:
+    """The devices once their first servo answered a PING from outside (as the plant process waits
+    before its ready line): a loaded machine's first exchange with a chain just started -- its
+    thread, its first packet -- is the slowest, and a test of the protocol must not be the one
+    that waits it out."""
+    import time
+
+    deadline = time.monotonic() + SERVING_TIMEOUT
+    while not devices.answers(devices.wiring.servos[0].id):
+        if time.monotonic() > deadline:
+            devices.stop()
+            pytest.fail(f"the emulated chain on {devices.url} did not answer a PING within {SERVING_TIMEOUT:g} s")
+        time.sleep(0.01)
+    return devices
+
+
 def _devices_for(request: pytest.FixtureRequest, wiring_file: str | None = None) -> Any:
     """The marked (or default) chain's devices on ideal servos, served on a pty (the devices'
     builder); ``wiring_file`` (``SNAKE_HIL_BUS`` without a port): that wiring's chain, emulated."""
@@ -139,7 +159,7 @@ def _devices_for(request: pytest.FixtureRequest, wiring_file: str | None = None)
     wiring_path = options.pop("wiring", None) or wiring_file
     timing = options.pop("timing", True)
     wiring = load_wiring(wiring_path) if wiring_path else default_wiring(**options)
-    return devices_for(wiring, {}, "local", timing=TimingModel(enabled=bool(timing)))
+    return _serving(devices_for(wiring, {}, "local", timing=TimingModel(enabled=bool(timing))))
 
 
 @pytest.fixture
