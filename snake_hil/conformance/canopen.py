@@ -667,7 +667,10 @@ def compare(recorded: Sequence[TraceFrame], replayed: Sequence[TraceFrame], node
     for node in sorted(set(rec.emcys) | set(rep.emcys)):
         expected_emcys = rec.emcys.get(node, [])
         compared += len(expected_emcys)
-        found, after_end = _compare_emcys(node, expected_emcys, rep.emcys.get(node, []), end)
+        # a replay that fell behind (a loaded machine: drive_stall counts its lateness) stamps its
+        # answers that much later: one that came before the recording's end plus that is the trace's
+        found, after_end = _compare_emcys(node, expected_emcys, rep.emcys.get(node, []),
+                                          end + (drive_stall if on_wall_clock else 0.0))
         mismatches.extend(found)
         late += after_end
     for node in sorted(set(rec.heartbeats) | set(rep.heartbeats)):
