@@ -302,6 +302,8 @@ class Session:
         the test record; the finished run. Closing twice returns the same result."""
         if self._result is not None and self.outcome is not None:
             return self._result
+        if self._steps is None:
+            raise SessionError("the session has not started: nothing to close")
         try:
             if self._result is None and self._steps is not None:
                 self._end_run(error)

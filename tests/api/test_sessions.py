@@ -232,6 +232,8 @@ def test_what_a_mode_cannot_do_is_refused_clearly(tmp_path: Path) -> None:
             _ = s.state
     with pytest.raises(SessionError, match="needs port"):
         snake_hil.session(short(), mode="robot")
+    with pytest.raises(SessionError, match="has not started"):
+        snake_hil.session(short(), mode="lockstep").close()
     with pytest.raises(ScenarioError, match="duration"):
         snake_hil.session(short(), duration=-1.0)
 
