@@ -102,12 +102,10 @@ class LoopProgress:
     and again after every tick, updated in place: the tick's t, measurement and controller output,
     and what a script may act on -- the robot (its fault port), the live path feed, the events."""
 
-    scenario: Scenario
     robot: RobotInterface
     run_dir: Path
     #: the run's event sink, ``event(t, kind, **fields)``: events.jsonl and run.mcap's /log
     event: Callable[..., None]
-    controller: PathTrackingController
     live: LiveFeed | None = None
     #: the last finished tick's index (-1 before the first) and its t, measurement and output
     tick: int = -1
@@ -127,7 +125,7 @@ class RunSteps:
     ``next()`` runs a tick and gives the :class:`LoopProgress`; ``StopIteration.value`` is the result
     once the run has ended. The loop is the one generator frame of a run: a Ctrl-C or SIGTERM that
     lands outside it (between two ticks, in whoever drives it) leaves it alive, and the driver throws
-    it in (:func:`finish`, :func:`run_to_end`, a script's session), so the run ends through the
+    it in (:func:`run_to_end`, a script's session), so the run ends through the
     loop's own handling -- the safe stop, a complete folder -- whichever frame the signal hit."""
 
     def __init__(self, loop: Generator[LoopProgress, None, RunResult]) -> None:
@@ -212,6 +210,11 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM: the run stops exactly as on Ctrl-C (safe stop, complete folder), as ``terminated``."""
 
 
+def raise_terminated(_number: int, _frame: Any) -> None:
+    """The SIGTERM handler of a run's process (the CLI's, a script's session): :class:`Terminated`."""
+    raise Terminated
+
+
 class RunFolderError(OSError):
     """The run folder cannot be created or written; raised before anything moves."""
 
@@ -265,10 +268,11 @@ def loop_steps(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: 
                          time.perf_counter(), record))
 
 
-def finish(steps: RunSteps, error: BaseException | None = None) -> RunResult:
-    """Drive a run to its end (``error``: thrown in first); a Ctrl-C or SIGTERM that lands between
-    two ticks, outside the loop's frame, is thrown into the loop, which ends through its safe stop."""
-    pending = error
+def run_to_end(steps: RunSteps, thrown: BaseException | None = None) -> RunResult:
+    """Drive a stepped run (:func:`loop_steps`, a mode's ``steps``) to its end (``thrown``: thrown in
+    first); its result. A Ctrl-C or SIGTERM that lands between two ticks, outside the loop's frame,
+    is thrown into the loop, which ends through its safe stop."""
+    pending = thrown
     while True:
         try:
             if pending is None:
@@ -283,11 +287,6 @@ def finish(steps: RunSteps, error: BaseException | None = None) -> RunResult:
             if not steps.alive:
                 raise
             pending = stop
-
-
-def run_to_end(steps: RunSteps) -> RunResult:
-    """Drive a stepped run (:func:`loop_steps`, a mode's ``steps``) to its end; its result."""
-    return finish(steps)
 
 
 @contextlib.contextmanager
@@ -351,7 +350,7 @@ def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | 
                 if supervisor is None and live is not None:
                     supervisor = SafetySupervisor(scenario.safety, event)
                 plant.activate()
-                where = LoopProgress(scenario, plant, folder.path, event, controller, live, listeners=event.listeners)
+                where = LoopProgress(plant, folder.path, event, live, listeners=event.listeners)
                 yield where  # a script may act before the first tick
                 for tick in range(ticks):
                     t = tick * dt

@@ -4,6 +4,7 @@ and ``snake-hil sweep`` (the same run folder, the same sweep folder), without th
 from __future__ import annotations
 
 import csv
+import functools
 import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -11,9 +12,8 @@ from typing import Any
 
 from snake_hil import run_modes
 from snake_hil.api.results import Result
-from snake_hil.api.sessions import Bus, resolve_scenario, run_mode_for, wiring_of
+from snake_hil.api.sessions import Bus, checked_setup, resolve_scenario, run_mode_for, wiring_of
 from snake_hil.control.controller import ControlOutput
-from snake_hil.run_setup import prepare
 from snake_hil.scenario import Scenario
 
 __all__ = ["SweepTable", "run", "sweep"]
@@ -29,16 +29,10 @@ def run(scenario: Scenario | str | Path, mode: str | None = None, *, duration: f
     default: ``realtime`` with a ``port``, else ``kinematic``); ``realtime`` without a port starts
     the plant process (``hil``). ``plots``: draw the figures as the CLI does. A run that stops early
     (a safe stop, Ctrl-C) returns its result too: ``result.stop_reason`` says why."""
-    from snake_hil.robot.io import check_wiring
-    from snake_hil.robot.live import check_live_source
-
     resolved = resolve_scenario(scenario, duration)
     chosen = run_mode_for(mode or ("realtime" if port else "kinematic"), port)
     wiring = wiring_of(resolved, bus)
-    check_live_source(resolved, chosen.name)
-    if chosen.physics or chosen.plant_process:
-        check_wiring(resolved, wiring)
-    setup = prepare(resolved)
+    setup = checked_setup(resolved, chosen, wiring)
     options = run_modes.RunOptions(Path(out), wiring, port, mocap, mocap_interface, progress, record=record)
     finished = chosen.run(resolved, setup, options)
     if plots and finished.summary.get("ticks", 0) > 1:
@@ -61,9 +55,9 @@ class SweepTable:
         self.ratios: list[Any] = result.ratios
         self.stopped: str | None = result.stopped
 
-    @property
+    @functools.cached_property
     def rows(self) -> list[dict[str, str]]:
-        """``sweep.csv``: one row per run, every column as written."""
+        """``sweep.csv``: one row per run, every column as written (read once: the sweep is over)."""
         from snake_hil.sweeps.results import CSV_NAME
 
         with (self.folder / CSV_NAME).open(encoding="utf-8", newline="") as handle:

@@ -41,10 +41,10 @@ import numpy as np
 
 from snake_hil import run_modes
 from snake_hil.api.results import Event, Result
-from snake_hil.loop import LoopProgress, RunResult, RunSteps, StopRequested, Terminated, finish
+from snake_hil.loop import LoopProgress, RunResult, RunSteps, StopRequested, Terminated, raise_terminated, run_to_end
 from snake_hil.model.geometry import FloatArray
 from snake_hil.recording.mcap_run import PlantTruth
-from snake_hil.run_setup import prepare
+from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.runs import RECORD_NAME, json_safe, write_text_atomically
 from snake_hil.scenario import Scenario, ScenarioError
 from snake_hil.scenario.faults import FAULT_KINDS, FaultSpec
@@ -52,7 +52,7 @@ from snake_hil.wire.wiring import AnyWiring, default_wiring, load_any_wiring
 
 __all__ = [
     "ConditionTimeoutError", "Expectation", "InjectedFault", "Measurement", "RunEndedError", "Segment", "Session",
-    "SessionError", "State", "resolve_scenario", "session",
+    "SessionError", "State", "checked_setup", "resolve_scenario", "session",
 ]
 
 #: the run modes a session may step, by the name a script gives; "realtime" without a port is hil's
@@ -235,6 +235,18 @@ def run_mode_for(mode: str, port: str | None) -> run_modes.RunMode:
     return chosen
 
 
+def checked_setup(scenario: Scenario, mode: run_modes.RunMode, wiring: AnyWiring, session: bool = False) -> RunSetup:
+    """What must hold before anything starts -- the live source there for the mode, the wiring
+    driving every joint and taking the faults -- then the run's setup (the reference built)."""
+    from snake_hil.robot.io import check_wiring
+    from snake_hil.robot.live import check_live_source
+
+    check_live_source(scenario, mode.name, session=session)
+    if mode.physics or mode.plant_process:
+        check_wiring(scenario, wiring)
+    return prepare(scenario)
+
+
 class Session:
     """A run a script steps (module docstring). Made by :func:`session`; started by ``with`` (or
     :meth:`start`), ended by leaving it (or :meth:`close`)."""
@@ -267,13 +279,7 @@ class Session:
         """Build the run (its folder, its robot: on the wire, torque on) and stop before its first tick."""
         if self._steps is not None:
             raise SessionError("the session has started already")
-        from snake_hil.robot.io import check_wiring
-        from snake_hil.robot.live import check_live_source
-
-        check_live_source(self.scenario, self.mode.name, session=True)
-        if self.mode.physics or self.mode.plant_process:
-            check_wiring(self.scenario, self.wiring)
-        setup = prepare(self.scenario)
+        setup = checked_setup(self.scenario, self.mode, self.wiring, session=True)
         self._steps = self.mode.steps(self.scenario, setup, self._options)
         self._install_sigterm()
         try:
@@ -305,7 +311,7 @@ class Session:
         if self._steps is None:
             raise SessionError("the session has not started: nothing to close")
         try:
-            if self._result is None and self._steps is not None:
+            if self._result is None:
                 self._end_run(error)
         finally:
             self._restore_sigterm()
@@ -326,7 +332,7 @@ class Session:
             thrown = StopRequested("error", f"error: the script raised {_said(error)} at t = {self.t:.3f} s")
         else:
             thrown = StopRequested("completed", f"the script ended the run at t = {self.t:.3f} s")
-        self._finished(finish(self._steps, thrown))
+        self._finished(run_to_end(self._steps, thrown))
 
     # --- what the run is ------------------------------------------------------------------------
     @property
@@ -645,13 +651,8 @@ class Session:
         self._result = Result(result.run_dir, result.summary)
 
     def _install_sigterm(self) -> None:
-        if threading.current_thread() is not threading.main_thread():
-            return
-
-        def terminate(_number: int, _frame: Any) -> None:
-            raise Terminated
-
-        self._sigterm = signal.signal(signal.SIGTERM, terminate)
+        if threading.current_thread() is threading.main_thread():
+            self._sigterm = signal.signal(signal.SIGTERM, raise_terminated)
 
     def _restore_sigterm(self) -> None:
         if self._sigterm is not None:

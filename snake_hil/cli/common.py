@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from snake_hil.loop import RunFolderError, Terminated
+from snake_hil.loop import RunFolderError, raise_terminated
 from snake_hil.plots import FiguresUnavailableError
 from snake_hil.ports import LinkPathError, PortError
 from snake_hil.reference.placement import PlacementError
@@ -127,11 +127,8 @@ def preflight(scenario: Scenario, physics_here: bool, plots: bool) -> None:
 def stop_runs_on_sigterm() -> None:
     """SIGTERM stops a run exactly like Ctrl-C (safe stop, complete folder), as ``terminated``."""
 
-    def terminate(_number: int, _frame: Any) -> None:
-        raise Terminated
-
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, terminate)
+        signal.signal(signal.SIGTERM, raise_terminated)
 
 
 def stop_on_sigterm() -> threading.Event:
