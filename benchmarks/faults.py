@@ -33,15 +33,18 @@ from typing import Any
 from snake_hil.run_modes import lockstep
 from snake_hil.runs import read_events, read_log
 from snake_hil.scenario import Scenario, load_scenario
-from snake_hil.scenario.faults import FAULT_KINDS, FaultSpec
-from snake_hil.wire.wiring import default_wiring
+from snake_hil.scenario.faults import CAN_KINDS, FAULT_KINDS, FaultSpec
+from snake_hil.wire.wiring import default_wiring, load_any_wiring
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "paper_n6_case2.toml"
 EXTRA: dict[str, dict[str, Any]] = {
     "bus_latency": {"value": 0.05}, "servo_silent": {"servo": 3}, "servo_overload": {"servo": 2},
     "mocap_noise": {"value": 0.01}, "mocap_latency": {"value": 0.2},
+    "bus_position_forged": {"servo": 3, "value": 1.0}, "can_position_forged": {"servo": 3, "value": 1.0},
 }
+#: the CAN kinds run on the CANopen chain (a Dynamixel wiring refuses them, as it should)
+CAN_WIRING = ROOT / "bus" / "sim6_canopen.toml"
 
 
 def rss_mib() -> float:
@@ -53,7 +56,9 @@ def rss_mib() -> float:
 
 
 def run_lockstep(scenario: Scenario, out: Path) -> tuple[dict, list[dict], int]:
-    result = lockstep.run_lockstep(scenario, out, default_wiring(scenario.robot.n))
+    on_can = any(fault.kind in CAN_KINDS for fault in scenario.faults)
+    wiring = load_any_wiring(CAN_WIRING) if on_can else default_wiring(scenario.robot.n)
+    result = lockstep.run_lockstep(scenario, out, wiring)
     _, data = read_log(result.run_dir)
     return result.summary, read_events(result.run_dir), len(data)
 
@@ -151,11 +156,17 @@ def _wait_line(process: subprocess.Popen[str], prefix: str) -> str:
     import select
 
     assert process.stdout is not None
-    ready, _, _ = select.select([process.stdout], [], [], 120)
-    line = process.stdout.readline() if ready else ""
-    if not line.startswith(prefix):
-        raise RuntimeError(f"expected {prefix!r}, got {line!r}")
-    return line
+    deadline = time.monotonic() + 120
+    seen = []
+    while time.monotonic() < deadline:  # other lines (hil's header) may come first
+        ready, _, _ = select.select([process.stdout], [], [], max(0.0, deadline - time.monotonic()))
+        line = process.stdout.readline() if ready else ""
+        if not line:
+            break
+        if line.startswith(prefix):
+            return line
+        seen.append(line)
+    raise RuntimeError(f"expected a line starting {prefix!r}, got {seen!r}")
 
 
 def _run_end(out: Path) -> tuple[dict, list[dict], int]:
@@ -231,8 +242,8 @@ def matrix(base: Scenario, tmp: Path) -> None:
     print(f"{'fault':26s} {'detected as':25s} {'after':>9s}  {'final state':22s} {'rows lost':>5s}")
     for kind in FAULT_KINDS:
         fields = {"kind": kind, "at": 1.5, "duration": 0.3, **EXTRA.get(kind, {})}
-        if kind in ("servo_overload", "mocap_lost"):
-            fields["duration"] = None  # until REBOOT / for good
+        if FAULT_KINDS[kind].open_ended:
+            fields["duration"] = None  # until REBOOT / a reset / for good
         matrix_row(kind, dataclasses.replace(base, faults=(FaultSpec(**fields),)), tmp / kind)
     matrix_row("bus_drop 2 s (> bound)", dataclasses.replace(
         base, faults=(FaultSpec("bus_drop", at=1.0, duration=2.0),)), tmp / "long")
@@ -251,7 +262,7 @@ def random_faults(rng: random.Random, duration: float) -> tuple[FaultSpec, ...]:
     """One to three faults of random kind, start, length and intermittency."""
     faults = []
     for _ in range(rng.randint(1, 3)):
-        kind = rng.choice(list(FAULT_KINDS))
+        kind = rng.choice([k for k in FAULT_KINDS if k not in CAN_KINDS])  # the soak's chain is Dynamixel
         extra = dict(EXTRA.get(kind, {}))
         if kind in ("servo_silent", "servo_overload"):
             extra["servo"] = rng.randint(1, 10)

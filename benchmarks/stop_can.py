@@ -11,28 +11,22 @@ Usage: python benchmarks/stop_can.py [--repeats 5]
 
 from __future__ import annotations
 
-import sys
+import argparse
+import statistics
+import time
+import uuid
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
-# run as a script, this file's folder comes first on the path, and benchmarks/canopen.py is named
-# like the canopen package the client imports: take the folder off
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+import can
 
-import argparse  # noqa: E402
-import statistics  # noqa: E402
-import time  # noqa: E402
-import uuid  # noqa: E402
-from collections.abc import Callable  # noqa: E402
-from typing import Any  # noqa: E402
-
-import can  # noqa: E402
-
-from snake_hil.emulator.backend import IdealServo  # noqa: E402
-from snake_hil.emulator.canopen.chain import CanDriveChain  # noqa: E402
-from snake_hil.emulator.canopen.drive import DriveConfig  # noqa: E402
-from snake_hil.robot.canopen_chain import CanopenChain  # noqa: E402
-from snake_hil.wire.canopen.wiring import CanWiring  # noqa: E402
-from snake_hil.wire.wiring import load_any_wiring  # noqa: E402
+from snake_hil.emulator.backend import IdealServo
+from snake_hil.emulator.canopen.chain import CanDriveChain
+from snake_hil.emulator.canopen.drive import DriveConfig
+from snake_hil.robot.canopen_chain import CanopenChain
+from snake_hil.wire.canopen.wiring import CanWiring
+from snake_hil.wire.wiring import load_any_wiring
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -30,7 +30,7 @@ def run(scenario: Scenario | str | Path, mode: str | None = None, *, duration: f
     the plant process (``hil``). ``plots``: draw the figures as the CLI does. A run that stops early
     (a safe stop, Ctrl-C) returns its result too: ``result.stop_reason`` says why."""
     resolved = resolve_scenario(scenario, duration)
-    chosen = run_mode_for(mode or ("realtime" if port else "kinematic"), port)
+    chosen = run_mode_for(mode or ("realtime" if port else "kinematic"), port, mocap)
     wiring = wiring_of(resolved, bus)
     setup = checked_setup(resolved, chosen, wiring)
     options = run_modes.RunOptions(Path(out), wiring, port, mocap, mocap_interface, progress, record=record)

@@ -55,8 +55,12 @@ __all__ = [
     "SessionError", "State", "checked_setup", "resolve_scenario", "session",
 ]
 
-#: the run modes a session may step, by the name a script gives; "realtime" without a port is hil's
-SESSION_MODES = ("kinematic", "direct", "lockstep", "realtime", "hil", "robot")
+
+def session_modes() -> tuple[str, ...]:
+    """The run modes a script may name: every steppable mode of the registry (a mode added there is
+    a script's too); "realtime" without a port is hil's."""
+    return tuple(name for name, mode in run_modes.modes().items() if mode.steppable)
+
 #: events a session keeps in memory at most (the folder keeps every one)
 MAX_EVENTS_KEPT = 100_000
 
@@ -223,15 +227,18 @@ def wiring_of(scenario: Scenario, bus: Bus) -> AnyWiring:
     return load_any_wiring(bus) if isinstance(bus, (str, Path)) else bus
 
 
-def run_mode_for(mode: str, port: str | None) -> run_modes.RunMode:
+def run_mode_for(mode: str, port: str | None, mocap: str | None = None) -> run_modes.RunMode:
     """The run mode a script names: ``realtime`` without a port starts the plant process (``hil``)."""
-    if mode not in SESSION_MODES:
-        raise SessionError(f"mode {mode!r}: a session runs in one of {', '.join(SESSION_MODES)}")
+    known = session_modes()
+    if mode not in known:
+        raise SessionError(f"mode {mode!r}: a session runs in one of {', '.join(known)}")
     if mode == "realtime" and port is None:
         mode = "hil"
     chosen = run_modes.get(mode)
     if chosen.on_the_wire and port is None:
         raise SessionError(f"mode {mode!r} needs port= (and mocap=): the robot's serial port or CAN bus")
+    if mode == "robot" and mocap is None:
+        raise SessionError("mode 'robot' needs mocap=: the Motive host that streams the head, HOST[:PORT]")
     return chosen
 
 
@@ -255,7 +262,7 @@ class Session:
                  out: str | Path = "runs", bus: Bus = None, port: str | None = None,
                  mocap: str | None = None, mocap_interface: str | None = None, record: bool = True) -> None:
         self.scenario = resolve_scenario(scenario, duration)
-        self.mode = run_mode_for(mode, port)
+        self.mode = run_mode_for(mode, port, mocap)
         self.wiring = wiring_of(self.scenario, bus)
         self._options = run_modes.RunOptions(Path(out), self.wiring, port, mocap, mocap_interface, record=record)
         self._steps: RunSteps | None = None

@@ -3,7 +3,8 @@
 - :mod:`snake_hil.cli.run`: ``run`` (any run mode), ``hil`` (plant process + controller), ``compare``
 - :mod:`snake_hil.cli.drive`: ``drive`` (the head steered by the keyboard in the PyBullet GUI)
 - :mod:`snake_hil.cli.emulators`: ``bus serve``, ``mocap serve``, ``plant``
-- :mod:`snake_hil.cli.tools`: ``scan``, ``check``, ``modes``, ``urdf``, ``plot``, ``trace``, ``replay``, ``replay-can``
+- :mod:`snake_hil.cli.tools`: ``scan``, ``check``, ``modes``, ``urdf``, ``layout``, ``plot``, ``trace``, ``replay``,
+  ``replay-can``
 
 Errors in the input (scenario keys, wiring, a busy port, a silent mocap host, paths that do not
 fit the body) print one line naming the problem and exit with status 2 before anything moves.
@@ -24,10 +25,9 @@ from snake_hil.cli.common import (
     EXIT_EPILOG,
     EXIT_NOT_STOPPED,
     EXIT_USAGE,
-    USER_ERRORS,
     CommandError,
+    user_errors,
 )
-from snake_hil.loop import Terminated
 
 __all__ = ["EXIT_CODES", "EXIT_NOT_STOPPED", "EXIT_USAGE", "main"]
 
@@ -54,19 +54,25 @@ def main(argv: Sequence[str] | None = None) -> int:
                         format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.handler(args))
-    except USER_ERRORS as err:
-        print(f"snake-hil: error: {err}", file=sys.stderr)
-        return EXIT_USAGE
     except CommandError as err:
         print(f"snake-hil: error: {err}", file=sys.stderr)
         return EXIT_USAGE
-    except Terminated:
-        print("snake-hil: terminated", file=sys.stderr)
-        return EXIT_CODES["terminated"]
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as interrupt:
+        from snake_hil.loop import Terminated
+
+        if isinstance(interrupt, Terminated):
+            print("snake-hil: terminated", file=sys.stderr)
+            return EXIT_CODES["terminated"]
         print("snake-hil: interrupted", file=sys.stderr)
         return EXIT_CODES["interrupted"]
     except BrokenPipeError:  # the reader of stdout went away (`snake-hil modes 16 | head`): stop quietly
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())  # nor complain when Python flushes stdout at exit
         return 0
+    except Exception as err:
+        from snake_hil.wire.dynamixel import ModelFileError  # raised by loading the models: no import of them here
+
+        if not isinstance(err, ModelFileError) and not isinstance(err, user_errors()):
+            raise
+        print(f"snake-hil: error: {err}", file=sys.stderr)
+        return EXIT_USAGE

@@ -12,31 +12,47 @@ import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from snake_hil.loop import RunFolderError, raise_terminated
-from snake_hil.plots import FiguresUnavailableError
-from snake_hil.ports import LinkPathError, PortError
-from snake_hil.reference.placement import PlacementError
-from snake_hil.robot.chain import ChainError
-from snake_hil.robot.mocap import MocapConnectError
-from snake_hil.scenario import MAX_LINKS, MIN_LINKS, Scenario, ScenarioError
-from snake_hil.wire.wiring import AnyWiring, WiringError, default_wiring, load_any_wiring
+if TYPE_CHECKING:  # the parser is built without them: `snake-hil --help` loads no numpy, scipy or numba
+    from snake_hil.scenario import Scenario
+    from snake_hil.wire.wiring import AnyWiring
 
+#: every exit status of snake-hil: (status, the run's stop reason it stands for or "", meaning); the
+#: one table the codes, --help's epilog and the docs' reference come from
+EXIT_STATUSES = (
+    (0, "completed", "completed"),
+    (1, "error", "an error during the run (the robot was still stopped); sweep: a run failed or stopped early"),
+    (2, "", "bad input or refused before torque (one line names the problem; nothing moved)"),
+    (3, "safe_stop", "safe stop after a fault"),
+    (4, "diverged", "diverged: a non-finite state, or a tracked point a thousand body lengths off its reference"),
+    (5, "", "the safe stop could not confirm every servo off (takes precedence over the others)"),
+    (130, "interrupted", "Ctrl-C (SIGINT): stopped through the safe stop, the run folder complete"),
+    (143, "terminated", "SIGTERM: as Ctrl-C"),
+)
 EXIT_USAGE = 2
 #: every way a run can end has its own exit status
-EXIT_CODES = {"completed": 0, "error": 1, "safe_stop": 3, "diverged": 4, "interrupted": 130, "terminated": 143}
+EXIT_CODES = {reason: code for code, reason, _ in EXIT_STATUSES if reason}
 #: the safe stop could not confirm every servo torque off (takes precedence over the stop reason)
 EXIT_NOT_STOPPED = 5
-EXIT_EPILOG = ("exit status: 0 completed, 1 error during the run, 2 bad input or refused before torque, "
-               "3 safe stop after a fault, 4 diverged, 5 the safe stop could not confirm every servo off, "
-               "130 Ctrl-C, 143 SIGTERM")
+EXIT_EPILOG = "exit status: " + ", ".join(f"{code} {meaning.split(' (')[0].split(':')[0]}"
+                                          for code, _, meaning in EXIT_STATUSES)
 
-#: problems of the user's input or setup: one line, exit status 2
-USER_ERRORS: tuple[type[BaseException], ...] = (
-    ScenarioError, PlacementError, WiringError, ChainError, PortError, MocapConnectError, RunFolderError,
-    FiguresUnavailableError, LinkPathError, TimeoutError,
-)
+def user_errors() -> tuple[type[BaseException], ...]:
+    """Problems of the user's input or setup: one line, exit status 2 (imported when a command
+    fails, not to build the parser)."""
+    from snake_hil.loop import RunFolderError
+    from snake_hil.plots import FiguresUnavailableError
+    from snake_hil.ports import LinkPathError, PortError
+    from snake_hil.reference.placement import PlacementError
+    from snake_hil.robot.chain import ChainError
+    from snake_hil.robot.mocap import MocapConnectError
+    from snake_hil.scenario import ScenarioError
+    from snake_hil.wire.dynamixel import ModelFileError
+    from snake_hil.wire.wiring import WiringError
+
+    return (ScenarioError, PlacementError, WiringError, ModelFileError, ChainError, PortError, MocapConnectError,
+            RunFolderError, FiguresUnavailableError, LinkPathError, TimeoutError)
 
 
 class CommandError(Exception):
@@ -59,10 +75,14 @@ def project_file(relative: str) -> Path:
 def wiring_for_run(scenario: Scenario, bus: Path | None) -> AnyWiring:
     """The wiring file given (Dynamixel or CANopen), else the n-link chain by convention (the same
     as ``bus/sim{n}.toml``)."""
+    from snake_hil.wire.wiring import default_wiring, load_any_wiring
+
     return load_any_wiring(bus) if bus else default_wiring(scenario.robot.n)
 
 
 def check_links(n: int) -> None:
+    from snake_hil.scenario import MAX_LINKS, MIN_LINKS
+
     if not MIN_LINKS <= n <= MAX_LINKS:
         raise CommandError(f"n = {n}: scenarios use robots of {MIN_LINKS}..{MAX_LINKS} links")
 
@@ -99,6 +119,8 @@ def add_wire_flags(parser: argparse.ArgumentParser) -> None:
 
 
 def with_duration(scenario: Scenario, duration: float | None) -> Scenario:
+    from snake_hil.scenario import ScenarioError
+
     if duration is None:
         return scenario
     if not (math.isfinite(duration) and duration > 0):
@@ -108,6 +130,8 @@ def with_duration(scenario: Scenario, duration: float | None) -> Scenario:
 
 def preflight(scenario: Scenario, physics_here: bool, plots: bool) -> None:
     """What must work before anything starts: the figures' back end, a display for a GUI plant."""
+    from snake_hil.scenario import ScenarioError
+
     if plots:
         from snake_hil.plots import ensure_backend
 
@@ -126,6 +150,8 @@ def preflight(scenario: Scenario, physics_here: bool, plots: bool) -> None:
 
 def stop_runs_on_sigterm() -> None:
     """SIGTERM stops a run exactly like Ctrl-C (safe stop, complete folder), as ``terminated``."""
+
+    from snake_hil.loop import raise_terminated
 
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, raise_terminated)

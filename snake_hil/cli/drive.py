@@ -13,9 +13,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 from pathlib import Path
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from snake_hil.cli.common import (
     CommandError,
@@ -27,11 +25,11 @@ from snake_hil.cli.common import (
     wiring_for_run,
     with_duration,
 )
-from snake_hil.robot.io import Pacer
-from snake_hil.robot.live import KeyReader
-from snake_hil.run_setup import prepare
-from snake_hil.scenario import Scenario, load_scenario
-from snake_hil.scenario.obstacles import CORRIDOR_MARGIN
+
+if TYPE_CHECKING:
+    from snake_hil.robot.io import Pacer
+    from snake_hil.robot.live import KeyReader
+    from snake_hil.scenario import Scenario
 
 #: spacing of the points a followed corridor's centre line becomes [m]
 CENTRE_LINE_SPACING = 0.01
@@ -54,6 +52,11 @@ def register(sub: Any) -> None:
 def keyboard_scenario(scenario: Scenario, speed: float | None = None) -> Scenario:
     """``scenario`` with its head path given by the keyboard, the GUI on, and a corridor that
     followed the scenario's path turned into one through points on that path."""
+    import numpy as np
+
+    from snake_hil.run_setup import prepare
+    from snake_hil.scenario.obstacles import CORRIDOR_MARGIN
+
     setup = prepare(scenario)
     obstacles = []
     for spec in scenario.obstacles:
@@ -81,6 +84,7 @@ def keyboard_scenario(scenario: Scenario, speed: float | None = None) -> Scenari
 
 
 def cmd_drive(args: argparse.Namespace) -> int:
+    from snake_hil.scenario import load_scenario
     from snake_hil.sim.world import display_problem
 
     scenario = with_duration(load_scenario(args.scenario), args.duration)
@@ -110,6 +114,7 @@ def drive(scenario: Scenario, wiring: Any, out: Path, no_plots: bool, keys: KeyR
     from snake_hil.loop import run_loop
     from snake_hil.robot.io import WallPacer
     from snake_hil.run_modes.lockstep import lockstep_io
+    from snake_hil.run_setup import prepare
 
     setup = prepare(scenario)
     robot = lockstep_io(scenario, setup, wiring, pacer=pacer or WallPacer())

@@ -10,10 +10,6 @@ from pathlib import Path
 from typing import Any
 
 from snake_hil.cli.common import CommandError, project_file, stop_on_sigterm, wait_for_stop, wiring_for_run
-from snake_hil.config import ConfigError
-from snake_hil.robot.io import check_wiring
-from snake_hil.scenario import load_scenario
-from snake_hil.wire.wiring import load_wiring
 
 DEFAULT_PLANT_SCENARIO = "scenarios/paper_n6_case2.toml"
 
@@ -64,6 +60,7 @@ def register(sub: Any) -> None:
 def cmd_bus_serve(args: argparse.Namespace) -> int:
     from snake_hil.emulator.dynamixel.bus import EmulatedBus
     from snake_hil.emulator.dynamixel.chain import TimingModel
+    from snake_hil.wire.wiring import load_wiring
 
     wiring = load_wiring(args.bus)
     bus = EmulatedBus(wiring, timing=TimingModel(enabled=not args.no_timing))
@@ -83,6 +80,7 @@ def cmd_bus_serve(args: argparse.Namespace) -> int:
 
 
 def cmd_mocap_serve(args: argparse.Namespace) -> int:
+    from snake_hil.config import ConfigError
     from snake_hil.emulator.natnet.server import MocapConfig, NatNetServer
     from snake_hil.emulator.natnet.sources import ScriptedPose
 
@@ -121,7 +119,9 @@ def cmd_mocap_serve(args: argparse.Namespace) -> int:
 def cmd_plant(args: argparse.Namespace) -> int:
     from snake_hil.clock import WallClock
     from snake_hil.plant_process import RunStart, die_with_parent, serve_plant, watch_parent
+    from snake_hil.robot.io import check_wiring
     from snake_hil.run_setup import prepare
+    from snake_hil.scenario import load_scenario
     from snake_hil.scheduling import Scheduling
 
     stop = stop_on_sigterm()

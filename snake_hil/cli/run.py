@@ -22,11 +22,9 @@ from snake_hil.cli.common import (
     wiring_for_run,
     with_duration,
 )
-from snake_hil.robot.chain import chain_class
-from snake_hil.robot.io import check_wiring, dry_run
-from snake_hil.robot.live import check_live_source
-from snake_hil.run_setup import prepare
-from snake_hil.scenario import load_scenario
+
+#: --mocap when a realtime run names none: the plant process's or an emulator's on this machine
+DEFAULT_EMULATED_MOCAP = "127.0.0.1:1510"
 
 
 def register(sub: Any) -> None:
@@ -38,7 +36,8 @@ def register(sub: Any) -> None:
                      help=f"{mode_help} (default: realtime when --port is given, else kinematic)")
     add_wire_flags(run)
     run.add_argument("--dry-run", action="store_true",
-                     help="connect, check models and read positions without enabling torque, then exit")
+                     help="connect, check every servo's model and read the positions without enabling torque, and "
+                          "with --mocap check the Motive stream (handshake and a tracked head pose), then exit")
     add_run_flags(run)
     run.set_defaults(handler=cmd_run)
 
@@ -57,6 +56,11 @@ def register(sub: Any) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from snake_hil.robot.chain import chain_class
+    from snake_hil.robot.io import dry_run
+    from snake_hil.robot.live import check_live_source
+    from snake_hil.scenario import load_scenario
+
     scenario = with_duration(load_scenario(args.scenario), args.duration)
     mode = run_modes.get(args.mode or ("realtime" if args.port else "kinematic"))
     wiring = wiring_for_run(scenario, args.bus)
@@ -66,13 +70,21 @@ def cmd_run(args: argparse.Namespace) -> int:
             print(f"port {args.port} (from {wiring.source})", flush=True)
     if args.dry_run:
         if not args.port:
-            raise CommandError("--dry-run needs --port")
-        for line in dry_run(args.port, wiring, scenario.robot.n):
+            raise CommandError("--dry-run needs --port (or a wiring file that names the robot's port)")
+        for line in dry_run(args.port, wiring, scenario.robot.n, args.mocap, args.mocap_interface,
+                            args.mocap_frame_port):
             print(line)
         print("dry run: torque was not enabled")
         return 0
     if mode.on_the_wire and not args.port:
-        raise CommandError(f"--mode {mode.name} needs --port (and --mocap)")
+        raise CommandError(f"--mode {mode.name} needs --port (or a wiring file that names the robot's port) and "
+                           "--mocap")
+    if mode.name == "robot" and not args.mocap:
+        raise CommandError("--mode robot needs --mocap HOST[:PORT]: the Motive host that streams the head")
+    if mode.on_the_wire and not args.mocap:
+        args.mocap = DEFAULT_EMULATED_MOCAP
+        print(f"mocap {args.mocap} (the default: an emulator on this machine; name the host with --mocap)",
+              flush=True)
     check_live_source(scenario, mode.name)
     preflight(scenario, mode.physics, not args.no_plots)
     stop_runs_on_sigterm()
@@ -87,6 +99,8 @@ def execute(scenario: Any, mode: run_modes.RunMode, args: argparse.Namespace, wi
             mocap: str | None = None, interface: str | None = None,
             after: Callable[[Any], None] | None = None) -> int:
     """Run ``scenario`` in ``mode`` with a progress line, then ``after(result)``, then the report."""
+    from snake_hil.run_setup import prepare
+
     setup = prepare(scenario)
     print(f"{scenario.name}: n={scenario.robot.n}, case {scenario.controller.case}, "
           f"{scenario.run.duration:g} s at {scenario.run.control_rate:g} Hz, mode {mode.name}", flush=True)
@@ -105,6 +119,9 @@ def execute(scenario: Any, mode: run_modes.RunMode, args: argparse.Namespace, wi
 
 def cmd_hil(args: argparse.Namespace) -> int:
     from snake_hil.plant_process import PlantStartError
+    from snake_hil.robot.io import check_wiring
+    from snake_hil.robot.live import check_live_source
+    from snake_hil.scenario import load_scenario
 
     scenario = with_duration(load_scenario(args.scenario), args.duration)  # refused here, before any process
     wiring = wiring_for_run(scenario, args.bus)

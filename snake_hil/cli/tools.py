@@ -1,4 +1,4 @@
-"""``snake-hil scan``, ``check``, ``modes``, ``urdf``, ``plot``, ``trace``, ``replay`` and ``replay-can``:
+"""``snake-hil scan``, ``check``, ``modes``, ``urdf``, ``layout``, ``plot``, ``trace``, ``replay`` and ``replay-can``:
 looking at buses, scenarios, mode numbers, robot descriptions and run folders; ``replay`` sends a
 run's recorded Dynamixel instruction packets (its ``run.mcap``) to a chain, emulated or real, on
 their recorded schedule and reports every status packet that differs from the recorded ones
@@ -11,14 +11,11 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from snake_hil.cli.common import CommandError, check_links
-from snake_hil.config import ConfigError
-from snake_hil.run_setup import prepare
-from snake_hil.scenario import load_scenario
 
 if TYPE_CHECKING:
     from snake_hil.conformance.canopen import LockstepTiming
@@ -30,10 +27,24 @@ def register(sub: Any) -> None:
     scan.add_argument("--protocol", type=int, choices=(1, 2), default=2)
     scan.add_argument("--baud", type=int, default=1_000_000)
     scan.add_argument("--ids", default="0-252", help="Protocol 1.0 ID range to ping (default 0-252)")
+    scan.add_argument("--write-wiring", type=Path, metavar="FILE",
+                      help="write the servos found as a wiring file (IDs, model numbers, baud, protocol, port), "
+                           "each joint left empty for you to fill in; refuses to overwrite a file")
     scan.set_defaults(handler=cmd_scan)
 
-    check = sub.add_parser("check", help="validate scenario files without running them")
-    check.add_argument("scenarios", type=Path, nargs="+")
+    check = sub.add_parser("check", help="validate scenario files without running them; list every key, "
+                                         "servo model or fault kind",
+                           description="Validates each scenario (every key, its value, the run's sizes, the path "
+                                       "fitting the body) as a run would, without running it. With --keys, "
+                                       "--wiring-keys, --models or --fault-kinds it prints that reference instead "
+                                       "(the same as the docs' reference pages).")
+    check.add_argument("scenarios", type=Path, nargs="*", help="scenario TOML files")
+    check.add_argument("--keys", action="store_true",
+                       help="every scenario key with its type, default, unit and meaning")
+    check.add_argument("--wiring-keys", action="store_true", help="every key of a wiring file (Dynamixel, CANopen)")
+    check.add_argument("--models", action="store_true",
+                       help="every Dynamixel servo model known (the package's, SNAKE_HIL_MODELS's) and its file")
+    check.add_argument("--fault-kinds", action="store_true", help="every fault kind a scenario may declare")
     check.set_defaults(handler=cmd_check)
 
     modes = sub.add_parser("modes", help="list the contact modes and their numbers")
@@ -46,6 +57,12 @@ def register(sub: Any) -> None:
     urdf.add_argument("n", type=int, help="number of links")
     urdf.add_argument("--out", type=Path, help="file to write (default: print to stdout)")
     urdf.set_defaults(handler=cmd_urdf)
+
+    layout = sub.add_parser("layout", help="write the Foxglove layout for an n-link robot (foxglove/snake_hil_run.json "
+                                           "is n = 6's): f_1..f_n, the wheel loads and slip of links 2..n")
+    layout.add_argument("n", type=int, help="number of links")
+    layout.add_argument("--out", type=Path, help="file to write (default: print to stdout)")
+    layout.set_defaults(handler=cmd_layout)
 
     plot = sub.add_parser("plot", help="(re)draw the figures of a run folder")
     plot.add_argument("run_dir", type=Path)
@@ -111,6 +128,8 @@ def cmd_scan(args: argparse.Namespace) -> int:
     from snake_hil.wire.dynamixel.control_table import MODELS
 
     ids = _parse_ids(args.ids)
+    if args.write_wiring is not None and args.write_wiring.exists():  # before the bus is touched
+        raise CommandError(f"--write-wiring {args.write_wiring}: the file exists; remove it or name another")
     port = open_port(args.port, args.baud)  # the same exclusive lock as a controller: "busy" if one runs
     handler = PacketHandler(float(args.protocol))
     found: dict[int, tuple[int, int]] = {}
@@ -134,15 +153,111 @@ def cmd_scan(args: argparse.Namespace) -> int:
             model, firmware = found[servo_id]
             name = MODELS[model].name if model in MODELS else "unknown"
             print(f"{servo_id:>4}  {model:>5}  {name:<12}  {firmware:>8}")
+    if args.write_wiring is not None and found:
+        text = scanned_wiring(args.port, args.baud, args.protocol, found)
+        try:
+            with open(args.write_wiring, "x", encoding="utf-8") as out:
+                out.write(text)
+        except FileExistsError:
+            raise CommandError(f"--write-wiring {args.write_wiring}: the file exists; remove it or name another"
+                               ) from None
+        except OSError as err:
+            raise CommandError(f"--write-wiring {args.write_wiring}: {err.strerror or err}") from None
+        print(f"wrote {args.write_wiring}: fill in every servo's joint (and check direction and zero_offset) "
+              "before a run")
     return 0 if found else 1
 
 
+def scanned_wiring(port: str, baud: int, protocol: int, found: dict[int, tuple[int, int]]) -> str:
+    """A wiring file of the servos a scan found: what the bus says (ID, model, baud, protocol) and
+    the port scanned; what only the robot's builder knows -- each servo's joint -- left empty, so
+    the file is refused until it is filled in. Direction and zero offset take the defaults."""
+    from snake_hil.wire.dynamixel.control_table import MODELS
+
+    scanned = "" if port.startswith(("emulated:", "inproc:")) else port
+    lines = [
+        f"# written by snake-hil scan --port {port}: {len(found)} servo(s) at {baud} bps, Protocol {protocol}.0",
+        "# fill in every joint (yaw1..yaw{n-1}, pitch2..pitch{n}); check direction and zero_offset on the robot",
+        "spec = 1",
+        f'port = "{scanned}"',
+        f"baud = {baud}",
+        f"protocol = {protocol}",
+    ]
+    for servo_id in sorted(found):
+        model, firmware = found[servo_id]
+        name = MODELS[model].name if model in MODELS else "a model snake_hil does not know: add its model file"
+        lines += ["", "[[servo]]", f"id = {servo_id}", f"model = {model}  # {name}, firmware {firmware}",
+                  'joint = ""  # fill in', "direction = 1", "zero_offset = 2048"]
+    return "\n".join(lines) + "\n"
+
+
 def cmd_check(args: argparse.Namespace) -> int:
+    listings = [args.keys, args.wiring_keys, args.models, args.fault_kinds]
+    if sum(listings) > 1 or (any(listings) and args.scenarios):
+        raise CommandError("check takes scenario files, or one of --keys, --wiring-keys, --models, --fault-kinds")
+    if not any(listings) and not args.scenarios:
+        raise CommandError("check needs scenario files (or --keys, --wiring-keys, --models, --fault-kinds)")
+    if any(listings):
+        sys.stdout.write(reference_listing("keys" if args.keys else "wiring-keys" if args.wiring_keys else
+                                           "models" if args.models else "fault-kinds", "text"))
+        return 0
+    from snake_hil.run_setup import prepare
+    from snake_hil.scenario import load_scenario
+
     for path in args.scenarios:
         scenario = load_scenario(path)
         prepare(scenario)  # the path must fit the body for the whole run
         print(f"{path}: ok ({scenario.name}, n={scenario.robot.n}, case {scenario.controller.case})")
     return 0
+
+
+def reference_listing(what: str, style: str) -> str:
+    """A reference generated from the code, as ``check`` prints it ("text") or the docs show it
+    ("markdown"): "keys" (scenario), "wiring-keys", "models", "fault-kinds" or "exit-codes"."""
+    from snake_hil.config import format_keys
+
+    if what == "keys":
+        from snake_hil.scenario.keys import scenario_keys
+
+        return format_keys(scenario_keys(), style)
+    if what == "wiring-keys":
+        from snake_hil.wire.canopen.wiring import CANOPEN_KEYS
+        from snake_hil.wire.wiring import DYNAMIXEL_KEYS
+
+        heading = "## {}\n\n" if style == "markdown" else "{}\n\n"
+        return (heading.format('Dynamixel wiring (bus = "dynamixel", the default)')
+                + format_keys(DYNAMIXEL_KEYS, style).replace("## ", "### ") + "\n"
+                + heading.format('CANopen wiring (bus = "canopen")')
+                + format_keys(CANOPEN_KEYS, style).replace("## ", "### "))
+    if what == "models":
+        from snake_hil.wire.dynamixel.control_table import MODEL_FILES, MODELS
+
+        rows = [(str(number), spec.name, f"{spec.protocol}.0", str(spec.firmware), MODEL_FILES.get(number, ""))
+                for number, spec in sorted(MODELS.items())]
+        return _table(("model", "name", "protocol", "firmware", "file"), rows, style)
+    if what == "fault-kinds":
+        from snake_hil.scenario.faults import FAULT_KINDS
+
+        rows = [(kind, info.target, info.value or "", "yes" if info.open_ended else "", info.summary)
+                for kind, info in FAULT_KINDS.items()]
+        return _table(("kind", "acts on", "value", "duration may be unset", "what it does"), rows, style)
+    if what == "exit-codes":
+        from snake_hil.cli.common import EXIT_STATUSES
+
+        return _table(("status", "stop reason", "meaning"),
+                      [(str(code), reason, meaning) for code, reason, meaning in EXIT_STATUSES], style)
+    raise ValueError(f"no reference {what!r}")
+
+
+def _table(header: tuple[str, ...], rows: Sequence[tuple[str, ...]], style: str) -> str:
+    if style == "markdown":
+        lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        lines += ["| " + " | ".join(cell.replace("|", "\\|") for cell in row) + " |" for row in rows]
+        return "\n".join(lines) + "\n"
+    widths = [max(len(header[i]), *(len(row[i]) for row in rows)) for i in range(len(header) - 1)]
+    lines = ["  ".join(h.ljust(w) for h, w in zip(header, widths, strict=False)) + "  " + header[-1]]
+    lines += ["  ".join(c.ljust(w) for c, w in zip(row, widths, strict=False)) + "  " + row[-1] for row in rows]
+    return "\n".join(lines) + "\n"
 
 
 def cmd_modes(args: argparse.Namespace) -> int:
@@ -160,6 +275,7 @@ def cmd_modes(args: argparse.Namespace) -> int:
 
 
 def cmd_urdf(args: argparse.Namespace) -> int:
+    from snake_hil.config import ConfigError
     from snake_hil.sim.urdf import SnakeUrdfParams, generate_urdf
 
     check_links(args.n)
@@ -178,8 +294,26 @@ def cmd_urdf(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_layout(args: argparse.Namespace) -> int:
+    from snake_hil.recording.layout import layout_json
+
+    check_links(args.n)
+    text = layout_json(args.n)
+    if args.out is None:
+        sys.stdout.write(text)
+        return 0
+    try:
+        args.out.write_text(text, encoding="utf-8")
+    except OSError as err:
+        raise CommandError(f"cannot write {args.out}: {err.strerror}") from None
+    print(f"wrote {args.out}: import it in Foxglove (Layouts, Import from file)")
+    return 0
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     from snake_hil.plots import plot_run
+    from snake_hil.run_setup import prepare
+    from snake_hil.scenario import load_scenario
 
     scenario_file = args.run_dir / "scenario.toml"
     if not scenario_file.is_file():
@@ -324,6 +458,7 @@ def _packets_of(run: Path) -> tuple[Path, list[dict[str, Any]]]:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     from snake_hil.conformance.dynamixel import recorded_protocol, replay_run
+    from snake_hil.scenario import load_scenario
     from snake_hil.wire.canopen.wiring import CanWiring
     from snake_hil.wire.wiring import BusWiring, default_wiring, load_any_wiring
 

@@ -25,11 +25,11 @@ recorded after the same instruction:
 - bytes that make no status packet (a bad CRC, noise, an incomplete packet, an instruction echoed
   back) are an *unreadable* answer.
 
-What a run's recording can tell: its ``run.mcap`` starts after the controller's model check (the
-chain client's PINGs are not in it), so a servo of another model answers the run's requests like
-the recorded one as long as it places the registers the run touches where the recorded one did
-(every Protocol 2.0 model here does); only PINGs or reads of Model Number in the packets tell
-models apart. A lockstep run stamps all of its set-up exchanges with t = 0: they go back to back
+What a run's recording can tell: its ``run.mcap`` starts with the controller's model check (the
+chain client's PINGs, at t = 0: the port's bytes are kept from its opening), so a servo of another
+model shows in the PINGs' answers; past them it answers the run's requests like the recorded one
+as long as it places the registers the run touches where the recorded one did (every Protocol 2.0
+model here does). A lockstep run stamps all of its set-up exchanges with t = 0: they go back to back
 and the first ticks go out late by as long as they take (``max_lag``).
 
 Not compared: the values of a FAST_SYNC_READ's or FAST_BULK_READ's single status (error byte

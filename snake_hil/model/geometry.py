@@ -54,7 +54,7 @@ class ChainGeometry:
     l_g: float = PAPER_L_G
     #: link centre line to the wheel contact point [m], in (0, 1]
     l_w: float = PAPER_L_W
-    #: mass of every link [kg], each in (0, 100]; ``None`` means equal masses (only the ratios
+    #: mass of every link [kg], each in (0, 100]; unset means equal masses (only the ratios
     #: matter here)
     link_masses: tuple[float, ...] | None = field(default=None)
     _weights: FloatArray = field(init=False, repr=False, compare=False)

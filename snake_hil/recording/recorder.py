@@ -52,7 +52,7 @@ from snake_hil.model.geometry import ChainGeometry, FloatArray
 from snake_hil.recording.mcap_run import PlantTruth, RunRecording, take_pieces
 from snake_hil.runs import json_safe, signals_deferred
 from snake_hil.wire.canopen.describe import FrameLayout
-from snake_hil.wire.dynamixel.control_table import MODELS, ModelSpec
+from snake_hil.wire.dynamixel.control_table import MODELS, MODELS_ENV, ModelSpec, lab_model_folders
 
 __all__ = ["PIPE_BYTES", "RecorderProcess", "RecorderUnavailableError", "RecordingError", "main"]
 
@@ -300,6 +300,10 @@ def _recorder_environment() -> dict[str, str]:
     installed = {str(Path(folder).resolve()) for folder in (*site.getsitepackages(), site.getusersitepackages())}
     if package_root not in installed:
         env["PYTHONPATH"] = os.pathsep.join(p for p in (package_root, env.get("PYTHONPATH")) if p)
+    folders = [f for f in env.get(MODELS_ENV, "").split(os.pathsep) if f.strip()]
+    folders += [f for f in lab_model_folders() if f not in folders]  # a wiring's `models`: names in the packets
+    if folders:
+        env[MODELS_ENV] = os.pathsep.join(folders)
     return env
 
 

@@ -15,8 +15,9 @@ The CANopen analogue of the Bus Watchdog: each drive's consumer heartbeat (0x101
 controller's heartbeat (sent every tick on 0x700 + ``controller_node``); a drive that misses it for
 the armed period stops (fault 0x8130) by itself. A drive in fault is reported by
 :meth:`hardware_errors` with its error code; a heartbeat fault by :meth:`expired_watchdogs`, and
-:meth:`rearm_watchdog` resets and re-enables it. The safe stop: target velocity 0, then per drive
-quick stop and disable voltage by SDO, each confirmed by its statusword.
+:meth:`rearm_watchdog` resets and re-enables it. The safe stop: quick stop to every drive at once
+through its RPDO1, the ramp watched in the TPDO1 statuswords, then disable voltage, each drive
+confirmed by its next statusword; SDO only for the drives that did not confirm.
 
 What the bus tells by itself: a drive whose heartbeat has not been heard for
 :data:`NODE_LOST_AFTER` heartbeat periods (counted in control ticks, so on any clock) is in

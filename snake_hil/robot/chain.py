@@ -14,7 +14,7 @@ is checked for plausibility before the controller sees it (:class:`FeedbackCheck
 values, a step larger than the joint's speed limit allows since the last good reading, a reading
 older than the last), and an implausible one is held, counted and reported, never driven. A bus
 client implements only its bus's hooks (the ``_``-prefixed abstract methods). The limits on the
-commands are not applied here: :mod:`snake_hil.control.actuation` applies them once per tick for
+commands are not applied here: :mod:`snake_hil.robot.actuation` applies them once per tick for
 every run mode, and a chain only encodes what it is given.
 
 Buses are found by the wiring file's ``bus`` value in :data:`CHAIN_CLIENTS`, names of
@@ -94,7 +94,7 @@ class JointReading:
 
 @dataclass(frozen=True)
 class JointCommand:
-    """One tick's command, already limited (:mod:`snake_hil.control.actuation`): yaw and pitch rates
+    """One tick's command, already limited (:mod:`snake_hil.robot.actuation`): yaw and pitch rates
     [rad/s] and, for position-commanded yaw joints, their goals [rad]; ``dt`` the control period."""
 
     yaw_rate: FloatArray

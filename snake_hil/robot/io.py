@@ -519,12 +519,27 @@ def on_the_wire(mode: str, scenario: Scenario, setup: RunSetup, wiring: AnyWirin
     return WiredRobot(mode, scenario, setup, chain, source, WallPacer())
 
 
-def dry_run(port: str, wiring: AnyWiring, n: int) -> list[str]:
-    """Connect, check every servo's model and read positions without enabling torque."""
+def dry_run(port: str, wiring: AnyWiring, n: int, mocap: str | None = None, interface: str | None = None,
+            frame_port: str = "announced") -> list[str]:
+    """Connect, check every servo's model and read positions without enabling torque; with a
+    ``mocap`` address also the Motive stream (handshake and a tracked head pose), as a run checks
+    it before torque. Raises what a run would (ChainError, PortError, MocapConnectError, TimeoutError)."""
     check_wiring_covers(n, wiring)
     chain = chain_class(wiring.bus).for_wiring(wiring, n, port)
     chain.open()
     try:
-        return chain.describe()
+        lines = chain.describe()
     finally:
         chain.close()
+    if mocap is None:
+        return [*lines, "mocap: not checked (give --mocap HOST[:PORT] to check the Motive stream)"]
+    source = connect_mocap(mocap, interface, frame_port=frame_port)
+    try:
+        w = source.latest().w
+        if w is None:  # connect_mocap waited for one; the stream stopped since
+            raise TimeoutError(f"the NatNet server at {mocap} stopped streaming the tracked pose")
+        rigid_body = source.config.rigid_body_id
+    finally:
+        source.close()
+    return [*lines, f"mocap {mocap}: rigid body {rigid_body} tracked at x = {w[0]:.3f} m, y = {w[1]:.3f} m, "
+                    f"theta = {w[2]:.3f} rad"]

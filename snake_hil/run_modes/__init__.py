@@ -19,19 +19,22 @@ import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from snake_hil.loop import ProgressCallback, RunResult, RunSteps, run_to_end
-from snake_hil.recording.mcap_run import PlantTruth
-from snake_hil.run_setup import RunSetup
-from snake_hil.scenario import Scenario
-from snake_hil.scenario.faults import FaultPort
-from snake_hil.wire.wiring import AnyWiring
+if TYPE_CHECKING:  # listing the modes (the CLI's parser) imports none of these
+    from snake_hil.loop import ProgressCallback, RunResult, RunSteps
+    from snake_hil.recording.mcap_run import PlantTruth
+    from snake_hil.run_setup import RunSetup
+    from snake_hil.scenario import Scenario
+    from snake_hil.scenario.faults import FaultPort
+    from snake_hil.wire.wiring import AnyWiring
 
 
 def plant_truth(recorder: Any) -> PlantTruth | None:
     """The last state a plant's ground-truth recorder (:mod:`snake_hil.sim.ground_truth`) wrote, for
     the run's recording; None before its first row."""
+    from snake_hil.recording.mcap_run import PlantTruth
+
     last = None if recorder is None else recorder.last
     return None if last is None else PlantTruth(**last)
 
@@ -93,6 +96,8 @@ class RunMode:
 
     def run(self, scenario: Scenario, setup: RunSetup, options: RunOptions) -> RunResult:
         """Run ``scenario`` in this mode to its end (its module imported now, if named)."""
+        from snake_hil.loop import RunResult, run_to_end
+
         outcome = self._function()(scenario, setup, options)
         return outcome if isinstance(outcome, RunResult) else run_to_end(outcome)
 
@@ -101,6 +106,8 @@ class RunMode:
         mode whose function runs it whole."""
         if not self.steppable:
             raise TypeError(f"the {self.name} run mode runs whole: a script cannot step it")
+        from snake_hil.loop import RunSteps
+
         steps = self._function()(scenario, setup, options)
         assert isinstance(steps, RunSteps), f"the {self.name} run mode's steps gave {type(steps).__name__}"
         return steps

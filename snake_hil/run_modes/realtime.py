@@ -30,6 +30,8 @@ def steps_with(scenario: Scenario, setup: RunSetup, options: RunOptions, mode: s
     name the run folder records), one tick at a time (:func:`snake_hil.loop.loop_steps`)."""
     if options.port is None:
         raise ValueError(f"the {mode} mode needs a port (--port)")
+    if mode == "robot" and not options.mocap:
+        raise ValueError("the robot mode needs the Motive host (--mocap HOST[:PORT])")
     robot = on_the_wire(mode, scenario, setup, options.wiring, options.port, options.mocap or "127.0.0.1",
                         options.mocap_interface, options.mocap_frame_port)
     robot.can_trace = options.can_trace

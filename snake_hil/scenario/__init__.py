@@ -4,22 +4,14 @@ A scenario names the robot, the reference path, the controller and the run lengt
 
     spec = 1
     name = "paper_n6_case2"
-    [robot]       n, l_f, l_b, l_g, l_w, link_masses
-    [reference]   path = "serpenoid" | "points" | "live", speed, alpha, period, x0, y0, nu0, points,
-                  head_start, table_dt, online, live_source, live_listen, live_delay, live_timeout,
-                  live_max_speed, live_spacing, live_turn_curvature
-    [controller]  case, K, K_r, switch_period, prediction_dt, c_s, lift_limit, fixed_mode,
-                  initial_mode
-    [run]         duration, control_rate, yaw_command = "velocity" | "position"
-    [pitch]       k_p, k_i, epsilon, pattern = "table1" | "geometric", refresh_period  (plant modes)
-    [plant]       time_step, solver_iterations, gravity, wheel/floor/body friction,
-                  wheel_contact_stiffness, wheel_contact_damping, grounded_force_threshold, gui
-    [safety]      safe_stop_after, bus_watchdog, hardware_poll, mocap_jump, max_joint_speed,
-                  yaw_limit, pitch_limit
-    [[faults]]    kind, at, duration, servo, probability, value, seed   (see scenario.faults)
-    [[obstacles]] kind = "box" | "cylinder" | "corridor", at, size, yaw, radius, height, points,
-                  follow_reference, width, wall_height, wall_thickness, friction, label
-                  (see scenario.obstacles; the plant builds them, the controller never sees them)
+    [robot]
+    n = 6
+    [controller]
+    case = 2
+
+Every key, with its type, default, unit and meaning, is :func:`snake_hil.scenario.keys.scenario_keys`
+(``snake-hil check --keys``, the docs' scenario-key reference), generated from the section
+dataclasses, so this docstring lists none of them.
 
 The sections are the dataclasses of :mod:`snake_hil.scenario.sections`: pure data, so loading a
 scenario loads no controller, emulator or physics code.

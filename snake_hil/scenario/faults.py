@@ -5,7 +5,7 @@
     [[faults]]
     kind = "bus_drop"    # see FAULT_KINDS
     at = 20.0            # start [s]
-    duration = 1.0       # [s] (servo_overload and mocap_lost: until the end unless given)
+    duration = 1.0       # [s] (the open-ended kinds, snake-hil check --fault-kinds: until the end unless given)
     servo = 3            # bus and CAN faults: only this servo ID / CANopen node (unset: every one)
     probability = 1.0    # per status packet / frame inside the window (< 1: random, seeded)
     value = 0.02         # bus_latency / mocap_latency: extra delay [s]; mocap_noise: position sigma [m]
@@ -83,12 +83,20 @@ MOCAP_KINDS = tuple(kind for kind, info in FAULT_KINDS.items() if info.target ==
 class FaultSpec:
     """One declared fault."""
 
+    #: what goes wrong, one of the fault kinds (``snake-hil check --fault-kinds``)
     kind: str
+    #: when it starts, from the run's t = 0 (torque on) [s]
     at: float = 0.0
+    #: how long it lasts [s]; unset: to the end of the run (only the kinds that allow it)
     duration: float | None = None
+    #: bus and CAN faults: only this servo ID or CANopen node (unset: every one)
     servo: int | None = None
+    #: below 1: the fault hits each packet or frame inside its window with this probability, seeded
     probability: float = 1.0
+    #: the kind's value, where it takes one: what it means and its unit depend on the kind (an extra delay in s, a
+    #: noise sigma in m, a position offset in rad: see the fault kinds)
     value: float | None = None
+    #: the fault's own random stream, combined with [run] seed
     seed: int = 0
 
     def __post_init__(self) -> None:

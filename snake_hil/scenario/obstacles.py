@@ -63,6 +63,7 @@ MAX_WALL_PIECES = 10_000
 class ObstacleSpec:
     """One ``[[obstacles]]`` entry as written (validated; see the module docstring)."""
 
+    #: "box", "cylinder" (a peg) or "corridor" (two walls along a centre line)
     kind: str
     #: box / cylinder: centre on the floor [x, y] [m]
     at: tuple[float, ...] | None = None
@@ -81,7 +82,9 @@ class ObstacleSpec:
     follow_reference: bool = False
     #: corridor: clear width between the faces of the walls [m]
     width: float | None = None
+    #: corridor: height of the walls [m]
     wall_height: float = 0.1
+    #: corridor: thickness of the walls [m]
     wall_thickness: float = 0.02
     #: Coulomb friction of the obstacle's surface (combined with the robot part's by PyBullet)
     friction: float = 0.5

@@ -49,8 +49,9 @@ class ReferenceConfig:
     alpha: float = 1.0
     #: serpenoid "period" T [1/m], in (0, 100]
     period: float = 1.5
-    #: serpenoid start point [m], each in [-1000, 1000]
+    #: serpenoid start point, x [m], in [-1000, 1000]
     x0: float = 0.0
+    #: serpenoid start point, y [m], in [-1000, 1000]
     y0: float = 0.0
     #: serpenoid initial tangent angle [rad], in [-2 pi, 2 pi]; unset means nu(0) = alpha
     nu0: float | None = None
@@ -287,8 +288,9 @@ class ControllerConfig:
     min_link_load: float = 0.02
     #: friction: the largest quasi-static lateral force of a grounded link, as a share of mu N
     max_friction_use: float = 0.5
-    #: friction: rolling resistance coefficient of the wheels and their friction coefficient mu
+    #: friction: rolling resistance coefficient of the wheels (a share of the normal load)
     rolling_resistance: float = 0.02
+    #: friction: the wheels' lateral friction coefficient mu
     wheel_friction: float = 1.0
     #: lift: RMS of each pitch hinge's error from its set-point [rad], independent between hinges
     #: (Goal Velocity's dead band under the PI law and the measured steady errors: ~0.3 epsilon)
@@ -297,8 +299,9 @@ class ControllerConfig:
     min_lift_height: float = 0.0
     #: lift: largest static holding torque of a pitch joint, as a share of its stall torque
     max_lift_torque: float = 0.5
-    #: lift: the pitch servo's stall torque [N m] (MX-64 at 12 V) and the mass of a link [kg]
+    #: lift: the pitch servo's stall torque [N m] (MX-64 at 12 V)
     pitch_stall_torque: float = 6.0
+    #: lift: the mass of a link [kg]
     link_mass: float = 0.35
     #: cost term: V + this x (largest predicted friction use) [m]; 0 keeps the paper's cost
     constraint_force_weight: float = 0.0
@@ -373,8 +376,11 @@ PITCH_PATTERNS = ("table1", "geometric")
 class PitchConfig:
     """Gains of the PI law (16) and Table I's epsilon."""
 
+    #: proportional gain k_p of the pitch joints' PI law (16) [1/s]
     k_p: float = 4.0
+    #: integral gain k_i of the PI law (16) [1/s^2], >= 0
     k_i: float = 0.1
+    #: Table I's epsilon, the pitch angle that lifts or lowers a link [rad] (paper: pi/200)
     epsilon: float = PAPER_EPSILON
     #: "table1" (the paper) or "geometric" (3-D corrected, see module docstring)
     pattern: str = "table1"
@@ -395,11 +401,15 @@ class PhysicsConfig:
 
     #: physics step [s]; runs shorten it so that whole steps fit one control period
     time_step: float = 1.0 / 200.0
+    #: PyBullet's constraint solver iterations per step (at most 1000)
     solver_iterations: int = 50
+    #: gravitational acceleration [m/s^2]
     gravity: float = 9.81
-    #: lateral friction of wheels and floor (Bullet multiplies the pair)
+    #: lateral friction coefficient of the wheels (Bullet multiplies it with the floor's)
     wheel_friction: float = 1.0
+    #: lateral friction coefficient of the floor
     floor_friction: float = 1.0
+    #: friction coefficient of the links' bodies (where a body touches the floor or an obstacle)
     body_friction: float = 0.5
     #: tyre compliance of the wheel contacts [N/m] (about 0.3-1 mm under the static load);
     #: without it, more than three coplanar wheels share load arbitrarily (statically indeterminate)
@@ -408,6 +418,7 @@ class PhysicsConfig:
     wheel_contact_damping: float = 120.0
     #: a wheel carries load when its contact normal force exceeds this [N]
     grounded_force_threshold: float = 0.05
+    #: show the PyBullet GUI (needs a display; refused on a headless machine before anything starts)
     gui: bool = False
 
     def __post_init__(self) -> None:
@@ -427,6 +438,8 @@ class SafetyConfig:
       hardware error -- stops the robot (zero velocity, then torque off) and ends the run.
     """
 
+    #: a fault detected for longer than this stops the robot (zero velocity, torque off) and ends
+    #: the run [s]
     safe_stop_after: float = 0.5
     #: the servos' Bus Watchdog [s]: a controller that dies stops the robot this long after
     bus_watchdog: float = 0.1
@@ -434,10 +447,13 @@ class SafetyConfig:
     hardware_poll: float = 0.2
     #: a head pose that moves more than this between two ticks is implausible (noise burst) [m]
     mocap_jump: float = 0.005
-    #: joint limits applied to every command on the wire (and written to Protocol 1.0 servos as
-    #: their CW/CCW Angle Limits): any joint's speed [rad/s], |phi| [rad], |psi| [rad]
+    #: the largest speed commanded to any joint, on the wire and on a plant [rad/s] (at most the
+    #: MX-64's no-load 6.6 rad/s)
     max_joint_speed: float = 3.0
+    #: the largest |phi| of a yaw joint: a command that would push it further is zeroed (written
+    #: to Protocol 1.0 servos as their CW/CCW Angle Limits) [rad]
     yaw_limit: float = 1.9
+    #: the largest |psi| of a pitch joint, as yaw_limit [rad]
     pitch_limit: float = 0.3
     #: a CANopen drive whose heartbeat says it left NMT Operational (an NMT Stop from another node)
     #: is sent NMT Start again, once a hardware poll, while the fault lasts (false: the bound ends
@@ -474,23 +490,28 @@ class RandomizeConfig:
     physical robot vary by themselves. Ranges are drawn uniformly, noises are Gaussian sigmas;
     ``enabled = false`` runs the nominal robot (the noises of the emulators still apply)."""
 
+    #: false: the nominal robot every run (the emulators' noises below still apply)
     enabled: bool = True
-    #: motion capture: position [m] and yaw [rad] noise of every frame (Motive's, roughly)
+    #: motion capture: position noise of every frame (Motive's, roughly; a Gaussian sigma) [m]
     mocap_position_noise: float = 5e-5
+    #: motion capture: yaw noise of every frame (a Gaussian sigma) [rad]
     mocap_yaw_noise: float = math.radians(0.05)
     #: servo encoders: noise on every Present Position, before the 4096-tick quantisation [rad]
     servo_position_noise: float = 5e-4
-    #: Coulomb friction of the wheels and of the floor (Bullet multiplies them)
+    #: the wheels' Coulomb friction coefficient, drawn uniformly (Bullet multiplies it with the floor's)
     wheel_friction: tuple[float, float] = (0.8, 1.2)
+    #: the floor's Coulomb friction coefficient, drawn uniformly
     floor_friction: tuple[float, float] = (0.8, 1.2)
     #: every link's mass, as a factor of the nominal 0.35 kg (drawn per link)
     link_mass: tuple[float, float] = (0.95, 1.05)
     #: tyre contact stiffness [N/m]
     tyre_stiffness: tuple[float, float] = (8e3, 1.2e4)
-    #: where the robot is put down, off the scenario's start posture: head position [m], heading
-    #: [rad] and every yaw joint [rad] (Gaussian sigmas)
+    #: where the robot is put down, off the scenario's start posture: the head's position (a
+    #: Gaussian sigma) [m]
     start_position: float = 0.002
+    #: ... the head's heading (a Gaussian sigma) [rad]
     start_heading: float = 0.005
+    #: ... every yaw joint (a Gaussian sigma) [rad]
     start_joints: float = 0.005
 
     def __post_init__(self) -> None:

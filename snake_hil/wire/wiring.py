@@ -5,6 +5,7 @@
     spec = 1
     port = "/dev/ttyUSB0"       # optional: the robot's port, --port's default for --mode robot and
                                 # --dry-run ("sim" or absent: none); the emulator ignores it
+    models = "models"           # optional: a folder of the lab's own servo-model files
     baud = 1000000
     protocol = 2
     [[servo]]
@@ -14,9 +15,9 @@
     direction = 1               # +1 or -1: joint angle sign relative to the servo's
     zero_offset = 2048          # raw position at joint angle 0
 
-The same file configures the controller's chain client and the emulated chain, so "swap the
-port" stays true. Unknown keys, wrong types and bad values raise :class:`WiringError` naming the
-file, the key and the value.
+Every key: :data:`DYNAMIXEL_KEYS` (``snake-hil check --wiring-keys``). The same file configures
+the controller's chain client and the emulated chain, so "swap the port" stays true. Unknown keys,
+wrong types and bad values raise :class:`WiringError` naming the file, the key and the value.
 """
 
 from __future__ import annotations
@@ -27,9 +28,10 @@ from pathlib import Path
 from typing import Any
 
 from snake_hil.buses import bus_type, imported
-from snake_hil.config import read_toml_file
+from snake_hil.config import KeyDoc, read_toml_file
 from snake_hil.wire.canopen.wiring import CanWiring
-from snake_hil.wire.dynamixel.control_table import MODELS
+from snake_hil.wire.dynamixel import ModelFileError
+from snake_hil.wire.dynamixel.control_table import MODELS, add_model_folder
 
 SPEC_VERSION = 1
 #: largest wiring file read (a wiring file is a few kB of text)
@@ -70,7 +72,36 @@ class BusWiring:
         raise KeyError(f"{self.source}: no servo drives joint {joint!r}")
 
 
-_TOP: dict[str, type] = {"spec": int, "port": str, "baud": int, "protocol": int, "servo": list}
+BAUDS = (9600, 57600, 115200, 1_000_000, 2_000_000, 3_000_000, 4_000_000)
+
+#: every key of a Dynamixel wiring file (the reference's rows; the reader takes exactly these)
+DYNAMIXEL_KEYS = (
+    KeyDoc("", "spec", "integer", "", "", f"the wiring format version; this version reads spec = {SPEC_VERSION}",
+           required=True),
+    KeyDoc("", "bus", "string", '"dynamixel"', "", 'the bus type: "dynamixel" (this table) or "canopen"'),
+    KeyDoc("", "port", "string", '""', "",
+           "the robot's port: a device (/dev/ttyUSB0) or a port URL (spy:..., emulated:...); the default of "
+           "--port for runs and --dry-run; \"sim\" or empty: none (the emulators ignore it)"),
+    KeyDoc("", "baud", "integer", "", "bps", f"the chain's baud rate, one of {', '.join(map(str, BAUDS))}",
+           required=True),
+    KeyDoc("", "protocol", "integer", "", "", "the Dynamixel protocol every servo of the chain speaks: 1 or 2",
+           required=True),
+    KeyDoc("", "models", "string", "unset", "",
+           "a folder of the lab's own servo-model files, relative to the wiring file: every *.toml in it is "
+           "loaded with the wiring (as SNAKE_HIL_MODELS's folders are)"),
+    KeyDoc("[[servo]]", "id", "integer", "", "", "the servo's ID: 0..252 (Protocol 2.0), 0..253 (1.0)",
+           required=True),
+    KeyDoc("[[servo]]", "model", "integer", "", "",
+           "the servo's model number, as a ping answers it: 311 = MX-64 2.0 firmware, 310 = MX-64 Protocol 1.0 "
+           "(every model known: snake-hil check --models)", required=True),
+    KeyDoc("[[servo]]", "joint", "string", "", "", "the joint it drives: yaw1..yaw{n-1} or pitch2..pitch{n}",
+           required=True),
+    KeyDoc("[[servo]]", "direction", "integer", "1", "", "+1 or -1: the joint angle's sign against the servo's"),
+    KeyDoc("[[servo]]", "zero_offset", "integer", "2048", "", "the raw position (0..4095) at joint angle 0"),
+)
+_PYTHON_TYPES: dict[str, type] = {"integer": int, "string": str}
+_TOP: dict[str, type] = {**{row.key: _PYTHON_TYPES[row.type] for row in DYNAMIXEL_KEYS
+                            if not row.table and row.key != "bus"}, "servo": list}
 _KIND_NAMES = {int: "an integer", str: "a string", list: "an array of tables ([[servo]])"}
 _SHOWN_LENGTH = 120
 
@@ -81,8 +112,7 @@ def _shown(value: Any) -> str:
     return text if len(text) <= _SHOWN_LENGTH else text[: _SHOWN_LENGTH - 3] + "..."
 
 
-_SERVO = {"id": int, "model": int, "joint": str, "direction": int, "zero_offset": int}
-BAUDS = (9600, 57600, 115200, 1_000_000, 2_000_000, 3_000_000, 4_000_000)
+_SERVO = {row.key: _PYTHON_TYPES[row.type] for row in DYNAMIXEL_KEYS if row.table == "[[servo]]"}
 
 
 def _typed(file: str, where: str, key: str, value: Any, kind: type) -> Any:
@@ -110,6 +140,11 @@ def wiring_from_dict(data: dict[str, Any], file: str = "<wiring>") -> BusWiring:
         raise WiringError(f"{file}: protocol = {protocol!r}: must be 1 or 2")
     if data["baud"] not in BAUDS:
         raise WiringError(f"{file}: baud = {data['baud']!r}: must be one of {list(BAUDS)}")
+    if "models" in data:  # the lab's own model files, before the servos name them
+        try:
+            add_model_folder(Path(file).parent / data["models"])
+        except ModelFileError as err:
+            raise WiringError(f"{file}: models = {data['models']!r}: {err}") from None
     servos = []
     for index, table in enumerate(data["servo"]):
         where = f"[[servo]] #{index + 1} "

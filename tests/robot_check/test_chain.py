@@ -66,7 +66,8 @@ def test_one_sync_read_gets_every_position_fast(sdk: tuple[PortHandler, PacketHa
     # a control tick of 20 ms has room for this exchange; a 16 ms USB latency timer does not leave it.
     # A property of the lab's adapter, checked on the robot; an emulated chain on a shared machine
     # answers when it is scheduled (its timing is benchmarks/bus.py's)
-    if os.environ.get("SNAKE_HIL_PORT"):
+    # (the docs' tests point SNAKE_HIL_PORT at an emulated robot and say so: SNAKE_HIL_PORT_EMULATED)
+    if os.environ.get("SNAKE_HIL_PORT") and not os.environ.get("SNAKE_HIL_PORT_EMULATED"):
         assert sorted(times)[len(times) // 2] < 0.010, f"median sync read {1e3 * sorted(times)[10]:.1f} ms"
 
 

@@ -28,12 +28,36 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["CanWiring", "DriveWiring", "can_wiring_from_dict", "default_can_wiring"]
+from snake_hil.config import KeyDoc
+
+__all__ = ["CANOPEN_KEYS", "CanWiring", "DriveWiring", "can_wiring_from_dict", "default_can_wiring"]
 
 _JOINT = re.compile(r"^(yaw[1-9][0-9]*|pitch[2-9][0-9]*|pitch1[0-9]+)$")
-_TOP_KEYS = {"spec", "bus", "interface", "channel", "bitrate", "controller_node", "drive"}
-_DRIVE_KEYS = {"node", "joint", "counts_per_rev", "gear_ratio", "direction", "zero"}
 BITRATES = (10_000, 20_000, 50_000, 125_000, 250_000, 500_000, 800_000, 1_000_000)
+
+#: every key of a CANopen wiring file (the reference's rows; the reader takes exactly these)
+CANOPEN_KEYS = (
+    KeyDoc("", "spec", "integer", "", "", "the wiring format version: 1", required=True),
+    KeyDoc("", "bus", "string", "", "", 'must be "canopen"', required=True),
+    KeyDoc("", "interface", "string", "", "",
+           "the python-can interface: virtual, udp_multicast, socketcan, pcan, kvaser, ...", required=True),
+    KeyDoc("", "channel", "string", "", "",
+           "its channel: can0, PCAN_USBBUS1, a virtual bus's name; interface:channel is the default of --port",
+           required=True),
+    KeyDoc("", "bitrate", "integer", "1000000", "bit/s", f"one of {', '.join(map(str, BITRATES))}"),
+    KeyDoc("", "controller_node", "integer", "127", "",
+           "the controller's node ID 1..127 (its heartbeat, which the drives' consumers watch)"),
+    KeyDoc("[[drive]]", "node", "integer", "", "", "the drive's node ID 1..127 (not the controller's)",
+           required=True),
+    KeyDoc("[[drive]]", "joint", "string", "", "", "the joint it moves: yaw1..yaw{n-1} or pitch2..pitch{n}",
+           required=True),
+    KeyDoc("[[drive]]", "counts_per_rev", "integer", "4096", "counts/rev", "encoder counts per motor turn"),
+    KeyDoc("[[drive]]", "gear_ratio", "number", "1", "", "motor turns per joint turn"),
+    KeyDoc("[[drive]]", "direction", "integer", "1", "", "+1 or -1: the joint angle's sign against the drive's"),
+    KeyDoc("[[drive]]", "zero", "integer", "0", "counts", "the position count at joint angle 0"),
+)
+_TOP_KEYS = {row.key for row in CANOPEN_KEYS if not row.table} | {"drive"}
+_DRIVE_KEYS = {row.key for row in CANOPEN_KEYS if row.table == "[[drive]]"}
 
 
 @dataclass(frozen=True)

@@ -7,17 +7,22 @@ Every model is one TOML file in ``snake_hil/wire/dynamixel/models/`` (package da
 name, protocol and firmware, the motor at its rated voltage, and its control table -- one entry
 per register (address, size, access, initial value, range, unit, EEPROM area, signed), plus the
 banks of Indirect Address / Indirect Data pairs, generated. Each file cites the ROBOTIS e-Manual
-page its facts come from. Adding a model is adding a file. Signed registers hold two's
-complement values.
+page its facts come from. Adding a model is adding a file: to the package, or to a lab's own
+folder, named by a wiring file's ``models`` key or by the environment variable
+``SNAKE_HIL_MODELS`` (:func:`add_model_folder`). Signed registers hold two's complement values.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import struct
 from dataclasses import dataclass, field
 from enum import IntEnum
+from pathlib import Path
 from typing import Any
+
+from snake_hil.wire.dynamixel import ModelFileError
 
 _RPM = 2.0 * math.pi / 60.0
 
@@ -286,10 +291,6 @@ LABEL_UNITS = frozenset({"C"})
 MODELS_PACKAGE = "snake_hil.wire.dynamixel.models"
 
 
-class ModelFileError(ValueError):
-    """A model file cannot be used; the message names the file, the key and the value."""
-
-
 def _indirect_registers(bank: IndirectBank, targets: tuple[int, int]) -> list[Register]:
     out = []
     for k in range(bank.count):
@@ -460,10 +461,69 @@ def load_models() -> dict[int, ModelSpec]:
             raise ModelFileError(f"models/{entry.name}: model number {spec.model_number} is also "
                                  f"{models[spec.model_number].name}'s")
         models[spec.model_number] = spec
+        MODEL_FILES[spec.model_number] = f"{MODELS_PACKAGE.replace('.', '/')}/{entry.name}"
     return models
 
 
+#: the environment variable naming folders of a lab's own model files (separated by os.pathsep)
+MODELS_ENV = "SNAKE_HIL_MODELS"
+#: largest model file read (a control table is a few kB of text)
+MAX_MODEL_FILE_BYTES = 2**20
+
+
+def add_model_folder(folder: str | Path) -> list[ModelSpec]:
+    """Load every ``*.toml`` of a lab's folder into :data:`MODELS` (a wiring file's ``models`` key,
+    :data:`MODELS_ENV`). A file loaded before is skipped; a model number that another file
+    defines is a :class:`ModelFileError` naming both files (one number, one definition)."""
+    import tomllib
+
+    path = Path(folder)
+    if not path.is_dir():
+        raise ModelFileError(f"{folder}: not a folder of servo-model files")
+    added = []
+    for entry in sorted(path.glob("*.toml")):
+        where = str(entry.resolve())
+        if where in MODEL_FILES.values():
+            continue
+        try:
+            raw = entry.read_bytes()
+            if len(raw) > MAX_MODEL_FILE_BYTES:
+                raise ModelFileError(f"{entry}: larger than {MAX_MODEL_FILE_BYTES} bytes")
+            data = tomllib.loads(raw.decode("utf-8"))
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+            raise ModelFileError(f"{entry}: cannot be read as a model file ({err})") from None
+        spec = model_from_toml(data, str(entry))
+        if spec.model_number in MODELS:
+            raise ModelFileError(f"{entry}: model number {spec.model_number} is already defined by "
+                                 f"{MODEL_FILES.get(spec.model_number, 'the package')} "
+                                 f"({MODELS[spec.model_number].name}): one number, one model file")
+        MODELS[spec.model_number] = spec
+        MODEL_FILES[spec.model_number] = where
+        added.append(spec)
+    return added
+
+
+def lab_model_folders() -> list[str]:
+    """The folders of the lab's model files loaded so far (not the package's), for a child process
+    that must know the same models (the recorder: ``MODELS_ENV``)."""
+    package = MODELS_PACKAGE.replace(".", "/")
+    return sorted({str(Path(path).parent) for path in MODEL_FILES.values() if not path.startswith(package)})
+
+
+def add_models_from_environment() -> None:
+    """The folders :data:`MODELS_ENV` names, loaded into :data:`MODELS` (at import)."""
+    for folder in os.environ.get(MODELS_ENV, "").split(os.pathsep):
+        if folder.strip():
+            try:
+                add_model_folder(folder.strip())
+            except ModelFileError as err:
+                raise ModelFileError(f"{MODELS_ENV}: {err}") from None
+
+
+#: where each model of MODELS was read from: the package's file, or a lab's (its absolute path)
+MODEL_FILES: dict[int, str] = {}
 MODELS.update(load_models())
+add_models_from_environment()
 #: the robot's servo (2.0 firmware) and its original firmware
 MX64_P2 = MODELS[311]
 MX64_P1 = MODELS[310]

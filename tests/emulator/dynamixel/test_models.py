@@ -12,7 +12,8 @@ from dynamixel_sdk import COMM_SUCCESS, GroupSyncRead, PacketHandler, PortHandle
 from snake_hil.cli import main
 from snake_hil.emulator.dynamixel.bus import EmulatedBus
 from snake_hil.emulator.dynamixel.chain import TimingModel
-from snake_hil.wire.dynamixel.control_table import MODELS, ModelFileError, model_from_toml
+from snake_hil.wire.dynamixel import ModelFileError
+from snake_hil.wire.dynamixel.control_table import MODELS, model_from_toml
 from snake_hil.wire.wiring import load_wiring
 from tests.emulator.dynamixel.conftest import sdk_on
 from tests.paths import ROOT

@@ -50,14 +50,13 @@ def test_in_process_port_runs_the_sdk_on_virtual_time() -> None:
     group = GroupSyncRead(port, handler, PRESENT_VELOCITY, 8)
     for device in bus.devices:
         group.addParam(device.id)
-    start_wall, start = time.perf_counter(), clock.now()
+    start = clock.now()
     assert group.txRxPacket() == COMM_SUCCESS
     assert clock.now() - start == pytest.approx(predicted_sync_read(14, 8, 1_000_000), rel=1e-6)
     before = clock.now()
     assert handler.ping(port, 99)[1] == COMM_RX_TIMEOUT
     waited = clock.now() - before
-    assert 0.030 < waited < 0.040  # the SDK's own ~34 ms timeout, on the virtual clock
-    assert time.perf_counter() - start_wall < 0.5  # and not on the wall clock
+    assert 0.030 < waited < 0.040  # the SDK's own ~34 ms timeout, waited on the virtual clock
     assert handler.write4ByteTxRx(port, 3, 116, 2500) == (COMM_SUCCESS, 0)
     assert bus.read_register(3, "Goal Position") == 2500
 

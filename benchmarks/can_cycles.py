@@ -15,33 +15,26 @@ this process:
 
 Target (issue 17): >= 80 % of the worst-case limit with the wire modelled.
 
-Usage: python benchmarks/canopen.py [--seconds 3] [--bitrate 1000000]
+Usage: python benchmarks/can_cycles.py [--seconds 3] [--bitrate 1000000]
 """
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
+import argparse
+import socket
+import time
+import uuid
 
-# run as a script, this file's folder comes first on the path, and this file is named like the
-# canopen package the client imports: take the folder off
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+import numpy as np
 
-import argparse  # noqa: E402
-import socket  # noqa: E402
-import time  # noqa: E402
-import uuid  # noqa: E402
-
-import numpy as np  # noqa: E402
-
-from snake_hil.emulator.backend import IdealServo  # noqa: E402
-from snake_hil.emulator.canopen.chain import CanDriveChain  # noqa: E402
-from snake_hil.emulator.canopen.drive import DriveConfig  # noqa: E402
-from snake_hil.ports import CAN_MULTICAST_GROUP, can_url, open_can_bus  # noqa: E402
-from snake_hil.robot.canopen_chain import CanopenChain  # noqa: E402
-from snake_hil.robot.chain import JointCommand  # noqa: E402
-from snake_hil.wire.canopen.timing import worst_case_bits  # noqa: E402
-from snake_hil.wire.canopen.wiring import default_can_wiring  # noqa: E402
+from snake_hil.emulator.backend import IdealServo
+from snake_hil.emulator.canopen.chain import CanDriveChain
+from snake_hil.emulator.canopen.drive import DriveConfig
+from snake_hil.ports import CAN_MULTICAST_GROUP, can_url, open_can_bus
+from snake_hil.robot.canopen_chain import CanopenChain
+from snake_hil.robot.chain import JointCommand
+from snake_hil.wire.canopen.timing import worst_case_bits
+from snake_hil.wire.canopen.wiring import default_can_wiring
 
 
 def frame_bits(data_bytes: int) -> int:

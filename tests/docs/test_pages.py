@@ -1,0 +1,342 @@
+"""Every command, script and TOML file the docs show is run, in page order, as a reader would.
+
+One test per page (and the README), in a scratch folder of its own holding the repository's
+scenarios/, bus/, urdf/, examples/, foxglove/ and tests/, with this environment's ``snake-hil``,
+``python`` and ``pytest`` first on PATH. What a reader's run and the test's differ in, and
+nothing else:
+
+- runs are shortened: ``snake-hil run``/``hil``/``drive``/``sweep`` longer than 10 s (by their
+  ``--duration`` or their scenario's) get ``--duration 0.5``, ``sweep`` also ``--seeds 1``, and
+  they draw no figures (``--no-plots``: drawing them is ``snake-hil plot``'s, tested as such);
+  ``make demo`` runs with ``DEMO_ARGS`` doing the same;
+- ``export SNAKE_HIL_PORT=... SNAKE_HIL_MOCAP=...`` (the real robot's port and Motive host) starts
+  an emulated robot instead (``snake-hil plant``: a pty and a NatNet server on loopback) and points
+  the variables at it; ``SNAKE_HIL_CAN`` likewise, with the emulated CANopen drives;
+- a command ending in `` &`` is a service: started, waited for until it prints its first line
+  (``plant ready`` for a plant), stopped at the end of its block;
+- a ``needs-display`` block without a display must refuse cleanly (exit status 2, naming the display).
+
+``snake-hil`` commands with no shell syntax run in the test's process through
+``snake_hil.cli.main`` (what the console script calls); the rest, ``.venv/bin/snake-hil`` among
+them, in bash. A command must exit 0; a ``python`` block is a script that must exit 0; a ``toml`` block must load
+(with ``:caption: FILE`` it is written to FILE first, for the commands after it).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import queue
+import re
+import signal
+import subprocess
+import sys
+import threading
+import tomllib
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from tests.docs.pages import ROOT, Block, blocks, pages
+
+#: the repository's folders a reader's commands name, linked into each page's scratch folder
+LINKED = ("scenarios", "bus", "urdf", "examples", "foxglove", "tests")
+#: a guard against a command that hangs, never a timing assertion
+GUARD_S = 300.0
+#: the commands CI runs itself, which a page may only show as text
+CI_COMMANDS = re.compile(r"^make (test|check|lint|docs|bench)\b")
+RUN_COMMAND = re.compile(r"^(?:[A-Z_]+=\S+ )*snake-hil (?:-v )?(?:run|hil|drive|sweep)\b")
+ROBOT_VARIABLES = {"SNAKE_HIL_PORT": "dynamixel", "SNAKE_HIL_CAN": "canopen"}
+BIN = Path(sys.executable).parent
+
+README = ROOT / "README.md"
+
+
+def _commands(page: Path) -> list[str]:
+    return [command for block in blocks(page) if block.language == "console" for command in block.commands()]
+
+
+#: the pages whose blocks run; the README's commands are the tutorial's first page's, which runs them
+PAGES = [page for page in pages() if blocks(page) and page != README]
+
+
+#: a run of at most this long runs as written; a longer one is cut to SHORT_S [s]
+KEPT_S = 10.0
+SHORT_S = 0.5
+
+
+def _duration(command: str, cwd: Path | None) -> float:
+    """How long a run command runs: its --duration, else its scenario's [run] duration."""
+    given = re.search(r"\s--duration[ =](\S+)", command)
+    if given:
+        return float(given.group(1))
+    scenario = re.search(r"\s(\S+\.toml)\b", command)
+    if scenario is None or cwd is None or not (cwd / scenario.group(1)).is_file():
+        return math.inf
+    data = tomllib.loads((cwd / scenario.group(1)).read_text(encoding="utf-8"))
+    return float(data.get("run", {}).get("duration", 100.0))
+
+
+def shortened(command: str, cwd: Path | None = None) -> str:
+    """The command as the test runs it: a run longer than KEPT_S cut to SHORT_S, sweeps of one
+    seeds (``make demo``'s run folder in ``cwd``)."""
+    if command.startswith("make demo"):
+        return f'make -C {ROOT} demo DEMO_ARGS="--duration {SHORT_S:g} --out {cwd or Path.cwd()}/runs --no-plots"'
+    head, bar, tail = command.partition(" | ")
+    if not RUN_COMMAND.match(head):
+        return command
+    if _duration(head, cwd) > KEPT_S:
+        head = re.sub(r"\s--duration[ =]\S+", "", head) + f" --duration {SHORT_S:g}"
+    if re.match(r"^(?:[A-Z_]+=\S+ )*snake-hil sweep\b", head):
+        head = re.sub(r"\s--seeds[ =]\S+", "", head) + " --seeds 1"
+    if " --no-plots" not in head and " --dry-run" not in head:
+        head += " --no-plots"  # the figures: tests/cli/test_cli.py draws them
+    return head + (f" {bar.strip()} {tail}" if bar else "")
+
+
+class Services:
+    """The processes a page started (services and emulated robots), each in its own session,
+    stopped by SIGTERM (then SIGKILL) at the end of its block or page."""
+
+    def __init__(self) -> None:
+        self.running: list[tuple[subprocess.Popen[str], list[str]]] = []
+
+    def start(self, command: str, cwd: Path, env: dict[str, str], ready: str | None = None) -> list[str]:
+        process = subprocess.Popen(["bash", "-c", f"exec {command}"], cwd=cwd, env=env, text=True,
+                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+        output: list[str] = []
+        lines: queue.Queue[str | None] = queue.Queue()
+
+        def drain() -> None:
+            assert process.stdout is not None
+            for line in process.stdout:
+                output.append(line)
+                lines.put(line)
+            lines.put(None)
+
+        threading.Thread(target=drain, daemon=True).start()
+        self.running.append((process, output))
+        while True:
+            try:
+                line = lines.get(timeout=GUARD_S)
+            except queue.Empty:
+                raise AssertionError(f"{command!r} printed nothing in {GUARD_S:g} s") from None
+            if line is None:
+                raise AssertionError(f"{command!r} ended before it was ready:\n{''.join(output)}")
+            if ready is None or ready in line:
+                return output
+
+    def stop(self) -> None:
+        while self.running:
+            process, _ = self.running.pop()
+            if process.poll() is None:
+                os.killpg(process.pid, signal.SIGTERM)
+                try:
+                    process.wait(timeout=30)
+                except subprocess.TimeoutExpired:
+                    os.killpg(process.pid, signal.SIGKILL)
+                    process.wait()
+            if process.stdout is not None:
+                process.stdout.close()
+
+
+def emulated_robot(bus: str, cwd: Path, env: dict[str, str], services: Services) -> dict[str, str]:
+    """An emulated robot for the variables of an ``export`` that names the real one."""
+    wiring = ["--bus", str(ROOT / "bus/sim6_canopen.toml")] if bus == "canopen" else []
+    output = services.start(" ".join(["snake-hil plant --mocap-port 0", *wiring]), cwd, env, ready="plant ready")
+    match = re.search(r"port (\S+) mocap (\S+)", output[-1])
+    assert match, output
+    variable = "SNAKE_HIL_CAN" if bus == "canopen" else "SNAKE_HIL_PORT"
+    # the emulated robot answers when this shared machine schedules it: the checks of a lab's
+    # adapter timing (tests/robot_check) are not its to pass
+    return {variable: match.group(1), "SNAKE_HIL_MOCAP": match.group(2), f"{variable}_EMULATED": "1"}
+
+
+def export(command: str, cwd: Path, env: dict[str, str], services: Services) -> None:
+    assignments = dict(item.split("=", 1) for item in command.split()[1:])
+    for variable, bus in ROBOT_VARIABLES.items():
+        if variable in assignments:
+            assignments.pop("SNAKE_HIL_MOCAP", None)
+            assignments.pop(variable)
+            env.update(emulated_robot(bus, cwd, env, services))
+    env.update(assignments)
+
+
+def run_console(block: Block, cwd: Path, env: dict[str, str], services: Services) -> None:
+    display_needed = "needs-display" in block.options.get("class", "")
+    for command in block.commands():
+        assert not CI_COMMANDS.match(command), f"{block.where}: {command!r} is CI's own: show it as text"
+        if command.startswith("export "):
+            export(command, cwd, env, services)
+            continue
+        if command.endswith("&"):
+            services.start(shortened(command[:-1].strip()), cwd, env,
+                           ready="plant ready" if command.startswith("snake-hil plant") else None)
+            continue
+        shown = shortened(command, cwd)
+        if IN_PROCESS.match(shown):
+            done = in_process(shown, cwd, env)
+        else:
+            done = subprocess.run(["bash", "-c", shown], cwd=cwd, env=env, capture_output=True, text=True,
+                                  timeout=GUARD_S)
+        output = f"{block.where}: {shown}\n--- stdout\n{done.stdout[-4000:]}\n--- stderr\n{done.stderr[-4000:]}"
+        if display_needed and not env.get("DISPLAY"):
+            assert done.returncode == 2, output
+            assert "display" in done.stderr, output
+        else:
+            assert done.returncode == 0, output
+
+
+#: a plain ``snake-hil`` command (no pipe, redirection or substitution): run in this process through
+#: snake_hil.cli.main, the console script's function, which spares the interpreter's start and the
+#: libraries' import per command (the commands written `.venv/bin/snake-hil` run the script itself)
+IN_PROCESS = re.compile(r"^snake-hil (?!.*[|<>;&`]|.*\$\()")
+
+
+def in_process(command: str, cwd: Path, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
+    """``command`` through :func:`snake_hil.cli.main` in ``cwd`` with ``env``: its variables
+    expanded and its globs matched as the shell would; the signal handlers, the environment, the
+    servo models known and the working directory put back after it."""
+    import contextlib
+    import glob
+    import io
+    import shlex
+    import string
+
+    from snake_hil.cli import main
+    from snake_hil.wire.dynamixel.control_table import MODEL_FILES, MODELS
+
+    words = [string.Template(word).safe_substitute(env) for word in shlex.split(command)]
+    argv: list[str] = []
+    for word in words[1:]:
+        matched = sorted(glob.glob(word, root_dir=cwd)) if any(c in word for c in "*?[") else []
+        argv.extend(matched or [word])
+    out, err = io.StringIO(), io.StringIO()
+    handlers = {number: signal.getsignal(number) for number in (signal.SIGINT, signal.SIGTERM)}
+    saved = dict(os.environ)
+    models = dict(MODELS), dict(MODEL_FILES)  # a wiring's `models` folder joins the process's models
+    os.environ.clear()
+    os.environ.update(env)
+    try:
+        with contextlib.chdir(cwd), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main(argv)
+            except SystemExit as exit_:  # argparse's usage errors
+                code = exit_.code if isinstance(exit_.code, int) else 2
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
+        MODELS.clear()
+        MODELS.update(models[0])
+        MODEL_FILES.clear()
+        MODEL_FILES.update(models[1])
+        for number, handler in handlers.items():
+            signal.signal(number, handler)
+    return subprocess.CompletedProcess(words, code, out.getvalue(), err.getvalue())
+
+
+def load_toml(block: Block, cwd: Path) -> None:
+    """A block of TOML loads as what it is: a wiring file, a servo model, a scenario or a fragment."""
+    from snake_hil.scenario.loading import scenario_from_dict
+    from snake_hil.wire.dynamixel.control_table import MODEL_FILES, MODELS, model_from_toml
+    from snake_hil.wire.wiring import load_any_wiring
+
+    data = tomllib.loads(block.text)
+    name = block.options.get("caption") or f"block_{block.line}.toml"
+    path = cwd / name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(block.text, encoding="utf-8")
+    if "control_table" in data:
+        model_from_toml(data, block.where)
+    elif {"bus", "servo", "drive"} & set(data):
+        known = dict(MODELS), dict(MODEL_FILES)
+        try:  # a wiring's `models` folder joins this process's models: only for the check
+            load_any_wiring(path)
+        finally:
+            MODELS.clear()
+            MODELS.update(known[0])
+            MODEL_FILES.clear()
+            MODEL_FILES.update(known[1])
+    else:
+        if "spec" not in data:  # a fragment: its sections in the smallest scenario
+            data = {"spec": 1, **data}
+            data.setdefault("robot", {}).setdefault("n", 6)
+        scenario_from_dict(data, block.where)
+    if "caption" not in block.options:
+        path.unlink()
+
+
+@pytest.fixture
+def scratch(tmp_path: Path) -> Path:
+    for name in LINKED:
+        (tmp_path / name).symlink_to(ROOT / name)
+    (tmp_path / ".venv").symlink_to(BIN.parent)  # the pages' .venv/bin/snake-hil: this environment's
+    return tmp_path
+
+
+@pytest.fixture
+def services() -> Iterator[Services]:
+    started = Services()
+    try:
+        yield started
+    finally:
+        started.stop()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("page", PAGES, ids=[str(p.relative_to(ROOT)) for p in PAGES])
+def test_every_block_of_the_page_runs(page: Path, scratch: Path, services: Services) -> None:
+    env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", "MPLBACKEND": "Agg"}
+    env.pop("SNAKE_HIL_PORT", None)
+    env.pop("SNAKE_HIL_MOCAP", None)
+    for index, block in enumerate(blocks(page)):
+        if block.language == "toml":
+            load_toml(block, scratch)
+        elif block.language == "python":
+            script = scratch / f"block_{index}.py"
+            script.write_text(block.text, encoding="utf-8")
+            done = subprocess.run([sys.executable, script.name], cwd=scratch, env=env, capture_output=True,
+                                  text=True, timeout=GUARD_S)
+            assert done.returncode == 0, f"{block.where}:\n{done.stdout[-4000:]}\n{done.stderr[-4000:]}"
+        else:
+            run_console(block, scratch, env, services)
+            services.stop()  # a block's services end with it
+
+
+def test_every_command_of_the_readme_is_run_on_a_docs_page() -> None:
+    readme = _commands(README)
+    assert readme  # the README shows its commands ...
+    shown = {command for page in PAGES for command in _commands(page)}
+    assert [command for command in readme if command not in shown] == []  # ... and a page runs each
+    assert [block.language for block in blocks(README)] == ["console"] * len(blocks(README))
+
+
+def test_the_harness_shortens_long_runs_and_leaves_the_rest(tmp_path: Path) -> None:
+    (tmp_path / "short.toml").write_text("spec = 1\n[robot]\nn = 6\n[run]\nduration = 6.0\n")
+    (tmp_path / "long.toml").write_text("spec = 1\n[robot]\nn = 6\n")
+    assert shortened("snake-hil run long.toml --duration 30 --mode lockstep", tmp_path) == \
+        "snake-hil run long.toml --mode lockstep --duration 0.5 --no-plots"
+    assert shortened("snake-hil run long.toml --mode lockstep", tmp_path) == \
+        "snake-hil run long.toml --mode lockstep --duration 0.5 --no-plots"
+    assert shortened("snake-hil hil short.toml --mode lockstep", tmp_path) == \
+        "snake-hil hil short.toml --mode lockstep --no-plots"
+    assert shortened("snake-hil run long.toml --duration 5 --no-plots", tmp_path) == \
+        "snake-hil run long.toml --duration 5 --no-plots"
+    assert shortened("snake-hil sweep long.toml short.toml --seeds 20 --mode lockstep", tmp_path) == \
+        "snake-hil sweep long.toml short.toml --mode lockstep --duration 0.5 --seeds 1 --no-plots"
+    assert shortened("snake-hil trace runs/x --id 3 | tail -2") == "snake-hil trace runs/x --id 3 | tail -2"
+    assert shortened("snake-hil check --keys") == "snake-hil check --keys"
+    assert shortened("SNAKE_HIL_MODELS=models snake-hil run long.toml", tmp_path) == \
+        "SNAKE_HIL_MODELS=models snake-hil run long.toml --duration 0.5 --no-plots"
+
+
+def test_commands_of_a_console_block_join_continuations_and_skip_output(tmp_path: Path) -> None:
+    page = tmp_path / "page.md"
+    page.write_text("# t\n\n```console\n$ snake-hil run a.toml \\\n    --mode lockstep\nrun folder: x\n$ ls\n```\n\n"
+                    "```{code-block} toml\n:caption: my.toml\nspec = 1\n```\n\n```text\n$ not code\n```\n")
+    found = blocks(page)
+    assert [b.language for b in found] == ["console", "toml"]
+    assert found[0].commands() == ["snake-hil run a.toml --mode lockstep", "ls"]
+    assert found[1].options == {"caption": "my.toml"}
+    assert found[1].text == "spec = 1\n"
