@@ -1,7 +1,8 @@
 """pytest plugin (entry point ``pytest11``): the emulated robot, or the real one, for protocol tests.
 
 Fixtures that are the emulator by default and the lab's robot when the environment names it --
-the same test checks both (a test that gets the robot is marked ``hardware``):
+the same test checks both (a test that gets the robot through them is marked ``hardware``; a
+``hil_session`` test, which may name any mode, is marked only by its author):
 
 - ``dxl_port``: a port path -- an emulated chain's pty, or ``SNAKE_HIL_PORT`` (e.g. /dev/ttyUSB0).
 - ``dxl_wiring``: the chain the port should hold -- ``SNAKE_HIL_BUS`` (a wiring file, e.g.

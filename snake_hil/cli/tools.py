@@ -283,30 +283,26 @@ def cmd_urdf(args: argparse.Namespace) -> int:
         text = generate_urdf(SnakeUrdfParams(args.n))
     except ConfigError as err:
         raise CommandError(str(err)) from None
-    if args.out is None:
-        sys.stdout.write(text)
-        return 0
-    try:
-        args.out.write_text(text, encoding="utf-8")
-    except OSError as err:
-        raise CommandError(f"cannot write {args.out}: {err.strerror}") from None
-    print(f"wrote {args.out}")
-    return 0
+    return _write_or_print(text, args.out)
 
 
 def cmd_layout(args: argparse.Namespace) -> int:
     from snake_hil.recording.layout import layout_json
 
     check_links(args.n)
-    text = layout_json(args.n)
-    if args.out is None:
+    return _write_or_print(layout_json(args.n), args.out, "import it in Foxglove (Layouts, Import from file)")
+
+
+def _write_or_print(text: str, out: Path | None, then: str = "") -> int:
+    """A generated file to ``out``, or to stdout when no file is named."""
+    if out is None:
         sys.stdout.write(text)
         return 0
     try:
-        args.out.write_text(text, encoding="utf-8")
+        out.write_text(text, encoding="utf-8")
     except OSError as err:
-        raise CommandError(f"cannot write {args.out}: {err.strerror}") from None
-    print(f"wrote {args.out}: import it in Foxglove (Layouts, Import from file)")
+        raise CommandError(f"cannot write {out}: {err.strerror}") from None
+    print(f"wrote {out}" + (f": {then}" if then else ""))
     return 0
 
 

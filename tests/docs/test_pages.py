@@ -14,6 +14,8 @@ nothing else:
   the variables at it; ``SNAKE_HIL_CAN`` likewise, with the emulated CANopen drives;
 - a command ending in `` &`` is a service: started, waited for until it prints its first line
   (``plant ready`` for a plant), stopped at the end of its block;
+- a command the suite runs exactly so elsewhere (``RUN_ELSEWHERE``: ``pytest examples/...``) is
+  not run twice, unless the page pointed it at a robot;
 - a ``needs-display`` block without a display must refuse cleanly (exit status 2, naming the display).
 
 ``snake-hil`` commands with no shell syntax run in the test's process through
@@ -88,8 +90,10 @@ def shortened(command: str, cwd: Path | None = None) -> str:
         return command
     if _duration(head, cwd) > KEPT_S:
         head = re.sub(r"\s--duration[ =]\S+", "", head) + f" --duration {SHORT_S:g}"
-    if re.match(r"^(?:[A-Z_]+=\S+ )*snake-hil sweep\b", head):
+    if re.match(r"^(?:[A-Z_]+=\S+ )*snake-hil sweep\b", head):  # one worker: the suite's own fill the cores
         head = re.sub(r"\s--seeds[ =]\S+", "", head) + " --seeds 1"
+        if " --workers" not in head and " --address" not in head:
+            head += " --workers 1"
     if " --no-plots" not in head and " --dry-run" not in head:
         head += " --no-plots"  # the figures: tests/cli/test_cli.py draws them
     return head + (f" {bar.strip()} {tail}" if bar else "")
@@ -163,10 +167,22 @@ def export(command: str, cwd: Path, env: dict[str, str], services: Services) -> 
     env.update(assignments)
 
 
+#: commands a page shows that the suite already runs, exactly so, elsewhere: not run twice
+RUN_ELSEWHERE = {
+    "pytest tests/robot_check -rs": "the suite itself: tests/robot_check is one of its folders",
+    "pytest examples/test_my_robot.py":
+        "tests/examples/test_examples.py::test_the_pytest_examples_pass_against_the_emulated_robot",
+    "pytest examples/test_watchdog_pytest.py":
+        "tests/examples/test_examples.py::test_the_pytest_examples_pass_against_the_emulated_robot",
+}
+
+
 def run_console(block: Block, cwd: Path, env: dict[str, str], services: Services) -> None:
     display_needed = "needs-display" in block.options.get("class", "")
     for command in block.commands():
         assert not CI_COMMANDS.match(command), f"{block.where}: {command!r} is CI's own: show it as text"
+        if command in RUN_ELSEWHERE and not any(name in env for name in ROBOT_VARIABLES):
+            continue
         if command.startswith("export "):
             export(command, cwd, env, services)
             continue
@@ -312,6 +328,18 @@ def test_every_command_of_the_readme_is_run_on_a_docs_page() -> None:
     assert [block.language for block in blocks(README)] == ["console"] * len(blocks(README))
 
 
+def test_the_commands_run_elsewhere_are_run_there() -> None:
+    for command, where in RUN_ELSEWHERE.items():
+        if where.startswith("the suite itself"):
+            assert (ROOT / command.split()[1]).is_dir()
+            continue
+        test_file, _, name = where.partition("::")
+        source = (ROOT / test_file).read_text(encoding="utf-8")
+        assert f"def {name}(" in source, where
+        assert "str(EXAMPLES)" in source  # that test runs every example test file, this one among them
+        assert (ROOT / command.split()[1]).is_file()
+
+
 def test_the_harness_shortens_long_runs_and_leaves_the_rest(tmp_path: Path) -> None:
     (tmp_path / "short.toml").write_text("spec = 1\n[robot]\nn = 6\n[run]\nduration = 6.0\n")
     (tmp_path / "long.toml").write_text("spec = 1\n[robot]\nn = 6\n")
@@ -324,7 +352,7 @@ def test_the_harness_shortens_long_runs_and_leaves_the_rest(tmp_path: Path) -> N
     assert shortened("snake-hil run long.toml --duration 5 --no-plots", tmp_path) == \
         "snake-hil run long.toml --duration 5 --no-plots"
     assert shortened("snake-hil sweep long.toml short.toml --seeds 20 --mode lockstep", tmp_path) == \
-        "snake-hil sweep long.toml short.toml --mode lockstep --duration 0.5 --seeds 1 --no-plots"
+        "snake-hil sweep long.toml short.toml --mode lockstep --duration 0.5 --seeds 1 --workers 1 --no-plots"
     assert shortened("snake-hil trace runs/x --id 3 | tail -2") == "snake-hil trace runs/x --id 3 | tail -2"
     assert shortened("snake-hil check --keys") == "snake-hil check --keys"
     assert shortened("SNAKE_HIL_MODELS=models snake-hil run long.toml", tmp_path) == \

@@ -120,15 +120,17 @@ def test_every_wiring_key_either_reader_takes_is_documented(generated: dict[str,
     assert can["[[drive]]"] == accepted_keys(can_base, "[[drive]]", load)
 
 
-def test_the_generated_listings_are_what_check_prints() -> None:
+def test_the_generated_listings_are_what_check_prints(capsys: pytest.CaptureFixture[str]) -> None:
+    from snake_hil.cli import main
+
     for flag, words in (("--keys", ["[controller]", "switch_period", "default 2"]),
                         ("--wiring-keys", ["zero_offset", "counts_per_rev"]),
                         ("--models", ["MX-64(2.0)", "mx-64-2.toml"]),
                         ("--fault-kinds", ["bus_blackout", "can_bus_off", "mocap_lost"])):
-        done = subprocess.run([sys.executable, "-m", "snake_hil.cli", "check", flag], capture_output=True, text=True,
-                              check=True)
+        assert main(["check", flag]) == 0
+        out = capsys.readouterr().out
         for word in words:
-            assert word in done.stdout, (flag, word)
+            assert word in out, (flag, word)
 
 
 def test_the_architecture_page_names_every_part_of_the_package() -> None:
