@@ -42,7 +42,8 @@ Scenario scripts (:mod:`snake_hil.api.sessions`):
 - ``hil_session``: opens sessions, ``s = hil_session("scenarios/paper_n6_case2.toml", duration=5)``
   (any :func:`snake_hil.session` option; lockstep by default, the run folder under the test's own
   temporary directory; with ``SNAKE_HIL_PORT`` set, ``robot`` mode against it, ``SNAKE_HIL_MOCAP``
-  and ``SNAKE_HIL_BUS``). Every session is closed after the test (the safe stop), and a
+  (a robot session refuses to start without it) and ``SNAKE_HIL_BUS``). Every session is closed
+  after the test (the safe stop), and a
   measurement or expectation that failed fails the test, naming it with its value and limits.
 
 Choose the emulated chain with ``@pytest.mark.snake_hil_bus(wiring="bus/sim8.toml")`` or

@@ -58,9 +58,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"snake-hil: error: {err}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt as interrupt:
-        from snake_hil.loop import Terminated
-
-        if isinstance(interrupt, Terminated):
+        loop = sys.modules.get("snake_hil.loop")  # a SIGTERM is raised only where the loop is loaded
+        if loop is not None and isinstance(interrupt, loop.Terminated):
             print("snake-hil: terminated", file=sys.stderr)
             return EXIT_CODES["terminated"]
         print("snake-hil: interrupted", file=sys.stderr)

@@ -46,13 +46,14 @@ def user_errors() -> tuple[type[BaseException], ...]:
     from snake_hil.ports import LinkPathError, PortError
     from snake_hil.reference.placement import PlacementError
     from snake_hil.robot.chain import ChainError
+    from snake_hil.robot.io import MocapAddressError
     from snake_hil.robot.mocap import MocapConnectError
     from snake_hil.scenario import ScenarioError
     from snake_hil.wire.dynamixel import ModelFileError
     from snake_hil.wire.wiring import WiringError
 
     return (ScenarioError, PlacementError, WiringError, ModelFileError, ChainError, PortError, MocapConnectError,
-            RunFolderError, FiguresUnavailableError, LinkPathError, TimeoutError)
+            MocapAddressError, RunFolderError, FiguresUnavailableError, LinkPathError, TimeoutError)
 
 
 class CommandError(Exception):
@@ -108,7 +109,8 @@ def add_wire_flags(parser: argparse.ArgumentParser) -> None:
     """--port, --mocap, --mocap-interface: a robot on the wire."""
     parser.add_argument("--port", help="the chain's port: a device (/dev/ttyUSB0, an emulator's pty) or a URL "
                                        "(spy:<port>, emulated:<wiring.toml>)")
-    parser.add_argument("--mocap", help="NatNet host[:command port] (default 127.0.0.1:1510)")
+    parser.add_argument("--mocap", help="NatNet host[:command port] (the Motive host; --mode robot needs it, a "
+                                        "realtime run defaults to 127.0.0.1:1510 and says so)")
     parser.add_argument("--mocap-interface", metavar="ADDRESS",
                         help="local address to receive the NatNet stream on (default: the interface that routes "
                              "to the mocap host)")

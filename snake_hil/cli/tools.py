@@ -172,22 +172,28 @@ def scanned_wiring(port: str, baud: int, protocol: int, found: dict[int, tuple[i
     """A wiring file of the servos a scan found: what the bus says (ID, model, baud, protocol) and
     the port scanned; what only the robot's builder knows -- each servo's joint -- left empty, so
     the file is refused until it is filled in. Direction and zero offset take the defaults."""
+    import json
+
     from snake_hil.wire.dynamixel.control_table import MODELS
 
     scanned = "" if port.startswith(("emulated:", "inproc:")) else port
     lines = [
-        f"# written by snake-hil scan --port {port}: {len(found)} servo(s) at {baud} bps, Protocol {protocol}.0",
+        f"# written by snake-hil scan --port {json.dumps(port)}: {len(found)} servo(s) at {baud} bps, Protocol "
+        f"{protocol}.0",
         "# fill in every joint (yaw1..yaw{n-1}, pitch2..pitch{n}); check direction and zero_offset on the robot",
         "spec = 1",
-        f'port = "{scanned}"',
+        f"port = {json.dumps(scanned)}",  # a TOML basic string (JSON's escapes are TOML's)
         f"baud = {baud}",
         f"protocol = {protocol}",
     ]
     for servo_id in sorted(found):
         model, firmware = found[servo_id]
-        name = MODELS[model].name if model in MODELS else "a model snake_hil does not know: add its model file"
+        spec = MODELS.get(model)
+        name = spec.name if spec else "a model snake_hil does not know: add its model file"
+        goal = spec.register("Goal Position") if spec and spec.has("Goal Position") else None
+        middle = (goal.maximum + 1) // 2 if goal and goal.minimum == 0 else 2048  # 2.0: a turn of 4096 pulses
         lines += ["", "[[servo]]", f"id = {servo_id}", f"model = {model}  # {name}, firmware {firmware}",
-                  'joint = ""  # fill in', "direction = 1", "zero_offset = 2048"]
+                  'joint = ""  # fill in', "direction = 1", f"zero_offset = {middle}  # the middle of its range: check"]
     return "\n".join(lines) + "\n"
 
 
@@ -230,7 +236,9 @@ def reference_listing(what: str, style: str) -> str:
                 + heading.format('CANopen wiring (bus = "canopen")')
                 + format_keys(CANOPEN_KEYS, style).replace("## ", "### "))
     if what == "models":
-        from snake_hil.wire.dynamixel.control_table import MODEL_FILES, MODELS
+        from snake_hil.wire.dynamixel.control_table import MODEL_FILES, MODELS, require_environment_models
+
+        require_environment_models()
 
         rows = [(str(number), spec.name, f"{spec.protocol}.0", str(spec.firmware), MODEL_FILES.get(number, ""))
                 for number, spec in sorted(MODELS.items())]

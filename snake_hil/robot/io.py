@@ -478,13 +478,17 @@ class WiredRobot(RobotInterface):
                 log.exception("error while closing")
 
 
+class MocapAddressError(ValueError):
+    """A mocap address that is not ``host[:port]`` (one line, before anything starts)."""
+
+
 def parse_mocap_address(text: str) -> tuple[str, int]:
-    """``host[:port]`` -> (host, command port); raises ValueError naming the text."""
+    """``host[:port]`` -> (host, command port); raises MocapAddressError naming the text."""
     host, _, port = text.rpartition(":") if ":" in text else (text, "", "")
     if not port:
         return host or "127.0.0.1", 1510
     if not port.isdigit() or not 0 < int(port) < 65536:
-        raise ValueError(f"--mocap {text!r}: the port must be a number 1..65535")
+        raise MocapAddressError(f"--mocap {text!r}: the port must be a number 1..65535")
     return host or "127.0.0.1", int(port)
 
 

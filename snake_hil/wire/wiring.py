@@ -31,7 +31,7 @@ from snake_hil.buses import bus_type, imported
 from snake_hil.config import KeyDoc, read_toml_file
 from snake_hil.wire.canopen.wiring import CanWiring
 from snake_hil.wire.dynamixel import ModelFileError
-from snake_hil.wire.dynamixel.control_table import MODELS, add_model_folder
+from snake_hil.wire.dynamixel.control_table import MODELS, add_model_folder, require_environment_models
 
 SPEC_VERSION = 1
 #: largest wiring file read (a wiring file is a few kB of text)
@@ -122,6 +122,7 @@ def _typed(file: str, where: str, key: str, value: Any, kind: type) -> Any:
 
 
 def wiring_from_dict(data: dict[str, Any], file: str = "<wiring>") -> BusWiring:
+    require_environment_models()  # a SNAKE_HIL_MODELS folder that did not load stops here, in one line
     if data.get("bus", "dynamixel") != "dynamixel":
         raise WiringError(f"{file}: bus = {data['bus']!r}: this needs a Dynamixel chain (a CANopen wiring runs "
                           "with snake-hil run / hil --mode lockstep, or robot)")
@@ -141,6 +142,8 @@ def wiring_from_dict(data: dict[str, Any], file: str = "<wiring>") -> BusWiring:
     if data["baud"] not in BAUDS:
         raise WiringError(f"{file}: baud = {data['baud']!r}: must be one of {list(BAUDS)}")
     if "models" in data:  # the lab's own model files, before the servos name them
+        if not data["models"].strip():
+            raise WiringError(f"{file}: models = {data['models']!r}: must name a folder (relative to the wiring file)")
         try:
             add_model_folder(Path(file).parent / data["models"])
         except ModelFileError as err:

@@ -26,6 +26,7 @@ them, in bash. A command must exit 0; a ``python`` block is a script that must e
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import queue
@@ -48,7 +49,7 @@ LINKED = ("scenarios", "bus", "urdf", "examples", "foxglove", "tests")
 GUARD_S = 300.0
 #: the commands CI runs itself, which a page may only show as text
 CI_COMMANDS = re.compile(r"^make (test|check|lint|docs|bench)\b")
-RUN_COMMAND = re.compile(r"^(?:[A-Z_]+=\S+ )*snake-hil (?:-v )?(?:run|hil|drive|sweep)\b")
+RUN_COMMAND = re.compile(r"^(?:[A-Z_]+=\S+ )*(?:\.venv/bin/)?snake-hil (?:-v )?(?:run|hil|drive|sweep)\b")
 ROBOT_VARIABLES = {"SNAKE_HIL_PORT": "dynamixel", "SNAKE_HIL_CAN": "canopen"}
 BIN = Path(sys.executable).parent
 
@@ -84,7 +85,9 @@ def shortened(command: str, cwd: Path | None = None) -> str:
     """The command as the test runs it: a run longer than KEPT_S cut to SHORT_S, sweeps of one
     seeds (``make demo``'s run folder in ``cwd``)."""
     if command.startswith("make demo"):
-        return f'make -C {ROOT} demo DEMO_ARGS="--duration {SHORT_S:g} --out {cwd or Path.cwd()}/runs --no-plots"'
+        # -o: the environment is this one, as installed (never reinstalled under a running suite)
+        return (f"make -C {ROOT} -o .venv/.installed-stamp demo "
+                f'DEMO_ARGS="--duration {SHORT_S:g} --out {cwd or Path.cwd()}/runs --no-plots"')
     head, bar, tail = command.partition(" | ")
     if not RUN_COMMAND.match(head):
         return command
@@ -104,7 +107,7 @@ class Services:
     stopped by SIGTERM (then SIGKILL) at the end of its block or page."""
 
     def __init__(self) -> None:
-        self.running: list[tuple[subprocess.Popen[str], list[str]]] = []
+        self.running: list[tuple[subprocess.Popen[str], threading.Thread]] = []
 
     def start(self, command: str, cwd: Path, env: dict[str, str], ready: str | None = None) -> list[str]:
         process = subprocess.Popen(["bash", "-c", f"exec {command}"], cwd=cwd, env=env, text=True,
@@ -119,8 +122,9 @@ class Services:
                 lines.put(line)
             lines.put(None)
 
-        threading.Thread(target=drain, daemon=True).start()
-        self.running.append((process, output))
+        reader = threading.Thread(target=drain, daemon=True)
+        reader.start()
+        self.running.append((process, reader))
         while True:
             try:
                 line = lines.get(timeout=GUARD_S)
@@ -133,7 +137,7 @@ class Services:
 
     def stop(self) -> None:
         while self.running:
-            process, _ = self.running.pop()
+            process, reader = self.running.pop()
             if process.poll() is None:
                 os.killpg(process.pid, signal.SIGTERM)
                 try:
@@ -141,6 +145,9 @@ class Services:
                 except subprocess.TimeoutExpired:
                     os.killpg(process.pid, signal.SIGKILL)
                     process.wait()
+            with contextlib.suppress(ProcessLookupError):  # what the service started goes with it
+                os.killpg(process.pid, signal.SIGKILL)
+            reader.join(timeout=30)  # at the end of its output, then the pipe is closed
             if process.stdout is not None:
                 process.stdout.close()
 
@@ -178,6 +185,14 @@ RUN_ELSEWHERE = {
 
 
 def run_console(block: Block, cwd: Path, env: dict[str, str], services: Services) -> None:
+    try:
+        _run_commands(block, cwd, env, services)
+    finally:  # the emulated robot an export started ends with the block: so do its variables
+        for name in [name for name in env if name.startswith(tuple(ROBOT_VARIABLES)) or name == "SNAKE_HIL_MOCAP"]:
+            env.pop(name)
+
+
+def _run_commands(block: Block, cwd: Path, env: dict[str, str], services: Services) -> None:
     display_needed = "needs-display" in block.options.get("class", "")
     for command in block.commands():
         assert not CI_COMMANDS.match(command), f"{block.where}: {command!r} is CI's own: show it as text"
@@ -191,8 +206,10 @@ def run_console(block: Block, cwd: Path, env: dict[str, str], services: Services
                            ready="plant ready" if command.startswith("snake-hil plant") else None)
             continue
         shown = shortened(command, cwd)
-        if IN_PROCESS.match(shown):
-            done = in_process(shown, cwd, env)
+        if IN_PROCESS.match(shown):  # this worker's threads stay off the real-time policy
+            done = in_process(shown, cwd, {**env, "SNAKE_HIL_RT": "off"})
+            if done.returncode == 130:  # a Ctrl-C of the test run, which main turned into an exit status
+                raise KeyboardInterrupt
         else:
             done = subprocess.run(["bash", "-c", shown], cwd=cwd, env=env, capture_output=True, text=True,
                                   timeout=GUARD_S)
@@ -303,9 +320,8 @@ def services() -> Iterator[Services]:
 @pytest.mark.slow
 @pytest.mark.parametrize("page", PAGES, ids=[str(p.relative_to(ROOT)) for p in PAGES])
 def test_every_block_of_the_page_runs(page: Path, scratch: Path, services: Services) -> None:
-    env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", "MPLBACKEND": "Agg"}
-    env.pop("SNAKE_HIL_PORT", None)
-    env.pop("SNAKE_HIL_MOCAP", None)
+    env = {name: value for name, value in os.environ.items() if not name.startswith("SNAKE_HIL_")}  # a lab's shell
+    env.update(PATH=f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", MPLBACKEND="Agg")
     for index, block in enumerate(blocks(page)):
         if block.language == "toml":
             load_toml(block, scratch)

@@ -105,3 +105,35 @@ def test_an_emulated_chain_of_a_lab_model_answers_a_scan(tmp_path: Path, capsys:
                       '[[servo]]\nid = 7\nmodel = 4405\njoint = "yaw1"\n', encoding="utf-8")
     assert main(["scan", "--port", f"emulated:{wiring}"]) == 0
     assert "   7   4405  LAB-F" in capsys.readouterr().out
+
+
+def test_a_broken_environment_folder_breaks_no_import_and_stops_what_uses_models(tmp_path: Path) -> None:
+    env = {**os.environ, "SNAKE_HIL_MODELS": str(tmp_path / "missing")}
+    done = subprocess.run([sys.executable, "-c", "import snake_hil.pytest_plugin, snake_hil.cli.common"], env=env,
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    bad = tmp_path / "bad.toml"
+    bad.write_text("spec = 1\n[robot]\nn = 99\n", encoding="utf-8")
+    for command in (["check", str(bad)], ["check", "--models"],
+                    ["run", str(ROOT / "scenarios" / "paper_n6_case2.toml"), "--mode", "kinematic",
+                     "--bus", str(ROOT / "bus" / "sim6.toml"), "--out", str(tmp_path / "runs")]):
+        done = subprocess.run([sys.executable, "-m", "snake_hil.cli", *command], env=env, capture_output=True,
+                              text=True)
+        assert done.returncode == 2, (command, done.stderr)
+        assert "Traceback" not in done.stderr, command
+        assert done.stderr.strip().splitlines()[-1].startswith("snake-hil: error: "), command
+    assert not (tmp_path / "runs").exists()  # refused before the run folder
+
+
+@pytest.mark.usefixtures("forget_added_models")
+def test_a_folder_loads_whole_or_not_at_all(tmp_path: Path) -> None:
+    lab_model(tmp_path / "mixed", 4406, "LAB-G")
+    (tmp_path / "mixed" / "zz_broken.toml").write_text("[model]\nnumber = 4407\n", encoding="utf-8")
+    with pytest.raises(ModelFileError, match="zz_broken.toml"):
+        add_model_folder(tmp_path / "mixed")
+    assert 4406 not in MODELS  # the good file before the bad one was not kept
+    wiring = tmp_path / "robot.toml"
+    wiring.write_text('spec = 1\nmodels = " "\nbaud = 1000000\nprotocol = 2\n'
+                      '[[servo]]\nid = 1\nmodel = 311\njoint = "yaw1"\n', encoding="utf-8")
+    with pytest.raises(WiringError, match="must name a folder"):
+        load_wiring(wiring)

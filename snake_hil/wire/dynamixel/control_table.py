@@ -14,6 +14,7 @@ folder, named by a wiring file's ``models`` key or by the environment variable
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import struct
@@ -23,6 +24,8 @@ from pathlib import Path
 from typing import Any
 
 from snake_hil.wire.dynamixel import ModelFileError
+
+log = logging.getLogger(__name__)
 
 _RPM = 2.0 * math.pi / 60.0
 
@@ -473,14 +476,15 @@ MAX_MODEL_FILE_BYTES = 2**20
 
 def add_model_folder(folder: str | Path) -> list[ModelSpec]:
     """Load every ``*.toml`` of a lab's folder into :data:`MODELS` (a wiring file's ``models`` key,
-    :data:`MODELS_ENV`). A file loaded before is skipped; a model number that another file
-    defines is a :class:`ModelFileError` naming both files (one number, one definition)."""
+    :data:`MODELS_ENV`): all of them or, when one cannot be used, none. A file loaded before is
+    skipped; a model number that another file defines is a :class:`ModelFileError` naming both
+    files (one number, one definition)."""
     import tomllib
 
     path = Path(folder)
     if not path.is_dir():
         raise ModelFileError(f"{folder}: not a folder of servo-model files")
-    added = []
+    added: dict[int, tuple[ModelSpec, str]] = {}
     for entry in sorted(path.glob("*.toml")):
         where = str(entry.resolve())
         if where in MODEL_FILES.values():
@@ -493,14 +497,17 @@ def add_model_folder(folder: str | Path) -> list[ModelSpec]:
         except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
             raise ModelFileError(f"{entry}: cannot be read as a model file ({err})") from None
         spec = model_from_toml(data, str(entry))
-        if spec.model_number in MODELS:
-            raise ModelFileError(f"{entry}: model number {spec.model_number} is already defined by "
-                                 f"{MODEL_FILES.get(spec.model_number, 'the package')} "
-                                 f"({MODELS[spec.model_number].name}): one number, one model file")
-        MODELS[spec.model_number] = spec
-        MODEL_FILES[spec.model_number] = where
-        added.append(spec)
-    return added
+        number = spec.model_number
+        if number in MODELS or number in added:
+            other = MODEL_FILES.get(number, "the package") if number in MODELS else added[number][1]
+            name = MODELS[number].name if number in MODELS else added[number][0].name
+            raise ModelFileError(f"{entry}: model number {number} is already defined by {other} ({name}): one "
+                                 "number, one model file")
+        added[number] = (spec, where)
+    for number, (spec, where) in added.items():  # every file could be used: now they are
+        MODELS[number] = spec
+        MODEL_FILES[number] = where
+    return [spec for spec, _ in added.values()]
 
 
 def lab_model_folders() -> list[str]:
@@ -510,14 +517,29 @@ def lab_model_folders() -> list[str]:
     return sorted({str(Path(path).parent) for path in MODEL_FILES.values() if not path.startswith(package)})
 
 
+#: why a folder :data:`MODELS_ENV` names could not be loaded (empty: each was): not raised at import,
+#: where it would break every importer (the pytest plugin, a command's error handling), but by
+#: :func:`require_environment_models` where models are used (every wiring file, ``check --models``)
+ENVIRONMENT_ERRORS: list[ModelFileError] = []
+
+
 def add_models_from_environment() -> None:
-    """The folders :data:`MODELS_ENV` names, loaded into :data:`MODELS` (at import)."""
+    """The folders :data:`MODELS_ENV` names, loaded into :data:`MODELS` (at import); a folder that
+    cannot be used is logged and kept in :data:`ENVIRONMENT_ERRORS`."""
     for folder in os.environ.get(MODELS_ENV, "").split(os.pathsep):
         if folder.strip():
             try:
                 add_model_folder(folder.strip())
             except ModelFileError as err:
-                raise ModelFileError(f"{MODELS_ENV}: {err}") from None
+                ENVIRONMENT_ERRORS.append(ModelFileError(f"{MODELS_ENV}: {err}"))
+                log.error("%s", ENVIRONMENT_ERRORS[-1])
+
+
+def require_environment_models() -> None:
+    """Raise the first :data:`ENVIRONMENT_ERRORS`: a run or a listing never goes on without models
+    the environment names."""
+    if ENVIRONMENT_ERRORS:
+        raise ENVIRONMENT_ERRORS[0]
 
 
 #: where each model of MODELS was read from: the package's file, or a lab's (its absolute path)
