@@ -129,7 +129,7 @@ def test_a_broken_environment_folder_breaks_no_import_and_stops_what_uses_models
 def test_a_folder_loads_whole_or_not_at_all(tmp_path: Path) -> None:
     lab_model(tmp_path / "mixed", 4406, "LAB-G")
     (tmp_path / "mixed" / "zz_broken.toml").write_text("[model]\nnumber = 4407\n", encoding="utf-8")
-    with pytest.raises(ModelFileError, match="zz_broken.toml"):
+    with pytest.raises(ModelFileError, match=r"zz_broken\.toml"):
         add_model_folder(tmp_path / "mixed")
     assert 4406 not in MODELS  # the good file before the bad one was not kept
     wiring = tmp_path / "robot.toml"
