@@ -1,8 +1,9 @@
 """pytest plugin (entry point ``pytest11``): the emulated robot, or the real one, for protocol tests.
 
 Fixtures that are the emulator by default and the lab's robot when the environment names it --
-the same test checks both (a test that gets the robot through them is marked ``hardware``; a
-``hil_session`` test, which may name any mode, is marked only by its author):
+the same test checks both (a test that gets the robot is marked ``hardware``: with
+``SNAKE_HIL_PORT`` set, a ``hil_session`` test too, whose sessions run on the robot unless it
+names another mode):
 
 - ``dxl_port``: a port path -- an emulated chain's pty, or ``SNAKE_HIL_PORT`` (e.g. /dev/ttyUSB0).
 - ``dxl_wiring``: the chain the port should hold -- ``SNAKE_HIL_BUS`` (a wiring file, e.g.
@@ -106,7 +107,8 @@ def pytest_configure(config: pytest.Config) -> None:
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Tests that get the lab's robot from the environment are ``hardware`` (``-m hardware`` picks them)."""
     real = {"dxl_port": os.environ.get(PORT_VARIABLE), "dxl_wiring": os.environ.get(PORT_VARIABLE),
-            "natnet_host": os.environ.get(MOCAP_VARIABLE), "can_url": os.environ.get(CAN_VARIABLE)}
+            "natnet_host": os.environ.get(MOCAP_VARIABLE), "can_url": os.environ.get(CAN_VARIABLE),
+            "hil_session": os.environ.get(PORT_VARIABLE)}
     for item in items:
         if any(real.get(name) for name in getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.hardware)

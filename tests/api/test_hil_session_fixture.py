@@ -56,3 +56,18 @@ def test_failed_measurements_fail_the_test_by_name_value_and_limits(tmp_path: Pa
     records = sorted((tmp_path / "base").rglob("record.json"))
     assert len(records) == 3  # every session closed after its test, the one left open too
     assert all('"stop_reason": "completed"' in r.read_text() for r in records)
+
+
+def test_with_the_robots_port_set_a_session_test_is_a_hardware_test(tmp_path: Path) -> None:
+    (tmp_path / "test_scripted.py").write_text("def test_on_the_robot(hil_session):\n    pass\n\n\n"
+                                               "def test_elsewhere():\n    pass\n")
+    clean = {k: v for k, v in os.environ.items() if not k.startswith("SNAKE_HIL_") and k != "PYTEST_ADDOPTS"}
+
+    def hardware_tests(env: dict[str, str]) -> list[str]:
+        done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "hardware",
+                               "--collect-only", str(tmp_path / "test_scripted.py")],
+                              cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+        return [line.split("::")[-1] for line in done.stdout.splitlines() if "::" in line]
+
+    assert hardware_tests(clean) == []
+    assert hardware_tests({**clean, "SNAKE_HIL_PORT": "/dev/no_such_port"}) == ["test_on_the_robot"]

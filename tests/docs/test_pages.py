@@ -247,16 +247,27 @@ def in_process(command: str, cwd: Path, env: dict[str, str]) -> subprocess.Compl
         argv.extend(matched or [word])
     out, err = io.StringIO(), io.StringIO()
     handlers = {number: signal.getsignal(number) for number in (signal.SIGINT, signal.SIGTERM)}
+    hung = threading.Event()
+
+    def interrupt() -> None:  # a command that hangs is stopped as Ctrl-C would (the safe stop), and fails
+        hung.set()
+        signal.pthread_kill(threading.main_thread().ident or 0, signal.SIGINT)
+
+    guard = threading.Timer(GUARD_S, interrupt)
+    guard.daemon = True
     saved = dict(os.environ)
     models = dict(MODELS), dict(MODEL_FILES)  # a wiring's `models` folder joins the process's models
     os.environ.clear()
     os.environ.update(env)
     try:
         with contextlib.chdir(cwd), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            guard.start()
             try:
                 code = main(argv)
             except SystemExit as exit_:  # argparse's usage errors
                 code = exit_.code if isinstance(exit_.code, int) else 2
+            finally:
+                guard.cancel()
     finally:
         os.environ.clear()
         os.environ.update(saved)
@@ -266,6 +277,8 @@ def in_process(command: str, cwd: Path, env: dict[str, str]) -> subprocess.Compl
         MODEL_FILES.update(models[1])
         for number, handler in handlers.items():
             signal.signal(number, handler)
+    if hung.is_set():
+        raise AssertionError(f"{command!r} did not end within {GUARD_S:g} s:\n{err.getvalue()[-4000:]}")
     return subprocess.CompletedProcess(words, code, out.getvalue(), err.getvalue())
 
 
@@ -384,3 +397,12 @@ def test_commands_of_a_console_block_join_continuations_and_skip_output(tmp_path
     assert found[0].commands() == ["snake-hil run a.toml --mode lockstep", "ls"]
     assert found[1].options == {"caption": "my.toml"}
     assert found[1].text == "spec = 1\n"
+
+
+def test_a_command_that_hangs_in_process_is_stopped_and_fails(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import tests.docs.test_pages as harness
+
+    monkeypatch.setattr(harness, "GUARD_S", 1.0)
+    env = {name: value for name, value in os.environ.items() if not name.startswith("SNAKE_HIL_")}
+    with pytest.raises(AssertionError, match="did not end within 1 s"):  # a service run as a plain command
+        in_process("snake-hil mocap serve --command-port 0 --data-port 0", tmp_path, env)
