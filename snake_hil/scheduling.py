@@ -21,7 +21,7 @@ Guards, because on this machine class RT throttling is off (``sched_rt_runtime_u
 - children do not inherit the policy (``SCHED_RESET_ON_FORK``): a recorder or a plot stays normal.
 
 The loops themselves never busy-wait: they sleep to their next period, and the serial port's
-reads block in ``select`` (:class:`snake_hil.ports.BlockingSerialPort`).
+reads block in ``select`` (:class:`snake_hil.serial_port.BlockingSerialPort`).
 
 The garbage collector: a full collection walks every object the process holds -- with numpy,
 scipy, numba, PyBullet and matplotlib loaded that is over 100 ms, and it came 4.5 s into a CAN

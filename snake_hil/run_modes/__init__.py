@@ -80,7 +80,7 @@ class RunMode:
     physics: bool = False
     #: the order modes are listed in
     order: int = 100
-    #: runs its plant in a process of its own (``snake-hil hil``; not a ``run --mode``)
+    #: runs its plant in a process of its own (``snake-hil hil``'s default; never a ``sweep`` or ``hil --mode``)
     plant_process: bool = False
     #: the target returns :class:`~snake_hil.loop.RunSteps` (a script can step it), not a whole run
     steppable: bool = False
