@@ -17,7 +17,6 @@ from __future__ import annotations
 import ast
 import dataclasses
 import inspect
-import math
 import re
 import textwrap
 import tomllib
@@ -180,19 +179,25 @@ def type_name(hint: Any) -> str:
     return {bool: "true/false", int: "integer", float: "number", str: "string"}.get(hint, str(hint))
 
 
-def toml_value(value: Any) -> str:
-    """A default as TOML writes it (floats with 6 significant digits)."""
-    if value is None:
-        return "unset"
+def toml_value(value: Any, float_format: Callable[[float], str] = repr) -> str:
+    """A value as TOML writes it: exactly, by default (a run folder's scenario.toml loads back to the
+    same numbers); ``float_format`` for a reader's eyes (the references' 6 significant digits)."""
     if isinstance(value, bool):
         return "true" if value else "false"
+    if isinstance(value, int):
+        return repr(value)
     if isinstance(value, float):
-        return "inf" if math.isinf(value) else f"{value:.6g}"
+        return float_format(value)
     if isinstance(value, str):
-        return f'"{value}"'
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(value, (tuple, list)):
-        return "[" + ", ".join(toml_value(v) for v in value) + "]"
-    return str(value)
+        return "[" + ", ".join(toml_value(v, float_format) for v in value) + "]"
+    raise TypeError(f"cannot write {value!r} as TOML")
+
+
+def _shown_default(value: Any) -> str:
+    """A default as the references show it: "unset" for None, floats to 6 significant digits."""
+    return "unset" if value is None else toml_value(value, lambda v: f"{v:.6g}")
 
 
 def dataclass_keys(cls: type, table: str, *, key_of: Callable[[dataclasses.Field[Any]], str] | None = None
@@ -207,9 +212,9 @@ def dataclass_keys(cls: type, table: str, *, key_of: Callable[[dataclasses.Field
         key = key_of(f) if key_of else f.name
         comment = comments.get(f.name, "")
         if f.default is not dataclasses.MISSING:
-            default = toml_value(f.default)
+            default = _shown_default(f.default)
         elif f.default_factory is not dataclasses.MISSING:
-            default = toml_value(f.default_factory())
+            default = _shown_default(f.default_factory())
         else:
             default = ""
         rows.append(KeyDoc(table, key, type_name(hints[f.name]), default, unit_of(comment), comment,
@@ -217,9 +222,9 @@ def dataclass_keys(cls: type, table: str, *, key_of: Callable[[dataclasses.Field
     return rows
 
 
-def format_keys(rows: Sequence[KeyDoc], style: str = "text") -> str:
+def format_keys(rows: Sequence[KeyDoc], style: str = "text", heading: str = "##") -> str:
     """The rows as a plain-text listing (``snake-hil check --keys``) or Markdown tables, one per table
-    (the docs' reference pages)."""
+    under a ``heading`` of that level (the docs' reference pages)."""
     out: list[str] = []
     tables: dict[str, list[KeyDoc]] = {}
     for row in rows:
@@ -227,7 +232,7 @@ def format_keys(rows: Sequence[KeyDoc], style: str = "text") -> str:
     for table, members in tables.items():
         title = table or "top level"
         if style == "markdown":
-            out += [f"## `{title}`" if table else "## Top level", "",
+            out += [f"{heading} `{title}`" if table else f"{heading} Top level", "",
                     "| key | type | default | unit | meaning |", "|---|---|---|---|---|"]
             for row in members:
                 default = "**required**" if row.required and not row.default else f"`{row.default}`"

@@ -232,9 +232,8 @@ def reference_listing(what: str, style: str) -> str:
 
         heading = "## {}\n\n" if style == "markdown" else "{}\n\n"
         return (heading.format('Dynamixel wiring (bus = "dynamixel", the default)')
-                + format_keys(DYNAMIXEL_KEYS, style).replace("## ", "### ") + "\n"
-                + heading.format('CANopen wiring (bus = "canopen")')
-                + format_keys(CANOPEN_KEYS, style).replace("## ", "### "))
+                + format_keys(DYNAMIXEL_KEYS, style, "###") + "\n"
+                + heading.format('CANopen wiring (bus = "canopen")') + format_keys(CANOPEN_KEYS, style, "###"))
     if what == "models":
         from snake_hil.wire.dynamixel.control_table import MODEL_FILES, MODELS, require_environment_models
 

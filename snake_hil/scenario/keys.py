@@ -12,7 +12,7 @@ from __future__ import annotations
 from snake_hil.config import KeyDoc, dataclass_keys
 from snake_hil.scenario import MAX_LINKS, MIN_LINKS, SPEC_VERSION
 from snake_hil.scenario.faults import FaultSpec
-from snake_hil.scenario.loading import MAX_NAME_LENGTH, SECTIONS, _key_of
+from snake_hil.scenario.loading import MAX_NAME_LENGTH, SECTIONS, key_of
 from snake_hil.scenario.obstacles import ObstacleSpec
 
 #: the scenario's own keys, above its sections (scenario_from_dict reads them)
@@ -33,7 +33,7 @@ def scenario_keys() -> list[KeyDoc]:
     """Every key, table by table, in the loader's order: top level, the sections, the arrays."""
     rows = list(TOP_LEVEL_KEYS)
     for section, cls in SECTIONS.items():
-        section_rows = dataclass_keys(cls, f"[{section}]", key_of=_key_of)
+        section_rows = dataclass_keys(cls, f"[{section}]", key_of=key_of)
         if section == "robot":  # the one required key of a section
             section_rows = [row if row.key != "n" else KeyDoc(
                 row.table, row.key, row.type, "", row.unit,

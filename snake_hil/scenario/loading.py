@@ -47,7 +47,8 @@ SECTIONS: dict[str, type] = {
 _TOP_LEVEL = {"spec", "name", "description", "faults", "obstacles", *SECTIONS}
 
 
-def _key_of(f: dataclasses.Field[Any]) -> str:
+def key_of(f: dataclasses.Field[Any]) -> str:
+    """A section field's key in the file: its name, or the ``key`` its metadata gives (``K``)."""
     return str(f.metadata.get("key", f.name))
 
 
@@ -108,7 +109,7 @@ def build_section(cls: type, table: Any, file: str, section: str) -> Any:
     """Build dataclass ``cls`` from a TOML table, rejecting unknown keys and invalid values."""
     table = _require_table(table, file, section)
     hints = typing.get_type_hints(cls)
-    fields = {_key_of(f): f for f in dataclasses.fields(cls) if f.init}
+    fields = {key_of(f): f for f in dataclasses.fields(cls) if f.init}
     kwargs: dict[str, Any] = {}
     for key, value in table.items():
         if key not in fields:

@@ -3,22 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
 
+from snake_hil.config import toml_value
 from snake_hil.scenario import Scenario
-from snake_hil.scenario.loading import SECTIONS, _key_of
-
-
-def _toml_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (int, float)):
-        return repr(value)
-    if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(value, (tuple, list)):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    raise TypeError(f"cannot write {value!r} as TOML")
+from snake_hil.scenario.loading import SECTIONS, key_of
 
 
 def scenario_to_toml(scenario: Scenario) -> str:
@@ -26,15 +14,15 @@ def scenario_to_toml(scenario: Scenario) -> str:
     lines = [
         f"# resolved from {scenario.source}" if scenario.source else "# resolved scenario",
         f"spec = {scenario.spec}",
-        f"name = {_toml_value(scenario.name)}",
-        f"description = {_toml_value(scenario.description)}",
+        f"name = {toml_value(scenario.name)}",
+        f"description = {toml_value(scenario.description)}",
     ]
     for table, entries in (("faults", scenario.faults), ("obstacles", scenario.obstacles)):
         for entry in entries:
             lines += ["", f"[[{table}]]"]
             for f in dataclasses.fields(entry):
                 value = getattr(entry, f.name)
-                lines.append(f"# {f.name} = (unset)" if value is None else f"{f.name} = {_toml_value(value)}")
+                lines.append(f"# {f.name} = (unset)" if value is None else f"{f.name} = {toml_value(value)}")
     for section in SECTIONS:
         obj = getattr(scenario, section)
         lines += ["", f"[{section}]"]
@@ -42,6 +30,6 @@ def scenario_to_toml(scenario: Scenario) -> str:
             if not f.init:
                 continue
             value = getattr(obj, f.name)
-            key = _key_of(f)
-            lines.append(f"# {key} = (unset)" if value is None else f"{key} = {_toml_value(value)}")
+            key = key_of(f)
+            lines.append(f"# {key} = (unset)" if value is None else f"{key} = {toml_value(value)}")
     return "\n".join(lines) + "\n"

@@ -42,6 +42,7 @@ from pathlib import Path
 import pytest
 
 from tests.docs.pages import ROOT, Block, blocks, pages
+from tests.models import models_kept
 
 #: the repository's folders a reader's commands name, linked into each page's scratch folder
 LINKED = ("scenarios", "bus", "urdf", "examples", "foxglove", "tests")
@@ -238,7 +239,6 @@ def in_process(command: str, cwd: Path, env: dict[str, str]) -> subprocess.Compl
     import string
 
     from snake_hil.cli import main
-    from snake_hil.wire.dynamixel.control_table import MODEL_FILES, MODELS
 
     words = [string.Template(word).safe_substitute(env) for word in shlex.split(command)]
     argv: list[str] = []
@@ -256,11 +256,10 @@ def in_process(command: str, cwd: Path, env: dict[str, str]) -> subprocess.Compl
     guard = threading.Timer(GUARD_S, interrupt)
     guard.daemon = True
     saved = dict(os.environ)
-    models = dict(MODELS), dict(MODEL_FILES)  # a wiring's `models` folder joins the process's models
     os.environ.clear()
     os.environ.update(env)
-    try:
-        with contextlib.chdir(cwd), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+    try:  # (a wiring's `models` folder joins the process's models: models_kept takes it out again)
+        with contextlib.chdir(cwd), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), models_kept():
             guard.start()
             try:
                 code = main(argv)
@@ -271,10 +270,6 @@ def in_process(command: str, cwd: Path, env: dict[str, str]) -> subprocess.Compl
     finally:
         os.environ.clear()
         os.environ.update(saved)
-        MODELS.clear()
-        MODELS.update(models[0])
-        MODEL_FILES.clear()
-        MODEL_FILES.update(models[1])
         for number, handler in handlers.items():
             signal.signal(number, handler)
     if hung.is_set():
@@ -285,7 +280,7 @@ def in_process(command: str, cwd: Path, env: dict[str, str]) -> subprocess.Compl
 def load_toml(block: Block, cwd: Path) -> None:
     """A block of TOML loads as what it is: a wiring file, a servo model, a scenario or a fragment."""
     from snake_hil.scenario.loading import scenario_from_dict
-    from snake_hil.wire.dynamixel.control_table import MODEL_FILES, MODELS, model_from_toml
+    from snake_hil.wire.dynamixel.control_table import model_from_toml
     from snake_hil.wire.wiring import load_any_wiring
 
     data = tomllib.loads(block.text)
@@ -296,14 +291,8 @@ def load_toml(block: Block, cwd: Path) -> None:
     if "control_table" in data:
         model_from_toml(data, block.where)
     elif {"bus", "servo", "drive"} & set(data):
-        known = dict(MODELS), dict(MODEL_FILES)
-        try:  # a wiring's `models` folder joins this process's models: only for the check
+        with models_kept():  # a wiring's `models` folder joins this process's models: only for the check
             load_any_wiring(path)
-        finally:
-            MODELS.clear()
-            MODELS.update(known[0])
-            MODEL_FILES.clear()
-            MODEL_FILES.update(known[1])
     else:
         if "spec" not in data:  # a fragment: its sections in the smallest scenario
             data = {"spec": 1, **data}

@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -13,6 +14,7 @@ import pytest
 from snake_hil.wire.dynamixel import ModelFileError
 from snake_hil.wire.dynamixel.control_table import MODEL_FILES, MODELS, add_model_folder
 from snake_hil.wire.wiring import WiringError, load_wiring
+from tests.models import models_kept
 from tests.paths import ROOT
 
 PACKAGE_MODELS = ROOT / "snake_hil" / "wire" / "dynamixel" / "models"
@@ -30,14 +32,10 @@ def lab_model(folder: Path, number: int, name: str) -> Path:
 
 
 @pytest.fixture
-def forget_added_models() -> object:
+def forget_added_models() -> Iterator[None]:
     """MODELS is the process's registry: a test's own models are taken out again afterwards."""
-    before = dict(MODELS), dict(MODEL_FILES)
-    yield
-    MODELS.clear()
-    MODELS.update(before[0])
-    MODEL_FILES.clear()
-    MODEL_FILES.update(before[1])
+    with models_kept():
+        yield
 
 
 @pytest.mark.usefixtures("forget_added_models")
