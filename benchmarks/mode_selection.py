@@ -21,8 +21,11 @@ Then the 100 s n = 6 Case 2 kinematic run is timed (reference table, closed loop
 excluded; ``benchmarks/kinematic.py`` compares it with the NumPy baseline).
 
 Beside each pruned search: its time with the lifted-wheel slip condition, and with the whole
-physical selection of issue 14 (load and friction over the prediction of every mode that passed
-(7)-(9), lift in cost order with the geometric pattern; ``control.physical_selection``).
+physical selection (issue 14; compiled into the search in issue 34: load and friction on the
+kernel's own node states, lift in cost order with the geometric pattern), against the paper's
+conditions (target <= 1.5x); the exactness check runs for both selections.
+Then the 100 s n = 6 Case 2 kinematic run is timed (reference table, closed loop, log; figures
+excluded; ``benchmarks/kinematic.py`` compares it with the NumPy baseline).
 
 Targets (issue 13): n = 12 <= 40 ms, n = 16 <= 400 ms per decision on 2 cores, the 100 s run
 <= 0.5 s (issue 2: n = 8 <= 20 ms).
@@ -62,6 +65,8 @@ from snake_hil.scenario.sections import PitchConfig
 ROOT = Path(__file__).resolve().parents[1]
 TARGETS_MS = {8: 20.0, 12: 40.0, 16: 400.0}
 RUN_TARGET_S = 0.5
+#: the physical selection's decision against the paper's conditions' (issue 34)
+PHYSICAL_RATIO_TARGET = 1.5
 #: the lifted-wheel slip limit whose extra decision cost is reported [m/s]
 LIFTED_SLIP = 0.03
 #: costs of modes predicted to the end must agree with the full search to this [m]
@@ -136,10 +141,16 @@ def _agrees(fast: SelectionResult, full: SelectionResult) -> tuple[bool, float]:
     return same, error
 
 
-def exactness(setup: RunSetup, modes: ModeSet, states: int, seed: int) -> tuple[int, int, float, int]:
-    """(agreeing, checked, largest cost difference, decisions with no admissible mode)."""
+def physical_settings(setup: RunSetup) -> SelectionSettings:
+    """The physical selection of the physical scenarios: every condition, the geometric lift pattern."""
+    return SelectionSettings.from_config(dataclasses.replace(setup.scenario.controller, selection="physical"),
+                                         PitchConfig(pattern="geometric"))
+
+
+def exactness(setup: RunSetup, modes: ModeSet, states: int, seed: int,
+              settings: SelectionSettings) -> tuple[int, int, float, int]:
+    """(agreeing, checked, largest cost difference, decisions with no admissible mode) under ``settings``."""
     geom, table = setup.geom, setup.reference
-    settings = SelectionSettings.from_config(setup.scenario.controller)
     full_settings = dataclasses.replace(settings, exhaustive=True)
     rng = np.random.default_rng(seed)
     agreeing, worst, none_admissible = 0, 0.0, 0
@@ -179,11 +190,9 @@ def bench_selection(n: int, repeat: int, states: int) -> None:
     one_s, one_chosen = _timed(search(threads=1), repeat)
     two_s, chosen = _timed(search(threads=2), repeat)
     slip_s, _ = _timed(search(threads=2, max_lifted_slip=LIFTED_SLIP), repeat)
-    physical_settings = SelectionSettings.from_config(
-        dataclasses.replace(setup.scenario.controller, selection="physical"), PitchConfig(pattern="geometric"))
-    physical_s, _ = _timed(lambda: select_mode(geom, table, modes, t_k, w, phi, previous, 1, physical_settings).chosen,
-                           max(1, repeat // 2))
-    physical_mb = _peak_mb(lambda: select_mode(geom, table, modes, t_k, w, phi, previous, 1, physical_settings).chosen)
+    physical = physical_settings(setup)
+    physical_s, _ = _timed(lambda: select_mode(geom, table, modes, t_k, w, phi, previous, 1, physical).chosen, repeat)
+    physical_mb = _peak_mb(lambda: select_mode(geom, table, modes, t_k, w, phi, previous, 1, physical).chosen)
     full_mb = _peak_mb(search(exhaustive=True))
     fast_mb = _peak_mb(search(threads=2))
     assert full_chosen == numpy_chosen == one_chosen == chosen, (full_chosen, numpy_chosen, one_chosen, chosen)
@@ -194,13 +203,15 @@ def bench_selection(n: int, repeat: int, states: int) -> None:
           f"{full_s / two_s:5.1f}x  peak {full_mb:7.1f} -> {fast_mb:5.1f} MB  chosen {chosen}{verdict}", flush=True)
     print(f"      with the lifted-wheel slip condition (max_lifted_slip = {LIFTED_SLIP} m/s): {slip_s * 1e3:7.2f} ms "
           f"(2 threads; {slip_s / two_s:.2f}x the paper's conditions)", flush=True)
+    ratio = physical_s / two_s
     print(f"      with the physical selection (load, friction, lift with the geometric pattern, lifted slip): "
-          f"{physical_s * 1e3:7.2f} ms ({physical_s / two_s:.2f}x the paper's conditions; peak {physical_mb:.1f} MB)",
-          flush=True)
-    agreeing, checked, worst, none = exactness(setup, modes, states, seed=1000 + n)
-    print(f"      exactness: {agreeing}/{checked} random states agree with the full search "
-          f"(same mode, admissible set, costs; largest cost difference {worst:.1e} m; "
-          f"{none} states with no admissible mode){'' if agreeing == checked else '  MISMATCH'}", flush=True)
+          f"{physical_s * 1e3:7.2f} ms ({ratio:.2f}x the paper's conditions, target <= {PHYSICAL_RATIO_TARGET}x: "
+          f"{'met' if ratio <= PHYSICAL_RATIO_TARGET else 'MISSED'}; peak {physical_mb:.1f} MB)", flush=True)
+    for name, chosen_settings in (("paper", settings), ("physical", physical)):
+        agreeing, checked, worst, none = exactness(setup, modes, states, 1000 + n, chosen_settings)
+        print(f"      exactness, {name} selection: {agreeing}/{checked} random states agree with the full search "
+              f"(same mode, admissible set, costs; largest cost difference {worst:.1e} m; "
+              f"{none} states with no admissible mode){'' if agreeing == checked else '  MISMATCH'}", flush=True)
 
 
 def bench_run(repeat: int) -> None:

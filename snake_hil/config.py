@@ -167,6 +167,8 @@ def type_name(hint: Any) -> str:
     origin = typing.get_origin(hint)
     if origin in (typing.Union, types.UnionType):
         options = [a for a in typing.get_args(hint) if a is not type(None)]
+        if len(options) > 1:  # e.g. a number of seconds or "auto"
+            return " or ".join(type_name(option) for option in options)
         return f"{type_name(options[0])}, optional"
     if origin is tuple:
         args = typing.get_args(hint)

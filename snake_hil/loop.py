@@ -17,7 +17,6 @@ import errno
 import inspect
 import logging
 import math
-import sys
 import time
 from collections.abc import Callable, Generator, Iterator
 from dataclasses import dataclass, field
@@ -38,7 +37,7 @@ from snake_hil.robot.live import LiveFeed, open_feed
 from snake_hil.run_setup import RunSetup
 from snake_hil.runs import RunFolder, RunStats, encode_fields, signals_deferred
 from snake_hil.scenario import Scenario, scenario_to_toml
-from snake_hil.scheduling import collector_frozen
+from snake_hil.scheduling import collector_frozen, short_gil_slices
 
 log = logging.getLogger(__name__)
 
@@ -221,8 +220,6 @@ class RunFolderError(OSError):
 
 #: a tracked point further than this many body lengths from its reference: the loop diverged
 DIVERGED_BODY_LENGTHS = 1000.0
-#: the GIL switch interval of a real-time run [s] (Python's default is 5 ms; see _short_gil_slices)
-REALTIME_SWITCH_INTERVAL = 0.0005
 
 #: rejected live-path targets logged one by one in events.jsonl (the summary counts them all)
 MAX_LIVE_REJECTION_EVENTS = 100
@@ -289,26 +286,10 @@ def run_to_end(steps: RunSteps, thrown: BaseException | None = None) -> RunResul
             pending = stop
 
 
-@contextlib.contextmanager
-def _short_gil_slices(wall_clock: bool) -> Iterator[None]:
-    """On the wall clock, let threads hand over the GIL every ``REALTIME_SWITCH_INTERVAL``.
-
-    Python's default (5 ms) lets the decision worker's Python code, or its event encoding, hold
-    the loop thread for 5 ms each time the loop waits for the GIL back -- after every blocking
-    read of the serial port: a 22-servo sync read took 22-25 ms instead of 5 ms that way."""
-    previous = sys.getswitchinterval()
-    if wall_clock:
-        sys.setswitchinterval(REALTIME_SWITCH_INTERVAL)
-    try:
-        yield
-    finally:
-        sys.setswitchinterval(previous)
-
-
 def _run(scenario: Scenario, setup: RunSetup, plant: ControlIO, out_root: str | Path,
          progress: ProgressCallback | None, controller: PathTrackingController, wall_clock: bool,
          wall_start: float, record: bool = True) -> Generator[LoopProgress, None, RunResult]:
-    with _short_gil_slices(wall_clock), collector_frozen(wall_clock):  # the run's whole life
+    with short_gil_slices(wall_clock), collector_frozen(wall_clock):  # the run's whole life
         timing = scenario.controller.decision
         if timing == "ahead" or (timing == "auto" and wall_clock):
             controller.decide_ahead(scenario.run.control_period, in_worker=wall_clock,
@@ -594,7 +575,9 @@ def _summary(scenario: Scenario, stats: RunStats, plant: ControlIO, reason: str,
         "n": scenario.robot.n,
         "mode_count": len(controller.modes),
         "decision_timing": "ahead" if controller.decides_ahead else "at_switch",
-        "decision_lead_s": scenario.controller.decision_lead if controller.decides_ahead else None,
+        "decision_lead_s": controller.decision_lead_s,
+        # decision_lead = "auto" on the wall clock: the slowest probe decision the lead came from [s]
+        "decision_probe_s": controller.lead_probe_s,
         "completed": reason == "completed",
         "stop_reason": reason,
         "stop_detail": detail,

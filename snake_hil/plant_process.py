@@ -37,7 +37,14 @@ from snake_hil.run_setup import RunSetup
 from snake_hil.runs import GROUND_TRUTH_NAME, write_text_atomically
 from snake_hil.scenario import Scenario
 from snake_hil.scenario.faults import FaultPort, FaultSpec
-from snake_hil.scheduling import PLANT_PRIORITY, Scheduling, collector_frozen, release, request_realtime
+from snake_hil.scheduling import (
+    PLANT_PRIORITY,
+    Scheduling,
+    collector_frozen,
+    release,
+    request_realtime,
+    short_gil_slices,
+)
 from snake_hil.sim.ground_truth import GroundTruthRecorder
 from snake_hil.wire.wiring import AnyWiring
 
@@ -276,7 +283,7 @@ def serve_plant(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, link: st
     server: NatNetServer | None = None
     recorder: GroundTruthRecorder | None = None
     granted: list[Scheduling] = []
-    lock = threading.Lock()
+    lock = threading.RLock()  # re-entrant: the bus thread holds it over a request, its servo handles take it too
 
     def prioritise() -> None:  # after the loading (seconds of work without blocking), before the threads that serve
         granted.append(request_realtime(PLANT_PRIORITY, "plant process"))
@@ -312,11 +319,14 @@ def serve_plant(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, link: st
         per_record = max(1, round(scenario.run.control_period / dt))
         outside_lock = devices.faults_outside_physics_lock
         steps = 0
-        with collector_frozen():  # no full collection walks the simulator's objects mid-run
+        # no full collection walks the simulator's objects mid-run; the bus and NatNet threads get
+        # the GIL back within 0.5 ms of the physics loop's Python code
+        with collector_frozen(), short_gil_slices():
             while not stop.is_set():
                 remaining = start + steps * dt - clock.now()
-                if remaining > 0:
-                    time.sleep(remaining)
+                # behind the clock, the loop still leaves the lock free for a moment: the bus thread
+                # waits for it (and a plain lock lets the thread that releases it take it again first)
+                time.sleep(remaining if remaining > 0 else CATCH_UP_PAUSE)
                 # fault times count from the plant's start on the wall clock, as the drives' and the
                 # chain's time: a plant catching up after a stall steps faster than that, and a 0.4 s
                 # bus-off counted in its steps lasted 0.1 s
@@ -343,6 +353,8 @@ def serve_plant(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, link: st
             emulated.close()
 
 
+#: the physics loop's pause between steps while it catches up with the wall clock [s]
+CATCH_UP_PAUSE = 1e-4
 #: how long the plant's own check of its chain may take before it gives up [s]
 SELF_CHECK_TIMEOUT = 60.0
 

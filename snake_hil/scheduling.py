@@ -41,6 +41,7 @@ import logging
 import os
 import resource
 import signal
+import sys
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -104,6 +105,30 @@ class Scheduling:
 
 #: the grant SIGXCPU's handler marks demoted (one assignment: no lock, a handler must not take one)
 _active: Scheduling | None = None
+
+
+#: the GIL switch interval of a real-time process [s] (Python's default is 5 ms)
+REALTIME_SWITCH_INTERVAL = 0.0005
+
+
+@contextlib.contextmanager
+def short_gil_slices(enabled: bool = True) -> Iterator[None]:
+    """Let threads hand over the GIL every ``REALTIME_SWITCH_INTERVAL`` until the block ends.
+
+    Python's default (5 ms) lets a thread running Python code hold one that comes back from a
+    blocking call for 5 ms: in the controller, the decision worker held the loop after every read
+    of the serial port (a 22-servo sync read took 22-25 ms instead of 5 ms); in the plant process,
+    the physics loop held the bus thread between the servos of a sync read (30 servos at n = 16:
+    14 ms instead of 3 ms). Nothing when not ``enabled``."""
+    if not enabled:
+        yield
+        return
+    previous = sys.getswitchinterval()
+    sys.setswitchinterval(REALTIME_SWITCH_INTERVAL)
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(previous)
 
 
 @contextlib.contextmanager

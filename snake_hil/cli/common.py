@@ -250,7 +250,9 @@ def report(result: Any, scenario: Scenario, setup: Any, no_plots: bool) -> int:
         print(f"  {summary['decisions_without_admissible_mode']} of {summary['decisions']} mode decisions found no "
               "admissible mode and kept the current one (reasons in events.jsonl)")
     if summary.get("decision_timing") == "ahead" and summary.get("decisions"):
-        print(f"  mode decisions started {summary['decision_lead_s']:g} s ahead of their switching times: longest "
+        probe = summary.get("decision_probe_s")
+        how = "" if probe is None else f" (auto: the slowest probe decision took {1e3 * probe:.1f} ms)"
+        print(f"  mode decisions started {summary['decision_lead_s']:g} s ahead of their switching times{how}: longest "
               f"{summary['decision_compute_max_ms']:.1f} ms, {summary['decisions_late']} of {summary['decisions']} "
               "late" + (f", {summary['deadline_misses_while_deciding']} deadline misses while one was computing"
                         if "deadline_misses_while_deciding" in summary else ""))

@@ -45,6 +45,12 @@ def register(sub: Any) -> None:
     check.add_argument("--models", action="store_true",
                        help="every Dynamixel servo model known (the package's, SNAKE_HIL_MODELS's) and its file")
     check.add_argument("--fault-kinds", action="store_true", help="every fault kind a scenario may declare")
+    check.add_argument("--wire-budget", type=Path, metavar="WIRING",
+                       help="the bytes and time of one control tick on this Dynamixel chain (Sync Read, Bulk "
+                            "Write, Return Delay Time as the controller writes it: 0); with scenario files, at "
+                            "their control rate, else at --rate")
+    check.add_argument("--rate", type=float, default=50.0, metavar="HZ",
+                       help="control rate of --wire-budget without a scenario (default 50)")
     check.set_defaults(handler=cmd_check)
 
     modes = sub.add_parser("modes", help="list the contact modes and their numbers")
@@ -201,8 +207,11 @@ def cmd_check(args: argparse.Namespace) -> int:
     listings = [args.keys, args.wiring_keys, args.models, args.fault_kinds]
     if sum(listings) > 1 or (any(listings) and args.scenarios):
         raise CommandError("check takes scenario files, or one of --keys, --wiring-keys, --models, --fault-kinds")
-    if not any(listings) and not args.scenarios:
-        raise CommandError("check needs scenario files (or --keys, --wiring-keys, --models, --fault-kinds)")
+    if args.wire_budget is not None and any(listings):
+        raise CommandError("--wire-budget takes a wiring file and optional scenario files, not a listing")
+    if not any(listings) and not args.scenarios and args.wire_budget is None:
+        raise CommandError("check needs scenario files (or --keys, --wiring-keys, --models, --fault-kinds, "
+                           "--wire-budget)")
     if any(listings):
         sys.stdout.write(reference_listing("keys" if args.keys else "wiring-keys" if args.wiring_keys else
                                            "models" if args.models else "fault-kinds", "text"))
@@ -210,11 +219,30 @@ def cmd_check(args: argparse.Namespace) -> int:
     from snake_hil.run_setup import prepare
     from snake_hil.scenario import load_scenario
 
+    rates = []
     for path in args.scenarios:
         scenario = load_scenario(path)
         prepare(scenario)  # the path must fit the body for the whole run
         print(f"{path}: ok ({scenario.name}, n={scenario.robot.n}, case {scenario.controller.case})")
+        rates.append(scenario.run.control_rate)
+    if args.wire_budget is not None:
+        _print_wire_budget(args.wire_budget, sorted(set(rates)) or [args.rate])
     return 0
+
+
+def _print_wire_budget(path: Path, rates: list[float]) -> None:
+    from snake_hil.wire.dynamixel.budget import tick_budget
+    from snake_hil.wire.wiring import BusWiring, load_any_wiring
+
+    if not rates[0] > 0:
+        raise CommandError(f"--rate {rates[0]:g}: must be > 0 Hz")
+    wiring = load_any_wiring(path)
+    if not isinstance(wiring, BusWiring):
+        raise CommandError(f"{path}: --wire-budget is for a Dynamixel chain (this is a {wiring.bus} bus)")
+    for rate in rates:
+        budget = tick_budget([s.id for s in wiring.servos], wiring.protocol, wiring.baud, rate)
+        print(f"{path}:")
+        print("\n".join(budget.lines()))
 
 
 def reference_listing(what: str, style: str) -> str:

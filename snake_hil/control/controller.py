@@ -121,6 +121,13 @@ class _Pending:
 
 #: the decision worker's nice increment: the loop, and a plant process on the same machine, go first
 DECISION_NICENESS = 10
+#: ``decision_lead = "auto"``: decisions timed before the clock starts, the lead's multiple of the
+#: slowest, the periods added and the least lead [s]; on a virtual clock the lead is fixed [s]
+AUTO_LEAD_PROBES = 3
+AUTO_LEAD_MARGIN = 2.5
+AUTO_LEAD_PERIODS = 2
+AUTO_LEAD_FLOOR = 0.1
+VIRTUAL_CLOCK_LEAD = 0.2
 
 
 def _yield_to_the_loop() -> None:
@@ -156,6 +163,8 @@ class PathTrackingController:
         self._selection = SelectionSettings.from_config(config, pitch)
         self._next_switch = 0.0
         self._lead_ticks = 0  # 0: decisions at the switching time
+        #: ``decision_lead = "auto"`` on the wall clock: the slowest probe decision [s] (else None)
+        self.lead_probe_s: float | None = None
         #: decisions handed out so far (ahead of time); with :attr:`deciding` it says which ticks
         #: a decision overlapped
         self.decisions_submitted = 0
@@ -165,16 +174,54 @@ class PathTrackingController:
         self._prepare: Callable[[SelectionResult], Any] | None = None
         #: degrade on faults: while True, switching times pass without a new selection
         self.hold_mode = False
+        #: make_before_break: when the union of a switch's old and new grounded sets gives way to
+        #: the new mode (-inf: no transition under way)
+        self._union_until = -math.inf
         self._set_mode(start)
 
     def _set_mode(self, number: int) -> None:
+        """Make mode ``number`` the chosen mode and the one in force."""
         self.sigma = number
+        self._put_in_force(number)
+
+    def _put_in_force(self, number: int) -> None:
+        """The mode whose contacts are commanded and whose constraints the joint input keeps (the
+        chosen mode, or the union of a make-before-break transition)."""
+        self.in_force = number
         self.grounded: tuple[int, ...] = self._all_modes.by_number(number).grounded
         self._mask = grounded_mask(self.geom.n, self.grounded)
+
+    def _switch_to(self, t: float, number: int) -> None:
+        """Apply a decision at ``t``: instantly, or through the union of the old and the new
+        grounded sets for ``make_time`` when the new mode grounds a link the old one lifts."""
+        union = tuple(sorted(set(self.grounded) | set(self._all_modes.by_number(number).grounded)))
+        self.sigma = number
+        if self.config.transition == "make_before_break" and union != self.grounded:  # it lowers a link
+            self._put_in_force(self._all_modes.number_of(union))
+            self._union_until = t + self.config.make_time
+        else:
+            self._put_in_force(number)
+            self._union_until = -math.inf
+
+    @property
+    def _transition_time(self) -> float:
+        """How long after a switching time a transition keeps the union in force [s] (0: instant)."""
+        return self.config.make_time if self.config.transition == "make_before_break" else 0.0
+
+    def _end_transition(self, t: float) -> None:
+        """The union's time is up at ``t``: the chosen mode comes into force (its lifted links rise)."""
+        if t >= self._union_until - 1e-9:
+            self._union_until = -math.inf
+            self._put_in_force(self.sigma)
 
     @property
     def decides_ahead(self) -> bool:
         return self._lead_ticks > 0
+
+    @property
+    def decision_lead_s(self) -> float | None:
+        """How long before each switching time its decision starts [s] (None: at the switching time)."""
+        return round(self._lead_ticks * self._dt, 9) if self._lead_ticks else None
 
     def decide_ahead(self, control_period: float, in_worker: bool = True,
                      prepare: Callable[[SelectionResult], Any] | None = None) -> None:
@@ -187,7 +234,6 @@ class PathTrackingController:
             return
         self._dt = control_period
         self._prepare = prepare
-        self._lead_ticks = max(1, math.ceil(self.config.decision_lead / control_period - 1e-9))
         if in_worker:
             self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mode-decision",
                                               initializer=_yield_to_the_loop)
@@ -198,6 +244,42 @@ class PathTrackingController:
             self._kernels.warm_up()
             if not self._selection.exhaustive:
                 compile_selection_kernel()
+        lead = self.config.decision_lead
+        if lead == "auto":
+            lead = self._measured_lead(control_period) if in_worker else VIRTUAL_CLOCK_LEAD
+        assert isinstance(lead, float | int)
+        self._lead_ticks = max(1, math.ceil(lead / control_period - 1e-9))
+
+    def _measured_lead(self, control_period: float) -> float:
+        """The lead of ``decision_lead = "auto"``: ``AUTO_LEAD_PROBES`` decisions made and prepared
+        as the worker will (its threads), at the first switching times on the reference, each from
+        every wheel grounded (condition (7) then refuses the fewest modes: the slowest decisions);
+        the slowest times ``AUTO_LEAD_MARGIN`` plus ``AUTO_LEAD_PERIODS`` periods, at least
+        ``AUTO_LEAD_FLOOR`` and at most two periods short of the switching period (logged when it
+        had to be cut)."""
+        all_grounded = np.ones(self.geom.n - 1)
+        slowest = 0.0
+        for probe in range(AUTO_LEAD_PROBES):
+            t_k = min(probe * self.config.switch_period, self.reference.t_end)
+            q = self.reference.sample(t_k).q_d
+            start = time.perf_counter()
+            result = select_mode(self.geom, self.reference, self.modes, t_k, q[:3], q[3:], all_grounded, 1,
+                                 self._selection)
+            if self._prepare is not None:
+                self._prepare(result)
+            slowest = max(slowest, time.perf_counter() - start)
+        self.lead_probe_s = slowest
+        wanted = max(AUTO_LEAD_FLOOR, AUTO_LEAD_MARGIN * slowest + AUTO_LEAD_PERIODS * control_period)
+        # the next decision starts after a make-before-break transition has ended
+        longest = self.config.switch_period - 2 * control_period - self._transition_time
+        if wanted > longest:
+            log.warning("a mode decision takes %.3f s here: the lead it needs (%.3f s) is cut to %.3f s, two "
+                        "periods short of switch_period (less make_time); decisions may be applied late", slowest,
+                        wanted, longest)
+            return longest
+        log.info("decision lead %.3f s (auto: the slowest of %d probe decisions took %.3f s)", wanted,
+                 AUTO_LEAD_PROBES, slowest)
+        return wanted
 
     @property
     def deciding(self) -> bool:
@@ -284,6 +366,8 @@ class PathTrackingController:
         """Control input at time ``t`` for the measured head pose ``w`` and joint angles ``phi``."""
         selection = None
         decision = None
+        if self._union_until > -math.inf:
+            self._end_transition(t)
         if self.config.case == 2 and t >= self._next_switch - 1e-9:
             if self.hold_mode:  # degraded: the switching time passes without a new selection
                 self._pending = None
@@ -299,7 +383,7 @@ class PathTrackingController:
                     log.info("t=%.3f s: no admissible mode, keeping mode %d (%s)", t, self.sigma,
                              selection.rejection_counts())
                 if selection.chosen != self.sigma:
-                    self._set_mode(selection.chosen)
+                    self._switch_to(t, selection.chosen)
                 self._advance_switch(t)
         u, f, d, k, ref = self._outputs(t, w, phi)
         if self.decides_ahead and self._pending is None and self.config.case == 2:
@@ -309,7 +393,7 @@ class PathTrackingController:
                 self._submit(self._next_switch, t, w, phi, predicted[:3], predicted[3:])
         return ControlOutput(
             u=u,
-            sigma=self.sigma,
+            sigma=self.in_force,
             grounded=self.grounded,
             mask=self._mask,
             w_d=ref.w_d,

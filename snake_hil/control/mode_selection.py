@@ -22,9 +22,12 @@ Two searches give the same choice and the same admissible set:
   sample. It is the reference; its memory grows as modes x samples x links (~1.4 GB at n = 16).
 - the pruned search (the default, :mod:`snake_hil.control.selection_kernel`): a compiled kernel
   predicts one mode at a time, on up to ``SelectionSettings.threads`` threads, and stops a mode
-  at its first failing check -- (7), (8) and (9) at t_k, then (8) and (9) sample by sample. A
-  mode that fails any check is inadmissible whatever the rest of its prediction, so stopping it
-  cannot change the admissible set nor the argmin over it. Memory is O(modes x links).
+  at its first failing check -- (7), (8) and (9) at t_k, then (8) and (9) sample by sample, and
+  under ``selection = "physical"`` the lifted-wheel slip, load and friction at every node but the
+  last. A mode that fails any check is inadmissible whatever the rest of its prediction, so
+  stopping it cannot change the admissible set nor the argmin over it. Memory is O(modes x links).
+  The lift condition, which depends on the posture at t_k only, follows in cost order, compiled
+  (:mod:`snake_hil.control.lift_kernel`); the full search uses the numpy reference for both.
 
 What a stopped mode records differs (SelectionResult): its ``predicted_cost`` is NaN (the events
 file writes it as null), its condition flags are False only for the conditions seen failing up
@@ -254,9 +257,22 @@ def _least_cost_mode(modes: ModeSet, cost: FloatArray, admissible: NDArray[np.bo
 #: the pruned search splits the modes between threads only from this many modes on
 PARALLEL_MIN_MODES = 256
 
-#: (cost, (7), (8), (9), min k, lifted-wheel slip or None) of every mode
-_Conditions = tuple[FloatArray, NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_], FloatArray,
-                    NDArray[np.bool_] | None]
+@dataclass(frozen=True)
+class _Conditions:
+    """What a search found for every mode: cost, (7), (8), (9), min k, the lifted-wheel slip (None
+    when off) and, from the pruned search, load and friction (None: off, or left to ``_forces_check``)."""
+
+    cost: FloatArray
+    cond7: NDArray[np.bool_]
+    cond8: NDArray[np.bool_]
+    cond9: NDArray[np.bool_]
+    min_k: FloatArray
+    slip_ok: NDArray[np.bool_] | None
+    #: True when load, friction and the friction use below were evaluated in the search itself
+    forces_done: bool = False
+    load_ok: NDArray[np.bool_] | None = None
+    friction_ok: NDArray[np.bool_] | None = None
+    use: FloatArray | None = None
 
 
 def node_motion(geom: ChainGeometry, reference: Reference, masks: FloatArray, t_k: float, w: FloatArray,
@@ -316,7 +332,7 @@ def _full_search(
     if settings.max_lifted_slip is not None:
         slip = lifted_wheel_slip(geom, reference, masks, t_k, w, q_hat, settings)
         slip_ok = np.all(slip < settings.max_lifted_slip, axis=0)
-    return cost, cond7, cond8, cond9, k_hat[:-1].min(axis=0), slip_ok
+    return _Conditions(cost, cond7, cond8, cond9, k_hat[:-1].min(axis=0), slip_ok)
 
 
 def grounded_rows(masks: FloatArray) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -367,14 +383,16 @@ def _in_threads(work: Callable[[NDArray[np.int64]], None], chunks: list[NDArray[
 
 
 def compile_selection_kernel() -> None:
-    """Compile the pruned search's kernel now (or load it from numba's on-disk cache).
+    """Compile the pruned search's kernels now (or load them from numba's on-disk cache): the
+    search's and the lift condition's.
 
     The first decision of a process does this otherwise: about 5 s on a machine that has never
-    compiled it (a fresh clone), about 0.2 s from the cache. Call it before a run's clock starts.
+    compiled them (a fresh clone), about 0.2 s from the cache. Call it before a run's clock starts.
     """
-    from snake_hil.control import selection_kernel
+    from snake_hil.control import lift_kernel, selection_kernel
 
     selection_kernel.compile_kernels()
+    lift_kernel.compile_lift_kernel()
 
 
 def _pruned_search(
@@ -387,7 +405,7 @@ def _pruned_search(
     previous_mask: FloatArray,
     settings: SelectionSettings,
 ) -> _Conditions:
-    """(cost, (7), (8), (9), min k) with every mode stopped at its first failing check."""
+    """Every mode's conditions, each mode stopped at its first failing check (the physical ones too)."""
     from snake_hil.control import selection_kernel  # numba is imported on first use only
 
     selection_kernel.compile_kernels()
@@ -402,6 +420,13 @@ def _pruned_search(
     min_load = settings.min_wheel_load
     max_slip = settings.max_lifted_slip
     ok_slip = np.empty(count, dtype=np.bool_)
+    physical = settings.physical
+    min_link_load = None if physical is None else physical.min_link_load
+    max_use = None if physical is None else physical.max_friction_use
+    with_use = physical is not None and physical.needs_forces  # the use is reported even when not a condition
+    ok_link_load = np.empty(count, dtype=np.bool_)
+    ok_friction = np.empty(count, dtype=np.bool_)
+    most_use = np.empty(count)
 
     def fresh(values: FloatArray) -> FloatArray:
         # a writable C array: the kernel is compiled for those only (a read-only array, such as
@@ -419,14 +444,20 @@ def _pruned_search(
             float(geom.link_length), float(geom.l_f), float(geom.l_g), float(geom.l_w), float(settings.k_r),
             float(settings.c_s), h, min_load is not None, 0.0 if min_load is None else float(min_load),
             max_slip is not None, 0.0 if max_slip is None else float(max_slip),
-            cost, ok7, ok8, ok9, min_k, ok_slip,
+            min_link_load is not None, 0.0 if min_link_load is None else float(min_link_load),
+            max_use is not None, 0.0 if max_use is None else float(max_use), with_use,
+            0.0 if physical is None else float(physical.rolling_resistance),
+            1.0 if physical is None else float(physical.wheel_friction),
+            cost, ok7, ok8, ok9, min_k, ok_slip, ok_link_load, ok_friction, most_use,
         )
 
     everything = np.arange(count, dtype=np.int64)
     threads = max(1, min(settings.threads, os.cpu_count() or 1, count // PARALLEL_MIN_MODES))
     # interleaved: neighbouring modes have similar sizes, so the halves get similar work
     _in_threads(work, [np.ascontiguousarray(everything[i::threads]) for i in range(threads)])
-    return cost, ok7, ok8, ok9, min_k, None if max_slip is None else ok_slip
+    return _Conditions(cost, ok7, ok8, ok9, min_k, None if max_slip is None else ok_slip, forces_done=True,
+                       load_ok=None if min_link_load is None else ok_link_load,
+                       friction_ok=None if max_use is None else ok_friction, use=most_use if with_use else None)
 
 
 def select_mode(
@@ -442,27 +473,33 @@ def select_mode(
 ) -> SelectionResult:
     """One decision of eq. (11) over every mode of ``modes`` (pruned or full search, same choice)."""
     search = _full_search if settings.exhaustive else _pruned_search
-    cost, cond7, cond8, cond9, min_k, slip_ok = search(geom, reference, modes, t_k, w, phi, previous_mask, settings)
+    found = search(geom, reference, modes, t_k, w, phi, previous_mask, settings)
+    cost, cond7, cond8, cond9, min_k, slip_ok = found.cost, found.cond7, found.cond8, found.cond9, found.min_k, \
+        found.slip_ok
     admissible = cond7 & cond8 & cond9
     if slip_ok is not None:
         admissible = admissible & slip_ok
     physical = settings.physical
-    load_ok = friction_ok = lifted_ok = use = None
+    load_ok, friction_ok, use = found.load_ok, found.friction_ok, found.use
+    lifted_ok = None
     ranking = cost
     if physical is not None and physical.needs_forces:
-        load_ok, friction_ok, use, ranking = _forces_check(geom, reference, modes, t_k, w, phi, admissible, cost,
-                                                           settings, physical)
+        if not found.forces_done:
+            load_ok, friction_ok, use = _forces_check(geom, reference, modes, t_k, w, phi, admissible, settings,
+                                                      physical)
         for flags in (load_ok, friction_ok):
             if flags is not None:
                 admissible = admissible & flags
+        if physical.constraint_force_weight > 0 and use is not None:
+            ranking = cost + physical.constraint_force_weight * np.minimum(use, 1e6)
     chosen, kept = previous_mode, True
     if physical is not None and physical.lift:
         lifted_ok = np.ones(len(modes), dtype=np.bool_)
-        q_now = np.concatenate([w, phi])
+        can_lift = _lift_test(geom, np.concatenate([w, phi]), physical, compiled=not settings.exhaustive)
         while admissible.any():  # the cheapest admissible mode first; the next when it cannot lift
             candidate = _least_cost_mode(modes, ranking, admissible, previous_mode)
             index = modes.index_of(candidate)
-            if lift_ok(geom, q_now, modes.by_number(candidate).grounded, physical):
+            if can_lift(modes.by_number(candidate).grounded):
                 chosen, kept = candidate, False
                 break
             lifted_ok[index] = False
@@ -487,18 +524,45 @@ def select_mode(
     )
 
 
+def _lift_test(geom: ChainGeometry, q_now: FloatArray, physical: PhysicalSettings,
+               compiled: bool) -> Callable[[tuple[int, ...]], bool]:
+    """The lift condition at posture ``q_now`` for a grounded set: the compiled one
+    (:mod:`snake_hil.control.lift_kernel`) for the pruned search, the numpy reference
+    (``physical_selection.lift_ok``) for the full search and wherever the compiled one did not settle."""
+    if not compiled:
+        return lambda grounded: lift_ok(geom, q_now, grounded, physical)
+    from snake_hil.control import lift_kernel
+
+    lift_kernel.compile_lift_kernel()
+    theta = np.cumsum(q_now[2:])
+    c, s = np.cos(theta), np.sin(theta)
+    x, y = float(q_now[0]), float(q_now[1])
+    geometric = physical.pitch_pattern == "geometric"
+
+    def test(grounded: tuple[int, ...]) -> bool:
+        flags = np.zeros(geom.n - 1, dtype=np.bool_)
+        flags[[link - 2 for link in grounded]] = True
+        clearance, torque, solved = lift_kernel.lift_check(
+            x, y, c, s, flags, float(geom.link_length), float(geom.l_f), float(geom.l_g), float(geom.l_w),
+            float(physical.epsilon), geometric, float(physical.pitch_tolerance), float(physical.link_mass))
+        if not solved:
+            return lift_ok(geom, q_now, grounded, physical)
+        return bool(clearance >= physical.min_lift_height and torque <= physical.max_lift_torque)
+
+    return test
+
+
 def _forces_check(geom: ChainGeometry, reference: Reference, modes: ModeSet, t_k: float, w: FloatArray,
-                  phi: FloatArray, admissible: NDArray[np.bool_], cost: FloatArray, settings: SelectionSettings,
+                  phi: FloatArray, admissible: NDArray[np.bool_], settings: SelectionSettings,
                   physical: PhysicalSettings,
-                  ) -> tuple[NDArray[np.bool_] | None, NDArray[np.bool_] | None, FloatArray, FloatArray]:
-    """Load and friction of the modes that passed the other conditions, from their predictions:
-    (load ok, friction ok -- None for a condition that is off --, friction use, the cost with the
-    force term), each over every mode."""
+                  ) -> tuple[NDArray[np.bool_] | None, NDArray[np.bool_] | None, FloatArray]:
+    """Load and friction of the modes that passed the other conditions, from their numpy predictions
+    (the full search's reference): (load ok, friction ok -- None for a condition that is off --,
+    friction use, NaN where not evaluated), each over every mode."""
     count = len(modes)
     load_ok = np.ones(count, dtype=np.bool_)
     friction_ok = np.ones(count, dtype=np.bool_)
     use = np.full(count, np.nan)
-    ranking = cost.copy()
     admitted = np.flatnonzero(admissible)
     for start in range(0, len(admitted), FORCE_CHECK_CHUNK):  # in chunks: memory O(chunk), not O(modes)
         todo = admitted[start : start + FORCE_CHECK_CHUNK]
@@ -511,10 +575,8 @@ def _forces_check(geom: ChainGeometry, reference: Reference, modes: ModeSet, t_k
             load_ok[todo] = least_load >= physical.min_link_load
         if physical.max_friction_use is not None:
             friction_ok[todo] = most_use <= physical.max_friction_use
-        if physical.constraint_force_weight > 0:
-            ranking[todo] = cost[todo] + physical.constraint_force_weight * np.minimum(most_use, 1e6)
     return (load_ok if physical.min_link_load is not None else None,
-            friction_ok if physical.max_friction_use is not None else None, use, ranking)
+            friction_ok if physical.max_friction_use is not None else None, use)
 
 
 #: modes whose load and friction one batch evaluates

@@ -20,9 +20,13 @@ The arithmetic differs only in round-off:
   less than pi - 1e-12).
 
 A mode's work stops at its first failing check: (7), (8) and (9) at t_k for every mode, then (8)
-and (9) sample by sample in time order. A stopped mode is inadmissible whatever the rest of its
-prediction, so stopping changes neither the admissible set nor the choice; its cost is NaN and its
-condition flags say what failed up to there (see ``mode_selection``).
+and (9) sample by sample in time order, and at each prediction node but the last the physical
+conditions that are on, cheapest first: the lifted-wheel slip, the link load and the friction use
+(what ``physical_selection.loads_and_friction`` and ``mode_selection.lifted_wheel_slip`` compute
+on a numpy prediction, here on the node states the kernel already has). A stopped mode is
+inadmissible whatever the rest of its prediction, so stopping changes neither the admissible set
+nor the choice; its cost is NaN and its condition flags say what failed up to there (see
+``mode_selection``).
 
 Compiled with numba on first use and cached on disk (``cache=True``: ``__pycache__`` beside this
 file, or numba's user cache directory when that is not writable). ``nogil`` lets two threads
@@ -37,6 +41,7 @@ import numpy as np
 from numba import njit
 
 from snake_hil.model.geometry import FloatArray
+from snake_hil.model.wheel_forces import ROLLING_SPEED_SCALE
 
 #: sin(1e-12) ** 2: an angular gap must be below pi - 1e-12 (as in ``inside_support_batch``)
 _SIN_GAP_TOLERANCE_SQ = 1e-24
@@ -262,8 +267,24 @@ def _inside(gx: float, gy: float, cpx: FloatArray, cpy: FloatArray, rows: np.nda
 
 
 @_jit
-def _min_load(gx: float, gy: float, cpx: FloatArray, cpy: FloatArray, rows: np.ndarray, count: int) -> float:
-    """Smallest wheel load share of ``min_elastic_wheel_load`` (affine loads, no wheel lifted)."""
+def _solve_symmetric3(m00: float, m01: float, m02: float, m11: float, m12: float, m22: float, b0: float, b1: float,
+                      b2: float) -> tuple[float, float, float]:
+    """x of the symmetric 3 x 3 system M x = b, by cofactors."""
+    c00 = m11 * m22 - m12 * m12
+    c01 = m02 * m12 - m01 * m22
+    c02 = m01 * m12 - m02 * m11
+    c11 = m00 * m22 - m02 * m02
+    c12 = m01 * m02 - m00 * m12
+    c22 = m00 * m11 - m01 * m01
+    det = m00 * c00 + m01 * c01 + m02 * c02
+    return ((c00 * b0 + c01 * b1 + c02 * b2) / det, (c01 * b0 + c11 * b1 + c12 * b2) / det,
+            (c02 * b0 + c12 * b1 + c22 * b2) / det)
+
+
+@_jit
+def _load_plane(gx: float, gy: float, cpx: FloatArray, cpy: FloatArray, rows: np.ndarray,
+                count: int) -> tuple[float, float, float]:
+    """(a, b, c) of the affine wheel loads a + b x + c y of ``elastic_wheel_loads_batch`` (no wheel lifted)."""
     m00 = m01 = m02 = m11 = m12 = m22 = 0.0
     for a in range(count):
         for side in range(2):
@@ -278,18 +299,13 @@ def _min_load(gx: float, gy: float, cpx: FloatArray, cpy: FloatArray, rows: np.n
     m00 += _LOAD_REGULARISATION
     m11 += _LOAD_REGULARISATION
     m22 += _LOAD_REGULARISATION
-    # symmetric 3 x 3 solve by cofactors
-    c00 = m11 * m22 - m12 * m12
-    c01 = m02 * m12 - m01 * m22
-    c02 = m01 * m12 - m02 * m11
-    c11 = m00 * m22 - m02 * m02
-    c12 = m01 * m02 - m00 * m12
-    c22 = m00 * m11 - m01 * m01
-    det = m00 * c00 + m01 * c01 + m02 * c02
-    b0, b1, b2 = 1.0, gx, gy
-    k0 = (c00 * b0 + c01 * b1 + c02 * b2) / det
-    k1 = (c01 * b0 + c11 * b1 + c12 * b2) / det
-    k2 = (c02 * b0 + c12 * b1 + c22 * b2) / det
+    return _solve_symmetric3(m00, m01, m02, m11, m12, m22, 1.0, gx, gy)
+
+
+@_jit
+def _min_load(gx: float, gy: float, cpx: FloatArray, cpy: FloatArray, rows: np.ndarray, count: int) -> float:
+    """Smallest wheel load share of ``min_elastic_wheel_load`` (affine loads, no wheel lifted)."""
+    k0, k1, k2 = _load_plane(gx, gy, cpx, cpy, rows, count)
     least = math.inf
     for a in range(count):
         for side in range(2):
@@ -297,6 +313,68 @@ def _min_load(gx: float, gy: float, cpx: FloatArray, cpy: FloatArray, rows: np.n
             load = k0 + k1 * cpx[p] + k2 * cpy[p]
             least = min(least, load)
     return least
+
+
+@_jit
+def _node_forces(gx: float, gy: float, cpx: FloatArray, cpy: FloatArray, arow: FloatArray, c: FloatArray,
+                 s: FloatArray, pc: FloatArray, ps: FloatArray, vel: FloatArray, u: FloatArray, length: float,
+                 l_f: float, rows: np.ndarray, count: int, with_use: bool, rolling_resistance: float,
+                 friction: float, link_load: FloatArray) -> tuple[float, float]:
+    """(least load share of a grounded link, largest friction use) at one node: what
+    ``physical_selection.loads_and_friction`` gives there (the use is 0 when ``with_use`` is False).
+
+    Loads: ``elastic_wheel_loads_batch`` summed per link, negative taken as 0. Use: the least-norm
+    lateral forces of ``model.wheel_forces.lateral_forces`` that balance the rolling resistance on
+    w, over mu N. The lateral rows' Gram matrix is k's of (9), which this node has passed (k > c_s),
+    so it is inverted by cofactors where the reference takes the pseudo-inverse."""
+    k0, k1, k2 = _load_plane(gx, gy, cpx, cpy, rows, count)
+    least = math.inf
+    for a in range(count):
+        p = 2 * rows[a]
+        load = (k0 + k1 * cpx[p] + k2 * cpy[p]) + (k0 + k1 * cpx[p + 1] + k2 * cpy[p + 1])
+        load = max(load, 0.0)
+        link_load[a] = load
+        least = min(least, load)
+    if not with_use:
+        return least, 0.0
+    # forward speed of each grounded axle (``axle_velocities``) and the rolling resistance it meets
+    # (``lateral_forces``): r0, r1, r2 = sum_g push_g F_g; the Gram matrix of the grounded a-rows
+    v0, v1, rate = vel[0], vel[1], vel[2]
+    ex = -rate * s[0]
+    ey = rate * c[0]
+    r0 = r1 = r2 = 0.0
+    g00 = g01 = g02 = g11 = g12 = g22 = 0.0
+    a = 0
+    for j in range(1, c.shape[0]):
+        rate += u[j - 1]
+        cj, sj = c[j], s[j]
+        if a < count and rows[a] == j - 1:
+            vx = v0 - length * ex + l_f * rate * sj
+            vy = v1 - length * ey - l_f * rate * cj
+            forward = cj * vx + sj * vy
+            push = rolling_resistance * link_load[a] * (forward / max(abs(forward), ROLLING_SPEED_SCALE))
+            r0 += push * cj
+            r1 += push * sj
+            r2 += push * (-length * (sj * pc[j - 1] - cj * ps[j - 1]))
+            x, y, z = arow[j - 1, 0], arow[j - 1, 1], arow[j - 1, 2]
+            g00 += x * x
+            g01 += x * y
+            g02 += x * z
+            g11 += y * y
+            g12 += y * z
+            g22 += z * z
+            a += 1
+        ex += -rate * sj
+        ey += rate * cj
+    x0, x1, x2 = _solve_symmetric3(g00, g01, g02, g11, g12, g22, r0, r1, r2)
+    use = 0.0
+    for a in range(count):
+        r = rows[a]
+        need = abs(arow[r, 0] * x0 + arow[r, 1] * x1 + arow[r, 2] * x2)
+        if need > 0.0:
+            cone = friction * link_load[a]
+            use = max(use, need / cone if cone > 0.0 else math.inf)
+    return least, use
 
 
 @_jit
@@ -326,7 +404,10 @@ def predict_and_check(
     phi0: FloatArray, head: FloatArray, vel: FloatArray, phi_d: FloatArray, phi_d_dot: FloatArray,
     points_end: FloatArray, weights: FloatArray, length: float, l_f: float, l_g: float, l_w: float,
     k_r: float, c_s: float, h: float, use_load: bool, min_load: float, use_slip: bool, max_slip: float,
+    use_link_load: bool, min_link_load: float, use_friction: bool, max_friction_use: float, with_use: bool,
+    rolling_resistance: float, friction: float,
     cost: FloatArray, ok7: np.ndarray, ok8: np.ndarray, ok9: np.ndarray, min_k: FloatArray, ok_slip: np.ndarray,
+    ok_link_load: np.ndarray, ok_friction: np.ndarray, most_use: FloatArray,
 ) -> None:
     """Predict and check the modes ``todo`` (row indices), writing their entries of the outputs.
 
@@ -334,6 +415,11 @@ def predict_and_check(
     how many; ``previous`` (n - 1,) the rows grounded before the switch. ``head``, ``vel``,
     ``phi_d``, ``phi_d_dot`` are the head pose on (5), its commanded velocity and the reference at
     the S = 2 N + 1 samples; ``points_end`` the desired tracked points at the last one.
+
+    The physical conditions on the nodes but the last, after (8), (9) and the lifted slip there:
+    the link load (``use_link_load``) and the friction use (``use_friction``; ``with_use`` computes
+    the use for the cost term too). ``most_use`` is the largest use over the nodes of a mode
+    predicted to the end (a lower bound for one the friction condition stopped), NaN otherwise.
     """
     # private copies: views of arrays shared between threads would bump the shared reference
     # counts atomically at every call below, and the threads would contend for that cache line
@@ -373,6 +459,8 @@ def predict_and_check(
     k3 = np.empty(joints)
     k4 = np.empty(joints)
     kn = np.empty(joints)
+    link_load = np.empty(joints)
+    need_forces = use_link_load or with_use
     # the pose at t_k as measured, for (7), and as the first sample, for (8), (9) at t_k and the first slope
     now_px = np.empty(2 * joints)
     now_py = np.empty(2 * joints)
@@ -414,7 +502,11 @@ def predict_and_check(
         cond9 = k_min > c_s
         ok7[mode] = cond7
         ok_slip[mode] = True
+        ok_link_load[mode] = True
+        ok_friction[mode] = True
+        most_use[mode] = math.nan
         cost[mode] = math.nan
+        use = 0.0
         if not (cond7 and cond8 and cond9):
             ok8[mode] = cond8
             ok9[mode] = cond9
@@ -429,6 +521,18 @@ def predict_and_check(
         if use_slip and not _lifted_slip(c0, s0, pc0, ps0, vel[0], k1, length, l_f, is_grounded) < max_slip:
             ok_slip[mode] = False
             alive = False
+        if alive and need_forces:
+            least, node_use = _node_forces(first_gx, first_gy, first_px, first_py, first_arow, c0, s0, pc0, ps0,
+                                           vel[0], k1, length, l_f, rows, count, with_use, rolling_resistance,
+                                           friction, link_load)
+            use = node_use
+            if use_link_load and not least >= min_link_load:
+                ok_link_load[mode] = False
+                alive = False
+            elif use_friction and not node_use <= max_friction_use:
+                ok_friction[mode] = False
+                most_use[mode] = use
+                alive = False
         steps_done = steps if alive else 0
         for j in range(steps_done):
             mid, nxt = 2 * j + 1, 2 * j + 2
@@ -481,6 +585,19 @@ def predict_and_check(
                 ok_slip[mode] = False
                 alive = False
                 break
+            if need_forces and j + 1 < steps:  # gx, gy, cpx, cpy and arow are this node's (sample 1 above)
+                least, node_use = _node_forces(gx, gy, cpx, cpy, arow, cn, sn, pcn, psn, vel[nxt], kn, length,
+                                               l_f, rows, count, with_use, rolling_resistance, friction, link_load)
+                use = max(use, node_use)
+                if use_link_load and not least >= min_link_load:
+                    ok_link_load[mode] = False
+                    alive = False
+                    break
+                if use_friction and not node_use <= max_friction_use:
+                    ok_friction[mode] = False
+                    most_use[mode] = use
+                    alive = False
+                    break
             for m in range(joints):
                 phi_node[m] = phi_next[m]
                 k1[m] = kn[m]
@@ -488,6 +605,8 @@ def predict_and_check(
         ok9[mode] = cond9
         min_k[mode] = k_min
         if alive:
+            if with_use:
+                most_use[mode] = use
             # V = |f| at the end of the horizon, from the last node's headings
             ex = ey = 0.0
             total = 0.0
@@ -518,6 +637,6 @@ def compile_kernels() -> None:
     predict_and_check(
         empty, np.zeros((0, n - 1), dtype=np.int64), empty, np.zeros(n - 1, dtype=np.bool_), np.zeros(3), vec,
         np.zeros((samples, 3)), np.zeros((samples, 3)), table, table, np.zeros((n, 2)), np.full(n, 1.0 / n),
-        0.176, 0.088, 0.088, 0.043, 1.0, 1e-3, 0.4, False, 0.0, False, 0.0, np.zeros(0), flags, flags, flags,
-        np.zeros(0), flags,
+        0.176, 0.088, 0.088, 0.043, 1.0, 1e-3, 0.4, False, 0.0, False, 0.0, False, 0.0, False, 0.0, False, 0.02,
+        1.0, np.zeros(0), flags, flags, flags, np.zeros(0), flags, flags, flags, np.zeros(0),
     )

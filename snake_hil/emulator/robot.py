@@ -34,7 +34,7 @@ class EmulatedRobot:
     thread against the physics loop of a plant process). Closed with :meth:`close`."""
 
     def __init__(self, scenario: Scenario, setup: RunSetup, wiring: Any, transport: str, clock: Clock | None = None,
-                 lock: threading.Lock | None = None, before_serving: Callable[[], None] | None = None,
+                 lock: threading.Lock | threading.RLock | None = None, before_serving: Callable[[], None] | None = None,
                  **device_options: Any) -> None:
         """``before_serving``: called once the plant is loaded and put down, before any device is
         served (the plant process asks for real-time priority there)."""
@@ -52,6 +52,8 @@ class EmulatedRobot:
                 before_serving()
             handles = {name: self.plant.servos.handle(name) for name in self.plant.servos.names}
             backends = handles if lock is None else {name: _Locked(h, lock) for name, h in handles.items()}
+            if lock is not None:
+                device_options.setdefault("serving_lock", lock)
             self.devices = devices_for(wiring, backends, transport, clock, **device_options)
         except BaseException:
             self.close()
@@ -77,7 +79,7 @@ class EmulatedRobot:
 class _Locked:
     """A servo handle whose calls hold the plant's lock (the bus thread vs the physics loop)."""
 
-    def __init__(self, handle: Any, lock: threading.Lock) -> None:
+    def __init__(self, handle: Any, lock: threading.Lock | threading.RLock) -> None:
         self._handle = handle
         self._lock = lock
 

@@ -92,17 +92,29 @@ class ModeSet:
             out[row, [g - 2 for g in mode.grounded]] = 1.0
         return out
 
+    @cached_property
+    def _numbers_by_grounded(self) -> dict[tuple[int, ...], int]:
+        return {mode.grounded: mode.number for mode in self.modes}
+
+    def number_of(self, grounded: tuple[int, ...]) -> int:
+        """The number of the mode that grounds exactly ``grounded`` (sorted); KeyError if none here."""
+        try:
+            return self._numbers_by_grounded[grounded]
+        except KeyError:
+            raise KeyError(f"no mode grounds {grounded} in this mode set (n={self.n})") from None
+
+    @cached_property
+    def _rows_by_number(self) -> dict[int, int]:
+        return {mode.number: row for row, mode in enumerate(self.modes)}
+
     def by_number(self, number: int) -> Mode:
-        for mode in self.modes:
-            if mode.number == number:
-                return mode
-        raise KeyError(f"mode {number} is not in this mode set (n={self.n}, {len(self)} modes)")
+        return self.modes[self.index_of(number)]
 
     def index_of(self, number: int) -> int:
-        for row, mode in enumerate(self.modes):
-            if mode.number == number:
-                return row
-        raise KeyError(f"mode {number} is not in this mode set (n={self.n}, {len(self)} modes)")
+        try:
+            return self._rows_by_number[number]
+        except (KeyError, TypeError):
+            raise KeyError(f"mode {number} is not in this mode set (n={self.n}, {len(self)} modes)") from None
 
 
 def grounded_mask(n: int, grounded: tuple[int, ...]) -> NDArray[np.float64]:

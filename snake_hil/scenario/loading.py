@@ -64,14 +64,24 @@ def _shown(value: Any) -> str:
     return text
 
 
+#: how a message names what a value must be
+_TYPE_NAMES: dict[Any, str] = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
+
+
 def _coerce(value: Any, hint: Any, where: str) -> Any:
     """Check ``value`` against a field's type hint; convert TOML lists to tuples."""
     origin = typing.get_origin(hint)
     if origin in (typing.Union, types.UnionType):
         options = [a for a in typing.get_args(hint) if a is not type(None)]
-        if len(options) != 1:
-            raise TypeError(f"unsupported type hint {hint}")
-        return _coerce(value, options[0], where)
+        if len(options) == 1:
+            return _coerce(value, options[0], where)
+        for option in options:  # e.g. float | str: a number of seconds or "auto"
+            try:
+                return _coerce(value, option, where)
+            except ScenarioError:
+                continue
+        raise ScenarioError(f"{where} = {_shown(value)}: must be "
+                            + " or ".join(_TYPE_NAMES.get(option, str(option)) for option in options))
     if hint is bool:
         if not isinstance(value, bool):
             raise ScenarioError(f"{where} = {_shown(value)}: must be true or false")

@@ -238,6 +238,8 @@ class RunConfig:
 
 #: when a mode decision is computed (ControllerConfig.decision)
 DECISION_TIMINGS = ("auto", "at_switch", "ahead")
+#: how a switch changes the contacts (``[controller] transition``)
+TRANSITIONS = ("instant", "make_before_break")
 
 
 #: mode selections ([controller] selection) and the physical selection's conditions
@@ -312,15 +314,39 @@ class ControllerConfig:
     #: (realtime, robot), at_switch on a virtual clock (kinematic, direct, lockstep)
     decision: str = "auto"
     #: how long before t_k an "ahead" decision starts [s], rounded up to whole control periods;
-    #: must exceed the decision's compute time (benchmarks/mode_selection.py) and stay below
-    #: switch_period
-    decision_lead: float = 0.2
+    #: must exceed the decision's compute time and stay below switch_period. "auto": measured
+    #: before the clock starts -- 2.5 times the slowest of three decisions of this run's n and
+    #: selection, plus two periods, at least 0.1 s -- on the wall clock; 0.2 s on a
+    #: virtual clock, where a measured lead would make the run depend on the machine
+    decision_lead: float | str = "auto"
+    #: how a switch changes the contacts: "instant" -- the new mode in force at t_k, its lifted
+    #: links raised while its new links come down (the paper); "make_before_break" (issue 34) --
+    #: for ``make_time`` after t_k the union of the old and the new grounded sets is in force
+    #: (the joint input keeps every wheel of both, the pitch joints lower the new links), then the
+    #: new mode (the old mode's extra links raised); a switch that only raises links is instant
+    transition: str = "instant"
+    #: make_before_break: how long the union stays in force after t_k [s]; below switch_period / 2
+    make_time: float = 0.4
 
     def __post_init__(self) -> None:
         require_choice(self, "case", (1, 2))
         require_choice(self, "decision", DECISION_TIMINGS)
-        require_positive(self, "decision_lead")
-        if self.decision_lead >= self.switch_period:
+        require_choice(self, "transition", TRANSITIONS)
+        require_positive(self, "make_time")
+        if self.transition == "make_before_break" and not self.make_time < self.switch_period / 2:
+            raise ConfigError("make_time", self.make_time,
+                              f"must be below switch_period / 2 ({self.switch_period / 2:g})")
+        if (self.transition == "make_before_break" and not isinstance(self.decision_lead, str)
+                and self.decision_lead + self.make_time >= self.switch_period):
+            raise ConfigError("decision_lead", self.decision_lead,
+                              f"with make_time ({self.make_time:g}) must be shorter than switch_period "
+                              f"({self.switch_period:g}): a decision starts after the last transition has ended")
+        if isinstance(self.decision_lead, str):
+            if self.decision_lead != "auto":
+                raise ConfigError("decision_lead", self.decision_lead, 'must be a number of seconds or "auto"')
+        else:
+            require_positive(self, "decision_lead")
+        if not isinstance(self.decision_lead, str) and self.decision_lead >= self.switch_period:
             raise ConfigError("decision_lead", self.decision_lead,
                               f"must be shorter than switch_period ({self.switch_period})")
         require_positive(self, "k", "k_r", "switch_period", "prediction_dt", "c_s")

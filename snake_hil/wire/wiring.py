@@ -215,9 +215,24 @@ def dynamixel_wiring(data: dict[str, Any], source: str, error: type[Exception] =
     return wiring_from_dict(data, source)
 
 
-def default_wiring(n: int = 6, protocol: int = 2, baud: int = 1_000_000) -> BusWiring:
+#: the conventional chain's baud rate by size: (largest n, baud) -- 1 Mbps up to 12 links, 4 Mbps
+#: beyond, where 30 servos at 1 Mbps would take 9.2 ms of a 50 Hz tick (``wire.dynamixel.budget``)
+DEFAULT_BAUDS = ((12, 1_000_000), (16, 4_000_000))
+
+
+def default_baud(n: int) -> int:
+    """The baud rate of the conventional n-link chain (:data:`DEFAULT_BAUDS`)."""
+    for largest, baud in DEFAULT_BAUDS:
+        if n <= largest:
+            return baud
+    return DEFAULT_BAUDS[-1][1]
+
+
+def default_wiring(n: int = 6, protocol: int = 2, baud: int | None = None) -> BusWiring:
     """The chain of an n-link robot by convention (``bus/sim{n}.toml``): yaw1..yaw{n-1} on IDs
-    1..n-1, then pitch2..pitch{n}; direction +1, zero offset 2048. The emulators' default."""
+    1..n-1, then pitch2..pitch{n}; direction +1, zero offset 2048, baud :func:`default_baud`
+    unless given. The emulators' default."""
+    baud = default_baud(n) if baud is None else baud
     model = 311 if protocol == 2 else 310
     joints = [f"yaw{i}" for i in range(1, n)] + [f"pitch{i}" for i in range(2, n + 1)]
     servos = tuple(ServoWiring(i + 1, model, joint) for i, joint in enumerate(joints))

@@ -90,3 +90,21 @@ def test_check_lists_one_reference_at_a_time(capsys: pytest.CaptureFixture[str])
     capsys.readouterr()
     assert main(["check", "--fault-kinds"]) == 0
     assert "bus_blackout" in capsys.readouterr().out
+
+
+def test_check_prints_the_wire_budget_of_a_chain_at_the_scenarios_rate(capsys: pytest.CaptureFixture[str]) -> None:
+    from snake_hil.wire.dynamixel.budget import tick_budget
+
+    assert main(["check", "--wire-budget", str(ROOT / "bus" / "sim16.toml")]) == 0
+    out = capsys.readouterr().out
+    assert "30 servos, Protocol 2.0 at 4,000,000 bps" in out
+    expected = tick_budget(list(range(1, 31)), 2, 4_000_000, 50.0)
+    assert f"{expected.total_s * 1e3:.2f}  = {100 * expected.share:.0f} % of the period" in out
+    assert main(["check", SCENARIO, "--wire-budget", str(ROOT / "bus" / "sim6.toml")]) == 0
+    assert "period 20 ms" in capsys.readouterr().out  # the scenario's 50 Hz
+    assert main(["check", "--wire-budget", str(ROOT / "bus" / "sim6.toml"), "--rate", "100"]) == 0
+    assert "period 10 ms" in capsys.readouterr().out
+    assert main(["check", "--wire-budget", str(ROOT / "bus" / "sim6_canopen.toml")]) == 2
+    assert "is for a Dynamixel chain" in capsys.readouterr().err
+    assert main(["check", "--wire-budget", str(ROOT / "bus" / "sim6.toml"), "--keys"]) == 2
+    assert main(["check", "--wire-budget", str(ROOT / "bus" / "sim6.toml"), "--rate", "0"]) == 2

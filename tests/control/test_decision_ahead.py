@@ -1,6 +1,7 @@
 """Mode decisions computed ahead of their switching time (``[controller] decision = "ahead"``)."""
 
 import dataclasses
+import math
 import os
 import threading
 import time
@@ -10,6 +11,7 @@ import numpy as np
 import pytest
 
 from snake_hil.config import ConfigError
+from snake_hil.control import controller as controller_module
 from snake_hil.control.controller import DECISION_NICENESS, PathTrackingController
 from snake_hil.model.kernels import TickKernels
 from snake_hil.run_modes.kinematic import run_kinematic
@@ -48,7 +50,8 @@ def test_ahead_on_a_virtual_clock_reproduces_the_decisions_at_the_switching_time
 
 def test_the_loop_does_not_wait_for_a_late_decision(setup_n6: RunSetup) -> None:
     """A decision still computing at t_k leaves the mode alone; it is applied when it is done."""
-    controller = PathTrackingController(setup_n6.geom, setup_n6.scenario.controller, setup_n6.reference)
+    config = dataclasses.replace(setup_n6.scenario.controller, decision_lead=0.2)
+    controller = PathTrackingController(setup_n6.geom, config, setup_n6.reference)
     controller.decide_ahead(0.02, in_worker=True)
     kernels = TickKernels(setup_n6.geom)
     gate = threading.Event()
@@ -122,10 +125,53 @@ def test_the_worker_yields_the_cpu_to_the_loop_and_leaves_it_a_core(setup_n6: Ru
         controller.close()
 
 
+def test_an_auto_lead_on_the_wall_clock_comes_from_the_slowest_probe_decision(
+        setup_n6: RunSetup, monkeypatch: pytest.MonkeyPatch) -> None:
+    """2.5 times the slowest of three probe decisions plus two periods, in whole periods, at least 0.1 s;
+    a decision slower than the switching period allows is cut to two periods short of it."""
+    assert setup_n6.scenario.controller.decision_lead == "auto"  # the default
+    real_select = controller_module.select_mode
+    for switch_period, hold_s in ((2.0, 0.0), (2.0, 0.06), (0.2, 0.1)):
+        probes: list[int] = []
+
+        def slow_select(*args, hold_s=hold_s, probes=probes):
+            probes.append(1)
+            time.sleep(hold_s)  # a decision that takes at least this long
+            return real_select(*args)
+
+        monkeypatch.setattr(controller_module, "select_mode", slow_select)
+        config = dataclasses.replace(setup_n6.scenario.controller, switch_period=switch_period, prediction_dt=0.1)
+        controller = PathTrackingController(setup_n6.geom, config, setup_n6.reference)
+        try:
+            controller.decide_ahead(0.02, in_worker=True)
+        finally:
+            controller.close()
+        probe = controller.lead_probe_s
+        assert probe is not None
+        assert probe >= hold_s
+        assert len(probes) == controller_module.AUTO_LEAD_PROBES
+        wanted = max(controller_module.AUTO_LEAD_FLOOR, controller_module.AUTO_LEAD_MARGIN * probe + 2 * 0.02)
+        expected_ticks = min(math.ceil(wanted / 0.02 - 1e-9), round(switch_period / 0.02) - 2)
+        assert controller.decision_lead_s == pytest.approx(expected_ticks * 0.02)
+        if switch_period == 0.2:
+            assert controller.decision_lead_s == pytest.approx(0.16)  # cut: the probe wanted 0.29 s or more
+        elif hold_s == 0.0:
+            assert controller.decision_lead_s >= controller_module.AUTO_LEAD_FLOOR
+
+
+def test_an_auto_lead_on_a_virtual_clock_is_fixed_and_a_set_lead_is_kept(setup_n6: RunSetup) -> None:
+    for lead, expected in (("auto", controller_module.VIRTUAL_CLOCK_LEAD), (0.33, 0.34)):
+        config = dataclasses.replace(setup_n6.scenario.controller, decision_lead=lead)
+        controller = PathTrackingController(setup_n6.geom, config, setup_n6.reference)
+        controller.decide_ahead(0.02, in_worker=False)
+        assert controller.lead_probe_s is None
+        assert controller.decision_lead_s == pytest.approx(expected)  # rounded up to whole periods
+
+
 @pytest.mark.parametrize(
     ("changes", "key"),
     [({"decision": "sometimes"}, "decision"), ({"decision_lead": 0.0}, "decision_lead"),
-     ({"decision_lead": 2.0}, "decision_lead")],
+     ({"decision_lead": 2.0}, "decision_lead"), ({"decision_lead": "soon"}, "decision_lead")],
 )
 def test_decision_settings_are_validated(changes: dict, key: str) -> None:
     with pytest.raises(ConfigError) as err:

@@ -17,6 +17,7 @@ from snake_hil.reference.placement import ReferenceTable
 from snake_hil.run_setup import RunSetup, prepare
 from snake_hil.runs import json_safe
 from snake_hil.scenario import load_scenario
+from snake_hil.scenario.sections import PitchConfig
 from tests.paths import SCENARIOS
 
 
@@ -183,7 +184,8 @@ def check_pruned_equals_full(pruned: SelectionResult, full: SelectionResult, c_s
     np.testing.assert_allclose(pruned.min_predicted_k[predicted], full.min_predicted_k[predicted], rtol=1e-9,
                                atol=1e-15)
     # a stopped mode was checked on fewer samples: its least k is no lower, and it failed something
-    assert np.all(pruned.min_predicted_k[~predicted] >= full.min_predicted_k[~predicted] * (1 - 1e-9) - 1e-15)
+    # (k is a 3 x 3 determinant: near 0 its round-off is absolute, ~1e-14 here)
+    assert np.all(pruned.min_predicted_k[~predicted] >= full.min_predicted_k[~predicted] * (1 - 1e-9) - 1e-12)
     stopped = ~predicted
     saw_failure = ~(pruned.cog_before_after_ok & pruned.cog_in_polygon_ok & pruned.nonsingular_ok)
     assert (pruned.lifted_slip_ok is None) == (full.lifted_slip_ok is None)
@@ -191,6 +193,20 @@ def check_pruned_equals_full(pruned: SelectionResult, full: SelectionResult, c_s
         saw_failure |= ~pruned.lifted_slip_ok
         np.testing.assert_array_equal(pruned.lifted_slip_ok[predicted], full.lifted_slip_ok[predicted])
         assert not full.lifted_slip_ok[~pruned.lifted_slip_ok].any()
+    # the physical conditions: the kernel stops a mode at the first that fails; the full search
+    # evaluates load and friction on the modes that passed the others (and lift, in both, lazily)
+    assert set(pruned.physical_flags()) == set(full.physical_flags())
+    for name, flags in pruned.physical_flags().items():
+        if name == "lifted_wheel_slip":
+            continue
+        np.testing.assert_array_equal(flags[predicted], full.physical_flags()[name][predicted])
+        assert not full.admissible[~flags].any()
+        if name != "lift":  # lift is decided after the search, on modes predicted to the end
+            saw_failure |= ~flags
+    if full.friction_use is not None:
+        assert pruned.friction_use is not None
+        np.testing.assert_allclose(pruned.friction_use[predicted], full.friction_use[predicted], rtol=1e-9,
+                                   atol=1e-12)
     assert np.all(saw_failure[stopped])
     np.testing.assert_array_equal(pruned.cog_before_after_ok, full.cog_before_after_ok)  # (7) is always checked
     assert np.all((pruned.min_predicted_k > c_s) >= pruned.nonsingular_ok)
@@ -225,6 +241,12 @@ def test_pruned_search_equals_full_search_on_random_states(fixture_name: str, li
             settings = dataclasses.replace(paper, min_wheel_load=float(rng.uniform(0.0, 0.06)))
         elif state % 5 == 1:  # the lifted-wheel slip condition (issue 14)
             settings = dataclasses.replace(paper, max_lifted_slip=float(rng.choice([0.01, 0.03, 0.1])))
+        elif state % 5 == 2:  # the physical selection, its thresholds drawn (issue 34: in the kernel)
+            config = dataclasses.replace(
+                setup.scenario.controller, selection="physical", min_link_load=float(rng.uniform(0.0, 0.08)),
+                max_friction_use=float(rng.choice([0.05, 0.2, 0.5, 2.0])),
+                constraint_force_weight=float(rng.choice([0.0, 0.01])))
+            settings = SelectionSettings.from_config(config, PitchConfig(pattern="geometric"))
         args = (geom, table, modes, t_k, q[:3], q[3:], grounded_mask(geom.n, previous.grounded), previous.number)
         full = select_mode(*args, dataclasses.replace(settings, exhaustive=True))
         check_pruned_equals_full(select_mode(*args, settings), full, settings.c_s)

@@ -116,9 +116,17 @@ def test_pruned_and_full_search_agree_under_the_physical_selection(setup_n8) -> 
         _, _, full = decide(setup_n8, dataclasses.replace(settings, exhaustive=True), t_k)
         assert pruned.chosen == full.chosen
         np.testing.assert_array_equal(pruned.admissible, full.admissible)
+        np.testing.assert_allclose(pruned.predicted_cost[pruned.admissible], full.predicted_cost[full.admissible],
+                                   rtol=0, atol=1e-9)
+        assert pruned.friction_use is not None
+        assert full.friction_use is not None
+        np.testing.assert_allclose(pruned.friction_use[pruned.admissible], full.friction_use[full.admissible],
+                                   rtol=1e-9, atol=1e-12)
+        predicted = np.isfinite(pruned.predicted_cost)  # the modes the kernel predicted to the end
         for name, flags in pruned.physical_flags().items():
-            if name != "lifted_wheel_slip":  # the pruned search stops modes before checking everything
-                np.testing.assert_array_equal(flags, full.physical_flags()[name])
+            # a mode the kernel stopped has only what it saw failing; the rest agree flag by flag
+            np.testing.assert_array_equal(flags[predicted], full.physical_flags()[name][predicted])
+            assert not full.admissible[~flags].any()
 
 
 def test_the_cost_term_prefers_modes_that_need_less_lateral_force(setup_n8) -> None:
@@ -167,4 +175,6 @@ def test_events_name_the_modes_each_physical_condition_rejected(tmp_path) -> Non
             assert set(numbers) <= set(int(m) for m in modes.numbers)
             seen |= {name} if numbers else set()
         assert event["to"] in event["admissible"] or event["kept_because_none_admissible"]
-    assert {"friction", "load"} <= seen  # over 5 decisions both refuse something on this path
+    # over 5 decisions load refuses something on this path; the search stops a mode at its first
+    # failing condition and load comes before friction (friction's own rejections: the test above)
+    assert "load" in seen

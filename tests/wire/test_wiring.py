@@ -88,7 +88,7 @@ def test_the_shipped_sim_wirings_are_the_default_chains() -> None:
     from snake_hil.wire.wiring import default_wiring, load_wiring
     from tests.paths import ROOT
 
-    for n in (6, 8):
+    for n in (6, 8, 10, 12, 16):
         shipped = load_wiring(ROOT / "bus" / f"sim{n}.toml")
         default = default_wiring(n)
         assert (shipped.baud, shipped.protocol, shipped.servos) == (default.baud, default.protocol, default.servos)

@@ -7,8 +7,10 @@ given, so protocol work needs no physics.
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 from snake_hil.clock import Clock
 from snake_hil.emulator.backend import IdealServo
@@ -43,10 +45,11 @@ class EmulatedBus:
         self.link: PtyLink | None = None
 
     # --- serving -------------------------------------------------------------------------------
-    def start(self, symlink: str | Path | None = None) -> str:
-        """Serve on a new pty; returns the port path to give the client."""
+    def start(self, symlink: str | Path | None = None,
+              hold: contextlib.AbstractContextManager[Any] | None = None) -> str:
+        """Serve on a new pty; returns the port path to give the client (``hold``: see :class:`PtyLink`)."""
         if self.link is None:
-            self.link = PtyLink(self.chain, symlink=symlink, clock=self._clock).start()
+            self.link = PtyLink(self.chain, symlink=symlink, clock=self._clock, hold=hold).start()
         return self.link.path
 
     def stop(self) -> None:

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 from snake_hil.emulator.dynamixel.device import DynamixelDevice
+from snake_hil.wire.dynamixel.budget import BITS_PER_BYTE, PROCESSING_DELAY
 from snake_hil.wire.dynamixel.protocol import BROADCAST_ID, BadPacket, Decoder, Instruction, Packet
 
 log = logging.getLogger(__name__)
@@ -35,8 +36,8 @@ class TimingModel:
     """How long the wire and the servos take; ``enabled=False`` answers instantly."""
 
     enabled: bool = True
-    processing_delay: float = 50e-6  # s, from the end of the request (or predecessor) to RDT start
-    bits_per_byte: int = 10  # 8N1
+    processing_delay: float = PROCESSING_DELAY  # s, from the end of the request (or predecessor) to RDT start
+    bits_per_byte: int = BITS_PER_BYTE  # 8N1
     #: s; an incomplete packet is discarded when no byte follows it for this long (None: never).
     #: Applies whether or not ``enabled`` is set. ASSUMPTION: ROBOTIS does not publish the MX-64
     #: firmware's receive timeout; real servos do resynchronise after a broken packet, and 5 ms is

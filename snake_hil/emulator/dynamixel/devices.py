@@ -14,7 +14,8 @@ from snake_hil.emulator.dynamixel.ports import in_process_url
 
 class DynamixelDevices(EmulatedDevices):
     """``options``: ``symlink`` (served: a stable path to the pty), ``name`` (in process: the port's
-    name), ``timing`` (a :class:`~snake_hil.emulator.dynamixel.chain.TimingModel`: the bus's timing)."""
+    name), ``timing`` (a :class:`~snake_hil.emulator.dynamixel.chain.TimingModel`: the bus's timing),
+    ``serving_lock`` (served: the plant's re-entrant physics lock, held while a request is answered)."""
 
     bus = "dynamixel"
 
@@ -26,7 +27,7 @@ class DynamixelDevices(EmulatedDevices):
             assert isinstance(clock, VirtualClock), "an in-process chain runs on the caller's virtual clock"
             self.url = in_process_url(self.emulated.chain, clock, wiring.baud, options.get("name", "lockstep"))
         else:
-            self.url = self.emulated.start(symlink=options.get("symlink"))
+            self.url = self.emulated.start(symlink=options.get("symlink"), hold=options.get("serving_lock"))
 
     def injector_targets(self) -> dict[str, Any]:
         return {"bus": self.emulated}

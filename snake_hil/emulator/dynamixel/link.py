@@ -81,8 +81,13 @@ class PtyLink:
     """Serve a chain on a pseudo-terminal until stopped."""
 
     def __init__(self, chain: ChainEmulator, symlink: str | Path | None = None, clock: Clock | None = None,
-                 poll_interval: float = 0.002) -> None:
+                 poll_interval: float = 0.002, hold: contextlib.AbstractContextManager[Any] | None = None) -> None:
+        """``hold``: a lock held from a request's arrival to its last reply (a plant's physics lock,
+        re-entrant: the servos' handles take it too), so that no physics step starts between the
+        replies of a sync read -- in the plant process a step holds the GIL for milliseconds, and
+        each reply waited for one."""
         self.chain = chain
+        self.hold = hold
         self.clock = clock or WallClock()
         self.symlink = Path(symlink) if symlink else None
         self.poll_interval = poll_interval
@@ -180,11 +185,12 @@ class PtyLink:
                     self.chain.port_baud = baud
                 # bytes are read when this thread gets to them, not when they arrived: the packet
                 # timeout is judged on observed silence above, never on the read time
-                for reply in self.chain.receive(data, now, expire=False):
-                    delay = reply.time - self.clock.now()
-                    if delay > 0:
-                        time.sleep(delay)
-                    self._write_all(reply.data)
+                with self.hold if self.hold is not None else contextlib.nullcontext():
+                    for reply in self.chain.receive(data, now, expire=False):
+                        delay = reply.time - self.clock.now()
+                        if delay > 0:
+                            time.sleep(delay)
+                        self._write_all(reply.data)
             except OSError as err:
                 if self._stop.is_set():
                     return

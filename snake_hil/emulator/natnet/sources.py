@@ -55,7 +55,7 @@ class ScriptedPose:
 class PlantHeadSource:
     """The PyBullet plant's head link (tip position and orientation), whatever time it is asked."""
 
-    def __init__(self, plant: Any, lock: threading.Lock | None = None) -> None:
+    def __init__(self, plant: Any, lock: threading.Lock | threading.RLock | None = None) -> None:
         """``lock``: held while sampling (the plant process shares it with its physics step)."""
         self.plant = plant
         self._lock = lock or threading.Lock()
