@@ -131,7 +131,9 @@ class SelectionResult:
     load_ok: NDArray[np.bool_] | None = None
     friction_ok: NDArray[np.bool_] | None = None
     lift_ok: NDArray[np.bool_] | None = None
-    #: largest predicted friction use per mode (NaN where not evaluated); None when not computed
+    #: largest predicted friction use per mode (NaN where not evaluated: the full search evaluates
+    #: the modes that passed the other conditions, the pruned one the modes it predicted to the end,
+    #: and gives a lower bound for a mode the friction condition stopped); None when not computed
     friction_use: FloatArray | None = None
 
     def physical_flags(self) -> dict[str, NDArray[np.bool_]]:

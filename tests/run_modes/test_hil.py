@@ -1,6 +1,7 @@
 """End to end: real-time HIL across processes, lockstep in one process, Ctrl-C safe stop."""
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -56,15 +57,19 @@ def test_realtime_hil_across_processes(tmp_path: Path) -> None:
     assert_paced(summary)
     # a sync read that times out is retried on the next tick (the safety policy): counted, never more than one a tick
     assert 0 <= summary["bus_read_failures"] <= summary["ticks"]
-    # on the wall clock every decision is started 0.2 s ahead in a worker and applied at t_k
+    # on the wall clock every decision is started ahead in a worker, by the lead measured before
+    # the clock started (decision_lead = "auto"), and applied at t_k
     assert summary["decision_timing"] == "ahead"
+    lead, probe = summary["decision_lead_s"], summary["decision_probe_s"]
+    assert probe > 0
+    assert lead == pytest.approx(math.ceil(max(0.1, 2.5 * probe + 0.04) / 0.02 - 1e-9) * 0.02)
     decisions = [e for e in read_events(folder) if e["event"] in ("mode_switch", "mode_kept")]
     assert [e["t"] for e in decisions] == pytest.approx([0.0, 2.0, 4.0, 6.0, 8.0, 10.0], abs=1e-9)
     assert all(e["decided"] == "ahead" and len(e["predicted_cost"]) == summary["mode_count"] for e in decisions)
     assert decisions[0]["started_t"] == 0.0  # made before the clock started, the robot at rest
     for event in decisions[1:]:
-        assert event["started_t"] == pytest.approx(event["t"] - 0.2, abs=1e-9)
-        # the model predicted the measured state at t_k to within what 0.2 s of physics drift gives
+        assert event["started_t"] == pytest.approx(event["t"] - lead, abs=1e-9)
+        # the model predicted the measured state at t_k to within what the lead's physics drift gives
         assert event["prediction_error"]["head_m"] < 0.01
 
 
