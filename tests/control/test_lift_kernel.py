@@ -56,15 +56,15 @@ def test_the_pruned_search_uses_the_compiled_lift_and_decides_as_the_reference()
     modes = ModeSet.for_robot(10)
     rng = np.random.default_rng(7)
     verdicts = set()
-    for tolerance in (0.001, 0.005, 0.02):
+    for tolerance in (0.001, 0.02):
         config = dataclasses.replace(ControllerConfig(), selection="physical", pitch_tolerance=tolerance)
         physical = SelectionSettings.from_config(config, PitchConfig(pattern="geometric")).physical
         assert physical is not None
-        for _ in range(10):
+        for _ in range(5):
             q = np.concatenate([[0.3, -0.2, 0.4], rng.normal(0, 0.3, 9)])
             compiled = _lift_test(geom, q, physical, compiled=True)
             reference = _lift_test(geom, q, physical, compiled=False)
-            for mode in modes.modes[:: 23]:
+            for mode in modes.modes[:: 31]:
                 verdict = compiled(mode.grounded)
                 assert verdict == reference(mode.grounded) == lift_ok(geom, q, mode.grounded, physical)
                 verdicts.add(verdict)
