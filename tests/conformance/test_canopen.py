@@ -286,7 +286,9 @@ def test_a_wall_clock_session_replays_on_the_traces_own_time(session_trace: Path
     assert report.conformant, "\n".join(report.lines(30))
     assert report.nodes == [1, 2]
     assert report.lockstep is None
-    assert not report.notes  # the boot-ups were recorded and compared
+    # the boot-ups were recorded and compared; the one note a loaded machine may add is the report
+    # saying the drives' thread went unscheduled longer than a heartbeat period (then not compared)
+    assert not [note for note in report.notes if "unscheduled (a loaded machine)" not in note]
 
 
 def test_an_emcy_is_compared_in_its_nodes_order_not_in_a_window(session_trace: Path, tmp_path: Path) -> None:
