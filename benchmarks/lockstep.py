@@ -257,7 +257,7 @@ def floor_ms(n: int, scenario: Scenario, ticks: int = 3000) -> float:
     source = MocapSource(MocapClientConfig(up_axis=config.up_axis, offset=config.offset), clock)
     datagrams: list[bytes] = []
     tip, quaternion = np.array([0.1, 0.2, 0.05]), np.array([0.0, 0.0, 0.0, 1.0])
-    feed = InProcessFrameFeed(lambda: (tip, quaternion), config, clock, source.attach_in_process())
+    feed = InProcessFrameFeed(lambda t: (tip, quaternion), config, clock, source.attach_in_process())
     for _ in range(ticks):  # the frames of the run, made beforehand: only their decoding is timed
         datagrams.append(feed.maker.make(tip, quaternion, clock.now())[0])
         clock.advance(scenario.run.control_period)

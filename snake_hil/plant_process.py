@@ -298,7 +298,8 @@ def serve_plant(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, link: st
         source = PlantHeadSource(plant, lock)  # sampled under the same lock as the physics step
         server = NatNetServer(MocapConfig(command_port=mocap_port, data_port=0, seed=run.mocap_seed,
                                           position_noise=run.mocap_position_noise,
-                                          yaw_noise=run.mocap_yaw_noise), source,
+                                          yaw_noise=run.mocap_yaw_noise, latency=run.physics.mocap_latency,
+                                          jitter=run.physics.mocap_jitter), source,
                                pointer=ScriptedPointer.for_scenario(scenario))
 
         def injected(t: float, kind: str, **data: Any) -> None:

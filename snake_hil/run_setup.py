@@ -55,7 +55,9 @@ class RunSetup:
         return dataclasses.replace(self, key_reader=reader)
 
     def controller(self) -> PathTrackingController:
-        return PathTrackingController(self.geom, self.scenario.controller, self.reference, self.scenario.pitch)
+        scenario = self.scenario
+        return PathTrackingController(self.geom, scenario.controller.with_plant(scenario.plant), self.reference,
+                                      scenario.pitch)
 
     def start_posture(self) -> tuple[FloatArray, FloatArray, tuple[int, ...]]:
         """Where a simulated robot is placed at t = 0: q on the path, the pitch set-points of the

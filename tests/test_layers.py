@@ -48,7 +48,8 @@ ALLOWED: dict[str, set[str]] = {
              "scheduling"},
     "ground_truth": {"model", "runs"},
 }
-TOP = {"api", "run_modes", "cli", "plant_process", "plots", "pytest_plugin", "sweeps", "conformance", "__init__"}
+TOP = {"api", "run_modes", "cli", "plant_process", "plots", "pytest_plugin", "sweeps", "conformance", "calibration",
+       "__init__"}
 
 
 def module_name(root: Path, path: Path) -> str:

@@ -2,6 +2,8 @@
 
 - :mod:`snake_hil.cli.run`: ``run`` (any run mode), ``hil`` (plant process + controller), ``compare``
 - :mod:`snake_hil.cli.drive`: ``drive`` (the head steered by the keyboard in the PyBullet GUI)
+- :mod:`snake_hil.cli.sweep`: ``sweep``
+- :mod:`snake_hil.cli.calibrate`: ``calibrate`` (the plant fitted to recorded runs)
 - :mod:`snake_hil.cli.emulators`: ``bus serve``, ``mocap serve``, ``plant``
 - :mod:`snake_hil.cli.tools`: ``scan``, ``check``, ``modes``, ``urdf``, ``layout``, ``plot``, ``trace``, ``replay``,
   ``replay-can``
@@ -19,7 +21,7 @@ import os
 import sys
 from collections.abc import Sequence
 
-from snake_hil.cli import drive, emulators, run, sweep, tools
+from snake_hil.cli import calibrate, drive, emulators, run, sweep, tools
 from snake_hil.cli.common import (
     EXIT_CODES,
     EXIT_EPILOG,
@@ -32,7 +34,7 @@ from snake_hil.cli.common import (
 __all__ = ["EXIT_CODES", "EXIT_NOT_STOPPED", "EXIT_USAGE", "main"]
 
 #: the command groups, in the order of ``snake-hil --help``
-GROUPS = (run, drive, sweep, emulators, tools)
+GROUPS = (run, drive, sweep, calibrate, emulators, tools)
 
 
 def parser() -> argparse.ArgumentParser:

@@ -54,7 +54,7 @@ from snake_hil.model.geometry import ChainGeometry, ChainPose, FloatArray
 from snake_hil.model.modes import ModeSet
 from snake_hil.model.support import inside_support_batch, min_elastic_wheel_load
 from snake_hil.reference.placement import Reference, ReferenceSample
-from snake_hil.scenario.sections import ControllerConfig, PitchConfig
+from snake_hil.scenario.sections import ControllerConfig, PhysicsConfig, PitchConfig
 
 
 @dataclass(frozen=True)
@@ -92,7 +92,8 @@ class SelectionSettings:
             physical = PhysicalSettings(
                 min_link_load=config.min_link_load if "load" in on else None,
                 max_friction_use=config.max_friction_use if "friction" in on else None,
-                rolling_resistance=config.rolling_resistance,
+                rolling_resistance=(config.rolling_resistance if config.rolling_resistance is not None
+                                    else PhysicsConfig().rolling_resistance),
                 wheel_friction=config.wheel_friction,
                 lift="lift" in on,
                 pitch_pattern=pitch.pattern,

@@ -54,6 +54,7 @@ class EmulatedRobot:
             backends = handles if lock is None else {name: _Locked(h, lock) for name, h in handles.items()}
             if lock is not None:
                 device_options.setdefault("serving_lock", lock)
+            device_options.setdefault("latency_timer", self.run.physics.latency_timer)
             self.devices = devices_for(wiring, backends, transport, clock, **device_options)
         except BaseException:
             self.close()

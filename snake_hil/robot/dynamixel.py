@@ -278,8 +278,24 @@ class DynamixelChain(JointChain):
         if not self.p2:
             return
         self._watchdog_units = max(1, min(127, round(seconds / self.table.scale("Bus Watchdog"))))
+        self._write_every("watchdog", self._watchdog_units, [servo.id for servo in self.servos], retried=True)
+
+    def _write_every(self, name: str, value: int, ids: list[int], retried: bool = False) -> None:
+        """A 1-byte register of the servos ``ids`` set at once (2.0): one Sync Write, read back with
+        one Sync Read; a servo that does not read back ``value`` is written alone (confirmed by its
+        status, as :meth:`_write`). One write each would leave the first servos' Bus Watchdog
+        running while the others are written -- behind a USB adapter's 16 ms latency timer every
+        confirmed write takes 16 ms, and ten of them outlast a 100 ms watchdog."""
+        from dynamixel_sdk import GroupSyncWrite
+
+        group = GroupSyncWrite(self.port, self.handler, self.reg[name], 1)
+        for servo_id in ids:
+            group.addParam(servo_id, [value])
+        self._guard(group.txPacket)
+        values = self._read_byte_of_all(name) or {}
         for servo in self.servos:
-            self._write(servo, self.reg["watchdog"], self._watchdog_units, retried=True)
+            if servo.id in ids and values.get(servo.id) != value:
+                self._write(servo, self.reg[name], value, retried=retried)
 
     def _read_byte_of_all(self, name: str) -> dict[int, int] | None:
         """One sync read of a 1-byte register of every servo (2.0); None if the read failed."""
@@ -329,10 +345,10 @@ class DynamixelChain(JointChain):
     def rearm_watchdog(self, ids: list[int]) -> None:
         """Clear an expired Bus Watchdog (write 0, then the period again); the actuation stage
         restarts the yaw goals from where the joints stopped."""
-        for servo in self.servos:
-            if servo.id in ids:
-                self._write(servo, self.reg["watchdog"], 0)
-                self._write(servo, self.reg["watchdog"], self._watchdog_units)
+        wanted = [servo.id for servo in self.servos if servo.id in ids]
+        if wanted:
+            self._write_every("watchdog", 0, wanted)
+            self._write_every("watchdog", self._watchdog_units, wanted)
 
     def _raw_limits(self, servo: ServoWiring, limit: float) -> tuple[int, int]:
         """(CW, CCW) Angle Limit registers (1.0) for a joint limited to |angle| <= limit."""

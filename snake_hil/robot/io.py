@@ -30,6 +30,7 @@ from snake_hil.control.safety import SafetySupervisor
 from snake_hil.model.geometry import FloatArray
 from snake_hil.robot.actuation import ActuationStage, chain_limits
 from snake_hil.robot.chain import ChainError, JointChain, StopReport, chain_class, check_wiring_covers
+from snake_hil.robot.commands import CommandRecord
 from snake_hil.robot.interface import RobotInterface
 from snake_hil.robot.mocap import MocapClientConfig, MocapSource
 from snake_hil.run_setup import RunSetup
@@ -209,6 +210,9 @@ class WiredRobot(RobotInterface):
         self.stop_report: StopReport | None = None
         self._closed = False
         self._phases = TickPhases()
+        self._commands: CommandRecord | None = None
+        self._tick_clock = 0.0
+        self._read_clock = 0.0
         self._deciding_at_start = False
         self._submitted_at_start = 0
         #: the format of the bus's trace, where the chain keeps one (its ``trace_formats``)
@@ -251,6 +255,7 @@ class WiredRobot(RobotInterface):
     def open_records(self, run_dir: Path) -> None:
         """Called by the run loop with the run folder: a CAN chain records its frames there
         (``bus.asc`` or ``bus.blf``: :attr:`can_trace`)."""
+        self._commands = CommandRecord(run_dir, self.setup.geom.n)
         formats = self.chain.trace_formats
         if formats:
             if self.can_trace not in formats:
@@ -308,6 +313,7 @@ class WiredRobot(RobotInterface):
     def measure(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         phases = self._phases
         phases.started = time.perf_counter()
+        self._tick_clock = self.chain.clock.now()
         phases.poll = 0.0
         controller = self._controller
         self._deciding_at_start = controller is not None and controller.deciding
@@ -321,6 +327,7 @@ class WiredRobot(RobotInterface):
             raise RuntimeError("no valid head pose from the motion capture yet")
         self._last_w = w
         self._reading = self.chain.read()
+        self._read_clock = self.chain.clock.now() - self._tick_clock
         phases.read = time.perf_counter() - phases.started
         if self.chain.port_lost is not None:  # nothing can reach the servos any more
             self.supervisor.stop_now(self._t, "port_lost", f"the port failed: {self.chain.port_lost}",
@@ -402,8 +409,15 @@ class WiredRobot(RobotInterface):
         w = self._last_w if self._last_w is not None else np.zeros(3)
         command = self.actuation.command(t, dt, w, self._reading.phi, self._reading.psi, out,
                                          holding=self.supervisor.holding)
+        if self.chain.run_clock is not None:  # a virtual clock: the tick's own delay after its time
+            sent = t + self.chain.clock.now() - self._tick_clock
+        else:  # the wall clock: when it left, on the run's time (a late tick's delay included)
+            sent = self._wall.now() - self._wall_start
         self.chain.write(command)
         self.actuation.sent(self.chain.yaw_goal_sent)
+        if self._commands is not None:
+            goal = self.chain.yaw_goal_sent if self.chain.yaw_goal_sent is not None else command.yaw_goal
+            self._commands.write(t, sent, self._read_clock, goal, command.yaw_rate, command.pitch_rate)
         phases.write = time.perf_counter() - applying
         self.counters.ticks += 1
         self._t = t + dt
@@ -469,6 +483,8 @@ class WiredRobot(RobotInterface):
             log.exception("safe stop failed")
         if self.scheduling is not None:
             release(self.scheduling)
+        if self._commands is not None:
+            self._commands.close()
         for closing in (self.chain.close, self.mocap.close, self._on_close):
             if closing is None:
                 continue

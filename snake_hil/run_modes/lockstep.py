@@ -10,6 +10,7 @@ emulated transports.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +37,8 @@ class LockstepRobot(WiredRobot):
         super().__init__(*args, **kwargs)
         self.plant = plant
         self.recorder: Any = None
+        #: called at the safe stop: the physics no longer follows the packets
+        self.end_ticks: Any = None
 
     def open_records(self, run_dir: Path) -> None:
         from snake_hil.sim.ground_truth import GroundTruthRecorder
@@ -48,6 +51,8 @@ class LockstepRobot(WiredRobot):
         return plant_truth(self.recorder)
 
     def deactivate(self) -> None:
+        if self.end_ticks is not None:
+            self.end_ticks()  # the safe stop's writes do not move the physics (no tick is recorded)
         super().deactivate()
         if self.recorder is not None:
             self.recorder.close()
@@ -67,7 +72,25 @@ def lockstep_io(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, pacer: P
 
     check_wiring(scenario, wiring)
     clock = VirtualClock()
-    emulated = EmulatedRobot(scenario, setup, wiring, "in_process", clock)
+    measured = [False]  # this tick's ground truth is recorded (before its first physics step)
+    running = [False]  # the first tick has been advanced (configuration writes do not move the physics)
+    tick = [0.0, 0.0]  # this tick's time and the clock when it began (the clock may run ahead of ticks)
+
+    def record_measured() -> None:
+        if not measured[0] and robot.recorder is not None:
+            robot.recorder.record(plant.time)  # the state the controller measured, before the step
+        measured[0] = True
+
+    def catch_up(now: float) -> None:
+        """A packet leaves the host at ``now``: the physics first runs the whole steps before it, so
+        a command acts from when it was sent (behind a slow read: the USB latency timer)."""
+        sent = tick[0] + now - tick[1]  # the tick's time plus how long after its start the packet left
+        steps = math.floor((sent - plant.time) / plant.physics.time_step + 1e-9)
+        if steps > 0 and running[0]:
+            record_measured()
+            plant.advance(steps * plant.physics.time_step)
+
+    emulated = EmulatedRobot(scenario, setup, wiring, "in_process", clock, on_write=catch_up)
     plant, devices, run = emulated.plant, emulated.devices, emulated.run
     assert devices is not None
     try:
@@ -79,19 +102,21 @@ def lockstep_io(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, pacer: P
     injector = emulated.fault_injector(feed.maker)
 
     def advance(t: float) -> None:
-        if robot.recorder is not None:
-            robot.recorder.record(plant.time)  # the state the controller measured, before the step
+        record_measured()
+        measured[0], running[0] = False, True
         if not devices.settle():  # this tick's commands are in force before the physics steps
             raise RuntimeError("lockstep: the emulated devices did not take the tick's frames within 1 s")
         injector.tick(t)
         plant.advance(t - plant.time)
         clock.advance_to(t)
         devices.tick(t)  # the devices' own time (watchdogs, heartbeats), the physics at rest
-        feed.capture()
+        feed.capture(plant.time)
+        tick[:] = [t, clock.now()]
 
     extra = {"draw": run.as_dict(), **({"bus": wiring.bus} if wiring.bus != "dynamixel" else {})}
     robot = LockstepRobot("lockstep", scenario, setup, chain, source, pacer or InstantPacer(), advance=advance,
                        on_close=emulated.close, extra_summary=extra, plant=plant)
+    robot.end_ticks = lambda: running.__setitem__(0, False)
     injector.events = lambda t, kind, **data: robot.event(kind, **data)
     robot.faults = InProcessFaults(injector)  # a script's faults: the same injector, from its next tick
     return robot
@@ -99,9 +124,10 @@ def lockstep_io(scenario: Scenario, setup: RunSetup, wiring: AnyWiring, pacer: P
 
 def _mocap(scenario: Scenario, run: Any, plant: Any, clock: VirtualClock) -> tuple[MocapSource, InProcessFrameFeed]:
     """The controller's mocap source fed in-process with the plant's head, the first frame captured."""
-    config = MocapConfig(position_noise=run.mocap_position_noise, yaw_noise=run.mocap_yaw_noise, seed=run.mocap_seed)
+    config = MocapConfig(position_noise=run.mocap_position_noise, yaw_noise=run.mocap_yaw_noise, seed=run.mocap_seed,
+                         latency=run.physics.mocap_latency, jitter=run.physics.mocap_jitter)
     source = MocapSource(MocapClientConfig(up_axis=config.up_axis, offset=config.offset), clock)
-    feed = InProcessFrameFeed(plant.head_pose_3d, config, clock, source.attach_in_process(),
+    feed = InProcessFrameFeed(plant.head_pose_3d_at, config, clock, source.attach_in_process(),
                               pointer=ScriptedPointer.for_scenario(scenario))
     feed.capture()
     return source, feed

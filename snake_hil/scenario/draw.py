@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from snake_hil.scenario import Scenario
-from snake_hil.scenario.sections import PhysicsConfig
+from snake_hil.scenario.sections import ADDITIVE_SPREADS, FIDELITY_KEYS, PhysicsConfig, RandomizeConfig
 
 #: the order of the seed's children: fixed, so a draw never depends on what else a run uses
 _STREAMS = ("physics", "start", "mocap", "servos", "faults")
@@ -61,6 +61,7 @@ class RunDraw:
             "floor_friction": self.physics.floor_friction,
             "tyre_stiffness": self.physics.wheel_contact_stiffness,
             "link_mass_scale": list(self.link_mass_scale),
+            **{name: getattr(self.physics, name) for name in FIDELITY_KEYS},
             "start_offset": list(self.start_offset),
             "mocap_position_noise": self.mocap_position_noise,
             "mocap_yaw_noise": self.mocap_yaw_noise,
@@ -70,6 +71,18 @@ class RunDraw:
 
 def _seed_of(sequence: np.random.SeedSequence) -> int:
     return int(sequence.generate_state(1, np.uint64)[0] >> np.uint64(1))  # fits a signed 64-bit int
+
+
+def _spread_fidelity(plant: PhysicsConfig, config: RandomizeConfig, rng: np.random.Generator) -> dict[str, Any]:
+    """This run's fidelity parameters: each [plant] value times (or plus) its [randomize] spread,
+    drawn in the order of FIDELITY_KEYS, after everything drawn before them."""
+    out: dict[str, Any] = {}
+    for name in FIDELITY_KEYS:
+        low, high = getattr(config, name)
+        spread = float(rng.uniform(low, high))
+        value = getattr(plant, name)
+        out[name] = value + spread if name in ADDITIVE_SPREADS else value * spread
+    return out
 
 
 def draw(scenario: Scenario) -> RunDraw:
@@ -86,11 +99,12 @@ def draw(scenario: Scenario) -> RunDraw:
             floor_friction=float(physics_rng.uniform(*config.floor_friction)),
             wheel_contact_stiffness=float(physics_rng.uniform(*config.tyre_stiffness)),
         )
-        masses = tuple(float(v) for v in physics_rng.uniform(*config.link_mass, size=n))
+        masses = tuple(float(v) * scenario.plant.mass_scale for v in physics_rng.uniform(*config.link_mass, size=n))
+        physics = dataclasses.replace(physics, **_spread_fidelity(scenario.plant, config, physics_rng))
         sigmas = [config.start_position] * 2 + [config.start_heading] + [config.start_joints] * (n - 1)
         offset = tuple(float(v) for v in start_rng.normal(0.0, 1.0, n + 2) * np.array(sigmas))
     else:
-        physics, masses, offset = scenario.plant, (1.0,) * n, (0.0,) * (n + 2)
+        physics, masses, offset = scenario.plant, (scenario.plant.mass_scale,) * n, (0.0,) * (n + 2)
     faults = streams["faults"].spawn(len(scenario.faults)) if scenario.faults else []
     return RunDraw(
         seed=scenario.run.seed,

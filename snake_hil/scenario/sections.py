@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import ipaddress
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
 from snake_hil.config import ConfigError, require_at_most, require_choice, require_positive, require_within
 from snake_hil.reference.paths import MIN_POINT_DISTANCE
@@ -290,8 +290,9 @@ class ControllerConfig:
     min_link_load: float = 0.02
     #: friction: the largest quasi-static lateral force of a grounded link, as a share of mu N
     max_friction_use: float = 0.5
-    #: friction: rolling resistance coefficient of the wheels (a share of the normal load)
-    rolling_resistance: float = 0.02
+    #: friction: rolling resistance coefficient of the wheels (a share of the normal load); unset:
+    #: the plant's ([plant] rolling_resistance), so the selection assumes what the plant does
+    rolling_resistance: float | None = None
     #: friction: the wheels' lateral friction coefficient mu
     wheel_friction: float = 1.0
     #: lift: RMS of each pitch hinge's error from its set-point [rad], independent between hinges
@@ -370,7 +371,7 @@ class ControllerConfig:
             require_positive(self, "max_friction_use", "wheel_friction", "pitch_tolerance", "max_lift_torque",
                              "pitch_stall_torque", "link_mass")
             for name in ("rolling_resistance", "constraint_force_weight", "min_lift_height"):
-                if getattr(self, name) < 0:
+                if getattr(self, name) is not None and getattr(self, name) < 0:
                     raise ConfigError(name, getattr(self, name), "must be >= 0")
             if not 0 <= self.min_link_load < 1:
                 raise ConfigError("min_link_load", self.min_link_load, "must be a share of the weight in [0, 1)")
@@ -388,6 +389,14 @@ class ControllerConfig:
         if self.selection == "physical" and "lifted_slip" in self.physical_conditions:
             return DEFAULT_MAX_LIFTED_SLIP if self.max_lifted_slip is None else self.max_lifted_slip
         return self.max_lifted_slip
+
+    def with_plant(self, plant: PhysicsConfig) -> ControllerConfig:
+        """This section with what it leaves to the plant filled in: an unset ``rolling_resistance`` is
+        ``plant``'s (the one place that rule lives; a selection given no plant assumes the default
+        plant's)."""
+        if self.rolling_resistance is not None or self.selection != "physical":
+            return self
+        return replace(self, rolling_resistance=plant.rolling_resistance)
 
     @property
     def start_mode(self) -> int:
@@ -446,10 +455,67 @@ class PhysicsConfig:
     grounded_force_threshold: float = 0.05
     #: show the PyBullet GUI (needs a display; refused on a headless machine before anything starts)
     gui: bool = False
+    # --- what a real robot differs in (docs: explanation/physics, "Fidelity"); [randomize] spreads
+    #: rolling resistance of a wheel on the floor: resisting force per normal load (hard rubber on a
+    #: smooth floor 0.01-0.03, literature); the physical selection assumes the same value [1]
+    rolling_resistance: float = 0.02
+    #: Coulomb friction torque of a wheel's bearing (a sealed miniature ball bearing, estimate) [N m]
+    bearing_friction: float = 1e-4
+    #: spinning resistance of a wheel's contact patch: torque per normal load about the floor's
+    #: normal, 2/3 mu a for a patch of radius a = 1.5 mm [m]
+    spinning_friction: float = 1e-3
+    #: lateral compliance of a tyre (sideways deflection per sideways force; 0 = rigid, no slip) [m/N]
+    tyre_lateral_compliance: float = 3e-4
+    #: relaxation length of a tyre: how far it rolls to build up its sideways force (of the order of
+    #: the contact length to the wheel radius, Pacejka); with the compliance it sets the slip angle
+    #: per unit of friction used [m]
+    tyre_relaxation_length: float = 0.01
+    #: gear backlash of every servo: the output's free play (MX-64 datasheet: 0.33 deg) [rad]
+    backlash: float = 0.0058
+    #: servo position loop: velocity command per rad of error = Position P Gain / 128 x this
+    #: (ROBOTIS does not publish its PID's inner scaling; fit it from a recording) [1/s]
+    position_gain_scale: float = 4.0
+    #: motion capture: capture to arrival at the controller (OptiTrack at 120 Hz: 5.56 ms camera
+    #: latency + 1 ms software) [s]
+    mocap_latency: float = 0.0066
+    #: motion capture: frame-to-frame variation of that latency (a half-normal sigma) [s]
+    mocap_jitter: float = 5e-4
+    #: the USB serial adapter's latency timer (FTDI default 16 ms; ROBOTIS recommends 1 ms) [s]
+    latency_timer: float = 0.001
+    #: every link's mass as a factor of the URDF's 0.35 kg ([randomize] link_mass multiplies it) [1]
+    mass_scale: float = 1.0
+    #: every link's centre of mass moved along the link from l_g (positive: towards the tail) [m]
+    com_offset: float = 0.0
 
     def __post_init__(self) -> None:
         require_positive(self, "time_step", "solver_iterations", "gravity", "wheel_friction", "floor_friction",
-                         "grounded_force_threshold", "wheel_contact_stiffness", "wheel_contact_damping")
+                         "grounded_force_threshold", "wheel_contact_stiffness", "wheel_contact_damping",
+                         "position_gain_scale", "mass_scale", "tyre_relaxation_length")
+        for name in ("rolling_resistance", "bearing_friction", "spinning_friction", "tyre_lateral_compliance",
+                     "backlash", "mocap_latency", "mocap_jitter", "latency_timer"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(name, getattr(self, name), "must be >= 0")
+        if self.rolling_resistance > 0.5:
+            raise ConfigError("rolling_resistance", self.rolling_resistance, "must be <= 0.5 (a force per load)")
+        if self.backlash > 0.1:
+            raise ConfigError("backlash", self.backlash, "must be <= 0.1 rad")
+        for name in ("mocap_latency", "latency_timer"):
+            if getattr(self, name) > 0.255:
+                raise ConfigError(name, getattr(self, name), "must be <= 0.255 s")
+        if self.mocap_jitter > 0.05:
+            raise ConfigError("mocap_jitter", self.mocap_jitter, "must be <= 0.05 s")
+        if abs(self.com_offset) > 0.05:
+            raise ConfigError("com_offset", self.com_offset, "must be within +-0.05 m")
+        if not 0.2 <= self.mass_scale <= 5.0:
+            raise ConfigError("mass_scale", self.mass_scale, "must be in [0.2, 5]")
+
+
+#: [plant] keys a real robot differs in: each has a [randomize] spread of the same name
+FIDELITY_KEYS = ("rolling_resistance", "bearing_friction", "spinning_friction", "tyre_lateral_compliance",
+                 "tyre_relaxation_length", "backlash", "position_gain_scale", "mocap_latency", "mocap_jitter",
+                 "latency_timer", "com_offset")
+#: of those, the ones whose [randomize] spread is added to the [plant] value (the others multiply it)
+ADDITIVE_SPREADS = ("com_offset",)
 
 
 @dataclass(frozen=True)
@@ -539,6 +605,28 @@ class RandomizeConfig:
     start_heading: float = 0.005
     #: ... every yaw joint (a Gaussian sigma) [rad]
     start_joints: float = 0.005
+    #: [plant] rolling_resistance, as a factor drawn uniformly
+    rolling_resistance: tuple[float, float] = (0.8, 1.2)
+    #: [plant] bearing_friction, as a factor drawn uniformly
+    bearing_friction: tuple[float, float] = (0.5, 1.5)
+    #: [plant] spinning_friction, as a factor drawn uniformly
+    spinning_friction: tuple[float, float] = (0.7, 1.3)
+    #: [plant] tyre_lateral_compliance, as a factor drawn uniformly
+    tyre_lateral_compliance: tuple[float, float] = (0.8, 1.2)
+    #: [plant] tyre_relaxation_length, as a factor drawn uniformly
+    tyre_relaxation_length: tuple[float, float] = (0.8, 1.2)
+    #: [plant] backlash, as a factor drawn uniformly (per run, the same for every servo)
+    backlash: tuple[float, float] = (0.7, 1.3)
+    #: [plant] position_gain_scale, as a factor drawn uniformly
+    position_gain_scale: tuple[float, float] = (0.9, 1.1)
+    #: [plant] mocap_latency, as a factor drawn uniformly (a setup's latency hardly varies)
+    mocap_latency: tuple[float, float] = (1.0, 1.0)
+    #: [plant] mocap_jitter, as a factor drawn uniformly
+    mocap_jitter: tuple[float, float] = (1.0, 1.0)
+    #: [plant] latency_timer, as a factor drawn uniformly (a setting: not varied by default)
+    latency_timer: tuple[float, float] = (1.0, 1.0)
+    #: [plant] com_offset, plus an offset drawn uniformly [m]
+    com_offset: tuple[float, float] = (-0.002, 0.002)
 
     def __post_init__(self) -> None:
         for name in ("mocap_position_noise", "mocap_yaw_noise", "servo_position_noise", "start_position",
@@ -550,6 +638,11 @@ class RandomizeConfig:
         _check_range(self, "floor_friction", 0.05, 5.0, "")
         _check_range(self, "link_mass", 0.5, 2.0, "(factor)")
         _check_range(self, "tyre_stiffness", 1e3, 1e6, "N/m")
+        for name in FIDELITY_KEYS:
+            if name in ADDITIVE_SPREADS:
+                _check_range(self, name, -0.01, 0.01, "m")
+            else:
+                _check_range(self, name, 0.0, 10.0, "(factor)")
 
 
 #: [controller] keys that only the physical selection reads, and their defaults

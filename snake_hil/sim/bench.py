@@ -4,7 +4,8 @@ load torque, through the same :class:`~snake_hil.sim.servo.ServoBank` the robot'
 For checking a servo model on its own (a mode's response, a model's envelope, a compliance limit)
 against numbers that can be worked out by hand, through the emulated chain and the real client
 library. The rotor turns about a vertical axis (gravity does no work); no friction, no damping,
-no backlash: the load is the rotor's inertia plus :attr:`ServoBench.load_torque`.
+and the servo's own backlash only if its parameters ask for it: the load is the rotor's inertia plus
+:attr:`ServoBench.load_torque`.
 """
 
 from __future__ import annotations

@@ -18,10 +18,34 @@ registers' resolution); Present Position to 4096 ticks per turn (after the encod
 and Present Velocity to 0.229 rpm; Profile Acceleration (velocity ramp) and Profile Velocity
 (position mode speed cap); torque disable (the gearbox then holds with ``holding_friction`` only);
 current from torque (stall current at stall torque); the duty (Present PWM) from torque and speed.
-The position loop is a proportional velocity command with gain ``position_gain`` = Position P
-Gain / 128 x ``position_gain_scale`` [1/s] -- ROBOTIS does not publish the real PID, so this is a
-documented approximation; the inner current loop is taken as ideal (the torque follows at once).
-Not modelled: backlash, heating, the motor's inductance, the PID gains' registers.
+The position loop is a PID on the output's error e = Goal Position - position (the encoder is on
+the output shaft) that commands a velocity v = ``KPP e + KPI integral(e dt) - KPD w``, with ROBOTIS'
+register scalings (e-Manual, X and MX(2.0) series: KPP = Position P Gain / 128, KPI = Position I
+Gain / 65536, KPD = Position D Gain / 16), each times ``position_gain_scale`` -- the mapping from
+the registers' loop to a velocity command is not published: a documented approximation, fitted
+from a recording. The integral runs over the physics step, is cleared when the torque goes off or
+the mode changes, and is bounded so that its term never exceeds the top speed (anti-windup). The D
+term is on the joint's rate w (derivative on measurement), taken at the step's end: the joint motor
+reaches its commanded rate within the step, so w = v and v = (P + I terms) / (1 + KPD) -- the
+rate of the step before would make a loop that alternates and diverges once KPD >= 1 (D >= 4 at
+the default scale). The defaults are the MX-64(2.0) control table's (P 850, I 0, D 0): a
+proportional loop. The inner current loop is taken as ideal (the torque follows at once).
+
+Gear backlash (``backlash`` > 0, the output's total free play b): the gearbox couples the motor side
+m (output-referred) and the output y only at the ends of its gap, |y - m| = b/2, and a tooth flank
+only pushes. In contact the joint motor drives the output at the motor's commanded velocity with
+the torque line (as without backlash); a flank lets go when the motor would have to pull the output
+(its torque turns against the flank). Inside the gap the output is free -- its joint motor gets no
+torque at all (the output bearing's friction is not modelled) -- and the motor side, unloaded, turns
+at its commanded velocity. When the gap closes within a step (the output coasting, the motor side
+at its command), that step's velocity target lands the output on the flank at the step's end: an
+inelastic impact without penetration. A flank let go of at the step before is not closed so, only
+once a step shows the output back at it (no chattering on a flank a load pulls the output away
+from); an output pushed into a flank by a force drags the motor side with it. With the torque off
+the motor side stands still and the gearbox's friction acts only at a flank. Vectorised and
+deterministic; backlash 0 skips all of this (the model without it). A plant that places its joints
+calls :meth:`ServoBank.reset_internal_state`, which centres every gap.
+Not modelled: heating, the motor's inductance, the per-mode gains a write of Operating Mode sets.
 """
 
 from __future__ import annotations
@@ -32,12 +56,26 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from snake_hil.config import require_positive
+from snake_hil.config import ConfigError, require_positive
 from snake_hil.model.actuator import ActuatorMode
 from snake_hil.model.geometry import FloatArray
 from snake_hil.wire.dynamixel.control_table import MX64_P2
 
 __all__ = ["ActuatorMode", "Mx64Params", "ServoBank", "ServoHandle"]
+
+#: ROBOTIS' scalings of the Position P / I / D Gain registers (e-Manual, X and MX(2.0) series):
+#: KPP = P / 128, KPI = I / 65536, KPD = D / 16
+POSITION_P_DIVISOR = 128.0
+POSITION_I_DIVISOR = 65536.0
+POSITION_D_DIVISOR = 16.0
+#: the servo's own control period as the D term's time base (unpublished; the e-Manual says the
+#: gains include the sampling time): KPD x this is the loop's derivative gain. Without it the
+#: XL430-W250's factory D = 4000 would make its loop a thousand times slower than its P alone
+POSITION_LOOP_PERIOD = 1e-3
+#: a flank lets go when the motor pulls with more than this share of its stall torque (less is
+#: the solver's round-off on a joint at constant speed)
+RELEASE_TORQUE_SHARE = 1e-6
+
 
 @dataclass(frozen=True)
 class Mx64Params:
@@ -50,16 +88,26 @@ class Mx64Params:
     rated_voltage: float = MX64_P2.rated_voltage  # V, where the three figures above hold
     velocity_unit: float = MX64_P2.scale("Goal Velocity")  # rad/s per Goal/Present Velocity unit
     ticks_per_turn: int = round(2.0 * math.pi / MX64_P2.scale("Present Position"))
-    #: default Position P Gain register value (Protocol 2.0)
-    position_p_gain: int = 850
-    #: position loop: velocity command per rad of error = P / 128 * this [1/s]
+    #: Position P Gain register value at boot (the Protocol 2.0 control table's): KPP = P / 128
+    position_p_gain: int = MX64_P2.register("Position P Gain").default
+    #: Position I Gain register value at boot: KPI = I / 65536
+    position_i_gain: int = MX64_P2.register("Position I Gain").default
+    #: Position D Gain register value at boot: KPD = D / 16
+    position_d_gain: int = MX64_P2.register("Position D Gain").default
+    #: position loop: velocity command per rad of error = KPP x this [1/s] (KPI and KPD alike)
     position_gain_scale: float = 4.0
     #: torque the unpowered 200:1 gearbox resists with when torque is disabled [N m] (estimate)
     holding_friction: float = 1.0
+    #: gear backlash: the output's total free play (0: none) [rad]
+    backlash: float = 0.0
 
     def __post_init__(self) -> None:
         require_positive(self, "stall_torque", "no_load_speed", "stall_current", "rated_voltage", "velocity_unit",
                          "ticks_per_turn", "position_gain_scale")
+        for name in ("position_p_gain", "position_i_gain", "position_d_gain", "holding_friction", "backlash"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < math.inf:
+                raise ConfigError(name, value, "must be a finite number >= 0")
 
     @property
     def position_unit(self) -> float:
@@ -88,8 +136,19 @@ class ServoBank:
         self.goal_position = np.zeros(k)  # [rad]
         self.profile_acceleration = np.zeros(k)  # [rad/s^2], 0 = unlimited
         self.profile_velocity = np.zeros(k)  # [rad/s], 0 = unlimited
-        self.position_gain = np.full(k, self.params.position_p_gain / 128.0 * self.params.position_gain_scale)
+        # the position loop: velocity command per rad of error, per rad s of its integral, per rad/s of rate
+        self.position_gain = np.zeros(k)  # [1/s]
+        self.position_integral_gain = np.zeros(k)  # [1/s^2]
+        self.position_derivative_gain = np.zeros(k)  # [1]
+        self.set_position_gains(slice(None), p.position_p_gain, p.position_i_gain, p.position_d_gain)
+        self._error_integral = np.zeros(k)  # [rad s]
         self._setpoint_velocity = np.zeros(k)  # after the acceleration profile
+        # the gearbox (backlash > 0): its motor side, output-referred [rad], and which flank is in
+        # contact: +1 the one that pushes the output the positive way (y - m = -b/2), -1 the other, 0 none
+        self._half_backlash = p.backlash / 2.0
+        self.motor_side = np.zeros(k)
+        self.gear_contact = np.zeros(k, dtype=np.int8)
+        self._released = np.zeros(k, dtype=np.int8)  # the flank let go of at the last step, if any
         self.position = np.zeros(k)  # true joint angle [rad]
         self.velocity = np.zeros(k)  # true joint rate [rad/s]
         self.torque = np.zeros(k)  # applied motor torque [N m]
@@ -129,11 +188,35 @@ class ServoBank:
     def set_mode(self, index: int | slice | FloatArray, mode: ActuatorMode) -> None:
         self.mode[index] = int(mode)
         self._setpoint_velocity[index] = 0.0
+        self._error_integral[index] = 0.0
 
     def set_torque(self, index: int | slice | FloatArray, enabled: bool) -> None:
         self.torque_enabled[index] = enabled
         if not enabled:
             self._setpoint_velocity[index] = 0.0
+            self._error_integral[index] = 0.0
+
+    def set_position_gains(self, index: int | slice | FloatArray, p: FloatArray | float, i: FloatArray | float,
+                           d: FloatArray | float) -> None:
+        """Position P, I and D Gain as register values: the loop's gains are KPP = P / 128, KPI =
+        I / 65536 and KPD = D / 16 (times :data:`POSITION_LOOP_PERIOD`), each times
+        ``position_gain_scale``."""
+        registers = [np.asarray(value, dtype=float) for value in (p, i, d)]
+        if not all(np.all(np.isfinite(value) & (value >= 0)) for value in registers):
+            raise ValueError(f"position gains P {p!r}, I {i!r}, D {d!r} must be finite register values >= 0")
+        scale = self.params.position_gain_scale
+        self.position_gain[index] = registers[0] / POSITION_P_DIVISOR * scale
+        self.position_integral_gain[index] = registers[1] / POSITION_I_DIVISOR * scale
+        self.position_derivative_gain[index] = registers[2] / POSITION_D_DIVISOR * POSITION_LOOP_PERIOD * scale
+
+    def reset_internal_state(self) -> None:
+        """Forget what the servos' insides keep of earlier motion: each gearbox's motor side centred on
+        its output, out of contact, and the position loops' error integrals cleared. A plant calls
+        it when it places the joints (a reset); the registers' state (torque, mode, goals, gains) stays."""
+        self.motor_side = self.position.copy()
+        self.gear_contact[:] = 0
+        self._released[:] = 0
+        self._error_integral[:] = 0.0
 
     def set_goal_current(self, index: int | slice | FloatArray, current: FloatArray | float) -> None:
         """Goal Current [A]: the current (torque) in current mode, the cap in current-based position."""
@@ -173,7 +256,13 @@ class ServoBank:
         fastest = headroom * top
         position_mode = ((mode == int(ActuatorMode.POSITION)) | (mode == int(ActuatorMode.EXTENDED_POSITION))
                          | (mode == int(ActuatorMode.CURRENT_BASED_POSITION)))
-        wanted = np.where(position_mode, self.position_gain * (self.goal_position - self.position), self.goal_velocity)
+        error = self.goal_position - self.position
+        loop = self.position_gain * error
+        if self.position_integral_gain.any() or self.position_derivative_gain.any():
+            # the D term on the joint's rate at the step's end, which is the command itself
+            integral = self._integral_term(error, dt, position_mode, fastest)
+            loop = (loop + integral) / (1.0 + self.position_derivative_gain)
+        wanted = np.where(position_mode, loop, self.goal_velocity)
         cap = np.where(position_mode & (self.profile_velocity > 0), self.profile_velocity, fastest)
         wanted = np.clip(wanted, -cap, cap)
         ramp = self.profile_acceleration > 0
@@ -205,13 +294,65 @@ class ServoBank:
             limit = np.where(pwm, stall * np.abs(drive - self.velocity / top), limit)
         target = np.where(self.torque_enabled, target, 0.0)
         force = np.where(self.torque_enabled, limit, p.holding_friction)
+        if self._half_backlash > 0:
+            target, force = self._through_gearbox(target, force, dt)
         return target, force
+
+    def _integral_term(self, error: FloatArray, dt: float, position_mode: NDArray[np.bool_],
+                       fastest: FloatArray) -> FloatArray:
+        """KPI x the error's integral over the steps so far, this one's included; bounded so that
+        the term stays within the top speed ``fastest`` (anti-windup); 0 outside the position modes."""
+        gain = self.position_integral_gain
+        integrating = position_mode & self.torque_enabled & (gain > 0)
+        integral = np.where(integrating, self._error_integral + error * dt, 0.0)
+        bound = np.divide(fastest, gain, out=np.zeros_like(gain), where=gain > 0)
+        self._error_integral = np.clip(integral, -bound, bound)
+        out: FloatArray = gain * self._error_integral
+        return out
+
+    def _through_gearbox(self, motor_velocity: FloatArray, force: FloatArray,
+                         dt: float) -> tuple[FloatArray, FloatArray]:
+        """The joint motors' targets and torque limits through the gearbox's gap (see the module
+        docstring): in contact as the motor commands; in the gap no torque, the motor side turning
+        at ``motor_velocity``; closing within this step, the target that lands the output on the flank."""
+        h = self._half_backlash
+        free = self.gear_contact == 0
+        if not free.any():
+            return motor_velocity, force
+        motor_next = self.motor_side + motor_velocity * dt
+        closing = _flank(self.position + self.velocity * dt - motor_next, h)  # at the step's end, the output coasting
+        # a flank let go of at the last step closes again only once a step shows the output back at it
+        closing[~free | (closing == self._released)] = 0
+        coasting = free & (closing == 0)
+        self.motor_side = np.where(free, motor_next, self.motor_side)
+        self.gear_contact = self.gear_contact + closing
+        landing = (motor_next - closing * h - self.position) / dt  # reaches y = m - contact b/2 at the end
+        target = np.where(free, landing, motor_velocity)
+        target[coasting] = 0.0
+        return target, np.where(coasting, 0.0, force)
+
+    def _settle_gearbox(self) -> None:
+        """After a step: an engaged motor side rides with its output; a flank the motor pulled on lets
+        go; a coasting output that reached (or was pushed past) a flank engages it, dragging the
+        motor side to the flank."""
+        h = self._half_backlash
+        y = self.position
+        contact = self.gear_contact
+        engaged = contact != 0
+        motor = np.where(engaged, y + contact * h, self.motor_side)
+        pulled = contact * self.torque < -RELEASE_TORQUE_SHARE * self.stall_torque
+        self._released = contact * pulled
+        contact = np.where(engaged, contact * ~pulled, _flank(y - motor, h))
+        self.motor_side = np.where(contact != 0, y + contact * h, motor)
+        self.gear_contact = contact
 
     def observe(self, position: FloatArray, velocity: FloatArray, torque: FloatArray) -> None:
         """Store the joint state after a physics step (true values) and what the encoders read."""
         self.position[:] = position
         self.velocity[:] = velocity
         self.torque[:] = torque
+        if self._half_backlash > 0:
+            self._settle_gearbox()
         self._measure()
 
     def _measure(self) -> None:
@@ -257,6 +398,13 @@ class ServoBank:
         return out
 
 
+def _flank(gap: FloatArray, half_backlash: float) -> NDArray[np.int8]:
+    """The flank a gap y - m reaches: +1 at -b/2 or below (the one that pushes the output the positive
+    way), -1 at +b/2 or above, 0 inside."""
+    out: NDArray[np.int8] = (gap <= -half_backlash).view(np.int8) - (gap >= half_backlash).view(np.int8)
+    return out
+
+
 @dataclass(frozen=True)
 class ServoHandle:
     """One servo of a :class:`ServoBank`: the interface the Dynamixel emulator drives (SI units)."""
@@ -279,6 +427,10 @@ class ServoHandle:
 
     def set_goal_position(self, position: float) -> None:
         self.bank.set_goal_position(self.index, position)
+
+    def set_position_gains(self, p: int, i: int, d: int) -> None:
+        """Position P, I and D Gain register values (X / MX(2.0) scaling, see :meth:`ServoBank.set_position_gains`)."""
+        self.bank.set_position_gains(self.index, p, i, d)
 
     def set_profile(self, acceleration: float, velocity: float) -> None:
         """Profile Acceleration [rad/s^2] and Profile Velocity [rad/s]; 0 means unlimited."""

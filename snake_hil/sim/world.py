@@ -6,16 +6,21 @@ again, so the same commands give bit-identical trajectories. Time advances only 
 :meth:`step` / :meth:`advance`; nothing here reads a clock.
 
 Contact model (see ``shared/notes/pybullet.md``): wheels are real rolling bodies on continuous
-joints whose default motors are disabled; they collide as spheres (one contact point each) with
-lateral friction 1.0 on wheel and floor (combined 1.0), rolling and spinning friction 0,
-restitution 0, and a soft contact (1e4 N/m, a rubber tyre's deflection of 0.3-1 mm) so that load
-is shared among the grounded wheels; the floor is an infinite plane. The body parts collide as boxes that clear the
-floor by 10 mm. Grounded or not is decided by the contact normal force, not by the existence of
-a contact point. Does not model: wheel compliance, floor unevenness, cable drag.
+joints whose bearings resist with ``[plant] bearing_friction`` (a velocity motor held at 0 with
+that torque as its limit); they collide as spheres (one contact point each) with lateral friction
+1.0 on wheel and floor (combined 1.0), Bullet's rolling friction set to ``rolling_resistance``
+(a force per load, times the radius) and spinning friction to ``spinning_friction``, restitution
+0, and a soft contact (1e4 N/m, a rubber tyre's deflection of 0.3-1 mm) so that load is shared
+among the grounded wheels; the floor is an infinite plane. A compliant tyre
+(``tyre_lateral_compliance`` > 0) takes the sideways force off the solver: :class:`TyreModel`.
+The body parts collide as boxes that clear the floor by 10 mm. Grounded or not is decided by the
+contact normal force, not by the existence of a contact point. Does not model: floor
+unevenness, cable drag.
 """
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import hashlib
 import logging
@@ -23,6 +28,7 @@ import math
 import os
 import sys
 import tempfile
+from collections import deque
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -103,6 +109,86 @@ def connect_quietly(pb: Any, mode: int) -> int:
         return int(pb.connect(mode))
 
 
+#: the tyre model's damping ratio on a wheel's share of its link's mass (the rubber's hysteresis)
+TYRE_DAMPING_RATIO = 0.5
+#: the stiffest tyre the explicit tyre force keeps stable: k dt^2 / m at most this
+TYRE_STABILITY = 1.5
+
+
+class TyreModel:
+    """The sideways force of compliant tyres, applied at every loaded wheel before each step.
+
+    A relaxation-length tyre (Pacejka, *Tyre and Vehicle Dynamics*, ch. 7; the standard model of a
+    rolling tyre at low speed): each wheel's sideways deflection y obeys
+    ``dy/dt = v_lat - |v_roll| y / sigma`` and the floor pushes it with ``-(y / C + c dy/dt)``,
+    at most the friction ``mu N`` (beyond it the tyre slides at that force). C is the lateral
+    compliance, sigma the relaxation length, c a damping at :data:`TYRE_DAMPING_RATIO` on the
+    wheel's share of its link's mass. Standing, a tyre is a spring; rolling, a steady sideways force
+    F needs a slip angle ``F C / sigma``: the wheel creeps sideways at that angle to its rolling.
+    The solver's own sideways friction is off on these wheels (anisotropic friction); rolling,
+    the solver's friction still rolls them. The force is explicit (from the last step's state),
+    so the stiffness is bounded by the step: see :func:`stiffest_tyre`. Does not model: camber,
+    a load-dependent stiffness, combined slip."""
+
+    def __init__(self, plant: SnakePlant, compliance: float, relaxation_length: float, mass_share: float) -> None:
+        self.plant = plant
+        self.stiffness = 1.0 / compliance
+        self.relaxation_length = relaxation_length
+        self.damping = 2.0 * TYRE_DAMPING_RATIO * math.sqrt(self.stiffness * mass_share)
+        cfg = plant.physics
+        self.friction = cfg.wheel_friction * cfg.floor_friction
+        self.deflection = np.zeros(len(plant._wheels))
+
+    @classmethod
+    def for_plant(cls, plant: SnakePlant) -> TyreModel:
+        cfg = plant.physics
+        share = plant.robot.link_mass / 2.0 * min(plant.link_mass_scale or (1.0,))
+        return cls(plant, cfg.tyre_lateral_compliance, cfg.tyre_relaxation_length, share)
+
+    def apply(self, dt: float) -> None:
+        """Update every wheel's deflection from the last step's state and push the loaded wheels."""
+        plant = self.plant
+        pb, cid, body = plant._pb, plant.client, plant.body
+        wheels = plant._wheels
+        load = np.zeros(len(wheels))
+        point = np.zeros((len(wheels), 3))
+        for contact in pb.getContactPoints(bodyA=body, bodyB=plant.floor, physicsClientId=cid):
+            row = plant._wheel_row.get(contact[3])
+            if row is not None and contact[9] > 0:
+                load[row] += contact[9]
+                point[row] = contact[6]
+        states = pb.getLinkStates(body, wheels, computeLinkVelocity=1, physicsClientId=cid)
+        quat = np.array([st[5] for st in states])
+        linear = np.array([st[6] for st in states])[:, :2]
+        angular = np.array([st[7] for st in states])
+        r = plant.robot.wheel_radius
+        contact_velocity = linear + r * np.stack([-angular[:, 1], angular[:, 0]], axis=1)
+        x, y, z, w = quat.T
+        axle = np.stack([2 * (x * y - w * z), 1 - 2 * (x * x + z * z)], axis=1)
+        axle /= np.linalg.norm(axle, axis=1, keepdims=True)
+        rolling = np.stack([axle[:, 1], -axle[:, 0]], axis=1)
+        sideways = np.einsum("ij,ij->i", contact_velocity, axle)
+        forward = np.abs(np.einsum("ij,ij->i", linear, rolling))
+        rate = sideways - forward * self.deflection / self.relaxation_length
+        deflection = self.deflection + dt * rate
+        force = -(self.stiffness * deflection + self.damping * rate)
+        cap = self.friction * load
+        sliding = np.abs(force) > cap
+        force = np.clip(force, -cap, cap)
+        deflection = np.where(sliding, np.clip(deflection, -cap / self.stiffness, cap / self.stiffness), deflection)
+        loaded = load > 0
+        self.deflection = np.where(loaded, deflection, 0.0)
+        for index in np.flatnonzero(loaded):
+            f = force[index]
+            pb.applyExternalForce(body, wheels[index], [f * axle[index, 0], f * axle[index, 1], 0.0],
+                                  point[index].tolist(), pb.WORLD_FRAME, physicsClientId=cid)
+
+
+def stiffest_tyre(time_step: float, link_mass: float) -> float:
+    """The least tyre_lateral_compliance [m/N] the explicit tyre force is stable with at ``time_step``."""
+    return time_step**2 / (TYRE_STABILITY * link_mass / 2.0)
+
+
 class SnakePlant:
     """PyBullet world with one snake robot; the servo bank is the actuator interface."""
 
@@ -137,6 +223,8 @@ class SnakePlant:
         self.time = 0.0
         self.body = -1
         self.floor = -1
+        self._tyres: TyreModel | None = None
+        self._pose_history: deque[tuple[float, Any, Any]] = deque(maxlen=0)
         self.reset(np.zeros(n + 2))
 
     # --- lifecycle ---------------------------------------------------------------------------
@@ -176,6 +264,10 @@ class SnakePlant:
         self.floor = pb.createMultiBody(0, plane, physicsClientId=cid)
         pb.changeDynamics(self.floor, -1, lateralFriction=cfg.floor_friction, rollingFriction=0.0,
                           spinningFriction=0.0, restitution=0.0, physicsClientId=cid)
+        # Bullet combines rolling and spinning friction as r_wheel mu_floor + r_floor mu_wheel: the
+        # floor's are 0, so a wheel's coefficient over mu_floor gives the configured torques
+        wheel_rolling = cfg.rolling_resistance * self.robot.wheel_radius / cfg.floor_friction
+        wheel_spinning = cfg.spinning_friction / cfg.floor_friction
         self.obstacle_bodies = [self._build_solid(solid) for solid in self.obstacles]
         self._obstacle_set = set(self.obstacle_bodies)
         origin = [float(q[0]), float(q[1]), self.robot.wheel_radius]
@@ -189,19 +281,26 @@ class SnakePlant:
             pb.resetJointState(self.body, j, float(angle), 0.0, physicsClientId=cid)
         for link in range(-1, pb.getNumJoints(self.body, physicsClientId=cid)):
             if link in self._wheel_set:
-                pb.changeDynamics(self.body, link, lateralFriction=cfg.wheel_friction, rollingFriction=0.0,
-                                  spinningFriction=0.0, restitution=0.0, contactStiffness=cfg.wheel_contact_stiffness,
-                                  contactDamping=cfg.wheel_contact_damping, physicsClientId=cid)
+                # a compliant tyre's sideways force is the tyre model's (no sideways friction in the solver)
+                compliant = {"anisotropicFriction": [1.0, 0.0, 1.0]} if cfg.tyre_lateral_compliance > 0 else {}
+                pb.changeDynamics(self.body, link, lateralFriction=cfg.wheel_friction, rollingFriction=wheel_rolling,
+                                  spinningFriction=wheel_spinning, restitution=0.0,
+                                  contactStiffness=cfg.wheel_contact_stiffness,
+                                  contactDamping=cfg.wheel_contact_damping, physicsClientId=cid, **compliant)
             else:
                 pb.changeDynamics(self.body, link, lateralFriction=cfg.body_friction, rollingFriction=0.0,
                                   spinningFriction=0.0, restitution=0.0, physicsClientId=cid)
         if self.link_mass_scale is not None:
             self._scale_masses(self.link_mass_scale)
+        # a wheel's bearing: a velocity motor held at 0 with the bearing's Coulomb torque as its limit
         pb.setJointMotorControlArray(self.body, self._wheels, pb.VELOCITY_CONTROL,
-                                     forces=[0.0] * len(self._wheels), physicsClientId=cid)
+                                     forces=[cfg.bearing_friction] * len(self._wheels), physicsClientId=cid)
+        self._tyres = TyreModel.for_plant(self) if cfg.tyre_lateral_compliance > 0 else None
+        self._pose_history.clear()
         self.time = 0.0
         bank = self.servos
         bank.observe(np.concatenate([q[3:], psi]), np.zeros(len(bank.names)), np.zeros(len(bank.names)))
+        bank.reset_internal_state()
         bank.goal_position[:] = bank.position
         bank.goal_velocity[:] = 0.0
 
@@ -275,8 +374,12 @@ class SnakePlant:
         target, force = self.servos.motor_commands(dt)
         pb.setJointMotorControlArray(self.body, self._actuated, pb.VELOCITY_CONTROL,
                                      targetVelocities=target.tolist(), forces=force.tolist(), physicsClientId=cid)
+        if self._tyres is not None:
+            self._tyres.apply(dt)
         pb.stepSimulation(physicsClientId=cid)
         self.time += dt
+        if self._pose_history.maxlen:
+            self._pose_history.append((self.time, *pb.getBasePositionAndOrientation(self.body, physicsClientId=cid)))
         states = pb.getJointStates(self.body, self._actuated, physicsClientId=cid)
         self.servos.observe(np.array([s[0] for s in states]), np.array([s[1] for s in states]),
                             np.array([s[3] for s in states]))
@@ -323,6 +426,37 @@ class SnakePlant:
         """w = (x_h, y_h, theta_h): head tip on the floor plane and heading of link 1."""
         origin, rot = self._base_frame()
         return np.array([origin[0], origin[1], math.atan2(rot[1, 0], rot[0, 0])])
+
+    def keep_pose_history(self, duration: float) -> None:
+        """Keep the head's pose of at least the last ``duration`` seconds of steps (for
+        :meth:`head_pose_3d_at`: a motion capture's latency)."""
+        steps = math.ceil(duration / self.physics.time_step) + 2
+        self._pose_history = deque(self._pose_history, maxlen=max(steps, 2))
+
+    def head_pose_3d_at(self, t: float) -> tuple[FloatArray, FloatArray]:
+        """:meth:`head_pose_3d` as it was at time ``t`` (linear in position, normalised linear in
+        the quaternion between the steps around it); clamped to the oldest kept step, and the
+        current pose for ``t`` at or after now or without a history."""
+        history = self._pose_history
+        if not history or t >= self.time - 1e-12:
+            return self.head_pose_3d()
+        times = [h[0] for h in history]
+        k = bisect.bisect_left(times, t)
+        if k == 0:
+            _, com, orn = history[0]
+            return self._tip_of(np.asarray(com), np.asarray(orn)), np.asarray(orn)
+        (t0, com0, orn0), (t1, com1, orn1) = history[k - 1], history[k]
+        u = (t - t0) / (t1 - t0)
+        com = (1 - u) * np.asarray(com0) + u * np.asarray(com1)
+        q0, q1 = np.asarray(orn0), np.asarray(orn1)
+        q = (1 - u) * q0 + u * (q1 if q0 @ q1 >= 0 else -q1)
+        q /= np.linalg.norm(q)
+        return self._tip_of(com, q), q
+
+    def _tip_of(self, com: FloatArray, orn: FloatArray) -> FloatArray:
+        rot = np.array(self._pb.getMatrixFromQuaternion(orn.tolist())).reshape(3, 3)
+        out: FloatArray = com - rot @ self._base_inertial
+        return out
 
     def head_pose_3d(self) -> tuple[FloatArray, FloatArray]:
         """Head link frame: position of the tip (3,) and orientation quaternion (x, y, z, w)."""
@@ -495,10 +629,25 @@ def plant_for(scenario: Scenario, run: RunDraw | None = None, obstacles: list[So
         params = SnakeUrdfParams(robot.n, robot.l_f, robot.l_b, robot.l_g, robot.l_w)
     except ConfigError as err:
         raise ScenarioError(f"{scenario.source}: [robot] {err}") from None
+    if physics.com_offset:
+        try:
+            params = dataclasses.replace(params, l_g=params.l_g + physics.com_offset)
+        except ConfigError as err:
+            raise ScenarioError(f"{scenario.source}: [plant] com_offset = {physics.com_offset}: {err}") from None
+    least = stiffest_tyre(physics.time_step,
+                          params.link_mass * min(run.link_mass_scale if run else (physics.mass_scale,)))
+    if 0 < physics.tyre_lateral_compliance < least:
+        raise ScenarioError(f"{scenario.source}: [plant] tyre_lateral_compliance = {physics.tyre_lateral_compliance:g} "
+                            f"m/N: the tyre model is stable from {least:.3g} m/N at this physics step "
+                            f"({physics.time_step:g} s); raise it, shorten [plant] time_step, or 0 for rigid tyres")
+    servo = Mx64Params(position_gain_scale=physics.position_gain_scale, backlash=physics.backlash)
     try:
-        plant = SnakePlant(params, physics, link_mass_scale=run.link_mass_scale if run else None, obstacles=obstacles)
+        masses = run.link_mass_scale if run else ((physics.mass_scale,) * robot.n if physics.mass_scale != 1 else None)
+        plant = SnakePlant(params, physics, servo=servo, link_mass_scale=masses, obstacles=obstacles)
     except DisplayError as err:
         raise ScenarioError(f"{scenario.source}: {err}") from None
     if run is not None:
         plant.servos.set_encoder_noise(run.servo_position_noise, run.servo_seed)
+    if physics.mocap_latency + 4 * physics.mocap_jitter > 0:
+        plant.keep_pose_history(physics.mocap_latency + 4 * physics.mocap_jitter + period)
     return plant

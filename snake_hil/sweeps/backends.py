@@ -20,7 +20,7 @@ from types import TracebackType
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from snake_hil.sweeps.engine import RunTask
+    from snake_hil.sweeps.engine import RunTask, Task
     from snake_hil.sweeps.results import Outcome
 
 __all__ = ["BACKENDS", "SweepBackend", "open_backend"]
@@ -45,7 +45,7 @@ class SweepBackend(ABC):
     version: str = ""
 
     @abstractmethod
-    def submit(self, index: int, task: RunTask) -> None:
+    def submit(self, index: int, task: RunTask | Task) -> None:
         """Start task ``index`` (at most :attr:`capacity` in flight)."""
 
     @abstractmethod

@@ -24,7 +24,7 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 from snake_hil import run_modes
 from snake_hil.loop import RunFolderError, RunResult, Terminated, recording_in_process
@@ -80,8 +80,17 @@ class RunTask:
     record: bool = True
 
 
-def execute(task: RunTask) -> Outcome:
-    """Run one task here (in a Ray worker): never raises for the run's own errors."""
+class Task(Protocol):
+    """Any other work for the sweep's backends (a calibration's evaluations): plain data whose
+    :meth:`execute` returns an :class:`Outcome` (its result in ``Outcome.value``)."""
+
+    def execute(self) -> Outcome: ...
+
+
+def execute(task: RunTask | Task) -> Outcome:
+    """Run one task here (in a worker): never raises for the run's own errors."""
+    if not isinstance(task, RunTask):
+        return task.execute()
     start = time.perf_counter()
     host = socket.gethostname()
     spec = task.spec

@@ -28,7 +28,7 @@ from typing import Any
 
 from snake_hil.sweeps import SweepError
 from snake_hil.sweeps.backends import SweepBackend
-from snake_hil.sweeps.engine import RunTask, execute
+from snake_hil.sweeps.engine import RunTask, Task, execute
 from snake_hil.sweeps.results import CANCELLED, Outcome, failed
 
 log = logging.getLogger(__name__)
@@ -126,7 +126,7 @@ class LocalPool(SweepBackend):
         worker.process.join(1.0)
 
     # --- the contract ------------------------------------------------------------------------
-    def submit(self, index: int, task: RunTask) -> None:
+    def submit(self, index: int, task: RunTask | Task) -> None:
         if self._closed:
             raise SweepError("the local pool is closed")
         idle = next((w for w in self._workers if w.task is None), None)

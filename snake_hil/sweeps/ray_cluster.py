@@ -25,7 +25,7 @@ import ray.exceptions
 from snake_hil.loop import signals_deferred
 from snake_hil.sweeps import SweepError
 from snake_hil.sweeps.backends import SweepBackend
-from snake_hil.sweeps.engine import RunTask, execute
+from snake_hil.sweeps.engine import RunTask, Task, execute
 from snake_hil.sweeps.results import CANCELLED, Outcome, describe_error, failed
 
 __all__ = ["RayCluster"]
@@ -64,7 +64,7 @@ class RayCluster(SweepBackend):
         self.version = f"ray {ray.__version__}"
         self._pending: dict[Any, int] = {}
 
-    def submit(self, index: int, task: RunTask) -> None:
+    def submit(self, index: int, task: RunTask | Task) -> None:
         self._pending[_remote_execute.remote(task)] = index
 
     def wait(self, timeout: float) -> list[tuple[int, Outcome]]:

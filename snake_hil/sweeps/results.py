@@ -71,6 +71,8 @@ class Outcome:
     wall_s: float | None = None
     host: str = ""
     run_dir: str = ""
+    #: what a task that is not a run computed (a calibration's residuals); None for a run
+    value: Any = None
 
     @property
     def completed(self) -> bool:

@@ -69,3 +69,43 @@ def test_bad_randomization_is_refused_with_the_key() -> None:
         scenario_from_dict({**base, "randomize": {"start_joints": -0.1}}, "r.toml")
     with pytest.raises(ScenarioError, match=r"\[run\] seed = -1"):
         scenario_from_dict({**base, "run": {"seed": -1}}, "r.toml")
+
+
+def test_fidelity_parameters_spread_around_the_plants_values() -> None:
+    """Each fidelity key's draw is the [plant] value times its [randomize] factor (an offset: plus it),
+    over the whole range; a spread of [1, 1] keeps the value; link masses follow mass_scale."""
+    from snake_hil.scenario.sections import ADDITIVE_SPREADS, FIDELITY_KEYS
+
+    plant = {"rolling_resistance": 0.05, "tyre_lateral_compliance": 5e-4, "mass_scale": 1.2, "com_offset": 0.003}
+    scenario = BASE.replace(plant=plant, randomize={"backlash": [0.5, 2.0]})
+    draws = [draw(dataclasses.replace(scenario, run=dataclasses.replace(scenario.run, seed=s))) for s in range(200)]
+    for key in FIDELITY_KEYS:
+        nominal = getattr(scenario.plant, key)
+        low, high = getattr(scenario.randomize, key)
+        values = np.array([getattr(d.physics, key) for d in draws])
+        bounds = (nominal + low, nominal + high) if key in ADDITIVE_SPREADS else (nominal * low, nominal * high)
+        assert bounds[0] - 1e-15 <= values.min() <= values.max() <= bounds[1] + 1e-15, key
+        if high > low:
+            assert values.max() - values.min() > 0.8 * (bounds[1] - bounds[0]), key
+    assert {d.physics.latency_timer for d in draws} == {scenario.plant.latency_timer}  # a setting: not varied
+    masses = np.array([d.link_mass_scale for d in draws])
+    assert masses.min() >= 0.95 * 1.2 - 1e-12
+    assert masses.max() <= 1.05 * 1.2 + 1e-12
+    assert all(d.physics.rolling_resistance == d.as_dict()["rolling_resistance"] for d in draws)
+
+
+def test_the_physical_selection_assumes_the_plants_rolling_resistance() -> None:
+    """Unset, [controller] rolling_resistance is [plant]'s (one rule: ControllerConfig.with_plant)."""
+    from snake_hil.control.mode_selection import SelectionSettings
+    from snake_hil.run_setup import prepare
+
+    physical = load_scenario(SCENARIOS / "physical_n8_case2.toml").replace(plant={"rolling_resistance": 0.05})
+    settings = SelectionSettings.from_config(physical.controller.with_plant(physical.plant))
+    assert settings.physical is not None
+    assert settings.physical.rolling_resistance == 0.05
+    controller = prepare(physical).controller()
+    assert controller._selection.physical.rolling_resistance == 0.05
+    given = physical.replace(controller={"rolling_resistance": 0.01})
+    assert given.controller.with_plant(given.plant).rolling_resistance == 0.01
+    paper = BASE.replace(plant={"rolling_resistance": 0.05})
+    assert paper.controller.with_plant(paper.plant).rolling_resistance is None  # the paper's selection has none

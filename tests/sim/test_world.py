@@ -12,6 +12,7 @@ from snake_hil.model.support import support_margin
 from snake_hil.run_modes.direct import run_direct
 from snake_hil.run_setup import prepare
 from snake_hil.scenario import load_scenario
+from snake_hil.scenario.sections import PhysicsConfig
 from snake_hil.sim.servo import ActuatorMode, Mx64Params
 from snake_hil.sim.urdf import SnakeUrdfParams
 from snake_hil.sim.world import SnakePlant
@@ -56,7 +57,14 @@ def test_same_commands_give_the_same_state(plant6, serpenoid_q) -> None:
     assert plant6.state_hash() != hashes[0]  # different commands, different state
 
 
-def test_speed_is_clipped_and_a_stalled_joint_gives_at_most_stall_torque(plant6) -> None:
+def test_speed_is_clipped_and_a_stalled_joint_gives_at_most_stall_torque() -> None:
+    """The servo model's envelope (rigid tyres: a compliant tyre's explicit spring may push a joint
+    past its no-load speed for a step, which is the body's doing, not the motor's)."""
+    with SnakePlant(SnakeUrdfParams(6), PhysicsConfig(tyre_lateral_compliance=0.0)) as plant6:
+        _clipped_and_stalled(plant6)
+
+
+def _clipped_and_stalled(plant6: SnakePlant) -> None:
     plant6.reset(np.zeros(8))
     bank = plant6.servos
     bank.set_mode(slice(None), ActuatorMode.POSITION)

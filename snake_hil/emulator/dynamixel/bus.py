@@ -46,10 +46,12 @@ class EmulatedBus:
 
     # --- serving -------------------------------------------------------------------------------
     def start(self, symlink: str | Path | None = None,
-              hold: contextlib.AbstractContextManager[Any] | None = None) -> str:
-        """Serve on a new pty; returns the port path to give the client (``hold``: see :class:`PtyLink`)."""
+              hold: contextlib.AbstractContextManager[Any] | None = None, latency_timer: float = 0.0) -> str:
+        """Serve on a new pty; returns the port path to give the client (``hold``, ``latency_timer``:
+        see :class:`PtyLink`)."""
         if self.link is None:
-            self.link = PtyLink(self.chain, symlink=symlink, clock=self._clock, hold=hold).start()
+            self.link = PtyLink(self.chain, symlink=symlink, clock=self._clock, hold=hold,
+                                latency_timer=latency_timer).start()
         return self.link.path
 
     def stop(self) -> None:

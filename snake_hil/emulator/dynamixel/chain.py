@@ -13,7 +13,8 @@ A servo answers only when its Baud Rate register matches the port's speed (withi
 An incomplete packet is discarded when the bus stays idle longer than the packet timeout (see
 :attr:`TimingModel.packet_timeout`), so a partial header -- a client killed mid-write, noise that
 looks like a header -- costs at most the request that follows within that time, never the bus.
-Not modelled: bus arbitration glitches, FTDI latency timer, line noise (use the fault hooks).
+Not modelled: bus arbitration glitches, line noise (use the fault hooks); the USB adapter's latency
+timer is the links' (:mod:`snake_hil.emulator.dynamixel.usb`).
 """
 
 from __future__ import annotations

@@ -19,8 +19,11 @@ within PWM Limit (beyond: Data Limit Error), both reset to their limits on a wri
 Mode, as the e-Manual says (the gains it also resets per mode are not: their per-mode values are
 not published); Present PWM from the backend's duty. The device hands its model's motor envelope
 (stall torque, no-load speed, stall current at the rated voltage) and its supply voltage to the
-backend, which simulates the modes. Not modelled: Following Error, heating, Drive Mode's
-reverse direction and time-based profile, Homing Offset.
+backend, which simulates the modes; on 2.0, also Position P / I / D Gain (80-84 on the MX-64(2.0):
+their register defaults at boot, every write after) to a backend whose position loop takes them
+(1.0's P / I / D Gain are stored only: their scaling onto that loop is not published). Not
+modelled: Following Error, heating, Drive Mode's reverse direction and time-based profile, Homing
+Offset.
 
 Protocol 1.0 angle limits (modelling choice): in joint mode (not wheel mode, where both CW and
 CCW Angle Limit are 0, nor multi-turn mode, where both are 4095) a Goal Position outside
@@ -140,6 +143,7 @@ class DynamixelDevice(InstructionHandling, ServoProtection, MotorBinding, Regist
         self.watchdog_expired = False
         self._full_duty = spec.register("PWM Limit").maximum if spec.has("PWM Limit") else 885
         self.backend.set_motor(spec.stall_torque, spec.no_load_speed, spec.stall_current, spec.rated_voltage)
+        self._apply_position_gains()
         self._apply_mode()
         self.set_supply()  # a supply configured out of its limits is an error from the start
 

@@ -15,7 +15,10 @@ from snake_hil.emulator.dynamixel.ports import in_process_url
 class DynamixelDevices(EmulatedDevices):
     """``options``: ``symlink`` (served: a stable path to the pty), ``name`` (in process: the port's
     name), ``timing`` (a :class:`~snake_hil.emulator.dynamixel.chain.TimingModel`: the bus's timing),
-    ``serving_lock`` (served: the plant's re-entrant physics lock, held while a request is answered)."""
+    ``serving_lock`` (served: the plant's re-entrant physics lock, held while a request is answered),
+    ``latency_timer`` (the USB adapter's [s], :mod:`~snake_hil.emulator.dynamixel.usb`), ``on_write``
+    (in process: called with the time before each packet is taken, see
+    :class:`~snake_hil.emulator.dynamixel.link.InProcessPort`)."""
 
     bus = "dynamixel"
 
@@ -25,9 +28,11 @@ class DynamixelDevices(EmulatedDevices):
         self.emulated = EmulatedBus(wiring, backends=backends or None, timing=options.get("timing"))
         if transport == "in_process":
             assert isinstance(clock, VirtualClock), "an in-process chain runs on the caller's virtual clock"
-            self.url = in_process_url(self.emulated.chain, clock, wiring.baud, options.get("name", "lockstep"))
+            self.url = in_process_url(self.emulated.chain, clock, wiring.baud, options.get("name", "lockstep"),
+                                      latency_timer=options.get("latency_timer", 0.0), on_write=options.get("on_write"))
         else:
-            self.url = self.emulated.start(symlink=options.get("symlink"), hold=options.get("serving_lock"))
+            self.url = self.emulated.start(symlink=options.get("symlink"), hold=options.get("serving_lock"),
+                                           latency_timer=options.get("latency_timer", 0.0))
 
     def injector_targets(self) -> dict[str, Any]:
         return {"bus": self.emulated}

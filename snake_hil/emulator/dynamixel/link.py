@@ -26,11 +26,13 @@ import termios
 import threading
 import time
 import tty
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from snake_hil.clock import Clock, VirtualClock, WallClock
 from snake_hil.emulator.dynamixel.chain import ChainEmulator, Reply
+from snake_hil.emulator.dynamixel.usb import usb_delivery
 from snake_hil.ports import LinkPathError
 
 log = logging.getLogger(__name__)
@@ -81,12 +83,15 @@ class PtyLink:
     """Serve a chain on a pseudo-terminal until stopped."""
 
     def __init__(self, chain: ChainEmulator, symlink: str | Path | None = None, clock: Clock | None = None,
-                 poll_interval: float = 0.002, hold: contextlib.AbstractContextManager[Any] | None = None) -> None:
+                 poll_interval: float = 0.002, hold: contextlib.AbstractContextManager[Any] | None = None,
+                 latency_timer: float = 0.0) -> None:
         """``hold``: a lock held from a request's arrival to its last reply (a plant's physics lock,
         re-entrant: the servos' handles take it too), so that no physics step starts between the
         replies of a sync read -- in the plant process a step holds the GIL for milliseconds, and
-        each reply waited for one."""
+        each reply waited for one. ``latency_timer``: the emulated USB adapter's [s]
+        (:mod:`~snake_hil.emulator.dynamixel.usb`)."""
         self.chain = chain
+        self.latency_timer = latency_timer
         self.hold = hold
         self.clock = clock or WallClock()
         self.symlink = Path(symlink) if symlink else None
@@ -186,7 +191,7 @@ class PtyLink:
                 # bytes are read when this thread gets to them, not when they arrived: the packet
                 # timeout is judged on observed silence above, never on the read time
                 with self.hold if self.hold is not None else contextlib.nullcontext():
-                    for reply in self.chain.receive(data, now, expire=False):
+                    for reply in usb_delivery(self.chain.receive(data, now, expire=False), self.latency_timer):
                         delay = reply.time - self.clock.now()
                         if delay > 0:
                             time.sleep(delay)
@@ -217,12 +222,18 @@ class InProcessPort(_port_handler_base()):  # type: ignore[misc]
     The SDK's packet handlers and group classes run unchanged; their timeouts are measured on
     ``clock`` (milliseconds), which advances to each reply's arrival as the SDK polls, or by
     ``idle_step`` when nothing is on the way, so a missing reply times out in simulated time.
+    ``latency_timer``: the emulated USB adapter's [s] (:mod:`~snake_hil.emulator.dynamixel.usb`).
+    ``on_write(t)``: called with the virtual time before the chain takes each packet (a lockstep
+    run advances its physics there, so that a command acts from the time it was sent).
     """
 
     def __init__(self, chain: ChainEmulator, clock: VirtualClock | None = None, baudrate: int = 1_000_000,
-                 idle_step: float = 0.0005) -> None:
+                 idle_step: float = 0.0005, latency_timer: float = 0.0,
+                 on_write: Callable[[float], None] | None = None) -> None:
         super().__init__("inproc://dynamixel")
         self.chain = chain
+        self.latency_timer = latency_timer
+        self.on_write = on_write
         self.clock = clock or VirtualClock()
         self.baudrate = baudrate
         self.idle_step = idle_step
@@ -287,10 +298,12 @@ class InProcessPort(_port_handler_base()):  # type: ignore[misc]
     def writePort(self, packet: Any) -> int:  # noqa: N802
         data = bytes(packet)
         now = self.clock.now()
+        if self.on_write is not None:
+            self.on_write(now)
         self.chain.tick(now)
         replies = self.chain.receive(data, now)
         if replies:
-            self._pending.extend(replies)
+            self._pending.extend(usb_delivery(replies, self.latency_timer))
             self._pending.sort(key=_reply_time)
         # the host's own transmission occupies the wire
         self.clock.advance(self.chain.timing.wire_time(len(data), self.baudrate))

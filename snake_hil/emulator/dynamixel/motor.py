@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 
 from snake_hil.emulator.dynamixel.codes import HW_OVERHEAT, HW_VOLTAGE
-from snake_hil.emulator.dynamixel.state import DeviceState
+from snake_hil.emulator.dynamixel.state import DeviceState, PositionGainBackend
 from snake_hil.model.actuator import ActuatorMode
 from snake_hil.wire.dynamixel.control_table import OperatingMode
 
@@ -14,6 +14,8 @@ from snake_hil.wire.dynamixel.control_table import OperatingMode
 IN_POSITION_PULSES = 2
 #: Operating Mode register values -> what the backend simulates (the modes by their names)
 _MODE_OF = {int(mode): ActuatorMode[mode.name] for mode in OperatingMode}
+#: the position loop's gain registers (Protocol 2.0), in the order the backend takes them
+_POSITION_GAINS = ("Position P Gain", "Position I Gain", "Position D Gain")
 
 
 def _p1_signed(value: int) -> int:
@@ -187,6 +189,8 @@ class MotorBinding(DeviceState):
                 backend.set_profile(0.0, (speed & 0x3FF) * self._velocity_unit)
         elif name == "Bus Watchdog":
             self._clear_watchdog()
+        elif name in _POSITION_GAINS:
+            self._apply_position_gains()
 
     def _wheel_mode(self) -> bool:
         return self.protocol == 1 and self.memory.get("CW Angle Limit") == 0 and self.memory.get("CCW Angle Limit") == 0
@@ -220,11 +224,21 @@ class MotorBinding(DeviceState):
     def _boot_goals(self) -> None:
         """The RAM goals at boot (REBOOT, FACTORY_RESET), registers and backend alike: the mode from
         its register, no profile, Goal PWM / Current at their limits, Goal Velocity 0, Goal Position
-        where the joint is (its register is not rewritten), Present Position within one turn."""
+        where the joint is (its register is not rewritten), Present Position within one turn, the
+        position loop's gains from their registers."""
         self._apply_mode()
+        self._apply_position_gains()
         self._single_turn()
         self.backend.set_goal_velocity(0.0)
         self.backend.set_goal_position(self.backend.present_position)
+
+    def _apply_position_gains(self) -> None:
+        """Position P / I / D Gain (2.0) to a backend whose position loop takes them, as register
+        values. Protocol 1.0's P / I / D Gain stay in the table only: how their scaling (another
+        loop, default P 32) maps onto the 2.0 loop's is not published, so the backend keeps its own."""
+        backend = self.backend
+        if self._p2 and isinstance(backend, PositionGainBackend) and all(map(self.spec.has, _POSITION_GAINS)):
+            backend.set_position_gains(*(self.memory.get(name) for name in _POSITION_GAINS))
 
     def _backend_mode(self) -> ActuatorMode:
         """What the backend simulates for the Operating Mode register (1.0: wheel or joint mode)."""

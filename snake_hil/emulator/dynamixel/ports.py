@@ -25,10 +25,13 @@ _LIVE: dict[str, Callable[[], InProcessPort]] = {}
 _NAMES = itertools.count(1)
 
 
-def in_process_url(chain: ChainEmulator, clock: VirtualClock, baudrate: int, name: str = "chain") -> str:
-    """A URL (``inproc:<name>-<k>``) that opens an in-process port on ``chain`` and ``clock``."""
+def in_process_url(chain: ChainEmulator, clock: VirtualClock, baudrate: int, name: str = "chain",
+                   latency_timer: float = 0.0, on_write: Callable[[float], None] | None = None) -> str:
+    """A URL (``inproc:<name>-<k>``) that opens an in-process port on ``chain`` and ``clock``
+    (``latency_timer``, ``on_write``: see :class:`~snake_hil.emulator.dynamixel.link.InProcessPort`)."""
     key = f"{name}-{next(_NAMES)}"
-    _LIVE[key] = lambda: InProcessPort(chain, clock, baudrate=baudrate)
+    _LIVE[key] = lambda: InProcessPort(chain, clock, baudrate=baudrate, latency_timer=latency_timer,
+                                       on_write=on_write)
     return f"inproc:{key}"
 
 

@@ -24,22 +24,31 @@ class InProcessFrameFeed:
 
     def __init__(self, pose: Any, config: MocapConfig, clock: VirtualClock, client: Any,
                  pointer: ScriptedPointer | None = None) -> None:
-        """``pose()`` -> (tip position, quaternion); ``client`` has ``feed(data, sender)``;
-        ``pointer``: a second rigid body in every frame (its time counts from the clock's zero)."""
+        """``pose(t)`` -> (tip position, quaternion) as it was at time ``t`` (at most the clock's now);
+        ``client`` has ``feed(data, sender)``; ``pointer``: a second rigid body in every frame (its
+        time counts from the clock's zero). Each frame is captured the frame maker's latency (and
+        jitter) before it is handed over, so a client sees the pose of that long ago."""
         self.pose = pose
         self.pointer = pointer
         self.clock = clock
         self.maker = FrameMaker(config, clock)
         self.client = client
         self._queue: list[tuple[float, bytes]] = []
+        self._last_capture = -float("inf")
         client.feed(natnet.server_info(config.protocol_version, CLOCK_FREQUENCY, 0, False), IN_PROCESS)
 
-    def capture(self) -> None:
-        """Make this instant's frame and deliver every frame whose latency has passed."""
-        tip, quaternion = self.pose()
+    def capture(self, at: float | None = None) -> None:
+        """Make the frame that arrives at this instant and deliver every frame whose latency has passed
+        (a fault's extra latency holds frames back). ``at``: this instant on the pose's own time
+        (a lockstep plant's, when the clock runs ahead of it); default the clock's."""
         now = self.clock.now()
-        others = self.pointer.bodies(now) if self.pointer is not None else ()
-        packet, _ = self.maker.make(tip, quaternion, now, others)
+        delay = self.maker.delay()
+        at = now if at is None else at
+        captured = max(self._last_capture, at - delay)  # frames stay in order
+        self._last_capture = captured
+        tip, quaternion = self.pose(captured)
+        others = self.pointer.bodies(captured) if self.pointer is not None else ()
+        packet, _ = self.maker.make(tip, quaternion, now - (at - captured), others)
         self._queue.append((now + self.maker.extra_latency, packet))
         arrived = [p for t, p in self._queue if t <= now + 1e-12]
         self._queue = [(t, p) for t, p in self._queue if t > now + 1e-12]

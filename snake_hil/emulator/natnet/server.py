@@ -122,6 +122,8 @@ class MocapConfig:
     rate: float = 120.0
     #: capture to transmission [s]; unset = camera latency at the rate + 1 ms software
     latency: float | None = None
+    #: frame-to-frame variation of that latency: a half-normal sigma, drawn per frame [s]
+    jitter: float = 0.0
     #: Gaussian noise: position sigma [m], yaw sigma [rad]
     position_noise: float = 5e-5
     yaw_noise: float = math.radians(0.05)
@@ -155,6 +157,8 @@ class MocapConfig:
             raise ConfigError("dropout_probability", self.dropout_probability, "must be in [0, 1)")
         if self.latency is not None and self.latency < 0:
             raise ConfigError("latency", self.latency, "must be >= 0")
+        if not 0 <= self.jitter <= 0.05:
+            raise ConfigError("jitter", self.jitter, "must be in [0, 0.05] s")
 
     @property
     def protocol_version(self) -> tuple[int, int]:
@@ -479,7 +483,7 @@ class NatNetServer:
         packet, number = self.maker.make(tip, quaternion, capture_time, others)
         self.capture_times.setdefault(number, capture_time)
         self.capture_times.pop(number - 100_000, None)
-        self._pending.append(_Pending(capture_time + self.config.total_latency + self.maker.extra_latency, packet))
+        self._pending.append(_Pending(capture_time + self.maker.delay() + self.maker.extra_latency, packet))
 
     def _send_frame(self, packet: bytes) -> None:
         cfg = self.config
@@ -543,6 +547,13 @@ class FrameMaker:
         self.frozen = False
         self.extra_latency = 0.0
         self._last_packet: tuple[bytes, int] | None = None
+        self._jitter_rng = np.random.default_rng([config.seed, 1])  # its own stream: noise draws unchanged
+
+    def delay(self) -> float:
+        """Capture to transmission of the next frame [s]: the configured latency and a draw of its jitter
+        (a fault's ``extra_latency`` comes on top)."""
+        jitter = abs(float(self._jitter_rng.normal(0.0, self.config.jitter))) if self.config.jitter else 0.0
+        return self.config.total_latency + jitter
 
     def drop_frames(self, count: int) -> None:
         with self._lock:

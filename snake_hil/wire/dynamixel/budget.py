@@ -9,9 +9,9 @@ the servo's Return Delay Time (units of 2 us) and its processing time, and every
 data, so byte stuffing of real values (rare: ``FF FF FD`` in the data) is not counted.
 
 Fast Sync Read, which would collapse the replies into one packet with one delay, is not used: the
-MX-64 (2.0 firmware) does not answer it. Does not model: the USB adapter's latency timer (FTDI's
-default of 16 ms holds every short reply; 1 ms is recommended), the host's and the SDK's own time,
-retries.
+MX-64 (2.0 firmware) does not answer it. Does not count: the USB adapter's latency timer (FTDI's
+default of 16 ms holds every short reply; 1 ms is recommended; the emulated links model it), the
+host's and the SDK's own time, retries.
 """
 
 from __future__ import annotations
