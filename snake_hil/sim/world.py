@@ -111,8 +111,11 @@ def connect_quietly(pb: Any, mode: int) -> int:
 
 #: the tyre model's damping ratio on a wheel's share of its link's mass (the rubber's hysteresis)
 TYRE_DAMPING_RATIO = 0.5
-#: the stiffest tyre the explicit tyre force keeps stable: k dt^2 / m at most this
-TYRE_STABILITY = 1.5
+#: the stiffest tyre the explicit tyre force keeps stable: k dt^2 / m at most this, m the mass
+#: a wheel carries (its load over g); a stiffer tyre on a lightly loaded wheel is softened to it
+TYRE_STABILITY = 0.5
+#: ... and its damping: c dt / m at most this
+TYRE_DAMPING_STABILITY = 0.5
 
 
 class TyreModel:
@@ -127,8 +130,11 @@ class TyreModel:
     F needs a slip angle ``F C / sigma``: the wheel creeps sideways at that angle to its rolling.
     The solver's own sideways friction is off on these wheels (anisotropic friction); rolling,
     the solver's friction still rolls them. The force is explicit (from the last step's state),
-    so the stiffness is bounded by the step: see :func:`stiffest_tyre`. Does not model: camber,
-    a load-dependent stiffness, combined slip."""
+    so stiffness and damping are bounded by the step and the mass a wheel carries (its load over
+    g): :data:`TYRE_STABILITY`, :data:`TYRE_DAMPING_STABILITY`; a lightly loaded wheel's tyre is
+    so softer (a real tyre's stiffness falls with its load too), and the plant refuses a nominal
+    tyre stiffer than a link's share allows (:func:`stiffest_tyre`). Does not model: camber,
+    combined slip."""
 
     def __init__(self, plant: SnakePlant, compliance: float, relaxation_length: float, mass_share: float) -> None:
         self.plant = plant
@@ -137,6 +143,7 @@ class TyreModel:
         self.damping = 2.0 * TYRE_DAMPING_RATIO * math.sqrt(self.stiffness * mass_share)
         cfg = plant.physics
         self.friction = cfg.wheel_friction * cfg.floor_friction
+        self.gravity = cfg.gravity
         self.deflection = np.zeros(len(plant._wheels))
 
     @classmethod
@@ -171,11 +178,17 @@ class TyreModel:
         forward = np.abs(np.einsum("ij,ij->i", linear, rolling))
         rate = sideways - forward * self.deflection / self.relaxation_length
         deflection = self.deflection + dt * rate
-        force = -(self.stiffness * deflection + self.damping * rate)
+        # an explicit force is stable only on the mass it pushes: a lightly loaded wheel (a link
+        # its neighbours half lift) gets at most the stiffness and damping its load's mass takes
+        carried = load / self.gravity
+        stiffness = np.minimum(self.stiffness, TYRE_STABILITY * carried / dt**2)
+        damping = np.minimum(self.damping, TYRE_DAMPING_STABILITY * carried / dt)
+        force = -(stiffness * deflection + damping * rate)
         cap = self.friction * load
         sliding = np.abs(force) > cap
         force = np.clip(force, -cap, cap)
-        deflection = np.where(sliding, np.clip(deflection, -cap / self.stiffness, cap / self.stiffness), deflection)
+        limit = np.divide(cap, stiffness, out=np.zeros_like(cap), where=stiffness > 0)
+        deflection = np.where(sliding, np.clip(deflection, -limit, limit), deflection)
         loaded = load > 0
         self.deflection = np.where(loaded, deflection, 0.0)
         for index in np.flatnonzero(loaded):
@@ -184,9 +197,14 @@ class TyreModel:
                                   point[index].tolist(), pb.WORLD_FRAME, physicsClientId=cid)
 
 
+#: the stiffest nominal tyre a plant accepts: k dt^2 / m at most this on a wheel's share of its link
+#: (stiffer, even a fully loaded wheel would be softened by the bound above)
+NOMINAL_TYRE_LIMIT = 1.5
+
+
 def stiffest_tyre(time_step: float, link_mass: float) -> float:
-    """The least tyre_lateral_compliance [m/N] the explicit tyre force is stable with at ``time_step``."""
-    return time_step**2 / (TYRE_STABILITY * link_mass / 2.0)
+    """The least tyre_lateral_compliance [m/N] a plant accepts at ``time_step`` (:data:`NOMINAL_TYRE_LIMIT`)."""
+    return time_step**2 / (NOMINAL_TYRE_LIMIT * link_mass / 2.0)
 
 
 class SnakePlant:

@@ -71,7 +71,7 @@ def test_calibrate_measures_the_latency_timer_fits_the_tyre_and_refuses_the_jitt
         recording: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "calibrated"
     status = main(["calibrate", str(recording), "--fit", "latency_timer,tyre_lateral_compliance,mocap_jitter",
-                   "--nominal", str(SCENARIOS / "calibration_n6.toml"), "--skip", "1", "--window", "1",
+                   "--nominal", str(SCENARIOS / "calibration_n6.toml"), "--skip", "1", "--window", "0.5",
                    "--windows", "4", "--budget", "6", "--workers", "1", "--no-plots", "--out", str(out)])
     printed = capsys.readouterr().out
     assert status == 0, printed

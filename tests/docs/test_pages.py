@@ -8,7 +8,7 @@ nothing else:
 - runs are shortened: ``snake-hil run``/``hil``/``drive``/``sweep`` longer than 10 s (by their
   ``--duration`` or their scenario's) get ``--duration 0.5``, ``sweep`` also ``--seeds 1``, and
   they draw no figures (``--no-plots``: drawing them is ``snake-hil plot``'s, tested as such);
-  ``snake-hil calibrate`` evaluates a few plants (``--budget 4 --windows 4 --window 1 --no-plots``);
+  ``snake-hil calibrate`` evaluates a few plants (``--budget 4 --windows 4 --window 0.5 --no-plots``);
   ``make demo`` runs with ``DEMO_ARGS`` doing the same;
 - ``export SNAKE_HIL_PORT=... SNAKE_HIL_MOCAP=...`` (the real robot's port and Motive host) starts
   an emulated robot instead (``snake-hil plant``: a pty and a NatNet server on loopback) and points
@@ -92,7 +92,7 @@ def shortened(command: str, cwd: Path | None = None) -> str:
                 f'DEMO_ARGS="--duration {SHORT_S:g} --out {cwd or Path.cwd()}/runs --no-plots"')
     head, bar, tail = command.partition(" | ")
     if re.match(r"^(?:[A-Z_]+=\S+ )*snake-hil calibrate\b", head):  # a few plants on short windows
-        for option, value in (("--budget", "4"), ("--windows", "4"), ("--window", "1")):
+        for option, value in (("--budget", "4"), ("--windows", "4"), ("--window", "0.5")):
             head = re.sub(rf"\s{option}[ =]\S+", "", head) + f" {option} {value}"
         return head + ("" if " --no-plots" in head else " --no-plots") + (f" {bar.strip()} {tail}" if bar else "")
     if not RUN_COMMAND.match(head):
@@ -381,7 +381,7 @@ def test_the_harness_shortens_long_runs_and_leaves_the_rest(tmp_path: Path) -> N
     assert shortened("SNAKE_HIL_MODELS=models snake-hil run long.toml", tmp_path) == \
         "SNAKE_HIL_MODELS=models snake-hil run long.toml --duration 0.5 --no-plots"
     assert shortened("snake-hil calibrate runs/a --fit backlash --budget 120 --window=2 --out c") == \
-        "snake-hil calibrate runs/a --fit backlash --out c --budget 4 --windows 4 --window 1 --no-plots"
+        "snake-hil calibrate runs/a --fit backlash --out c --budget 4 --windows 4 --window 0.5 --no-plots"
 
 
 def test_commands_of_a_console_block_join_continuations_and_skip_output(tmp_path: Path) -> None:
