@@ -151,7 +151,6 @@ class WindowPredictor:
         if plant._tyres is not None:
             plant._tyres.deflection[:] = 0.0
         bank.observe(settled, rates0, np.zeros(len(angles0)))
-
         plant.time = t0
         plant._pose_history.clear()
         plant.keep_pose_history(latency + 3 * h)
