@@ -72,7 +72,7 @@ def test_calibrate_measures_the_latency_timer_fits_the_tyre_and_refuses_the_jitt
     out = tmp_path / "calibrated"
     status = main(["calibrate", str(recording), "--fit", "latency_timer,tyre_lateral_compliance,mocap_jitter",
                    "--nominal", str(SCENARIOS / "calibration_n6.toml"), "--skip", "1", "--window", "0.5",
-                   "--windows", "4", "--budget", "6", "--workers", "1", "--no-plots", "--out", str(out)])
+                   "--windows", "4", "--budget", "4", "--workers", "0", "--no-plots", "--out", str(out)])
     printed = capsys.readouterr().out
     assert status == 0, printed
     result = json.loads((out / "calibration.json").read_text())

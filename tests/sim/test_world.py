@@ -108,9 +108,10 @@ def test_short_direct_run_keeps_sideslip_small(tmp_path) -> None:
     scenario = load_scenario(SCENARIOS / "paper_n6_case1.toml").with_duration(6.0)
     scenario = dataclasses.replace(scenario, run=dataclasses.replace(scenario.run, yaw_command="position"))
     summary = run_direct(scenario, tmp_path).summary
-    # sideways / forward speed of the grounded wheels: about 4 % -- half of it from Goal Position's
-    # 4096-tick resolution, which moves the slow yaw joints in steps (2 % with unquantised goals)
-    assert summary["sideslip_mean"] < 0.06
+    # sideways / forward speed of the grounded wheels: about 10 % on the default compliant tyres, which
+    # creep sideways under a sideways force (4 % on rigid tyres, half of it from Goal Position's
+    # 4096-tick resolution, which moves the slow yaw joints in steps)
+    assert summary["sideslip_mean"] < 0.15
     assert summary["lift_mismatch_fraction"] == 0.0  # mode 1: every link grounded, and each carries load
     assert summary["head_slip_events"] == 0
     assert max(summary["max_f"]) < 0.03
