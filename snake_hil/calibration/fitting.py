@@ -413,7 +413,7 @@ def calibrate(recordings: list[Recording], keys: Sequence[str], *, budget: int =
                 space = KeySpace(kept, {k: base[k] for k in kept})
                 low, high = space.bounds()
                 options = {"bounds": [low, high], "seed": seed + 1, "verbose": -9, "maxfevals": budget,
-                           "popsize": max(6, 4 + int(3 * math.log(len(kept)))), "tolfun": 1e-6}
+                           "popsize": max(4, 4 + int(3 * math.log(len(kept)))), "tolfun": 1e-6}
                 es = cma.CMAEvolutionStrategy(np.zeros(len(kept)), 0.5, options)
                 best, best_f = np.zeros(len(kept)), _objective(before_residuals)
                 spent = 0

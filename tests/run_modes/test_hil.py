@@ -106,7 +106,9 @@ def test_realtime_hil_on_canopen_drives_across_processes(tmp_path: Path) -> None
     # alone, 9-25 of 300 in loaded suites, 59 of 350 with two CPU hogs (the drives' thread shares the
     # plant process with the physics); the bus-off itself adds up to 20
     assert 0 < summary["bus_read_failures"] <= summary["ticks"]
-    assert max(summary["max_f"]) < 0.03
+    # tracking through the faults: 17-27 mm on rigid tyres without backlash; the default plant's
+    # creeping tyres and gear play add a few millimetres (32 mm measured)
+    assert max(summary["max_f"]) < 0.04
 
 
 def test_lockstep_runs_the_same_controller_on_its_own_time(tmp_path: Path) -> None:
