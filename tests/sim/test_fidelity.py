@@ -15,21 +15,25 @@ RIGID = {"rolling_resistance": 0.0, "bearing_friction": 0.0, "spinning_friction"
          "tyre_lateral_compliance": 0.0, "backlash": 0.0}
 
 
-def _coast(physics: PhysicsConfig, speed: float = 0.02, seconds: float = 1.5) -> np.ndarray:
-    """The head's speed along x after pushing a straight robot forward (servos holding), per step."""
+def _straight_and_holding(physics: PhysicsConfig) -> SnakePlant:
+    """A straight 6-link robot put down, every servo holding its joint at 0."""
     from snake_hil.sim.servo import ActuatorMode
 
     plant = SnakePlant(SnakeUrdfParams(6), physics)
+    plant.put_down(np.zeros(8), np.zeros(5))
+    bank = plant.servos
+    bank.set_mode(slice(None), ActuatorMode.POSITION)
+    bank.set_torque(slice(None), True)
+    bank.goal_position[:] = 0.0
+    return plant
+
+
+def _coast(physics: PhysicsConfig, speed: float = 0.02, seconds: float = 1.5) -> np.ndarray:
+    """The head's speed along x after pushing a straight robot forward (servos holding), per step."""
+    plant = _straight_and_holding(physics)
     try:
-        plant.put_down(np.zeros(8), np.zeros(5))
-        bank = plant.servos
-        bank.set_mode(slice(None), ActuatorMode.POSITION)
-        bank.set_torque(slice(None), True)
-        bank.goal_position[:] = 0.0
         pb, cid = plant._pb, plant.client
-        for link in [-1, *plant._links]:  # the whole chain moves forward, its wheels rolling with it
-            if link == -1:
-                pb.resetBaseVelocity(plant.body, [speed, 0, 0], [0, 0, 0], physicsClientId=cid)
+        pb.resetBaseVelocity(plant.body, [speed, 0, 0], [0, 0, 0], physicsClientId=cid)  # the chain follows
         for wheel in plant._wheels:
             pb.resetJointState(plant.body, wheel, 0.0, speed / plant.robot.wheel_radius, physicsClientId=cid)
         x = []
@@ -58,16 +62,9 @@ def test_rolling_resistance_stops_a_coasting_robot_at_its_deceleration() -> None
 def test_a_compliant_tyre_deflects_by_force_times_compliance_and_recovers() -> None:
     """A sideways push on a standing robot: each loaded tyre's deflection, against its share of the
     push, is the compliance; the push gone, the springs take the robot back."""
-    from snake_hil.sim.servo import ActuatorMode
-
     compliance = 6e-4
-    plant = SnakePlant(SnakeUrdfParams(6), PhysicsConfig(**(RIGID | {"tyre_lateral_compliance": compliance})))
+    plant = _straight_and_holding(PhysicsConfig(**(RIGID | {"tyre_lateral_compliance": compliance})))
     try:
-        plant.put_down(np.zeros(8), np.zeros(5))
-        bank = plant.servos
-        bank.set_mode(slice(None), ActuatorMode.POSITION)
-        bank.set_torque(slice(None), True)
-        bank.goal_position[:] = 0.0
         pb, cid = plant._pb, plant.client
         push, links = 0.5, [plant._yaw[i] for i in range(5)]
         start = plant.head_pose()[1]
