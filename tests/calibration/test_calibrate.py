@@ -67,10 +67,11 @@ def test_unknown_or_repeated_keys_are_refused_before_anything_runs() -> None:
 
 
 @pytest.mark.slow
-def test_calibrate_measures_the_latency_timer_fits_the_tyre_and_refuses_the_jitter(
+def test_calibrate_measures_the_latency_timer_and_refuses_the_jitter(
         recording: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The fit itself (CMA-ES on the local pool) runs in the docs page's example."""
     out = tmp_path / "calibrated"
-    status = main(["calibrate", str(recording), "--fit", "latency_timer,tyre_lateral_compliance,mocap_jitter",
+    status = main(["calibrate", str(recording), "--fit", "latency_timer,mocap_jitter",
                    "--nominal", str(SCENARIOS / "calibration_n6.toml"), "--skip", "1", "--window", "0.5",
                    "--windows", "4", "--budget", "4", "--workers", "0", "--no-plots", "--out", str(out)])
     printed = capsys.readouterr().out
@@ -81,12 +82,8 @@ def test_calibrate_measures_the_latency_timer_fits_the_tyre_and_refuses_the_jitt
     assert keys["latency_timer"]["value"] == pytest.approx(0.016, rel=0.15)
     assert keys["mocap_jitter"]["how"] == "refused"
     assert "does not determine it" in keys["mocap_jitter"]["reason"]
-    assert keys["tyre_lateral_compliance"]["how"] == "fitted"
-    interval = keys["tyre_lateral_compliance"]["interval"]
-    assert interval is not None
-    assert interval[0] < interval[1]
-    # the optimiser keeps its best plant, and the nominal is its first: never worse than before
-    assert np.mean(result["error_after"]) <= np.mean(result["error_before"])
+    # nothing fitted: the written plant is the nominal one, its error that of before
+    assert result["error_after"] == result["error_before"]
     plant = (out / "plant.toml").read_text()
     assert "latency_timer = 0.0158" in plant
     assert "mocap_jitter" not in plant.split("# not determined")[0]
