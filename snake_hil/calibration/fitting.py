@@ -37,7 +37,7 @@ from snake_hil.sweeps.results import Outcome
 log = logging.getLogger(__name__)
 
 #: the [plant] keys calibrate can fit (latency_timer: measured from the read times, not fitted)
-FITTABLE_KEYS = (*tuple(k for k in FIDELITY_KEYS if k != "latency_timer"), "mass_scale", "latency_timer")
+FITTABLE_KEYS = (*FIDELITY_KEYS, "mass_scale")
 #: the scaled space's bounds: ln 10 either way; an offset over 10 mm
 LOG_BOUND = math.log(10.0)
 OFFSET_SCALE = 0.01

@@ -164,18 +164,8 @@ class TyreModel:
             if row is not None and contact[9] > 0:
                 load[row] += contact[9]
                 point[row] = contact[6]
-        states = pb.getLinkStates(body, wheels, computeLinkVelocity=1, physicsClientId=cid)
-        quat = np.array([st[5] for st in states])
-        linear = np.array([st[6] for st in states])[:, :2]
-        angular = np.array([st[7] for st in states])
-        r = plant.robot.wheel_radius
-        contact_velocity = linear + r * np.stack([-angular[:, 1], angular[:, 0]], axis=1)
-        x, y, z, w = quat.T
-        axle = np.stack([2 * (x * y - w * z), 1 - 2 * (x * x + z * z)], axis=1)
-        axle /= np.linalg.norm(axle, axis=1, keepdims=True)
-        rolling = np.stack([axle[:, 1], -axle[:, 0]], axis=1)
-        sideways = np.einsum("ij,ij->i", contact_velocity, axle)
-        forward = np.abs(np.einsum("ij,ij->i", linear, rolling))
+        sideways, forward, axle = plant._wheel_motion()
+        forward = np.abs(forward)
         rate = sideways - forward * self.deflection / self.relaxation_length
         deflection = self.deflection + dt * rate
         # an explicit force is stable only on the mass it pushes: a lightly loaded wheel (a link
@@ -561,6 +551,12 @@ class SnakePlant:
         no-sideslip constraint forbids; the centre's own sideways speed would add the body's roll
         rate times the wheel radius, which is rocking on the tyres, not slip. Forward: of the
         wheel's centre across its axle (the rolling speed)."""
+        sideways, forward, _ = self._wheel_motion()
+        return sideways.reshape(-1, 2), forward.reshape(-1, 2)
+
+    def _wheel_motion(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Per wheel, in :attr:`_wheels` order: its contact point's velocity along its axle, its
+        centre's across it (:meth:`wheel_velocities`), and the axle's direction on the floor (k, 2)."""
         pb, cid = self._pb, self.client
         states = pb.getLinkStates(self.body, self._wheels, computeLinkVelocity=1, physicsClientId=cid)
         quat = np.array([s[5] for s in states])  # (x, y, z, w) of each wheel frame
@@ -572,9 +568,9 @@ class SnakePlant:
         axis = np.stack([2 * (x * y - w * z), 1 - 2 * (x * x + z * z)], axis=1)  # wheel y-axis, floor part
         axis /= np.linalg.norm(axis, axis=1, keepdims=True)
         rolling = np.stack([axis[:, 1], -axis[:, 0]], axis=1)
-        sideways: FloatArray = np.einsum("ij,ij->i", contact, axis).reshape(-1, 2)
-        forward: FloatArray = np.einsum("ij,ij->i", centre, rolling).reshape(-1, 2)
-        return sideways, forward
+        sideways: FloatArray = np.einsum("ij,ij->i", contact, axis)
+        forward: FloatArray = np.einsum("ij,ij->i", centre, rolling)
+        return sideways, forward, axis
 
     def head_velocity(self) -> FloatArray:
         """Velocity of the head tip on the floor plane [m/s], (2,)."""
